@@ -1,0 +1,347 @@
+"""Dimensions of the bodies in the warehouse, as unions of boxes in each body's frame.
+
+Every body is described once here and used everywhere: the asset builder turns these boxes
+into meshes and URDFs, the pybullet world loads those, and the rasteriser reads the same
+boxes. Units: metres, radians, kilograms. Sources of the numbers are given per class.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from planners.geometry import Box
+
+
+@dataclass(frozen=True)
+class PalletSpec:
+    """EPAL Euro-pallet (EUR 1), EN 13698-1: 1200 x 800 x 144 mm, 11 boards, 9 blocks.
+
+    Frame: origin at the centre of the footprint on the floor, x along the 1200 mm length,
+    z up. Deck boards run along x; the three cross boards run along y under the deck.
+    """
+
+    length_m: float = 1.200
+    width_m: float = 0.800
+    board_thickness_m: float = 0.022
+    block_height_m: float = 0.078
+    block_length_m: float = 0.145  # along x, every block
+    outer_block_width_m: float = 0.100  # along y, outer rows
+    middle_block_width_m: float = 0.145  # along y, middle row
+    wide_deck_board_m: float = 0.145  # outer two and middle top boards
+    narrow_deck_board_m: float = 0.100  # the two between them
+    mass_kg: float = 25.0
+
+    @property
+    def height_m(self) -> float:
+        return 3 * self.board_thickness_m + self.block_height_m
+
+    @property
+    def block_x_m(self) -> tuple[float, float, float]:
+        """x of the three block columns (centres)."""
+        x = 0.5 * (self.length_m - self.block_length_m)
+        return (-x, 0.0, x)
+
+    @property
+    def block_rows_y_m(self) -> tuple[float, float, float]:
+        """y of the three block rows (centres)."""
+        y = 0.5 * (self.width_m - self.outer_block_width_m)
+        return (-y, 0.0, y)
+
+    def row_width_m(self, row: int) -> float:
+        return self.middle_block_width_m if row == 1 else self.outer_block_width_m
+
+    def deck_boards_y_m(self) -> list[tuple[float, float]]:
+        """(centre y, width) of the five top-deck boards, evenly spaced across 800 mm."""
+        widths = [
+            self.wide_deck_board_m,
+            self.narrow_deck_board_m,
+            self.wide_deck_board_m,
+            self.narrow_deck_board_m,
+            self.wide_deck_board_m,
+        ]
+        gap = (self.width_m - sum(widths)) / 4.0
+        out, y = [], -0.5 * self.width_m
+        for w in widths:
+            out.append((y + 0.5 * w, w))
+            y += w + gap
+        return out
+
+    def boxes(self) -> list[Box]:
+        """The 20 parts (3 bottom boards, 9 blocks, 3 cross boards, 5 deck boards)."""
+        t, hb = self.board_thickness_m, self.block_height_m
+        parts: list[Box] = []
+        for r, y in enumerate(self.block_rows_y_m):
+            parts.append(
+                Box((0.0, y, 0.5 * t), (self.length_m, self.row_width_m(r), t), name=f"bottom_{r}")
+            )
+        for c, x in enumerate(self.block_x_m):
+            for r, y in enumerate(self.block_rows_y_m):
+                parts.append(
+                    Box(
+                        (x, y, t + 0.5 * hb),
+                        (self.block_length_m, self.row_width_m(r), hb),
+                        name=f"block_{c}_{r}",
+                    )
+                )
+        for c, x in enumerate(self.block_x_m):
+            parts.append(
+                Box(
+                    (x, 0.0, t + hb + 0.5 * t),
+                    (self.block_length_m, self.width_m, t),
+                    name=f"cross_{c}",
+                )
+            )
+        for i, (y, w) in enumerate(self.deck_boards_y_m()):
+            parts.append(
+                Box((0.0, y, 2 * t + hb + 0.5 * t), (self.length_m, w, t), name=f"deck_{i}")
+            )
+        return parts
+
+    def blocks(self) -> list[Box]:
+        return [b for b in self.boxes() if b.name.startswith("block")]
+
+    def pocket_width_m(self, side: str) -> float:
+        """Free width between blocks seen from a ``"short"`` (800 mm) or ``"long"`` side."""
+        if side == "short":
+            return (
+                self.block_rows_y_m[2]
+                - 0.5 * self.outer_block_width_m
+                - 0.5 * self.middle_block_width_m
+            )
+        if side == "long":
+            return self.block_x_m[2] - self.block_length_m
+        raise ValueError(f"side must be 'short' or 'long', got {side!r}")
+
+    def pocket_centres_m(self, side: str) -> tuple[float, float]:
+        """Offsets of the two pocket centres across the entry face (symmetric, m)."""
+        if side == "short":
+            c = 0.5 * self.middle_block_width_m + 0.5 * self.pocket_width_m("short")
+        elif side == "long":
+            c = 0.5 * self.block_length_m + 0.5 * self.pocket_width_m("long")
+        else:
+            raise ValueError(f"side must be 'short' or 'long', got {side!r}")
+        return (-c, c)
+
+    def pocket_height_m(self, side: str) -> tuple[float, float]:
+        """(bottom, top) of the clear opening under the deck for an entry side (m)."""
+        t = self.board_thickness_m
+        if side == "short":
+            return (0.0, t + self.block_height_m)
+        if side == "long":
+            return (t, 2 * t + self.block_height_m)
+        raise ValueError(f"side must be 'short' or 'long', got {side!r}")
+
+
+@dataclass(frozen=True)
+class ForkliftSpec:
+    """A 2.5 t class counterbalance forklift with a fork positioner.
+
+    Frame (the thesis's): origin at the centre of the front (drive) axle on the floor, x
+    along the forks, z up. Figures follow typical 2.0-2.5 t electric counterbalance trucks
+    (overall width about 1.1 m, wheelbase about 1.4 m, ISO 2328 class II forks
+    1150 x 100 x 40 mm, 7.00-12 front tyres); the minimum turning radius of the front-axle
+    centre is the thesis's 1.71 m.
+    """
+
+    wheelbase_m: float = 1.40
+    front_track_m: float = 0.92
+    rear_track_m: float = 0.88
+    front_wheel_radius_m: float = 0.33
+    front_wheel_width_m: float = 0.18
+    rear_wheel_radius_m: float = 0.27
+    rear_wheel_width_m: float = 0.16
+    body_width_m: float = 1.10
+    body_rear_x_m: float = -2.10  # rear face of the counterweight
+    body_front_x_m: float = 0.22  # front face of the chassis
+    body_bottom_z_m: float = 0.10
+    body_top_z_m: float = 1.05
+    counterweight_front_x_m: float = -1.70
+    counterweight_top_z_m: float = 1.15
+    guard_height_m: float = 2.12
+    mast_x_m: float = 0.40  # centre of the mast uprights
+    mast_depth_m: float = 0.10
+    mast_upright_width_m: float = 0.08
+    mast_spacing_m: float = 0.70  # centre to centre of the uprights
+    mast_height_m: float = 2.20
+    carriage_front_x_m: float = 0.52
+    carriage_thickness_m: float = 0.06
+    carriage_width_m: float = 0.94
+    carriage_height_m: float = 0.50
+    backrest_height_m: float = 0.80  # above the fork blades
+    fork_length_m: float = 1.15
+    fork_width_m: float = 0.10
+    fork_thickness_m: float = 0.04
+    fork_shank_height_m: float = 0.50
+    lift_min_m: float = 0.0  # fork blade underside above the floor
+    lift_max_m: float = 1.80
+    insert_lift_m: float = 0.03  # blades clear the EPAL bottom boards (22 mm)
+    carry_lift_m: float = 0.20
+    spread_min_m: float = 0.30  # fork centre to fork centre
+    spread_max_m: float = 0.70
+    min_turn_radius_m: float = 1.71
+    max_speed_mps: float = 2.0
+    max_reverse_speed_mps: float = 2.0
+    lift_rate_mps: float = 0.40
+    spread_rate_mps: float = 0.20
+    steer_rate_radps: float = 1.5
+    chassis_mass_kg: float = 2600.0
+    counterweight_mass_kg: float = 1400.0
+    wheel_mass_kg: float = 40.0
+    mast_mass_kg: float = 300.0
+    carriage_mass_kg: float = 120.0
+    fork_mass_kg: float = 45.0
+
+    @property
+    def heel_x_m(self) -> float:
+        """x of the fork heel: the front face of the fork shanks, where the blades start."""
+        return self.carriage_front_x_m + self.fork_thickness_m
+
+    @property
+    def fork_tip_x_m(self) -> float:
+        return self.heel_x_m + self.fork_length_m
+
+    @property
+    def max_steer_rad(self) -> float:
+        """Rear steering angle giving ``min_turn_radius_m`` at the front-axle centre."""
+        return math.atan(self.wheelbase_m / self.min_turn_radius_m)
+
+    def chassis_boxes(self) -> list[Box]:
+        """Chassis, counterweight, overhead guard and mast: the parts that do not move."""
+        w = self.body_width_m
+        between = self.front_track_m - self.front_wheel_width_m - 0.02  # between the tyres
+        z0, z1 = self.body_bottom_z_m, self.body_top_z_m
+        wheel_top = 2 * self.front_wheel_radius_m + 0.04
+        x0, x1 = self.counterweight_front_x_m, self.body_front_x_m
+        parts = [
+            Box(
+                (0.5 * (x0 + x1), 0.0, 0.5 * (z0 + wheel_top)),
+                (x1 - x0, between, wheel_top - z0),
+                name="frame",
+            ),
+            Box(
+                (0.5 * (x0 + x1), 0.0, 0.5 * (wheel_top + z1)),
+                (x1 - x0, w, z1 - wheel_top),
+                name="deck",
+            ),
+            Box(
+                (0.5 * (self.body_rear_x_m + x0), 0.0, 0.5 * (z0 + self.counterweight_top_z_m)),
+                (x0 - self.body_rear_x_m, w, self.counterweight_top_z_m - z0),
+                name="counterweight",
+            ),
+        ]
+        post = 0.06
+        roof_x0, roof_x1 = -1.30, 0.05
+        for i, x in enumerate((roof_x0 + 0.5 * post, roof_x1 - 0.5 * post)):
+            for j, y in enumerate((-0.5 * w + 0.5 * post, 0.5 * w - 0.5 * post)):
+                parts.append(
+                    Box(
+                        (x, y, 0.5 * (z1 + self.guard_height_m)),
+                        (post, post, self.guard_height_m - z1),
+                        name=f"guard_post_{i}{j}",
+                    )
+                )
+        parts.append(
+            Box(
+                (0.5 * (roof_x0 + roof_x1), 0.0, self.guard_height_m - 0.03),
+                (roof_x1 - roof_x0, w, 0.06),
+                name="guard_roof",
+            )
+        )
+        parts.append(Box((-0.85, 0.0, z1 + 0.25), (0.45, 0.45, 0.50), name="seat"))
+        for j, y in enumerate((-0.5 * self.mast_spacing_m, 0.5 * self.mast_spacing_m)):
+            parts.append(
+                Box(
+                    (self.mast_x_m, y, 0.5 * (0.12 + self.mast_height_m)),
+                    (self.mast_depth_m, self.mast_upright_width_m, self.mast_height_m - 0.12),
+                    name=f"mast_{j}",
+                )
+            )
+        parts.append(
+            Box(
+                (self.mast_x_m, 0.0, self.mast_height_m - 0.05),
+                (self.mast_depth_m, self.mast_spacing_m, 0.10),
+                name="mast_top",
+            )
+        )
+        return parts
+
+    def carriage_boxes(self) -> list[Box]:
+        """Fork carriage plate and load backrest, in the carriage frame (z = 0 at the blade
+        underside, so the carriage frame height equals the lift joint value)."""
+        t = self.carriage_thickness_m
+        x = self.carriage_front_x_m - 0.5 * t
+        return [
+            Box(
+                (x, 0.0, 0.5 * self.carriage_height_m + 0.10),
+                (t, self.carriage_width_m, self.carriage_height_m),
+                name="carriage",
+            ),
+            Box(
+                (x, 0.0, self.fork_shank_height_m + 0.5 * (self.backrest_height_m - 0.5)),
+                (t * 0.5, self.carriage_width_m, self.backrest_height_m - 0.5),
+                name="backrest",
+            ),
+        ]
+
+    def fork_boxes(self) -> list[Box]:
+        """One fork (shank + blade) in the fork frame: x as the truck, y = 0 at the fork
+        centre, z = 0 at the blade underside. The blade's faces +x (tip) are not grasp
+        faces; the shank's front face ``+x`` is the heel."""
+        t, wf = self.fork_thickness_m, self.fork_width_m
+        x0 = self.carriage_front_x_m
+        return [
+            Box(
+                (x0 + 0.5 * t, 0.0, 0.5 * self.fork_shank_height_m),
+                (t, wf, self.fork_shank_height_m),
+                name="shank",
+                grasp_faces=("+x",),
+            ),
+            Box(
+                (self.heel_x_m + 0.5 * self.fork_length_m, 0.0, 0.5 * t),
+                (self.fork_length_m, wf, t),
+                name="blade",
+            ),
+        ]
+
+    def boxes(self, lift_m: float, spread_m: float) -> list[Box]:
+        """Every part of the truck at a lift height and fork spread (truck frame)."""
+        parts = list(self.chassis_boxes())
+        parts += [
+            Box((b.center_m[0], b.center_m[1], b.center_m[2] + lift_m), b.size_m, name=b.name)
+            for b in self.carriage_boxes()
+        ]
+        for side, sign in (("right", -1.0), ("left", 1.0)):
+            for b in self.fork_boxes():
+                faces = b.grasp_faces
+                if b.name == "blade":
+                    faces = ("-y",) if sign > 0 else ("+y",)  # inner faces face each other
+                parts.append(
+                    Box(
+                        (b.center_m[0], sign * 0.5 * spread_m, b.center_m[2] + lift_m),
+                        b.size_m,
+                        name=f"fork_{side}_{b.name}",
+                        grasp_faces=faces,
+                    )
+                )
+        return parts
+
+    def wheels(self) -> list[tuple[str, float, float, float, float]]:
+        """(name, x, y, radius, width) of the four wheels (front drive, rear steered)."""
+        fr, rr = self.front_wheel_radius_m, self.rear_wheel_radius_m
+        return [
+            ("front_left", 0.0, 0.5 * self.front_track_m, fr, self.front_wheel_width_m),
+            ("front_right", 0.0, -0.5 * self.front_track_m, fr, self.front_wheel_width_m),
+            ("rear_left", -self.wheelbase_m, 0.5 * self.rear_track_m, rr, self.rear_wheel_width_m),
+            (
+                "rear_right",
+                -self.wheelbase_m,
+                -0.5 * self.rear_track_m,
+                rr,
+                self.rear_wheel_width_m,
+            ),
+        ]
+
+
+EPAL = PalletSpec()
+FORKLIFT = ForkliftSpec()

@@ -1,0 +1,1 @@
+"""Geometry, rasterisation, FFT C-space, grasp synthesis and curve planning (no simulator)."""
