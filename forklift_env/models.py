@@ -345,3 +345,54 @@ class ForkliftSpec:
 
 EPAL = PalletSpec()
 FORKLIFT = ForkliftSpec()
+
+
+@dataclass(frozen=True)
+class RackSpec:
+    """A selective pallet rack: upright frames at every bay, a pair of beams per level.
+
+    Frame: origin at the centre of the footprint, x along the rack length, y across its
+    depth. ``levels`` beam levels are evenly spaced up to the full height; the floor level
+    under the first beam stays open. Section sizes follow common 100 mm uprights and beams.
+    """
+
+    upright_m: float = 0.10
+    beam_height_m: float = 0.12
+    beam_depth_m: float = 0.05
+    deck_thickness_m: float = 0.03
+    max_bay_m: float = 2.80
+
+    def boxes(self, length_m: float, depth_m: float, height_m: float, levels: int) -> list[Box]:
+        if levels < 1:
+            raise ValueError(f"levels must be >= 1, got {levels}")
+        u = self.upright_m
+        bays = max(1, math.ceil((length_m - u) / self.max_bay_m))
+        xs = [-0.5 * length_m + 0.5 * u + i * (length_m - u) / bays for i in range(bays + 1)]
+        parts: list[Box] = []
+        for i, x in enumerate(xs):
+            for j, y in enumerate((-0.5 * depth_m + 0.5 * u, 0.5 * depth_m - 0.5 * u)):
+                parts.append(Box((x, y, 0.5 * height_m), (u, u, height_m), name=f"upright_{i}{j}"))
+        for k in range(1, levels + 1):
+            z = k * height_m / levels - 0.5 * self.beam_height_m
+            for j, y in enumerate(
+                (-0.5 * depth_m + 0.5 * self.beam_depth_m, 0.5 * depth_m - 0.5 * self.beam_depth_m)
+            ):
+                parts.append(
+                    Box(
+                        (0.0, y, z),
+                        (length_m, self.beam_depth_m, self.beam_height_m),
+                        name=f"beam_{k}{j}",
+                    )
+                )
+            if k < levels:
+                parts.append(
+                    Box(
+                        (0.0, 0.0, z + 0.5 * (self.beam_height_m + self.deck_thickness_m)),
+                        (length_m - 2 * u, depth_m - 2 * self.beam_depth_m, self.deck_thickness_m),
+                        name=f"deck_{k}",
+                    )
+                )
+        return parts
+
+
+RACK = RackSpec()

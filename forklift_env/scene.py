@@ -1,0 +1,561 @@
+"""The scene format: YAML files, built-in scene names and seeded random warehouses.
+
+A scene is loaded into frozen value objects and validated field by field. Every error is a
+``SceneError`` (a ``ValueError``) whose message starts with the offending field, e.g.
+``pallets[0].pose: expected [x, y, yaw], got 2 numbers``. Units are metres and radians;
+poses are ``(x, y, yaw)``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+from forklift_env.models import EPAL, FORKLIFT, RACK
+from planners.geometry import Box, Mesh, Solid, boxes_placed
+
+Pose = tuple[float, float, float]
+
+#: Largest floor raster accepted, in cells, at the scene's resolution (a 16384 x 16384 grid).
+MAX_RASTER_CELLS = 16384 * 16384
+#: Overlap area (m^2) below which two footprints are considered touching, not overlapping.
+OVERLAP_TOLERANCE_M2 = 1e-6
+DEFAULT_RESOLUTION_M = 0.1
+DEFAULT_TOLERANCE_POSITION_M = 0.10
+DEFAULT_TOLERANCE_YAW_RAD = math.radians(5.0)
+
+
+class SceneError(ValueError):
+    """An invalid scene: the message names the field and says what is wrong."""
+
+
+# --------------------------------------------------------------------------- value objects
+
+
+@dataclass(frozen=True)
+class ForkliftStart:
+    """Where the truck starts: ``pose`` of the front-axle centre, forks along yaw."""
+
+    pose: Pose
+    min_turn_radius_m: float = FORKLIFT.min_turn_radius_m
+
+
+@dataclass(frozen=True)
+class Pallet:
+    """An EPAL pallet: ``pose`` of the footprint centre, yaw along the 1200 mm side."""
+
+    id: str
+    pose: Pose
+    movable: bool = True
+
+    def boxes(self) -> list[Box]:
+        return boxes_placed(EPAL.boxes(), self.pose)
+
+
+@dataclass(frozen=True)
+class Wall:
+    start: tuple[float, float]
+    end: tuple[float, float]
+    thickness_m: float = 0.2
+    height_m: float = 3.0
+    kind: str = field(default="wall", init=False)
+
+    def boxes(self) -> list[Box]:
+        (x0, y0), (x1, y1) = self.start, self.end
+        length = math.hypot(x1 - x0, y1 - y0)
+        yaw = math.atan2(y1 - y0, x1 - x0)
+        return [
+            Box(
+                (0.5 * (x0 + x1), 0.5 * (y0 + y1), 0.5 * self.height_m),
+                (length + self.thickness_m, self.thickness_m, self.height_m),
+                yaw,
+                name="wall",
+            )
+        ]
+
+
+@dataclass(frozen=True)
+class Column:
+    center: tuple[float, float]
+    size: tuple[float, float]
+    height_m: float = 4.0
+    kind: str = field(default="column", init=False)
+
+    def boxes(self) -> list[Box]:
+        c = self.center
+        return [
+            Box((c[0], c[1], 0.5 * self.height_m), (*self.size, self.height_m), name="column")
+        ]
+
+
+@dataclass(frozen=True)
+class BoxObstacle:
+    center: tuple[float, float]
+    size: tuple[float, float, float]
+    yaw: float = 0.0
+    kind: str = field(default="box", init=False)
+
+    def boxes(self) -> list[Box]:
+        c = self.center
+        return [Box((c[0], c[1], 0.5 * self.size[2]), self.size, self.yaw, name="box")]
+
+
+@dataclass(frozen=True)
+class Rack:
+    center: tuple[float, float]
+    size: tuple[float, float, float]  # length, depth, height
+    yaw: float = 0.0
+    levels: int = 3
+    kind: str = field(default="rack", init=False)
+
+    def boxes(self) -> list[Box]:
+        local = RACK.boxes(*self.size, self.levels)
+        return boxes_placed(local, (self.center[0], self.center[1], self.yaw))
+
+
+@dataclass(frozen=True)
+class MeshObstacle:
+    """A triangle mesh from a file (any format trimesh reads), placed on the floor."""
+
+    file: Path
+    pose: Pose = (0.0, 0.0, 0.0)
+    scale: float = 1.0
+    kind: str = field(default="mesh", init=False)
+
+    def mesh(self) -> Mesh:
+        return _load_mesh(self.file, self.pose, self.scale)
+
+    def boxes(self) -> list[Box]:
+        return []
+
+
+Obstacle = Wall | Column | BoxObstacle | Rack | MeshObstacle
+
+
+@dataclass(frozen=True)
+class Task:
+    """Deliver pallet ``pallet`` to the pallet pose ``goal`` (yaw and yaw + pi are equal)."""
+
+    pallet: str
+    goal: Pose
+    tolerance_position_m: float = DEFAULT_TOLERANCE_POSITION_M
+    tolerance_yaw_rad: float = DEFAULT_TOLERANCE_YAW_RAD
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene. ``bounds`` = (xmin, ymin, xmax, ymax) of the floor in metres."""
+
+    name: str
+    bounds: tuple[float, float, float, float]
+    resolution_m: float
+    forklift: ForkliftStart
+    pallets: tuple[Pallet, ...]
+    obstacles: tuple[Obstacle, ...]
+    task: Task
+    source: str = ""
+
+    def pallet(self, pallet_id: str) -> Pallet:
+        for p in self.pallets:
+            if p.id == pallet_id:
+                return p
+        raise KeyError(pallet_id)
+
+    @property
+    def task_pallet(self) -> Pallet:
+        return self.pallet(self.task.pallet)
+
+    def obstacle_solids(self) -> list[Solid]:
+        """Every fixed solid: obstacles and the pallets that are not movable."""
+        solids: list[Solid] = []
+        for o in self.obstacles:
+            if isinstance(o, MeshObstacle):
+                solids.append(o.mesh())
+            else:
+                solids.extend(o.boxes())
+        for p in self.pallets:
+            if not p.movable:
+                solids.extend(p.boxes())
+        return solids
+
+    def with_task_pallet_at(self, pose: Pose) -> Scene:
+        """The same scene with the task pallet moved to ``pose``."""
+        pallets = tuple(
+            replace(p, pose=tuple(map(float, pose))) if p.id == self.task.pallet else p
+            for p in self.pallets
+        )
+        return replace(self, pallets=pallets)
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def load_scene(source: str | Path | Mapping[str, Any]) -> Scene:
+    """Load and validate a scene.
+
+    ``source`` is a path to a YAML file, a built-in name (``thesis``, ``aisles``,
+    ``loading``; see ``builtin_scene_names()``), ``random:<seed>``, or an already parsed
+    mapping. Raises ``SceneError`` naming the field on any invalid input.
+    """
+    if isinstance(source, Mapping):
+        return parse_scene(source, base_dir=Path.cwd(), source="<mapping>")
+    text = str(source)
+    if text.startswith("random:"):
+        from forklift_env.random_scene import random_scene
+
+        seed_text = text[len("random:") :]
+        try:
+            seed = int(seed_text)
+        except ValueError:
+            raise SceneError(f"scene: random seed must be an integer, got {seed_text!r}") from None
+        if seed < 0:
+            raise SceneError(f"scene: random seed must be >= 0, got {seed}")
+        return parse_scene(random_scene(seed), base_dir=Path.cwd(), source=text)
+    path = Path(text)
+    if not path.suffix and text in builtin_scene_names():
+        path = Path(str(_scenes_dir() / f"{text}.yaml"))
+    if not path.exists():
+        if not path.suffix:
+            names = ", ".join(builtin_scene_names())
+            raise SceneError(
+                f"scene: {text!r} is neither a file nor a built-in scene "
+                f"(built-in: {names}; or random:<seed>)"
+            )
+        raise SceneError(f"scene: file {text!r} does not exist")
+    try:
+        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise SceneError(f"scene: malformed YAML in {text!r}{where}: {problem}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SceneError(f"scene: cannot read {text!r}: {exc}") from None
+    if not isinstance(raw, Mapping):
+        raise SceneError(f"scene: {text!r} must hold a mapping, got {type(raw).__name__}")
+    return parse_scene(raw, base_dir=path.parent, source=str(path))
+
+
+def builtin_scene_names() -> list[str]:
+    return sorted(p.name[: -len(".yaml")] for p in _scenes_dir().iterdir() if p.name.endswith(".yaml"))
+
+
+def _scenes_dir() -> Any:
+    return resources.files("forklift_env") / "scenes"
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+_TOP_KEYS = {"name", "bounds", "resolution", "forklift", "pallets", "obstacles", "task"}
+_OBSTACLE_KEYS = {
+    "wall": ({"start", "end"}, {"thickness", "height"}),
+    "column": ({"center", "size"}, {"height"}),
+    "box": ({"center", "size"}, {"yaw"}),
+    "rack": ({"center", "size"}, {"yaw", "levels"}),
+    "mesh": ({"file"}, {"pose", "scale"}),
+}
+
+
+def parse_scene(raw: Mapping[str, Any], base_dir: Path, source: str = "") -> Scene:
+    """Validate a parsed YAML mapping into a ``Scene`` (see ``load_scene``)."""
+    _check_keys(raw, "scene", required={"bounds", "forklift", "pallets", "task"}, optional=_TOP_KEYS)
+    name = raw.get("name", Path(source).stem if source else "scene")
+    if not isinstance(name, str) or not name:
+        raise SceneError(f"name: expected a non-empty string, got {name!r}")
+    bounds = _numbers(raw["bounds"], "bounds", 4)
+    if bounds[2] <= bounds[0] or bounds[3] <= bounds[1]:
+        raise SceneError(f"bounds: expected [xmin, ymin, xmax, ymax] with xmin < xmax and ymin < ymax, got {list(bounds)}")
+    resolution = _positive(raw.get("resolution", DEFAULT_RESOLUTION_M), "resolution")
+    cells = math.ceil((bounds[2] - bounds[0]) / resolution) * math.ceil((bounds[3] - bounds[1]) / resolution)
+    if cells > MAX_RASTER_CELLS:
+        raise SceneError(
+            f"bounds: a {bounds[2] - bounds[0]:g} x {bounds[3] - bounds[1]:g} m floor at "
+            f"resolution {resolution:g} m needs {cells:.3g} raster cells, more than the "
+            f"{MAX_RASTER_CELLS:.3g} allowed; use a smaller floor or a coarser resolution"
+        )
+
+    fk_raw = raw["forklift"]
+    _check_keys(fk_raw, "forklift", required={"pose"}, optional={"pose", "min_turn_radius"})
+    forklift = ForkliftStart(
+        pose=_pose(fk_raw["pose"], "forklift.pose"),
+        min_turn_radius_m=_positive(
+            fk_raw.get("min_turn_radius", FORKLIFT.min_turn_radius_m), "forklift.min_turn_radius"
+        ),
+    )
+
+    pallets_raw = raw["pallets"]
+    if not isinstance(pallets_raw, list) or not pallets_raw:
+        raise SceneError("pallets: expected a non-empty list of pallets")
+    pallets: list[Pallet] = []
+    for i, p in enumerate(pallets_raw):
+        where = f"pallets[{i}]"
+        _check_keys(p, where, required={"id", "pose"}, optional={"id", "pose", "movable"})
+        pid = p["id"]
+        if not isinstance(pid, (str, int)) or isinstance(pid, bool) or str(pid) == "":
+            raise SceneError(f"{where}.id: expected a non-empty string, got {pid!r}")
+        if any(q.id == str(pid) for q in pallets):
+            raise SceneError(f"{where}.id: duplicate pallet id {str(pid)!r}")
+        movable = p.get("movable", True)
+        if not isinstance(movable, bool):
+            raise SceneError(f"{where}.movable: expected true or false, got {movable!r}")
+        pallets.append(Pallet(str(pid), _pose(p["pose"], f"{where}.pose"), movable))
+
+    obstacles_raw = raw.get("obstacles", []) or []
+    if not isinstance(obstacles_raw, list):
+        raise SceneError("obstacles: expected a list")
+    obstacles = [_obstacle(o, f"obstacles[{i}]", base_dir) for i, o in enumerate(obstacles_raw)]
+
+    task_raw = raw["task"]
+    _check_keys(task_raw, "task", required={"pallet", "goal"}, optional={"pallet", "goal", "tolerance"})
+    task_pallet = str(task_raw["pallet"])
+    match = [p for p in pallets if p.id == task_pallet]
+    if not match:
+        ids = ", ".join(p.id for p in pallets)
+        raise SceneError(f"task.pallet: no pallet with id {task_pallet!r} (pallets: {ids})")
+    if not match[0].movable:
+        raise SceneError(f"task.pallet: pallet {task_pallet!r} is not movable")
+    tol_pos, tol_yaw = DEFAULT_TOLERANCE_POSITION_M, DEFAULT_TOLERANCE_YAW_RAD
+    if "tolerance" in task_raw:
+        tol = task_raw["tolerance"]
+        _check_keys(tol, "task.tolerance", required=set(), optional={"position", "yaw"})
+        tol_pos = _positive(tol.get("position", tol_pos), "task.tolerance.position")
+        tol_yaw = _positive(tol.get("yaw", tol_yaw), "task.tolerance.yaw")
+    task = Task(task_pallet, _pose(task_raw["goal"], "task.goal"), tol_pos, tol_yaw)
+
+    scene = Scene(
+        name=name,
+        bounds=(bounds[0], bounds[1], bounds[2], bounds[3]),
+        resolution_m=resolution,
+        forklift=forklift,
+        pallets=tuple(pallets),
+        obstacles=tuple(obstacles),
+        task=task,
+        source=source,
+    )
+    check_layout(scene)
+    return scene
+
+
+def _obstacle(o: Any, where: str, base_dir: Path) -> Obstacle:
+    if not isinstance(o, Mapping):
+        raise SceneError(f"{where}: expected a mapping with a 'kind', got {type(o).__name__}")
+    kind = o.get("kind")
+    if kind not in _OBSTACLE_KEYS:
+        raise SceneError(f"{where}.kind: expected one of {sorted(_OBSTACLE_KEYS)}, got {kind!r}")
+    required, optional = _OBSTACLE_KEYS[kind]
+    _check_keys(o, where, required=required | {"kind"}, optional=required | optional | {"kind"})
+    if kind == "wall":
+        start = _numbers(o["start"], f"{where}.start", 2)
+        end = _numbers(o["end"], f"{where}.end", 2)
+        if math.hypot(end[0] - start[0], end[1] - start[1]) <= 0.0:
+            raise SceneError(f"{where}.end: a wall needs start != end")
+        return Wall(
+            (start[0], start[1]),
+            (end[0], end[1]),
+            _positive(o.get("thickness", 0.2), f"{where}.thickness"),
+            _positive(o.get("height", 3.0), f"{where}.height"),
+        )
+    if kind == "column":
+        c = _numbers(o["center"], f"{where}.center", 2)
+        s = _sizes(o["size"], f"{where}.size", 2)
+        return Column((c[0], c[1]), (s[0], s[1]), _positive(o.get("height", 4.0), f"{where}.height"))
+    if kind == "box":
+        c = _numbers(o["center"], f"{where}.center", 2)
+        s = _sizes(o["size"], f"{where}.size", 3)
+        return BoxObstacle((c[0], c[1]), (s[0], s[1], s[2]), _number(o.get("yaw", 0.0), f"{where}.yaw"))
+    if kind == "rack":
+        c = _numbers(o["center"], f"{where}.center", 2)
+        s = _sizes(o["size"], f"{where}.size", 3)
+        levels = o.get("levels", 3)
+        if not isinstance(levels, int) or isinstance(levels, bool) or not 1 <= levels <= 20:
+            raise SceneError(f"{where}.levels: expected an integer from 1 to 20, got {levels!r}")
+        if s[0] < 2 * RACK.upright_m or s[1] < 2 * RACK.upright_m:
+            raise SceneError(f"{where}.size: a rack must be at least {2 * RACK.upright_m:g} m long and deep")
+        return Rack((c[0], c[1]), (s[0], s[1], s[2]), _number(o.get("yaw", 0.0), f"{where}.yaw"), levels)
+    # mesh
+    file = o["file"]
+    if not isinstance(file, str) or not file:
+        raise SceneError(f"{where}.file: expected a path string, got {file!r}")
+    path = Path(file)
+    if not path.is_absolute():
+        path = (base_dir / path).resolve()
+    if not path.is_file():
+        raise SceneError(f"{where}.file: mesh file {str(path)!r} does not exist")
+    obstacle = MeshObstacle(
+        path,
+        _pose(o.get("pose", [0.0, 0.0, 0.0]), f"{where}.pose"),
+        _positive(o.get("scale", 1.0), f"{where}.scale"),
+    )
+    try:
+        obstacle.mesh()
+    except SceneError as exc:
+        raise SceneError(f"{where}.file: {exc}") from None
+    return obstacle
+
+
+def _load_mesh(path: Path, pose: Pose, scale: float) -> Mesh:
+    import trimesh
+
+    try:
+        loaded = trimesh.load(str(path), force="mesh", process=True)
+    except Exception as exc:  # trimesh raises many types for bad files
+        raise SceneError(f"cannot read mesh {str(path)!r}: {exc}") from None
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise SceneError(f"mesh {str(path)!r} holds no triangles")
+    v = np.asarray(loaded.vertices, dtype=float) * scale
+    if not np.all(np.isfinite(v)):
+        raise SceneError(f"mesh {str(path)!r} has non-finite vertices")
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    world = np.column_stack([c * v[:, 0] - s * v[:, 1] + pose[0], s * v[:, 0] + c * v[:, 1] + pose[1], v[:, 2]])
+    return Mesh(world, np.asarray(loaded.faces, dtype=np.int64), name=path.stem)
+
+
+# --------------------------------------------------------------------------- layout checks
+
+
+def check_layout(scene: Scene) -> None:
+    """Reject bodies outside the floor and bodies that overlap (3-D, with a small tolerance)."""
+    obstacle_parts: list[tuple[str, list[Solid]]] = []
+    for i, o in enumerate(scene.obstacles):
+        solids: list[Solid] = [o.mesh()] if isinstance(o, MeshObstacle) else list(o.boxes())
+        _inside_bounds(scene, solids, f"obstacles[{i}]")
+        obstacle_parts.append((f"obstacles[{i}]", solids))
+    pallet_parts: list[tuple[str, list[Solid]]] = []
+    for i, p in enumerate(scene.pallets):
+        solids = list(p.boxes())
+        _inside_bounds(scene, solids, f"pallets[{i}].pose")
+        for name, other in obstacle_parts + pallet_parts:
+            if solids_overlap(solids, other):
+                raise SceneError(f"pallets[{i}].pose: pallet {p.id!r} overlaps {_describe(scene, name)}")
+        pallet_parts.append((f"pallets[{i}]", solids))
+    truck = boxes_placed(FORKLIFT.boxes(FORKLIFT.insert_lift_m, FORKLIFT.spread_min_m), scene.forklift.pose)
+    truck_solids: list[Solid] = list(truck)
+    _inside_bounds(scene, truck_solids, "forklift.pose")
+    for name, other in obstacle_parts + pallet_parts:
+        if solids_overlap(truck_solids, other):
+            raise SceneError(f"forklift.pose: the forklift overlaps {_describe(scene, name)}")
+    goal_pallet = boxes_placed(EPAL.boxes(), scene.task.goal)
+    goal_solids: list[Solid] = list(goal_pallet)
+    _inside_bounds(scene, goal_solids, "task.goal")
+    for name, other in obstacle_parts + pallet_parts:
+        if name == f"pallets[{_pallet_index(scene, scene.task.pallet)}]":
+            continue
+        if solids_overlap(goal_solids, other):
+            raise SceneError(f"task.goal: the pallet at the goal would overlap {_describe(scene, name)}")
+
+
+def _pallet_index(scene: Scene, pallet_id: str) -> int:
+    return next(i for i, p in enumerate(scene.pallets) if p.id == pallet_id)
+
+
+def _describe(scene: Scene, name: str) -> str:
+    if name.startswith("pallets["):
+        idx = int(name[len("pallets[") : -1])
+        return f"pallet {scene.pallets[idx].id!r} ({name})"
+    idx = int(name[len("obstacles[") : -1])
+    return f"{name} ({scene.obstacles[idx].kind})"
+
+
+def _inside_bounds(scene: Scene, solids: Sequence[Solid], where: str) -> None:
+    xmin, ymin, xmax, ymax = scene.bounds
+    tol = 1e-9
+    for s in solids:
+        pts = s.footprint() if isinstance(s, Box) else s.vertices_m[:, :2]
+        if (
+            pts[:, 0].min() < xmin - tol
+            or pts[:, 1].min() < ymin - tol
+            or pts[:, 0].max() > xmax + tol
+            or pts[:, 1].max() > ymax + tol
+        ):
+            raise SceneError(
+                f"{where}: reaches outside the floor bounds {list(scene.bounds)} "
+                f"(extent x {pts[:, 0].min():.3f}..{pts[:, 0].max():.3f}, "
+                f"y {pts[:, 1].min():.3f}..{pts[:, 1].max():.3f})"
+            )
+
+
+def solids_overlap(a: Sequence[Solid], b: Sequence[Solid], tolerance_m2: float = OVERLAP_TOLERANCE_M2) -> bool:
+    """True iff some solid of ``a`` and some solid of ``b`` share volume.
+
+    Boxes are compared exactly (footprint intersection area > ``tolerance_m2`` and open
+    height intervals overlapping); meshes by the convex hull of their footprint.
+    """
+    from shapely.geometry import MultiPoint, Polygon
+
+    def shape(s: Solid) -> Any:
+        if isinstance(s, Box):
+            return Polygon(s.footprint())
+        return MultiPoint(s.vertices_m[:, :2]).convex_hull
+
+    shapes_b = [(shape(s), s.z_min_m, s.z_max_m) for s in b]
+    for s in a:
+        pa, za0, za1 = shape(s), s.z_min_m, s.z_max_m
+        for pb, zb0, zb1 in shapes_b:
+            if min(za1, zb1) - max(za0, zb0) <= 1e-9:
+                continue
+            if not pa.intersects(pb):
+                continue
+            if pa.intersection(pb).area > tolerance_m2:
+                return True
+    return False
+
+
+# --------------------------------------------------------------------------- field helpers
+
+
+def _check_keys(raw: Any, where: str, required: set[str], optional: set[str]) -> None:
+    if not isinstance(raw, Mapping):
+        raise SceneError(f"{where}: expected a mapping, got {type(raw).__name__}")
+    for key in raw:
+        if key not in optional and key not in required:
+            raise SceneError(f"{where}.{key}: unknown key (allowed: {', '.join(sorted(optional | required))})")
+    for key in sorted(required):
+        if key not in raw:
+            raise SceneError(f"{where}.{key}: missing required key")
+
+
+def _number(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SceneError(f"{where}: expected a number, got {value!r}")
+    if not math.isfinite(value):
+        raise SceneError(f"{where}: expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _numbers(value: Any, where: str, n: int) -> tuple[float, ...]:
+    if not isinstance(value, (list, tuple)):
+        raise SceneError(f"{where}: expected a list of {n} numbers, got {value!r}")
+    if len(value) != n:
+        raise SceneError(f"{where}: expected {n} numbers, got {len(value)}")
+    return tuple(_number(v, f"{where}[{i}]") for i, v in enumerate(value))
+
+
+def _sizes(value: Any, where: str, n: int) -> tuple[float, ...]:
+    sizes = _numbers(value, where, n)
+    for i, s in enumerate(sizes):
+        if s <= 0:
+            raise SceneError(f"{where}[{i}]: sizes must be > 0, got {s:g}")
+    return sizes
+
+
+def _positive(value: Any, where: str) -> float:
+    v = _number(value, where)
+    if v <= 0:
+        raise SceneError(f"{where}: must be > 0, got {v:g}")
+    return v
+
+
+def _pose(value: Any, where: str) -> Pose:
+    if not isinstance(value, (list, tuple)) or len(value) != 3:
+        got = f"{len(value)} numbers" if isinstance(value, (list, tuple)) else repr(value)
+        raise SceneError(f"{where}: expected [x, y, yaw], got {got}")
+    x, y, yaw = _numbers(value, where, 3)
+    return (x, y, yaw)

@@ -1,0 +1,23 @@
+# The validation scene of the thesis (fig. 5.23): a wall, two columns, three fixed pallets
+# and one movable EUR pallet; 1 cell = 10 cm. The movable pallet stands with its long side
+# facing the start, so it can be taken by the long side from the left and the right and by
+# the short side from below; the fixed pallet B3 just above it blocks the fourth side.
+name: thesis
+bounds: [-12.0, -12.0, 12.0, 12.0]
+resolution: 0.1
+forklift:
+  pose: [-8.0, -8.0, 1.5708]
+  min_turn_radius: 1.71
+pallets:
+  - {id: M1, pose: [-2.95, 0.0, 1.5708], movable: true}
+  - {id: B3, pose: [-2.95, 1.35, 1.5708], movable: false}
+  - {id: B4, pose: [3.0, 7.5, 0.0], movable: false}
+  - {id: B5, pose: [-7.5, 7.0, 0.0], movable: false}
+obstacles:
+  - {kind: wall, start: [9.0, -9.0], end: [9.0, 9.0], thickness: 0.2, height: 3.0}
+  - {kind: column, center: [2.5, -5.0], size: [0.6, 0.6], height: 4.0}
+  - {kind: column, center: [-0.5, 5.5], size: [0.6, 0.6], height: 4.0}
+task:
+  pallet: M1
+  goal: [6.0, 2.5, 1.5708]
+  tolerance: {position: 0.10, yaw: 0.0873}
