@@ -1,1 +1,24 @@
-"""forklift-env: a pybullet forklift that picks up EPAL pallets and delivers them."""
+"""forklift-env: a pybullet forklift that picks up EPAL pallets and delivers them.
+
+``load_scene`` reads and validates a scene (file, built-in name or ``random:<seed>``),
+``World`` builds its pybullet world, and importing the package registers the Gymnasium
+environment ``ForkliftPallet-v0``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from forklift_env.scene import Scene, SceneError, builtin_scene_names, load_scene
+
+__all__ = ["Scene", "SceneError", "World", "builtin_scene_names", "load_scene"]
+__version__ = "0.1.0"
+
+
+def __getattr__(name: str) -> Any:
+    # the pybullet world is imported on first use, so scene tools work without a simulator
+    if name == "World":
+        from forklift_env.world import World
+
+        return World
+    raise AttributeError(f"module 'forklift_env' has no attribute {name!r}")

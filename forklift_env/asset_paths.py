@@ -22,5 +22,7 @@ def asset_path(relative: str) -> Path:
     """The absolute path of an asset, e.g. ``asset_path("pallet/epal.urdf")``."""
     path = assets_dir() / relative
     if not path.is_file():
-        raise FileNotFoundError(f"asset {relative!r} not found in {assets_dir()}; run scripts/build_assets.py")
+        raise FileNotFoundError(
+            f"asset {relative!r} not found in {assets_dir()}; run scripts/build_assets.py"
+        )
     return path

@@ -152,7 +152,7 @@ class ForkliftSpec:
     rear_wheel_radius_m: float = 0.27
     rear_wheel_width_m: float = 0.16
     body_width_m: float = 1.10
-    body_rear_x_m: float = -2.10  # rear face of the counterweight
+    body_rear_x_m: float = -1.98  # rear face of the counterweight
     body_front_x_m: float = 0.22  # front face of the chassis
     body_bottom_z_m: float = 0.10
     body_top_z_m: float = 1.05

@@ -15,6 +15,7 @@ of its faces (the other three stay open).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -68,7 +69,9 @@ def _draw(rng: np.random.Generator, seed: int) -> dict[str, Any]:
         if side < 0 and rng.random() < 0.5:
             continue
         length = float(np.round(rng.uniform(6.0, width - 8.0), 1))
-        cx = float(np.round(rng.uniform(-xmax + t + 0.5 + length / 2, xmax - t - 0.5 - length / 2), 2))
+        cx = float(
+            np.round(rng.uniform(-xmax + t + 0.5 + length / 2, xmax - t - 0.5 - length / 2), 2)
+        )
         cy = side * (ymax - t - 0.05 - depth / 2)
         obstacles.append(
             {
@@ -93,7 +96,7 @@ def _draw(rng: np.random.Generator, seed: int) -> dict[str, Any]:
         )
         if min(math.dist(start[:2], pallet[:2]), math.dist(start[:2], goal[:2])) >= START_CLEAR_M:
             break
-    keep = [pallet[:2], goal[:2], start[:2]]
+    keep: list[Sequence[float]] = [pallet[:2], goal[:2], start[:2]]
 
     pallets: list[dict[str, Any]] = [{"id": "P1", "pose": list(pallet), "movable": True}]
     if rng.random() < 0.5:
@@ -186,7 +189,7 @@ def _free_spot(
     rng: np.random.Generator,
     half_w: float,
     half_h: float,
-    keep: list[tuple[float, ...]],
+    keep: Sequence[Sequence[float]],
 ) -> tuple[float, float] | None:
     for _ in range(50):
         x = float(np.round(rng.uniform(-half_w, half_w), 2))

@@ -90,9 +90,7 @@ class Column:
 
     def boxes(self) -> list[Box]:
         c = self.center
-        return [
-            Box((c[0], c[1], 0.5 * self.height_m), (*self.size, self.height_m), name="column")
-        ]
+        return [Box((c[0], c[1], 0.5 * self.height_m), (*self.size, self.height_m), name="column")]
 
 
 @dataclass(frozen=True)
@@ -188,7 +186,7 @@ class Scene:
     def with_task_pallet_at(self, pose: Pose) -> Scene:
         """The same scene with the task pallet moved to ``pose``."""
         pallets = tuple(
-            replace(p, pose=tuple(map(float, pose))) if p.id == self.task.pallet else p
+            replace(p, pose=(float(pose[0]), float(pose[1]), float(pose[2]))) if p.id == self.task.pallet else p
             for p in self.pallets
         )
         return replace(self, pallets=pallets)
@@ -244,7 +242,9 @@ def load_scene(source: str | Path | Mapping[str, Any]) -> Scene:
 
 
 def builtin_scene_names() -> list[str]:
-    return sorted(p.name[: -len(".yaml")] for p in _scenes_dir().iterdir() if p.name.endswith(".yaml"))
+    return sorted(
+        p.name[: -len(".yaml")] for p in _scenes_dir().iterdir() if p.name.endswith(".yaml")
+    )
 
 
 def _scenes_dir() -> Any:
@@ -266,15 +266,21 @@ _OBSTACLE_KEYS = {
 
 def parse_scene(raw: Mapping[str, Any], base_dir: Path, source: str = "") -> Scene:
     """Validate a parsed YAML mapping into a ``Scene`` (see ``load_scene``)."""
-    _check_keys(raw, "scene", required={"bounds", "forklift", "pallets", "task"}, optional=_TOP_KEYS)
+    _check_keys(
+        raw, "scene", required={"bounds", "forklift", "pallets", "task"}, optional=_TOP_KEYS
+    )
     name = raw.get("name", Path(source).stem if source else "scene")
     if not isinstance(name, str) or not name:
         raise SceneError(f"name: expected a non-empty string, got {name!r}")
     bounds = _numbers(raw["bounds"], "bounds", 4)
     if bounds[2] <= bounds[0] or bounds[3] <= bounds[1]:
-        raise SceneError(f"bounds: expected [xmin, ymin, xmax, ymax] with xmin < xmax and ymin < ymax, got {list(bounds)}")
+        raise SceneError(
+            f"bounds: expected [xmin, ymin, xmax, ymax] with xmin < xmax and ymin < ymax, got {list(bounds)}"
+        )
     resolution = _positive(raw.get("resolution", DEFAULT_RESOLUTION_M), "resolution")
-    cells = math.ceil((bounds[2] - bounds[0]) / resolution) * math.ceil((bounds[3] - bounds[1]) / resolution)
+    cells = math.ceil((bounds[2] - bounds[0]) / resolution) * math.ceil(
+        (bounds[3] - bounds[1]) / resolution
+    )
     if cells > MAX_RASTER_CELLS:
         raise SceneError(
             f"bounds: a {bounds[2] - bounds[0]:g} x {bounds[3] - bounds[1]:g} m floor at "
@@ -314,7 +320,9 @@ def parse_scene(raw: Mapping[str, Any], base_dir: Path, source: str = "") -> Sce
     obstacles = [_obstacle(o, f"obstacles[{i}]", base_dir) for i, o in enumerate(obstacles_raw)]
 
     task_raw = raw["task"]
-    _check_keys(task_raw, "task", required={"pallet", "goal"}, optional={"pallet", "goal", "tolerance"})
+    _check_keys(
+        task_raw, "task", required={"pallet", "goal"}, optional={"pallet", "goal", "tolerance"}
+    )
     task_pallet = str(task_raw["pallet"])
     match = [p for p in pallets if p.id == task_pallet]
     if not match:
@@ -366,11 +374,15 @@ def _obstacle(o: Any, where: str, base_dir: Path) -> Obstacle:
     if kind == "column":
         c = _numbers(o["center"], f"{where}.center", 2)
         s = _sizes(o["size"], f"{where}.size", 2)
-        return Column((c[0], c[1]), (s[0], s[1]), _positive(o.get("height", 4.0), f"{where}.height"))
+        return Column(
+            (c[0], c[1]), (s[0], s[1]), _positive(o.get("height", 4.0), f"{where}.height")
+        )
     if kind == "box":
         c = _numbers(o["center"], f"{where}.center", 2)
         s = _sizes(o["size"], f"{where}.size", 3)
-        return BoxObstacle((c[0], c[1]), (s[0], s[1], s[2]), _number(o.get("yaw", 0.0), f"{where}.yaw"))
+        return BoxObstacle(
+            (c[0], c[1]), (s[0], s[1], s[2]), _number(o.get("yaw", 0.0), f"{where}.yaw")
+        )
     if kind == "rack":
         c = _numbers(o["center"], f"{where}.center", 2)
         s = _sizes(o["size"], f"{where}.size", 3)
@@ -378,8 +390,12 @@ def _obstacle(o: Any, where: str, base_dir: Path) -> Obstacle:
         if not isinstance(levels, int) or isinstance(levels, bool) or not 1 <= levels <= 20:
             raise SceneError(f"{where}.levels: expected an integer from 1 to 20, got {levels!r}")
         if s[0] < 2 * RACK.upright_m or s[1] < 2 * RACK.upright_m:
-            raise SceneError(f"{where}.size: a rack must be at least {2 * RACK.upright_m:g} m long and deep")
-        return Rack((c[0], c[1]), (s[0], s[1], s[2]), _number(o.get("yaw", 0.0), f"{where}.yaw"), levels)
+            raise SceneError(
+                f"{where}.size: a rack must be at least {2 * RACK.upright_m:g} m long and deep"
+            )
+        return Rack(
+            (c[0], c[1]), (s[0], s[1], s[2]), _number(o.get("yaw", 0.0), f"{where}.yaw"), levels
+        )
     # mesh
     file = o["file"]
     if not isinstance(file, str) or not file:
@@ -414,7 +430,9 @@ def _load_mesh(path: Path, pose: Pose, scale: float) -> Mesh:
     if not np.all(np.isfinite(v)):
         raise SceneError(f"mesh {str(path)!r} has non-finite vertices")
     c, s = math.cos(pose[2]), math.sin(pose[2])
-    world = np.column_stack([c * v[:, 0] - s * v[:, 1] + pose[0], s * v[:, 0] + c * v[:, 1] + pose[1], v[:, 2]])
+    world = np.column_stack(
+        [c * v[:, 0] - s * v[:, 1] + pose[0], s * v[:, 0] + c * v[:, 1] + pose[1], v[:, 2]]
+    )
     return Mesh(world, np.asarray(loaded.faces, dtype=np.int64), name=path.stem)
 
 
@@ -434,9 +452,13 @@ def check_layout(scene: Scene) -> None:
         _inside_bounds(scene, solids, f"pallets[{i}].pose")
         for name, other in obstacle_parts + pallet_parts:
             if solids_overlap(solids, other):
-                raise SceneError(f"pallets[{i}].pose: pallet {p.id!r} overlaps {_describe(scene, name)}")
+                raise SceneError(
+                    f"pallets[{i}].pose: pallet {p.id!r} overlaps {_describe(scene, name)}"
+                )
         pallet_parts.append((f"pallets[{i}]", solids))
-    truck = boxes_placed(FORKLIFT.boxes(FORKLIFT.insert_lift_m, FORKLIFT.spread_min_m), scene.forklift.pose)
+    truck = boxes_placed(
+        FORKLIFT.boxes(FORKLIFT.insert_lift_m, FORKLIFT.spread_min_m), scene.forklift.pose
+    )
     truck_solids: list[Solid] = list(truck)
     _inside_bounds(scene, truck_solids, "forklift.pose")
     for name, other in obstacle_parts + pallet_parts:
@@ -449,7 +471,9 @@ def check_layout(scene: Scene) -> None:
         if name == f"pallets[{_pallet_index(scene, scene.task.pallet)}]":
             continue
         if solids_overlap(goal_solids, other):
-            raise SceneError(f"task.goal: the pallet at the goal would overlap {_describe(scene, name)}")
+            raise SceneError(
+                f"task.goal: the pallet at the goal would overlap {_describe(scene, name)}"
+            )
 
 
 def _pallet_index(scene: Scene, pallet_id: str) -> int:
@@ -482,7 +506,9 @@ def _inside_bounds(scene: Scene, solids: Sequence[Solid], where: str) -> None:
             )
 
 
-def solids_overlap(a: Sequence[Solid], b: Sequence[Solid], tolerance_m2: float = OVERLAP_TOLERANCE_M2) -> bool:
+def solids_overlap(
+    a: Sequence[Solid], b: Sequence[Solid], tolerance_m2: float = OVERLAP_TOLERANCE_M2
+) -> bool:
     """True iff some solid of ``a`` and some solid of ``b`` share volume.
 
     Boxes are compared exactly (footprint intersection area > ``tolerance_m2`` and open
@@ -516,7 +542,9 @@ def _check_keys(raw: Any, where: str, required: set[str], optional: set[str]) ->
         raise SceneError(f"{where}: expected a mapping, got {type(raw).__name__}")
     for key in raw:
         if key not in optional and key not in required:
-            raise SceneError(f"{where}.{key}: unknown key (allowed: {', '.join(sorted(optional | required))})")
+            raise SceneError(
+                f"{where}.{key}: unknown key (allowed: {', '.join(sorted(optional | required))})"
+            )
     for key in sorted(required):
         if key not in raw:
             raise SceneError(f"{where}.{key}: missing required key")
