@@ -1,0 +1,151 @@
+"""The ``forklift-env`` command line: headless episodes, plans, grasps and scene pictures.
+
+Exit codes: 0 success (delivered / plan found / grasps found / picture written), 1 the
+task was not achieved (the JSON says why), 2 bad input (one line on stderr naming the
+field or option).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+from forklift_env.outputs import OutputError, check_writable
+from forklift_env.scene import SceneError, builtin_scene_names, load_scene
+
+EXIT_OK = 0
+EXIT_NOT_ACHIEVED = 1
+EXIT_BAD_INPUT = 2
+DEFAULT_SCENE = "thesis"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="forklift-env",
+        description="A pybullet forklift that picks up EPAL pallets: plan, synthesise grasps, "
+        "run headless episodes.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True)
+    scene_help = (
+        "scene file, built-in name (" + ", ".join(builtin_scene_names()) + ") or random:<seed>"
+    )
+
+    run = sub.add_parser("run", help="a headless episode driven by the planner agent")
+    run.add_argument(
+        "--scene", default=DEFAULT_SCENE, help=scene_help + f" (default {DEFAULT_SCENE})"
+    )
+    run.add_argument("--seed", type=int, default=0, help="episode seed (default 0)")
+    run.add_argument("--json", help="write the result as JSON here")
+    run.add_argument("--png", help="write a picture of the final state here")
+    run.add_argument("--gif", help="write an animation of the episode here")
+
+    plan = sub.add_parser("plan", help="grasps and the manipulation plan, without executing it")
+    plan.add_argument("--scene", default=DEFAULT_SCENE, help=scene_help)
+    plan.add_argument("--json", help="write grasps, curves tried, plan and timings as JSON here")
+    plan.add_argument("--png", help="write a picture of the plan here")
+
+    grasps = sub.add_parser("grasps", help="grasp synthesis alone (FFT C-space)")
+    grasps.add_argument("--scene", default=DEFAULT_SCENE, help=scene_help)
+    grasps.add_argument("--json", help="write the grasps as JSON here")
+    grasps.add_argument("--png", help="write a picture of the grasps and grasp boundary here")
+
+    render = sub.add_parser("render", help="a picture of a scene rendered headless in pybullet")
+    render.add_argument("--scene", default=DEFAULT_SCENE, help=scene_help)
+    render.add_argument("--png", required=True, help="write the picture here")
+    render.add_argument("--camera", choices=["top", "chase"], default="top")
+
+    sub.add_parser("scenes", help="list the built-in scenes")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "scenes":
+            for name in builtin_scene_names():
+                print(name)
+            return EXIT_OK
+        outputs = {
+            opt: check_writable(getattr(args, opt, None), f"--{opt}")
+            for opt in ("json", "png", "gif")
+        }
+        if getattr(args, "seed", 0) < 0:
+            raise OutputError(f"--seed: must be >= 0, got {args.seed}")
+        scene = load_scene(args.scene)
+    except (SceneError, OutputError) as exc:
+        print(f"forklift-env: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+    if args.command == "render":
+        return _render(scene, outputs["png"], args.camera)
+    if args.command == "grasps":
+        return _grasps(scene, outputs["json"], outputs["png"])
+    if args.command == "plan":
+        return _plan(scene, outputs["json"], outputs["png"])
+    return _run(args.scene, args.seed, outputs["json"], outputs["png"], outputs["gif"])
+
+
+def _print(result: dict[str, Any]) -> None:
+    print(json.dumps(result, indent=2, default=str))
+
+
+def _render(scene: Any, png: Any, camera: str) -> int:
+    from forklift_env.outputs import write_png
+    from forklift_env.world import World
+
+    with World(scene) as world:
+        image = world.render(camera=camera, width=960, height=720)
+    write_png(png, image)
+    print(f"wrote {png}")
+    return EXIT_OK
+
+
+def _grasps(scene: Any, json_path: Any, png_path: Any) -> int:
+    from forklift_env.grasping import draw_grasps, grasps_to_dict, synthesise_grasps
+    from forklift_env.outputs import write_json
+
+    result = synthesise_grasps(scene)
+    data = grasps_to_dict(result)
+    if json_path is not None:
+        write_json(json_path, data)
+    if png_path is not None:
+        draw_grasps(scene, result, png_path)
+    _print(
+        {
+            "grasps": len(data["grasps"]),
+            "best": data["grasps"][:1],
+            "timings_s": data["timings_s"],
+            "reason": data["reason"],
+        }
+    )
+    return EXIT_OK if data["reason"] is None else EXIT_NOT_ACHIEVED
+
+
+def _plan(scene: Any, json_path: Any, png_path: Any) -> int:
+    from forklift_env.outputs import write_json
+    from forklift_env.planning import draw_plan, plan_scene, plan_to_dict
+
+    plan = plan_scene(scene)
+    data = plan_to_dict(plan)
+    if json_path is not None:
+        write_json(json_path, data)
+    if png_path is not None:
+        draw_plan(scene, plan, png_path)
+    _print({k: data[k] for k in ("transit", "transfer", "timings_s", "reason")})
+    return EXIT_OK if plan.found else EXIT_NOT_ACHIEVED
+
+
+def _run(scene_source: str, seed: int, json_path: Any, png_path: Any, gif_path: Any) -> int:
+    from forklift_env.episode import run_episode
+
+    result = run_episode(scene_source, seed, json_path, png_path, gif_path)
+    _print(result)
+    return EXIT_OK if result["delivered"] else EXIT_NOT_ACHIEVED
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())
