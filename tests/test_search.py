@@ -65,7 +65,7 @@ def rectangle_collision_fn(robot: tuple[float, float, float, float], obstacles: 
             pr2 = np.einsum("kmi,ni->knm", corners, bx)
             po2 = np.einsum("nmi,ni->nm", obs, bx)
             separated |= (pr2.max(2) < po2.min(1)[None]) | (po2.max(1)[None] < pr2.min(2))
-        return separated.all(axis=1)
+        return np.asarray(separated.all(axis=1), dtype=bool)
 
     return free
 

@@ -1,0 +1,774 @@
+"""The manipulation planner of the thesis (algorithm 5.2) made real for a forklift.
+
+grasp → transit → insert → lift → transfer → place (lower) → retreat:
+
+1. Transit (alg. 5.2, lines 5–18). For each grasp in quality order: the pre-grasp pose on
+   the grasp's approach axis, far enough back that the fork tips clear the pallet face by
+   ``standoff_clearance_m``; the straight fork insertion from it to the grasp, checked in
+   the fine C-space of the grasp synthesis; then the candidate curves from the start to the
+   pre-grasp pose, shortest first (Dubins and Reeds–Shepp merged), each accepted only if
+   every sample is free in the C-space of the synthesis. The first free curve wins.
+2. Transfer (lines 22–36). The composite robot (truck + pallet on its forks at carrying
+   height) in the scene without that pallet, its C-space by the same FFT code (built by the
+   ``ManipulationSpaces`` given); the truck poses that put the pallet on its goal (the goal
+   is the pallet's pose, so yaw θ and θ + π both count); the curves from the grasp to them,
+   shortest first; the first free one wins.
+3. Place and retreat: lower the pallet, reverse straight out until the fork tips clear it
+   by ``standoff_clearance_m``, checked with the pallet standing at its goal.
+4. Where no single curve is free, a hybrid A* over the same C-space (``planners.search``)
+   to the pre-grasp poses (transit) or the placement poses (transfer), bounded in time.
+
+Everything checked is recorded as a ``Trial`` (the thesis's tables 5.2 and 5.3). The
+planner knows no robot geometry: collision tests come from a ``ManipulationSpaces``; the
+forklift adapter builds one from the scene (``forklift_env.planning``). Units: metres,
+radians, seconds; poses are truck front-axle poses ``(x, y, yaw)``, yaw along the forks.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field, replace
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planners import dubins, reeds_shepp
+from planners.geometry import compose, relative, wrap_angle
+from planners.paths import Path
+from planners.plan import Plan, Segment, Trial
+from planners.search import SearchConfig, SearchResult, hybrid_astar
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+CollisionFn = Callable[[FloatArray], BoolArray]
+Pose = tuple[float, float, float]
+
+FAMILIES = ("dubins", "reeds_shepp")
+_FAMILY_MODULES = {"dubins": dubins, "reeds_shepp": reeds_shepp}
+#: Two candidate curves are the same when their non-zero segments agree to this (m).
+SAME_CURVE_TOL_M = 1e-6
+
+
+class GraspLike(Protocol):
+    """What the planner reads from a grasp: the truck pose at the grasp and the spread."""
+
+    @property
+    def pose(self) -> Sequence[float]: ...
+
+    @property
+    def spread_m(self) -> float: ...
+
+
+class ManipulationSpaces(Protocol):
+    """The collision tests of the planner, each a vectorised ``poses (k, 3) -> (k,) bool``
+    (True = free), for a fork spread ``spread_m`` (m).
+
+    ``transit``: the empty truck at insertion lift in the whole scene (all pallets standing).
+    ``insertion``: the same truck near the task pallet, in the fine C-space of the grasp
+    synthesis (the forks entering the pockets). ``transfer``: the truck at carrying lift with
+    the pallet on its forks at ``pallet_in_truck`` (pallet pose in the truck frame), in the
+    scene without the task pallet. ``placement``: the empty truck at insertion lift with the
+    task pallet standing at ``pallet_pose`` (the reverse-out after placing it).
+    ``carried_pallet_z_m``: the height of the pallet's underside while carried (m).
+    """
+
+    def transit(self, spread_m: float) -> CollisionFn: ...
+
+    def insertion(self, spread_m: float) -> CollisionFn: ...
+
+    def transfer(self, pallet_in_truck: Pose, spread_m: float) -> CollisionFn: ...
+
+    def placement(self, pallet_pose: Pose, spread_m: float) -> CollisionFn: ...
+
+    def carried_pallet_z_m(self, pallet_in_truck: Pose) -> float: ...
+
+
+@dataclass(frozen=True)
+class ManipulationTask:
+    """The task: the truck's ``start``, the task pallet's ``pallet_pose`` and its goal pose
+    ``goal_pallet_pose`` (x, y, yaw; m, rad), the pallet's ``pallet_size_m`` (length along
+    its x, width), the x of the fork tips in the truck frame ``fork_tip_x_m``, the minimum
+    turning radius ``turn_radius_m`` of the front-axle centre, the floor ``bounds``
+    (xmin, ymin, xmax, ymax) and the fork heights ``insert_lift_m`` (transit, insertion,
+    after placing) and ``carry_lift_m`` (transfer), all in metres."""
+
+    start: Pose
+    pallet_pose: Pose
+    goal_pallet_pose: Pose
+    pallet_size_m: tuple[float, float]
+    fork_tip_x_m: float
+    turn_radius_m: float
+    bounds: tuple[float, float, float, float]
+    insert_lift_m: float
+    carry_lift_m: float
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Parameters of the manipulation planner.
+
+    families : curve families tried, merged shortest first (``"dubins"``, ``"reeds_shepp"``).
+    curve_step_m : sample spacing along curves (at most half a C-space cell).
+    straight_step_m : sample spacing of the insertion and the retreat.
+    standoff_clearance_m : gap between the fork tips and the pallet face at the pre-grasp
+        pose and at the end of the retreat.
+    search : hybrid A* parameters for the fallback, None to disable it.
+    search_budget_s : total time for the fallback searches of one phase.
+    max_transfer_attempts : grasps with a transit for which a transfer is tried.
+    tabulate_all : also check every remaining curve of every grasp (and the transfers of
+        one grasp per grasp group) after the plan is found, as in tables 5.2/5.3; the plan
+        is the same.
+    trial_pose_stride : keep every n-th sample of a trial for drawing.
+    """
+
+    families: tuple[str, ...] = FAMILIES
+    curve_step_m: float = 0.05
+    straight_step_m: float = 0.02
+    standoff_clearance_m: float = 0.30
+    search: SearchConfig | None = field(default_factory=SearchConfig)
+    search_budget_s: float = 4.5
+    max_transfer_attempts: int = 4
+    tabulate_all: bool = False
+    trial_pose_stride: int = 4
+
+    def __post_init__(self) -> None:
+        if not self.families or any(f not in FAMILIES for f in self.families):
+            raise ValueError(
+                f"PlannerConfig.families must be a subset of {FAMILIES}, got {self.families!r}"
+            )
+        for name in ("curve_step_m", "straight_step_m", "search_budget_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"PlannerConfig.{name} must be finite and > 0, got {v!r}")
+        if not (math.isfinite(self.standoff_clearance_m) and self.standoff_clearance_m >= 0.0):
+            raise ValueError("PlannerConfig.standoff_clearance_m must be >= 0")
+        if self.max_transfer_attempts < 1 or self.trial_pose_stride < 1:
+            raise ValueError(
+                "PlannerConfig: max_transfer_attempts and trial_pose_stride must be >= 1"
+            )
+
+
+# --------------------------------------------------------------------------- geometry helpers
+
+
+def as_pose(q: Sequence[float]) -> Pose:
+    return (float(q[0]), float(q[1]), float(q[2]))
+
+
+def standoff_m(
+    grasp_pose: Sequence[float],
+    pallet_pose: Sequence[float],
+    pallet_size_m: Sequence[float],
+    fork_tip_x_m: float,
+    clearance_m: float,
+) -> float:
+    """How far (m) to back off from ``grasp_pose`` along its heading so that the fork tips
+    (at ``fork_tip_x_m`` in the truck frame) are ``clearance_m`` short of the pallet (of
+    footprint ``pallet_size_m`` at ``pallet_pose``)."""
+    hx, hy = 0.5 * float(pallet_size_m[0]), 0.5 * float(pallet_size_m[1])
+    rel = relative(grasp_pose, pallet_pose)
+    c, s = math.cos(rel[2]), math.sin(rel[2])
+    corners_x = [
+        rel[0] + c * px - s * py for px, py in ((hx, hy), (-hx, hy), (-hx, -hy), (hx, -hy))
+    ]
+    return max(0.0, fork_tip_x_m - min(corners_x)) + clearance_m
+
+
+def straight_poses(q: Sequence[float], distance_m: float, step_m: float) -> FloatArray:
+    """(k, 3) poses from ``q`` along its heading by ``distance_m`` (m; negative = reverse),
+    at most ``step_m`` apart, both ends included."""
+    n = max(1, int(math.ceil(abs(distance_m) / step_m)))
+    s = np.linspace(0.0, distance_m, n + 1)
+    out = np.empty((n + 1, 3))
+    out[:, 0] = q[0] + s * math.cos(q[2])
+    out[:, 1] = q[1] + s * math.sin(q[2])
+    out[:, 2] = q[2]
+    return out
+
+
+def placement_poses(
+    goal_pallet_pose: Sequence[float], pallet_in_truck: Sequence[float]
+) -> list[Pose]:
+    """The two truck poses that put the pallet (carried at ``pallet_in_truck``) on its goal:
+    goal ∘ inverse(pallet_in_truck) for the goal yaw θ and θ + π."""
+    inverse = relative(pallet_in_truck, (0.0, 0.0, 0.0))
+    out = []
+    for flip in (0.0, math.pi):
+        goal = (
+            goal_pallet_pose[0],
+            goal_pallet_pose[1],
+            float(wrap_angle(goal_pallet_pose[2] + flip)),
+        )
+        out.append(as_pose(compose(goal, inverse)))
+    return out
+
+
+def curve_candidates(
+    q0: Sequence[float], q1: Sequence[float], radius_m: float, families: Sequence[str] = FAMILIES
+) -> list[tuple[str, Path]]:
+    """(family, path) of every candidate curve from ``q0`` to ``q1`` in the given families,
+    shortest first; a Reeds–Shepp path that repeats a Dubins one (all forward, same
+    segments) is dropped, so each curve is checked once."""
+    found: list[tuple[float, int, str, Path]] = []
+    for rank, family in enumerate(families):
+        for path in _FAMILY_MODULES[family].candidates(q0, q1, radius_m):
+            found.append((path.length, rank, family, path))
+    found.sort(key=lambda t: (round(t[0], 9), t[1]))
+    kept: list[tuple[str, Path]] = []
+    keys: list[list[tuple[str, float]]] = []
+    for _, _, family, path in found:
+        key = [(t, s) for t, s in path.segments if abs(s) > SAME_CURVE_TOL_M]
+        if any(
+            len(k) == len(key)
+            and all(
+                a[0] == b[0] and abs(a[1] - b[1]) <= SAME_CURVE_TOL_M
+                for a, b in zip(k, key, strict=True)
+            )
+            for k in keys
+        ):
+            continue
+        keys.append(key)
+        kept.append((family, path))
+    return kept
+
+
+def first_collision(collision_fn: CollisionFn, poses: FloatArray) -> int | None:
+    """Index of the first colliding pose of ``poses`` (k, 3), or None if all are free."""
+    free = np.asarray(collision_fn(poses), dtype=bool)
+    if free.all():
+        return None
+    return int(np.argmin(free))
+
+
+def grasp_group(
+    grasp_pose: Sequence[float], pallet_pose: Sequence[float], spread_m: float
+) -> tuple[int, int]:
+    """The side of the pallet a grasp takes it by (0..3, quarter turns of the truck in the
+    pallet frame) and its spread in cm: grasps of one group share a transfer robot up to a
+    small offset."""
+    rel = relative(pallet_pose, grasp_pose)
+    return (int(round(rel[2] / (0.5 * math.pi))) % 4, int(round(100.0 * spread_m)))
+
+
+# --------------------------------------------------------------------------- the planner
+
+
+@dataclass
+class _Run:
+    """Mutable state of one planning run: trials, clocks and the spaces (timed)."""
+
+    task: ManipulationTask
+    grasps: Sequence[GraspLike]
+    spaces: ManipulationSpaces
+    cfg: PlannerConfig
+    trials: list[Trial] = field(default_factory=list)
+    clock: dict[str, float] = field(default_factory=dict)
+    search_used_s: dict[str, float] = field(default_factory=dict)
+    retreats: dict[int, dict[int, FloatArray]] = field(default_factory=dict)
+
+    @contextmanager
+    def timed(self, key: str) -> Iterator[None]:
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.clock[key] = self.clock.get(key, 0.0) + time.perf_counter() - t0
+
+    def space(self, getter: Callable[..., CollisionFn], *args: Any) -> CollisionFn:
+        """A collision test from the spaces, its construction time counted as C-space time
+        (and taken off the phase being timed, see ``plan_manipulation``)."""
+        t0 = time.perf_counter()
+        fn = getter(*args)
+        self.clock["cspace_in_phase"] = (
+            self.clock.get("cspace_in_phase", 0.0) + time.perf_counter() - t0
+        )
+        return fn
+
+    def record(
+        self,
+        phase: str,
+        grasp_index: int,
+        word: str,
+        family: str,
+        start: Sequence[float],
+        goal: Sequence[float],
+        length_m: float,
+        poses: FloatArray,
+        collision: int | None,
+        note: str = "",
+    ) -> Trial:
+        keep = poses[:: self.cfg.trial_pose_stride]
+        if poses.shape[0] and (keep.shape[0] == 0 or not np.array_equal(keep[-1], poses[-1])):
+            keep = np.vstack([keep, poses[-1:]])
+        trial = Trial(
+            phase=phase,
+            grasp_index=grasp_index,
+            word=word,
+            family=family,
+            start=as_pose(start),
+            goal=as_pose(goal),
+            length_m=float(length_m),
+            feasible=collision is None and poses.shape[0] > 0,
+            first_collision=None if collision is None else as_pose(poses[collision]),
+            poses=keep,
+            note=note,
+        )
+        self.trials.append(trial)
+        return trial
+
+
+@dataclass(frozen=True)
+class _Leg:
+    """A chosen transit or transfer: sampled poses, directions, length and word."""
+
+    poses: FloatArray
+    directions: NDArray[np.int8]
+    length_m: float
+    word: str
+    goal_index: int
+
+
+def _leg_from_path(path: Path, step: float, goal_index: int) -> _Leg:
+    poses, dirs = path.sample_with_direction(step)
+    return _Leg(poses, dirs.astype(np.int8), path.length, path.word, goal_index)
+
+
+def _leg_from_search(result: SearchResult) -> _Leg:
+    return _Leg(result.poses, result.directions, result.length_m, "search", result.goal_index)
+
+
+def _grasp_pose(g: GraspLike) -> Pose:
+    return as_pose(g.pose)
+
+
+def _insertion(run: _Run, gi: int) -> tuple[Pose, FloatArray, float, bool]:
+    """Pre-grasp pose, insertion samples, standoff distance and whether the insertion is
+    free (recorded as an ``insert`` trial)."""
+    t, cfg = run.task, run.cfg
+    g = run.grasps[gi]
+    pose = _grasp_pose(g)
+    d = standoff_m(pose, t.pallet_pose, t.pallet_size_m, t.fork_tip_x_m, cfg.standoff_clearance_m)
+    pre = as_pose(compose(pose, (-d, 0.0, 0.0)))
+    poses = straight_poses(pre, d, cfg.straight_step_m)
+    poses[-1] = pose
+    fn = run.space(run.spaces.insertion, float(g.spread_m))
+    hit = first_collision(fn, poses)
+    run.record("insert", gi, "S", "straight", pre, pose, d, poses, hit)
+    return pre, poses, d, hit is None
+
+
+def _curves(
+    run: _Run,
+    phase: str,
+    gi: int,
+    start: Pose,
+    goals: Sequence[Pose],
+    goal_ids: Sequence[int],
+    fn: CollisionFn,
+    exhaustive: bool,
+) -> _Leg | None:
+    """Check the candidate curves from ``start`` to any of ``goals`` shortest first; return
+    the first free one (all of them are checked and recorded if ``exhaustive``)."""
+    cfg = run.cfg
+    merged: list[tuple[float, int, str, Path, int]] = []
+    for goal, gid in zip(goals, goal_ids, strict=True):
+        for k, (family, path) in enumerate(
+            curve_candidates(start, goal, run.task.turn_radius_m, cfg.families)
+        ):
+            merged.append((path.length, k, family, path, gid))
+    merged.sort(key=lambda m: (round(m[0], 9), m[1]))
+    chosen: _Leg | None = None
+    for _, _, family, path, gid in merged:
+        poses, dirs = path.sample_with_direction(cfg.curve_step_m)
+        hit = first_collision(fn, poses)
+        run.record(phase, gi, path.word, family, start, path.q1, path.length, poses, hit)
+        if hit is None and chosen is None:
+            chosen = _Leg(poses, dirs.astype(np.int8), path.length, path.word, gid)
+            if not exhaustive:
+                break
+    return chosen
+
+
+def _search(
+    run: _Run,
+    phase: str,
+    gi: int,
+    start: Pose,
+    goals: Sequence[Pose],
+    fn: CollisionFn,
+) -> SearchResult | None:
+    cfg = run.cfg
+    if cfg.search is None or not goals:
+        return None
+    left = cfg.search_budget_s - run.search_used_s.get(phase, 0.0)
+    if left <= 0.05:
+        return None
+    scfg = replace(
+        cfg.search,
+        reverse="reeds_shepp" in cfg.families,
+        max_time_s=min(cfg.search.max_time_s, left),
+    )
+    result = hybrid_astar(
+        start, np.asarray(goals), run.task.turn_radius_m, run.task.bounds, fn, scfg
+    )
+    run.search_used_s[phase] = run.search_used_s.get(phase, 0.0) + result.time_s
+    goal = goals[result.goal_index] if result.found else goals[0]
+    note = (
+        f"{result.reason}: {result.nodes_expanded} expansions, {result.nodes_stored} nodes, "
+        f"{result.time_s:.2f} s"
+    )
+    if result.found:
+        run.record(
+            f"{phase}_search",
+            gi,
+            "search",
+            "search",
+            start,
+            goal,
+            result.length_m,
+            result.poses,
+            None,
+            note,
+        )
+    else:
+        run.trials.append(
+            Trial(
+                f"{phase}_search",
+                gi,
+                "search",
+                "search",
+                start,
+                goal,
+                math.inf,
+                False,
+                None,
+                note=note,
+            )
+        )
+    return result
+
+
+def _transfer(
+    run: _Run, gi: int, exhaustive: bool, use_curves: bool = True, use_search: bool = False
+) -> tuple[_Leg, Pose, float, FloatArray, Pose] | None:
+    """The transfer from grasp ``gi``: (leg, placement pose, standoff, retreat poses,
+    pallet pose in the truck) or None. The retreats from both placement poses are checked
+    (once per grasp) before any curve; then the curves (``use_curves``) and the fallback
+    search (``use_search``) to the placement poses whose retreat is free."""
+    t, cfg = run.task, run.cfg
+    g = run.grasps[gi]
+    pose = _grasp_pose(g)
+    spread = float(g.spread_m)
+    pit = as_pose(relative(pose, t.pallet_pose))
+    d = standoff_m(pose, t.pallet_pose, t.pallet_size_m, t.fork_tip_x_m, cfg.standoff_clearance_m)
+    places = placement_poses(t.goal_pallet_pose, pit)
+    if gi not in run.retreats:
+        goal_pallets = [
+            (
+                t.goal_pallet_pose[0],
+                t.goal_pallet_pose[1],
+                float(wrap_angle(t.goal_pallet_pose[2] + f)),
+            )
+            for f in (0.0, math.pi)
+        ]
+        free_retreats: dict[int, FloatArray] = {}
+        for k, (place, goal_pallet) in enumerate(zip(places, goal_pallets, strict=True)):
+            poses = straight_poses(place, -d, cfg.straight_step_m)
+            fn_p = run.space(run.spaces.placement, goal_pallet, spread)
+            hit = first_collision(fn_p, poses)
+            run.record("retreat", gi, "S", "straight", place, poses[-1], d, poses, hit)
+            if hit is None:
+                free_retreats[k] = poses
+        run.retreats[gi] = free_retreats
+    retreats = run.retreats[gi]
+    valid = sorted(retreats)
+    if not valid:
+        return None
+    fn_t = run.space(run.spaces.transfer, pit, spread)
+    goals = [places[k] for k in valid]
+    leg = _curves(run, "transfer", gi, pose, goals, valid, fn_t, exhaustive) if use_curves else None
+    if leg is None and use_search:
+        result = _search(run, "transfer", gi, pose, goals, fn_t)
+        if result is not None and result.found:
+            leg = replace(_leg_from_search(result), goal_index=valid[result.goal_index])
+    if leg is None:
+        return None
+    return leg, places[leg.goal_index], d, retreats[leg.goal_index], pit
+
+
+def _assemble(
+    run: _Run,
+    gi: int,
+    transit: _Leg,
+    insert_poses: FloatArray,
+    standoff: float,
+    transfer: tuple[_Leg, Pose, float, FloatArray, Pose],
+) -> Plan:
+    t = run.task
+    g = run.grasps[gi]
+    spread = float(g.spread_m)
+    pose = _grasp_pose(g)
+    leg, place, d_out, retreat_poses, pit = transfer
+    n_in, n_out = insert_poses.shape[0], retreat_poses.shape[0]
+    segments = (
+        Segment(
+            "transit",
+            transit.poses,
+            transit.directions,
+            t.insert_lift_m,
+            spread,
+            transit.length_m,
+            transit.word,
+        ),
+        Segment(
+            "insert", insert_poses, np.ones(n_in, dtype=np.int8), t.insert_lift_m, spread, standoff
+        ),
+        Segment(
+            "lift", np.asarray([pose]), np.zeros(1, dtype=np.int8), t.carry_lift_m, spread, 0.0
+        ),
+        Segment(
+            "transfer", leg.poses, leg.directions, t.carry_lift_m, spread, leg.length_m, leg.word
+        ),
+        Segment(
+            "lower", np.asarray([place]), np.zeros(1, dtype=np.int8), t.insert_lift_m, spread, 0.0
+        ),
+        Segment(
+            "retreat", retreat_poses, -np.ones(n_out, dtype=np.int8), t.insert_lift_m, spread, d_out
+        ),
+    )
+    return _finish(run, segments, None, gi, pit)
+
+
+def _finish(
+    run: _Run,
+    segments: tuple[Segment, ...],
+    reason: str | None,
+    gi: int | None,
+    pit: Pose | None,
+) -> Plan:
+    z = run.spaces.carried_pallet_z_m(pit) if pit is not None else None
+    return Plan(
+        segments=segments,
+        reason=reason,
+        grasps=tuple(run.grasps),
+        tried=tuple(run.trials),
+        timings_s={},
+        carried_pallet_pose_in_truck=pit,
+        grasp_index=gi,
+        carried_pallet_z_m=z,
+    )
+
+
+def plan_manipulation(
+    task: ManipulationTask,
+    grasps: Sequence[GraspLike],
+    spaces: ManipulationSpaces,
+    config: PlannerConfig | None = None,
+    prior_timings_s: Mapping[str, float] | None = None,
+) -> Plan:
+    """Algorithm 5.2 for a forklift: grasp → transit → insert → lift → transfer → lower →
+    retreat.
+
+    ``grasps`` are the grasps best first (each with a truck ``pose`` and ``spread_m``);
+    ``spaces`` gives the collision tests (see ``ManipulationSpaces``). ``prior_timings_s``
+    carries the ``cspace`` and ``grasps`` seconds spent before the call (the C-spaces the
+    planner asks ``spaces`` for are added to ``cspace``). Returns a ``Plan``; when there is
+    none its ``reason`` is ``no_grasp`` (no grasps), ``no_transit`` (no grasp reachable
+    with a free insertion) or ``no_transfer`` (no reachable grasp can be taken to the goal).
+    """
+    cfg = config or PlannerConfig()
+    t_start = time.perf_counter()
+    run = _Run(task, grasps, spaces, cfg)
+    prior = dict(prior_timings_s or {})
+    plan: Plan | None = None
+    reached_any = False
+
+    if not grasps:
+        plan = _finish(run, (), "no_grasp", None, None)
+    else:
+        plan, reached = _plan_with_curves(run)
+        reached_any = bool(reached)
+        if plan is None and reached:
+            plan = _plan_with_transfer_search(run, reached)
+        if plan is None and not reached:
+            plan, reached_any = _plan_with_search(run)
+        if plan is None:
+            plan = _finish(run, (), "no_transfer" if reached_any else "no_transit", None, None)
+        elif cfg.tabulate_all:
+            _tabulate(run, plan)
+            plan = replace(plan, tried=tuple(run.trials))
+
+    in_phase = run.clock.get("cspace_in_phase", 0.0)
+    timings = {
+        "cspace": prior.get("cspace", 0.0) + in_phase,
+        "grasps": prior.get("grasps", 0.0),
+        "transit": run.clock.get("transit", 0.0) - run.clock.get("cspace_transit", 0.0),
+        "transfer": run.clock.get("transfer", 0.0) - run.clock.get("cspace_transfer", 0.0),
+    }
+    timings["total"] = (
+        prior.get("cspace", 0.0) + prior.get("grasps", 0.0) + time.perf_counter() - t_start
+    )
+    return replace(plan, timings_s=timings)
+
+
+@contextmanager
+def _phase(run: _Run, name: str) -> Iterator[None]:
+    """Time a phase; the C-space construction inside it is booked as ``cspace``."""
+    before = run.clock.get("cspace_in_phase", 0.0)
+    with run.timed(name):
+        yield
+    run.clock[f"cspace_{name}"] = (
+        run.clock.get(f"cspace_{name}", 0.0) + run.clock.get("cspace_in_phase", 0.0) - before
+    )
+
+
+_Reached = tuple[int, "_Leg", FloatArray, float]
+
+
+def _plan_with_curves(run: _Run) -> tuple[Plan | None, list[_Reached]]:
+    """Lines 5–36 of algorithm 5.2 with curves only: grasps in quality order, the first
+    free transit curve, then the transfer curves; the grasps reached are returned for the
+    fallback search."""
+    reached: list[_Reached] = []
+    for gi in range(len(run.grasps)):
+        g = run.grasps[gi]
+        with _phase(run, "transit"):
+            pre, insert_poses, d, insert_free = _insertion(run, gi)
+            leg = None
+            if insert_free:
+                fn = run.space(run.spaces.transit, float(g.spread_m))
+                leg = _curves(run, "transit", gi, as_pose(run.task.start), [pre], [0], fn, False)
+        if leg is None:
+            continue
+        reached.append((gi, leg, insert_poses, d))
+        if len(reached) > run.cfg.max_transfer_attempts:
+            continue
+        with _phase(run, "transfer"):
+            transfer = _transfer(run, gi, False)
+        if transfer is not None:
+            return _assemble(run, gi, leg, insert_poses, d, transfer), reached
+    return None, reached
+
+
+def _plan_with_transfer_search(run: _Run, reached: Sequence[_Reached]) -> Plan | None:
+    """Transit by a curve, transfer by the fallback search (grasps in quality order)."""
+    for gi, leg, insert_poses, d in reached[: run.cfg.max_transfer_attempts]:
+        with _phase(run, "transfer"):
+            transfer = _transfer(run, gi, False, use_curves=False, use_search=True)
+        if transfer is not None:
+            return _assemble(run, gi, leg, insert_poses, d, transfer)
+    return None
+
+
+def _plan_with_search(run: _Run) -> tuple[Plan | None, bool]:
+    """Transit by search: per spread, one multi-goal search to the pre-grasp poses of the
+    grasps with a free insertion (groups in the order of their best grasp)."""
+    if run.cfg.search is None:
+        return None, False
+    free_inserts: dict[int, tuple[Pose, FloatArray, float]] = {}
+    for trial_gi in range(len(run.grasps)):
+        ins = [t for t in run.trials if t.phase == "insert" and t.grasp_index == trial_gi]
+        if ins and ins[0].feasible:
+            g = run.grasps[trial_gi]
+            pose = _grasp_pose(g)
+            pre = ins[0].start
+            d = ins[0].length_m
+            poses = straight_poses(pre, d, run.cfg.straight_step_m)
+            poses[-1] = pose
+            free_inserts[trial_gi] = (pre, poses, d)
+    groups: dict[int, list[int]] = {}
+    for gi in free_inserts:
+        groups.setdefault(int(round(100.0 * float(run.grasps[gi].spread_m))), []).append(gi)
+    reached = False
+    attempts = 0
+    for members in sorted(groups.values(), key=lambda m: m[0]):
+        spread = float(run.grasps[members[0]].spread_m)
+        with _phase(run, "transit"):
+            fn = run.space(run.spaces.transit, spread)
+            result = _search(
+                run,
+                "transit",
+                members[0],
+                as_pose(run.task.start),
+                [free_inserts[m][0] for m in members],
+                fn,
+            )
+        if result is None or not result.found:
+            continue
+        reached = True
+        gi = members[result.goal_index]
+        pre, insert_poses, d = free_inserts[gi]
+        leg = _leg_from_search(result)
+        with _phase(run, "transfer"):
+            transfer = _transfer(run, gi, False, use_curves=True, use_search=True)
+        if transfer is not None:
+            return _assemble(run, gi, leg, insert_poses, d, transfer), True
+        attempts += 1
+        if attempts >= run.cfg.max_transfer_attempts:
+            break
+    return None, reached
+
+
+def _tabulate(run: _Run, plan: Plan) -> None:
+    """Check every curve of every grasp (tables 5.2/5.3) without changing the plan."""
+    done = {(t.phase, t.grasp_index) for t in run.trials if t.feasible}
+    groups_done: set[tuple[int, int]] = set()
+    for gi in range(len(run.grasps)):
+        g = run.grasps[gi]
+        pose = _grasp_pose(g)
+        group = grasp_group(pose, run.task.pallet_pose, float(g.spread_m))
+        transit_free = ("transit", gi) in done
+        if gi != plan.grasp_index:
+            with _phase(run, "transit"):
+                pre, _, _, insert_free = _insertion(run, gi)
+                fn = run.space(run.spaces.transit, float(g.spread_m))
+                transit_free = (
+                    _curves(run, "transit", gi, as_pose(run.task.start), [pre], [0], fn, True)
+                    is not None
+                    and insert_free
+                )
+        else:
+            with _phase(run, "transit"):
+                pre = as_pose(run.trials[[t.grasp_index for t in run.trials].index(gi)].start)
+                fn = run.space(run.spaces.transit, float(g.spread_m))
+                start = as_pose(run.task.start)
+                _recheck_remaining(run, "transit", gi, start, [pre], fn)
+        if transit_free and group not in groups_done:
+            groups_done.add(group)
+            with _phase(run, "transfer"):
+                if gi == plan.grasp_index:
+                    pit = as_pose(relative(pose, run.task.pallet_pose))
+                    places = placement_poses(run.task.goal_pallet_pose, pit)
+                    fn_t = run.space(run.spaces.transfer, pit, float(g.spread_m))
+                    _recheck_remaining(run, "transfer", gi, pose, places, fn_t)
+                else:
+                    _transfer(run, gi, True)
+
+
+def _recheck_remaining(
+    run: _Run, phase: str, gi: int, start: Pose, goals: Sequence[Pose], fn: CollisionFn
+) -> None:
+    """Check the curves of (phase, grasp) that the planner did not reach (it stopped at the
+    first free one), appending them to the trials in the same order."""
+    seen = {
+        (t.word, round(t.length_m, 9))
+        for t in run.trials
+        if t.phase == phase and t.grasp_index == gi
+    }
+    merged: list[tuple[float, int, str, Path]] = []
+    for goal in goals:
+        for k, (family, path) in enumerate(
+            curve_candidates(start, goal, run.task.turn_radius_m, run.cfg.families)
+        ):
+            merged.append((path.length, k, family, path))
+    merged.sort(key=lambda m: (round(m[0], 9), m[1]))
+    for _, _, family, path in merged:
+        if (path.word, round(path.length, 9)) in seen:
+            continue
+        poses = path.sample(run.cfg.curve_step_m)
+        hit = first_collision(fn, poses)
+        run.record(phase, gi, path.word, family, start, path.q1, path.length, poses, hit)
