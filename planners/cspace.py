@@ -1,0 +1,350 @@
+"""C-space of a robot by FFT correlation (thesis algorithm 4.5 inside the loops of 4.3 / 4.4).
+
+For every spread p, orientation m and band b the robot bitmap ``A*_{p,m,b}`` (K x K, origin
+at the kernel's centre cell c) is correlated with the scene bitmaps of that band:
+
+    CE(p, m, q)  = Σ_b Σ_a A*_{p,m,b}[a] · E_b[q + a - c]
+    ACE(p, m, q) = Σ_b Σ_a A*_{p,m,b}[a] · AE_b[q + a - c]
+
+(``occ`` is the robot's occupancy, 1 on every robot cell: CE counts overlapping cells, so
+``CE = 0`` exactly when the weighted ∫A·E of the thesis is 0; ACE uses the weighted A* with
+``V_A`` on FA). A pose is free iff free in every band, so the bands' products are summed in
+the Fourier domain and one inverse transform per (p, m) gives CE (another gives ACE).
+
+The scene spectra are computed once per band and reused for every kernel; the kernels'
+spectra are pruned transforms (a real FFT of the K rows, then a complex FFT of the columns).
+Results are rounded to integers and equal direct correlation exactly: single precision is
+used only when the standard error bound ``ε · log2(L1 L2) · ‖A‖₂ · ‖S‖₂`` stays below a
+quarter, otherwise double precision.
+
+Borders (``mode``):
+
+* ``"border"`` — the thesis's way: the scene carries a one-cell obstacle border (set by
+  ``rasterise_scene``) and the correlation is circular. When the robot's cells (the union
+  over bands) are 8-connected this is exactly the zero-padded correlation on every pose: a
+  robot that reaches outside the grid has a cell on the border ring.
+* ``"pad"`` — the outside of the grid is an obstacle (padded with ones): exact linear
+  correlation for any robot.
+* ``"valid"`` — only poses whose whole K x K kernel lies inside the grid are evaluated; the
+  others are reported as not free. For local windows cut out of a larger scene.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.fft as sfft
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from planners.raster import BoolArray, Grid, IntArray, RobotKernels, SceneBitmaps
+
+MODES = ("border", "pad", "valid")
+#: Unit round-off of float32 / float64.
+_EPS = {np.float32: 2.0**-24, np.float64: 2.0**-53}
+#: Default memory limit for the stacks and spectra (bytes).
+MAX_BYTES = 2e9
+
+
+@dataclass(frozen=True, eq=False)
+class GraspBoundary:
+    """The grasp boundary ``CE = 0 ∧ ACE > 0`` as sparse cells (thesis eq. 4.22).
+
+    p, m, i, j : (n,) int32 spread, orientation and cell indices; ace : (n,) int64 values.
+    """
+
+    p: NDArray[np.int32]
+    m: NDArray[np.int32]
+    i: NDArray[np.int32]
+    j: NDArray[np.int32]
+    ace: IntArray
+
+    def __len__(self) -> int:
+        return int(self.ace.size)
+
+    def slice_values(self, p: int, m: int, shape: tuple[int, int]) -> IntArray:
+        """(nx, ny) int64 ACE on the boundary of slice (p, m), 0 elsewhere."""
+        out = np.zeros(shape, dtype=np.int64)
+        sel = (self.p == p) & (self.m == m)
+        out[self.i[sel], self.j[sel]] = self.ace[sel]
+        return out
+
+
+@dataclass(frozen=True, eq=False)
+class CSpaceResult:
+    """The C-space of a robot on a grid.
+
+    grid : the grid of configurations (a pose "at cell (i, j)" has its origin at that centre).
+    thetas_rad : (M,); spreads_m : (P,).
+    mode : how borders were handled (see the module docstring).
+    free_bits : (P, M, nx, ceil(ny / 8)) uint8, ``np.packbits`` of ``CE == 0`` along y.
+    boundary : the grasp boundary cells and their ACE values.
+    ce, ace : (P, M, nx, ny) int64 full stacks, only when asked for (``keep_stacks``).
+    dtypes : the floating types used for CE and ACE.
+    """
+
+    grid: Grid
+    thetas_rad: NDArray[np.float64]
+    spreads_m: NDArray[np.float64]
+    mode: str
+    free_bits: NDArray[np.uint8]
+    boundary: GraspBoundary
+    ce: IntArray | None
+    ace: IntArray | None
+    dtypes: tuple[str, str]
+
+    def free(self, p: int = 0, m: int = 0) -> BoolArray:
+        """(nx, ny) bool free configurations of spread p, orientation m."""
+        ny = self.grid.shape[1]
+        return np.unpackbits(self.free_bits[p, m], axis=-1, count=ny).astype(bool)
+
+
+def _fft_len(n: int) -> int:
+    return int(sfft.next_fast_len(int(n), real=True))
+
+
+def _choose_dtype(bound: float, fft_shape: tuple[int, int]) -> type:
+    """float32 when the FFT rounding error bound is below 1/4 of a unit, else float64."""
+    err = _EPS[np.float32] * math.log2(fft_shape[0] * fft_shape[1]) * bound
+    return np.float32 if err < 0.25 else np.float64
+
+
+def stack_bytes(kernels: RobotKernels, grid: Grid, keep_stacks: bool) -> float:
+    """Bytes of what ``compute_cspace`` keeps: packed free stack, plus int64 stacks if kept."""
+    p, m = kernels.occupancy.shape[:2]
+    nx, ny = grid.shape
+    total = p * m * nx * math.ceil(ny / 8)
+    if keep_stacks:
+        total += 2 * 8 * p * m * nx * ny
+    return float(total)
+
+
+def _kernel_spectra(
+    a: NDArray[np.floating], fft_shape: tuple[int, int], workers: int
+) -> NDArray[np.complexfloating]:
+    """Spectra of K x K kernels (..., K, K) zero-padded to fft_shape, pruned transform."""
+    rows = sfft.rfft(a, n=fft_shape[1], axis=-1, workers=workers)
+    return sfft.fft(rows, n=fft_shape[0], axis=-2, workers=workers)
+
+
+def resolve_mode(scene: SceneBitmaps, kernels: RobotKernels, mode: str | None) -> str:
+    """The border handling to use: ``mode`` if given, else "border" when the scene has an
+    obstacle border and the robot is 8-connected, else "pad"."""
+    if mode is not None:
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
+        if mode == "border" and not kernels.union_connected():
+            raise ValueError("mode='border' needs an 8-connected robot bitmap; use 'pad'")
+        return mode
+    e = scene.e.any(axis=0)
+    has_border = bool(e[0, :].all() and e[-1, :].all() and e[:, 0].all() and e[:, -1].all())
+    return "border" if has_border and kernels.union_connected() else "pad"
+
+
+def compute_cspace(
+    scene: SceneBitmaps,
+    kernels: RobotKernels,
+    *,
+    mode: str | None = None,
+    keep_stacks: bool = False,
+    workers: int | None = None,
+    max_bytes: float = MAX_BYTES,
+    chunk: int | None = None,
+) -> CSpaceResult:
+    """CE and ACE for every spread and orientation of ``kernels`` on ``scene`` by FFT.
+
+    scene : E*, AE* per band (``rasterise_scene``); kernels : A* per (p, m, band), same
+        bands and resolution as the scene.
+    keep_stacks : also return the full CE and ACE stacks (P, M, nx, ny) int64.
+    workers : threads for scipy.fft (default: every core).
+    max_bytes : refuse (ValueError) before allocating if the kept stacks and the working
+        spectra would exceed this many bytes.
+    Returns a ``CSpaceResult`` with the packed free stack and the grasp boundary.
+    """
+    grid = scene.grid
+    if len(scene.bands) != len(kernels.bands):
+        raise ValueError("scene and kernels have different bands")
+    if abs(grid.resolution_m - kernels.resolution_m) > 1e-12 * grid.resolution_m:
+        raise ValueError(
+            f"resolution mismatch: scene {grid.resolution_m} m, kernels {kernels.resolution_m} m"
+        )
+    mode = resolve_mode(scene, kernels, mode)
+    nb, nx, ny = scene.e.shape
+    c, K = kernels.centre, kernels.size
+    P, M = kernels.occupancy.shape[:2]
+    union = kernels.occupancy.any(axis=2)  # (P, M, K, K)
+    rows, cols = union.any(axis=3), union.any(axis=2)  # (P, M, K)
+    idx = np.arange(K)
+    span_x = np.where(rows, idx, -1).max(axis=2) - np.where(rows, idx, K).min(axis=2) + 1
+    span_y = np.where(cols, idx, -1).max(axis=2) - np.where(cols, idx, K).min(axis=2) + 1
+    room = 0 if mode == "pad" else 2
+    if not np.any((span_x <= nx - room) & (span_y <= ny - room)):
+        raise ValueError(
+            f"the robot (at least {int(span_x.min())} x {int(span_y.min())} cells) is larger "
+            f"than the floor ({nx} x {ny} cells): no configuration can be free"
+        )
+    if mode == "valid" and (nx < K or ny < K):
+        raise ValueError(f"mode='valid' needs a grid of at least {K} x {K} cells")
+    if mode == "pad":
+        fft_shape = (_fft_len(max(nx + c, K)), _fft_len(max(ny + c, K)))
+    else:
+        fft_shape = (_fft_len(max(nx, K)), _fft_len(max(ny, K)))
+    workers = workers or (len(__import__("os").sched_getaffinity(0)) or 1)
+    L1, L2 = fft_shape
+    L2h = L2 // 2 + 1
+
+    # Error bounds decide the precision of each correlation (CE and ACE share A*).
+    occ_n = kernels.occupancy.sum(axis=(3, 4), dtype=np.float64)  # (P, M, nb)
+    fa_n = kernels.fa.sum(axis=(3, 4), dtype=np.float64)
+    a_norm2 = (occ_n + (float(kernels.v_grasp) ** 2 - 1.0) * fa_n).sum(axis=2).max()
+    outside = float(L1 * L2 - nx * ny) if mode == "pad" else 0.0
+    e_norm2 = float(scene.e.astype(np.float64).sum()) + nb * outside
+    ae_norm2 = float((scene.ae.astype(np.float64) ** 2).sum()) + nb * outside
+    dt_ce = _choose_dtype(math.sqrt(a_norm2 * e_norm2), fft_shape)
+    dt_ace = _choose_dtype(math.sqrt(a_norm2 * ae_norm2), fft_shape)
+    dt_k = np.float64 if np.float64 in (dt_ce, dt_ace) else np.float32
+    cdt = {np.float32: np.complex64, np.float64: np.complex128}
+    csize = {t: np.dtype(cdt[t]).itemsize for t in cdt}
+
+    per_kernel = nb * L1 * L2h * csize[dt_k] + L1 * L2h * (csize[dt_ce] + csize[dt_ace])
+    per_kernel += 3 * L1 * L2 * 8
+    scene_bytes = nb * L1 * L2h * (csize[dt_ce] + csize[dt_ace]) + 2 * nb * L1 * L2 * 8
+    kept = stack_bytes(kernels, grid, keep_stacks)
+    if chunk is None:
+        chunk = int(max(1, min(M, 16, 1e8 // max(3 * per_kernel * P, 1))))
+    need = kept + scene_bytes + chunk * P * per_kernel
+    if need > max_bytes:
+        raise ValueError(
+            f"the C-space needs {need / 1e9:.2f} GB (> max_bytes={max_bytes / 1e9:.2f} GB) for "
+            f"{P} spreads x {M} orientations on {nx} x {ny} cells; use a coarser grid, fewer "
+            "orientations or keep_stacks=False"
+        )
+
+    # Scene spectra, once per band. The scene is rolled by c so that the kernels' spectra
+    # can be taken with the origin cell at index c (no wrap of the kernel needed).
+    pad_value = 1.0 if mode == "pad" else 0.0
+
+    def spectrum(img: NDArray[np.generic], dt: type) -> NDArray[np.complexfloating]:
+        big = np.full((nb, L1, L2), pad_value, dtype=dt)
+        big[:, :nx, :ny] = img
+        big = np.roll(big, (c, c), axis=(1, 2))
+        return sfft.rfft2(big, axes=(1, 2), workers=workers)
+
+    e_hat = spectrum(scene.e, dt_ce)
+    ae_hat = spectrum(scene.ae, dt_ace)
+
+    valid = np.ones((nx, ny), dtype=bool)
+    if mode == "valid":
+        valid[:] = False
+        valid[c : nx - c, c : ny - c] = True
+
+    occ_all, fa_all = kernels.occupancy, kernels.fa
+    # Bands whose bitmap does not depend on the spread: one spectrum serves every spread.
+    shared = np.ones((M, nb), dtype=bool)
+    for p in range(1, P):
+        shared &= np.all(occ_all[p] == occ_all[0], axis=(2, 3))
+        shared &= np.all(fa_all[p] == fa_all[0], axis=(2, 3))
+    # θ + π is the point reflection of θ about the origin cell: its spectrum is
+    # exp(-2πi k·2c/L) · conj(spectrum of θ), no transform needed.
+    half = M // 2
+    sym = M % 2 == 0 and M > 1
+    if sym:
+        dth = kernels.thetas_rad[half:] - kernels.thetas_rad[:half] - math.pi
+        sym = bool(np.allclose(np.angle(np.exp(1j * dth)), 0.0, atol=1e-9))
+    if sym:
+        sym = bool(
+            np.array_equal(occ_all[:, half:], occ_all[:, :half, :, ::-1, ::-1])
+            and np.array_equal(fa_all[:, half:], fa_all[:, :half, :, ::-1, ::-1])
+        )
+    if sym:
+        k1 = sfft.fftfreq(L1, d=1.0 / L1)[:, None]
+        k2 = np.arange(L2h)[None, :]
+        phase = np.exp(-2j * np.pi * (k1 * (2 * c) / L1 + k2 * (2 * c) / L2)).astype(cdt[dt_k])
+    base = list(range(half)) if sym else list(range(M))
+
+    free_bits = np.zeros((P, M, nx, math.ceil(ny / 8)), dtype=np.uint8)
+    ce_stack = np.zeros((P, M, nx, ny), dtype=np.int64) if keep_stacks else None
+    ace_stack = np.zeros((P, M, nx, ny), dtype=np.int64) if keep_stacks else None
+    parts: list[tuple[NDArray[np.int32], ...]] = []
+    values: list[IntArray] = []
+    for start in range(0, len(base), chunk):
+        ms = base[start : start + chunk]
+        # the distinct kernels of this chunk: (p, m, b), p = 0 for shared bands
+        todo = [
+            (p, m, b) for m in ms for b in range(nb) for p in ((0,) if shared[m, b] else range(P))
+        ]
+        wts = np.zeros((len(todo), kernels.size, kernels.size), dtype=dt_k)
+        for n, (p, m, b) in enumerate(todo):
+            wts[n] = occ_all[p, m, b]
+            wts[n][fa_all[p, m, b]] = kernels.v_grasp
+        spec = _kernel_spectra(wts, fft_shape, workers)
+        del wts
+        where = {key: n for n, key in enumerate(todo)}
+        a_hat = np.empty((P, len(ms), nb, L1, L2h), dtype=cdt[dt_k])
+        for n_m, m in enumerate(ms):
+            for b in range(nb):
+                for p in range(P):
+                    a_hat[p, n_m, b] = spec[where[(0 if shared[m, b] else p, m, b)]]
+        del spec
+        targets = [(ms, a_hat.conj())]
+        if sym:
+            # conj(phase · conj(A)) = conj(phase) · A
+            targets.append(([m + half for m in ms], np.conj(phase) * a_hat))
+        del a_hat
+        for mt, ac in targets:
+            ce_hat = np.einsum("pmbxy,bxy->pmxy", ac.astype(cdt[dt_ce], copy=False), e_hat)
+            ce = sfft.irfft2(ce_hat, s=fft_shape, workers=workers)[..., :nx, :ny]
+            del ce_hat
+            ace_hat = np.einsum("pmbxy,bxy->pmxy", ac.astype(cdt[dt_ace], copy=False), ae_hat)
+            ace = sfft.irfft2(ace_hat, s=fft_shape, workers=workers)[..., :nx, :ny]
+            del ace_hat
+            free = (ce < 0.5) & valid
+            ace_i = np.rint(ace).astype(np.int64)
+            bnd = free & (ace_i > 0)
+            mt_arr = np.asarray(mt)
+            free_bits[:, mt_arr] = np.packbits(free, axis=-1)
+            if keep_stacks:
+                assert ce_stack is not None and ace_stack is not None
+                ce_stack[:, mt_arr] = np.rint(ce).astype(np.int64)
+                ace_stack[:, mt_arr] = ace_i
+            pp, mm, ii, jj = np.nonzero(bnd)
+            parts.append(
+                (
+                    pp.astype(np.int32),
+                    mt_arr[mm].astype(np.int32),
+                    ii.astype(np.int32),
+                    jj.astype(np.int32),
+                )
+            )
+            values.append(ace_i[pp, mm, ii, jj])
+    cat = [np.concatenate([q[k] for q in parts]) for k in range(4)]
+    boundary = GraspBoundary(cat[0], cat[1], cat[2], cat[3], np.concatenate(values))
+    return CSpaceResult(
+        grid,
+        kernels.thetas_rad,
+        kernels.spreads_m,
+        mode,
+        free_bits,
+        boundary,
+        ce_stack,
+        ace_stack,
+        (np.dtype(dt_ce).name, np.dtype(dt_ace).name),
+    )
+
+
+def correlate_direct(
+    scene: NDArray[np.generic], kernel: NDArray[np.generic], mode: str = "border"
+) -> IntArray:
+    """Direct integer correlation ``Σ_a kernel[a] · scene[q + a - c]`` (scipy.ndimage).
+
+    scene : (nx, ny) integer bitmap; kernel : (K, K) integer, K odd, origin at the centre.
+    mode : "border"/"valid" pad with 0, "pad" pads with 1 (outside is an obstacle).
+    Returns (nx, ny) int64. The reference the FFT results are tested against.
+    """
+    k = np.asarray(kernel, dtype=np.int64)
+    if k.ndim != 2 or k.shape[0] != k.shape[1] or k.shape[0] % 2 == 0:
+        raise ValueError(f"kernel must be square with an odd side, got {k.shape}")
+    cval = 1 if mode == "pad" else 0
+    return ndimage.correlate(np.asarray(scene, dtype=np.int64), k, mode="constant", cval=cval)
