@@ -50,6 +50,11 @@ RAY_BATCH_SIZE = 8192
 #: Slack (m) accepted on the lift and spread limits of ``set_forklift``.
 JOINT_LIMIT_SLACK_M = 1e-9
 
+#: How URDFs are loaded: with the inertia written in the file (not one pybullet derives from
+#: the collision shapes) and with true cylinders for the wheels (by default pybullet turns
+#: a URDF cylinder into a convex hull that its collision margin makes 1 mm too large).
+URDF_FLAGS = pybullet.URDF_USE_INERTIA_FROM_FILE | pybullet.URDF_USE_IMPLICIT_CYLINDER
+
 FORKLIFT_NAME = "forklift"
 FLOOR_NAME = "floor"
 PALLET_PREFIX = "pallet:"
@@ -140,7 +145,7 @@ def urdf_joints(path: str) -> list[JointInfo]:
     client = _Client(pybullet.DIRECT)
     try:
         try:
-            body = client.loadURDF(str(path), flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
+            body = client.loadURDF(str(path), flags=URDF_FLAGS)
         except pybullet.error as exc:
             raise ValueError(f"cannot load URDF {str(path)!r}: {exc}") from None
         return [_joint_info(client, body, j) for j in range(client.getNumJoints(body))]
@@ -251,7 +256,7 @@ class World:
     def _load_urdf(self, path: str, fixed: bool) -> int:
         bc = self._bc
         try:
-            body = bc.loadURDF(path, useFixedBase=fixed, flags=pybullet.URDF_USE_INERTIA_FROM_FILE)
+            body = bc.loadURDF(path, useFixedBase=fixed, flags=URDF_FLAGS)
         except pybullet.error as exc:
             raise RuntimeError(f"cannot load {path!r}: {exc}") from None
         pos, orn = bc.getDynamicsInfo(body, -1)[3:5]
@@ -296,6 +301,10 @@ class World:
             raise RuntimeError(f"pybullet could not create the shape of a {obstacle.kind} obstacle")
         body = int(bc.createMultiBody(0.0, shape, visual))
         bc.changeVisualShape(body, -1, rgbaColor=color)
+        if isinstance(obstacle, MeshObstacle):
+            # a triangle mesh is padded by its margin on both sides; without it distances
+            # to the mesh are exact like those to boxes
+            bc.changeDynamics(body, -1, collisionMargin=0.0)
         return body
 
     def _box_shapes(self, boxes: Sequence[Box]) -> tuple[int, int]:
@@ -485,6 +494,24 @@ class World:
         lo = np.min([b[0] for b in boxes], axis=0)
         hi = np.max([b[1] for b in boxes], axis=0)
         return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+
+    def link_position(self, body: str, link: str) -> tuple[float, float, float]:
+        """World position (m) of the frame of link ``link`` of body ``body`` (both names;
+        the base link's frame for its name, e.g. ``"chassis"`` or ``"pallet"``)."""
+        self._check_open()
+        body_id = self.body_id(body)
+        links = {name: index for index, name in self._link_names[body_id].items()}
+        if link not in links:
+            raise KeyError(f"body {body!r} has no link {link!r} (links: {', '.join(links)})")
+        index = links[link]
+        if index == -1:
+            if body_id in self._inertial:
+                x, y, _, z = self._link_pose(body_id)
+                return (x, y, z)
+            pos = self._bc.getBasePositionAndOrientation(body_id)[0]
+        else:
+            pos = self._bc.getLinkState(body_id, index, computeForwardKinematics=True)[4]
+        return (float(pos[0]), float(pos[1]), float(pos[2]))
 
     def _pallet_body(self, pallet_id: str) -> int:
         body = self._names.get(PALLET_PREFIX + str(pallet_id))
