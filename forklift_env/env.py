@@ -1,0 +1,1197 @@
+"""The Gymnasium environment ``ForkliftPallet-v0``: pick up an EPAL pallet, deliver it.
+
+The truck is the kinematic model of ``forklift_env.kinematics``; pybullet (through
+``forklift_env.world``, the one module that imports it) only holds the bodies for contact
+checks, lidar rays and pictures. The pieces, each usable alone:
+
+- ``commands_from_action`` / ``action_from_commands``: the normalised action <-> physical
+  commands;
+- ``PocketGeometry``: where the fork blades are relative to a pallet (inside its pockets,
+  clear of it), pure geometry;
+- ``ContactMonitor``: the swept contact check of one step (broad phase on axis-aligned
+  boxes, conservative advancement between the poses of the step);
+- ``ForkliftPalletEnv``: the environment composing them (see its docstring).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any, SupportsFloat
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import EzPickle
+from numpy.typing import NDArray
+
+from forklift_env.kinematics import Truck, TruckLimits, arc_end, wrap_angle
+from forklift_env.models import EPAL, FORKLIFT
+from forklift_env.scene import Scene, load_scene
+from forklift_env.world import CONTACT_DISTANCE_M, FORKLIFT_NAME, PALLET_PREFIX, Contact, World
+
+Pose = tuple[float, float, float]
+FloatArray = NDArray[np.float64]
+
+#: Duration of one ``step`` (s); ``render_fps`` is its inverse.
+DT_S = 0.05
+#: Episode length of the registered env (steps; 150 s of simulated time).
+DEFAULT_MAX_EPISODE_STEPS = 3000
+#: Height of the lidar's scan plane above the floor (m): through the top deck of a pallet.
+LIDAR_HEIGHT_M = 0.13
+#: Lidar range (m), measured from the truck's bounding rectangle.
+LIDAR_RANGE_M = 10.0
+#: The forks count as inside a pallet's pockets when each blade overlaps the pallet's
+#: depth (along the entry direction) by at least this fraction of it.
+POCKET_DEPTH_FRACTION = 0.5
+#: Slack (m) on the vertical fit of the blades in the pockets.
+VERTICAL_TOLERANCE_M = 1e-3
+#: The forks are withdrawn when no blade comes closer than this to the pallet's footprint (m).
+CLEAR_MARGIN_M = 0.02
+#: The pallet rests on the floor when its underside is lower than this (m).
+RESTING_TOLERANCE_M = 1e-6
+#: Dense reward: metres of penalty per radian of yaw error (half a pallet length).
+YAW_WEIGHT_M_PER_RAD = 0.6
+#: Dense reward: penalty (m) while the pallet is not placed (lifted, attached or forks in it).
+PLACED_WEIGHT_M = 1.0
+#: Reward added on the step of a collision, both reward types (``collision_reward``).
+DEFAULT_COLLISION_REWARD = -100.0
+#: Conservative advancement never moves less than this (m) between two contact queries;
+#: thinner than any part in the warehouse (the thinnest, a pallet board, is 22 mm).
+MIN_ADVANCE_M = 0.005
+#: Position bound (m) of the observation when every reset draws a random scene.
+RANDOM_SCENE_POSITION_LIMIT_M = 50.0
+#: Links of the truck that may touch the pallet they are engaged in.
+FORK_LINKS = frozenset({"fork_left", "fork_right"})
+#: Pseudo-body named in ``info["collision"]`` when the truck or its load leaves the floor.
+BOUNDS_NAME = "bounds"
+
+OBSERVATION_FIELDS = (
+    "x_m",
+    "y_m",
+    "cos_yaw",
+    "sin_yaw",
+    "speed_mps",
+    "steer_rad",
+    "lift_m",
+    "spread_m",
+    "attached",
+    "pallet_dx_m",
+    "pallet_dy_m",
+    "pallet_cos_2dyaw",
+    "pallet_sin_2dyaw",
+    "pallet_z_m",
+)
+#: Index of each field in ``observation["observation"]`` (lidar ranges follow the last).
+OBS = {name: i for i, name in enumerate(OBSERVATION_FIELDS)}
+GOAL_FIELDS = ("x_m", "y_m", "cos_2yaw", "sin_2yaw", "placed")
+
+REWARD_TYPES = ("dense", "sparse")
+CAMERAS = ("top", "chase")
+
+
+# --------------------------------------------------------------------------- actions
+
+
+def commands_from_action(
+    action: Sequence[float], limits: TruckLimits
+) -> tuple[float, float, float, float]:
+    """Physical commands of a normalised action (each component clipped to [-1, 1]).
+
+    Returns ``(speed_mps, steer_target_rad, lift_rate_mps, spread_rate_mps)``:
+    ``a[0]`` scales ``max_speed_mps`` forwards (> 0) or ``max_reverse_speed_mps`` backwards;
+    ``a[1] = +1`` asks for ``-max_steer_rad`` at the rear wheels, the tightest left turn
+    when driving forwards; ``a[2]``, ``a[3]`` scale the lift and spread rates.
+    """
+    a0, a1, a2, a3 = (min(1.0, max(-1.0, float(v))) for v in action)
+    speed = a0 * (limits.max_speed_mps if a0 >= 0.0 else limits.max_reverse_speed_mps)
+    return (
+        speed,
+        -a1 * limits.max_steer_rad,
+        a2 * limits.lift_rate_mps,
+        a3 * limits.spread_rate_mps,
+    )
+
+
+def action_from_commands(
+    speed_mps: float,
+    steer_target_rad: float,
+    lift_rate_mps: float,
+    spread_rate_mps: float,
+    limits: TruckLimits,
+) -> NDArray[np.float32]:
+    """The normalised action (4,) float32 of physical commands (inverse of
+    ``commands_from_action``, clipped to [-1, 1])."""
+    top = limits.max_speed_mps if speed_mps >= 0.0 else limits.max_reverse_speed_mps
+    raw = (
+        speed_mps / top,
+        -steer_target_rad / limits.max_steer_rad,
+        lift_rate_mps / limits.lift_rate_mps,
+        spread_rate_mps / limits.spread_rate_mps,
+    )
+    return np.clip(np.array(raw, dtype=np.float32), -1.0, 1.0)
+
+
+# --------------------------------------------------------------------------- truck outline
+
+
+def _truck_rectangle() -> tuple[float, float, float, float]:
+    """(xmin, xmax, ymin, ymax) in the truck frame (m) covering every part of the truck at
+    any lift and spread, wheels included."""
+    xs: list[float] = []
+    ys: list[float] = []
+    for spread in (FORKLIFT.spread_min_m, FORKLIFT.spread_max_m):
+        for box in FORKLIFT.boxes(FORKLIFT.lift_min_m, spread):
+            corners = box.footprint()
+            xs.extend(corners[:, 0].tolist())
+            ys.extend(corners[:, 1].tolist())
+    for _, x, y, radius, width in FORKLIFT.wheels():
+        xs += [x - radius, x + radius]
+        ys += [y - 0.5 * width, y + 0.5 * width]
+    return (min(xs), max(xs), min(ys), max(ys))
+
+
+TRUCK_RECTANGLE_M = _truck_rectangle()
+
+
+def _rectangle_union(
+    a: tuple[float, float, float, float], points: Sequence[tuple[float, float]]
+) -> tuple[float, float, float, float]:
+    xs = [a[0], a[1]] + [p[0] for p in points]
+    ys = [a[2], a[3]] + [p[1] for p in points]
+    return (min(xs), max(xs), min(ys), max(ys))
+
+
+def _compose(pose: Pose, local: Pose) -> Pose:
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    return (
+        x + c * local[0] - s * local[1],
+        y + s * local[0] + c * local[1],
+        wrap_angle(yaw + local[2]),
+    )
+
+
+def _relative(pose: Pose, other: Pose) -> Pose:
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    dx, dy = other[0] - x, other[1] - y
+    return (c * dx + s * dy, -s * dx + c * dy, wrap_angle(other[2] - yaw))
+
+
+def _world_aabb(
+    pose: Pose, rect: tuple[float, float, float, float]
+) -> tuple[float, float, float, float]:
+    """World (xmin, ymin, xmax, ymax) of a rectangle given in the frame of ``pose``."""
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    cx, cy = 0.5 * (rect[0] + rect[1]), 0.5 * (rect[2] + rect[3])
+    hx, hy = 0.5 * (rect[1] - rect[0]), 0.5 * (rect[3] - rect[2])
+    wx, wy = x + c * cx - s * cy, y + s * cx + c * cy
+    ex, ey = abs(c) * hx + abs(s) * hy, abs(s) * hx + abs(c) * hy
+    return (wx - ex, wy - ey, wx + ex, wy + ey)
+
+
+# --------------------------------------------------------------------------- forks and pockets
+
+
+@dataclass(frozen=True)
+class _Entry:
+    """One way into an EPAL: blades along the pallet's x (``short`` side, 800 mm face) or
+    y (``long`` side). ``channels`` are the lateral (lo, hi) extents of the two pockets."""
+
+    side: str
+    half_depth_m: float
+    half_lateral_m: float
+    channels: tuple[tuple[float, float], tuple[float, float]]
+    bottom_m: float
+    top_m: float
+
+
+def _entry(side: str) -> _Entry:
+    centres = EPAL.pocket_centres_m(side)
+    half = 0.5 * EPAL.pocket_width_m(side)
+    bottom, top = EPAL.pocket_height_m(side)
+    along_x = side == "short"
+    return _Entry(
+        side=side,
+        half_depth_m=0.5 * (EPAL.length_m if along_x else EPAL.width_m),
+        half_lateral_m=0.5 * (EPAL.width_m if along_x else EPAL.length_m),
+        channels=((centres[0] - half, centres[0] + half), (centres[1] - half, centres[1] + half)),
+        bottom_m=bottom,
+        top_m=top,
+    )
+
+
+def _clip_segment(
+    p0: tuple[float, float], p1: tuple[float, float], half_u: float, half_v: float
+) -> tuple[float, float] | None:
+    """Parameters (t0, t1) of the part of segment p0-p1 inside |u| <= half_u, |v| <= half_v
+    (Liang-Barsky), or None."""
+    t0, t1 = 0.0, 1.0
+    for start, delta, half in ((p0[0], p1[0] - p0[0], half_u), (p0[1], p1[1] - p0[1], half_v)):
+        if delta == 0.0:
+            if abs(start) > half:
+                return None
+            continue
+        ta, tb = (-half - start) / delta, (half - start) / delta
+        if ta > tb:
+            ta, tb = tb, ta
+        t0, t1 = max(t0, ta), min(t1, tb)
+        if t0 > t1:
+            return None
+    return (t0, t1)
+
+
+class PocketGeometry:
+    """Where the fork blades are relative to an EPAL pallet (truck frame as in ``models``).
+
+    Each blade is the rectangle from the heel (``FORKLIFT.heel_x_m``) to the tip, 100 mm
+    wide, centred at +-spread/2. The blades are *in the pockets* of a pallet when, seen
+    from above, both lie between the block rows (or columns) of the side they entered by,
+    one per pocket, each overlapping the pallet's depth by ``POCKET_DEPTH_FRACTION``, and
+    their undersides are not below the pocket floor. They are *clear* of it when neither
+    comes within ``CLEAR_MARGIN_M`` of its footprint.
+    """
+
+    def __init__(self) -> None:
+        self.entries = {"short": _entry("short"), "long": _entry("long")}
+        self.heel_x_m = FORKLIFT.heel_x_m
+        self.tip_x_m = FORKLIFT.fork_tip_x_m
+        self.half_width_m = 0.5 * FORKLIFT.fork_width_m
+        self.thickness_m = FORKLIFT.fork_thickness_m
+
+    def entry_for(self, truck_pose: Pose, pallet_pose: Pose) -> _Entry:
+        """The side the forks point into: ``short`` if they run along the pallet's x."""
+        d = truck_pose[2] - pallet_pose[2]
+        return self.entries["short" if abs(math.cos(d)) >= abs(math.sin(d)) else "long"]
+
+    def _blade_edges(
+        self, truck_pose: Pose, spread_m: float, pallet_pose: Pose, along_x: bool
+    ) -> list[list[tuple[tuple[float, float], tuple[float, float]]]]:
+        """Per blade, its two long edges in pallet coordinates (depth, lateral)."""
+        blades = []
+        for sign in (1.0, -1.0):
+            edges = []
+            for dy in (-self.half_width_m, self.half_width_m):
+                y = sign * 0.5 * spread_m + dy
+                ends = []
+                for x in (self.heel_x_m, self.tip_x_m):
+                    wx, wy, _ = _compose(truck_pose, (x, y, 0.0))
+                    px, py, _ = _relative(pallet_pose, (wx, wy, 0.0))
+                    ends.append((px, py) if along_x else (py, px))
+                edges.append((ends[0], ends[1]))
+            blades.append(edges)
+        return blades
+
+    def in_pockets(
+        self, truck_pose: Pose, lift_m: float, spread_m: float, pallet_pose: Pose
+    ) -> bool:
+        """Both blades inside the two pockets of the pallet (see the class docstring)."""
+        entry = self.entry_for(truck_pose, pallet_pose)
+        if lift_m < entry.bottom_m - VERTICAL_TOLERANCE_M:
+            return False
+        along_x = entry.side == "short"
+        used: set[int] = set()
+        min_depth = POCKET_DEPTH_FRACTION * 2.0 * entry.half_depth_m
+        for edges in self._blade_edges(truck_pose, spread_m, pallet_pose, along_x):
+            channel: int | None = None
+            for p0, p1 in edges:
+                clip = _clip_segment(p0, p1, entry.half_depth_m, math.inf)
+                if clip is None:
+                    return False
+                t0, t1 = clip
+                if abs((p1[0] - p0[0]) * (t1 - t0)) < min_depth:
+                    return False
+                for t in (t0, t1):
+                    lateral = p0[1] + t * (p1[1] - p0[1])
+                    inside = [i for i, (lo, hi) in enumerate(entry.channels) if lo <= lateral <= hi]
+                    if not inside or (channel is not None and inside[0] != channel):
+                        return False
+                    channel = inside[0]
+            if channel is None or channel in used:
+                return False
+            used.add(channel)
+        return True
+
+    def clear_of(self, truck_pose: Pose, spread_m: float, pallet_pose: Pose) -> bool:
+        """No blade within ``CLEAR_MARGIN_M`` of the pallet's footprint (seen from above)."""
+        hx, hy = 0.5 * EPAL.length_m + CLEAR_MARGIN_M, 0.5 * EPAL.width_m + CLEAR_MARGIN_M
+        for edges in self._blade_edges(truck_pose, spread_m, pallet_pose, along_x=True):
+            for p0, p1 in edges:
+                if _clip_segment(p0, p1, hx, hy) is not None:
+                    return False
+        # a blade lying across the pallet without an edge inside is impossible: the
+        # blades are narrower than the pallet in both directions
+        return True
+
+
+# --------------------------------------------------------------------------- contacts
+
+
+@dataclass(frozen=True)
+class MovingState:
+    """The bodies that move in one step: truck pose and joints, the carried pallet (its
+    pose relative to the truck and the height of its underside), and what may touch."""
+
+    pose: Pose
+    lift_m: float
+    spread_m: float
+    steer_rad: float
+    wheel_angle_rad: float
+    carried: Pose | None
+    carried_z_m: float
+    forks_engaged: bool
+
+
+class ContactMonitor:
+    """The contact check of a step, swept over the motion between its two states.
+
+    Broad phase: each static body's axis-aligned box (from the world, once; the task
+    pallet's from its pose when it is not carried) against the box of the truck's
+    bounding rectangle (and the carried pallet's) grown by ``margin_m``. Bodies outside
+    are farther than ``margin_m`` and are not queried at all. Narrow phase: pybullet
+    closest points closer than ``margin_m`` between the truck (every link) and the
+    carried pallet and the candidate bodies. Any pair closer than the world's
+    ``CONTACT_DISTANCE_M`` is a contact, except the fork links with the task pallet while
+    the blades are in its pockets (or carry it).
+
+    Swept motion: every point of the moving bodies travels at most ``bound`` metres in a
+    step (``|ds| + r_max |dyaw| + |dlift| + |dspread| / 2``). With clearance ``d0`` at the
+    start and ``d1`` at the end nothing can be touched in between when ``d0 + d1 >= bound``;
+    otherwise the monitor advances from the start by the current clearance (never less
+    than ``MIN_ADVANCE_M``) and queries again (conservative advancement), so a thin wall
+    cannot be tunnelled through at any speed.
+    """
+
+    def __init__(self, world: World, scene: Scene, margin_m: float) -> None:
+        self.world = world
+        self.margin_m = margin_m
+        self.task_body = PALLET_PREFIX + scene.task.pallet
+        self.static: list[tuple[str, float, float, float, float]] = []
+        for name in world.body_names:
+            if name in (FORKLIFT_NAME, "floor", self.task_body):
+                continue
+            lo, hi = world.aabb(name)
+            self.static.append((name, float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])))
+        self.all_bodies = tuple(world.body_names)
+        self.task_aabb: tuple[float, float, float, float] | None = None
+        self.clearance_m = 0.0
+        self._ignore_cache: dict[tuple[bool, tuple[str, ...]], tuple[tuple[str, str], ...]] = {}
+        self._synced: MovingState | None = None
+
+    # ------------------------------------------------------------------ geometry
+
+    def place_task_pallet(self, pose: Pose) -> None:
+        """The task pallet rests on the floor at ``pose``: a static body again."""
+        self.world.set_pallet(self.task_body[len(PALLET_PREFIX) :], pose, 0.0)
+        hx, hy = 0.5 * EPAL.length_m, 0.5 * EPAL.width_m
+        self.task_aabb = _world_aabb(pose, (-hx, hx, -hy, hy))
+
+    def carry_task_pallet(self) -> None:
+        """The task pallet is carried: it moves with the truck from now on."""
+        self.task_aabb = None
+
+    @staticmethod
+    def rectangle(state: MovingState) -> tuple[float, float, float, float]:
+        """Truck-frame rectangle covering the truck and its load."""
+        if state.carried is None:
+            return TRUCK_RECTANGLE_M
+        hx, hy = 0.5 * EPAL.length_m, 0.5 * EPAL.width_m
+        corners = [
+            _compose(state.carried, (sx * hx, sy * hy, 0.0))[:2]
+            for sx in (-1.0, 1.0)
+            for sy in (-1.0, 1.0)
+        ]
+        return _rectangle_union(TRUCK_RECTANGLE_M, corners)
+
+    def candidates(self, boxes: Sequence[tuple[float, float, float, float]]) -> tuple[str, ...]:
+        """Bodies whose boxes come within ``margin_m`` of any of ``boxes``."""
+        m = self.margin_m
+        x0 = min(b[0] for b in boxes) - m
+        y0 = min(b[1] for b in boxes) - m
+        x1 = max(b[2] for b in boxes) + m
+        y1 = max(b[3] for b in boxes) + m
+        out = [
+            name
+            for name, a0, b0, a1, b1 in self.static
+            if a0 <= x1 and a1 >= x0 and b0 <= y1 and b1 >= y0
+        ]
+        t = self.task_aabb
+        if t is not None and t[0] <= x1 and t[2] >= x0 and t[1] <= y1 and t[3] >= y0:
+            out.append(self.task_body)
+        return tuple(out)
+
+    # ------------------------------------------------------------------ queries
+
+    def sync(self, state: MovingState) -> None:
+        """Put the pybullet bodies where ``state`` says (only if they moved)."""
+        if state == self._synced:
+            return
+        self.world.set_forklift(
+            state.pose,
+            state.lift_m,
+            state.spread_m,
+            min(max(state.steer_rad, -FORKLIFT.max_steer_rad), FORKLIFT.max_steer_rad),
+            state.wheel_angle_rad,
+        )
+        if state.carried is not None:
+            x, y, yaw = _compose(state.pose, state.carried)
+            self.world.set_pallet(
+                self.task_body[len(PALLET_PREFIX) :], (x, y, yaw), state.carried_z_m
+            )
+        self._synced = state
+
+    def invalidate(self) -> None:
+        """Forget what pybullet holds (after bodies were moved by someone else)."""
+        self._synced = None
+
+    def query(self, state: MovingState, names: tuple[str, ...]) -> tuple[float, Contact | None]:
+        """(clearance in m, capped at ``margin_m``; the deepest contact or None) at ``state``."""
+        self.sync(state)
+        carrying = state.carried is not None
+        key = (carrying, names)
+        ignore = self._ignore_cache.get(key)
+        if ignore is None:
+            moving = (FORKLIFT_NAME, self.task_body) if carrying else (FORKLIFT_NAME,)
+            pairs = [
+                (a, b)
+                for a in moving
+                for b in self.all_bodies
+                if b not in names and b not in moving
+            ]
+            if carrying:
+                pairs.append((FORKLIFT_NAME, self.task_body))
+            ignore = tuple(pairs)
+            self._ignore_cache[key] = ignore
+        bodies = [FORKLIFT_NAME, self.task_body] if carrying else [FORKLIFT_NAME]
+        clearance = self.margin_m
+        worst: Contact | None = None
+        for c in self.world.contacts(bodies, ignore_pairs=ignore, distance_m=self.margin_m):
+            if (
+                state.forks_engaged
+                and c.body_a == FORKLIFT_NAME
+                and c.body_b == self.task_body
+                and c.link_a in FORK_LINKS
+            ):
+                continue
+            clearance = min(clearance, max(c.distance_m, 0.0))
+            if c.distance_m < CONTACT_DISTANCE_M and (
+                worst is None or c.distance_m < worst.distance_m
+            ):
+                worst = c
+        return clearance, worst
+
+    def check_step(
+        self,
+        before: MovingState,
+        after: MovingState,
+        distance_m: float,
+        curvature_per_m: float,
+        restart: bool,
+    ) -> Contact | None:
+        """The first contact on the way from ``before`` to ``after`` (the truck drove
+        ``distance_m`` on an arc of ``curvature_per_m``), or None. ``restart`` discards the
+        clearance remembered from the previous step (what may touch has changed)."""
+        rect_b, rect_a = self.rectangle(before), self.rectangle(after)
+        names = self.candidates((_world_aabb(before.pose, rect_b), _world_aabb(after.pose, rect_a)))
+        if not names:
+            self.clearance_m = self.margin_m
+            return None
+        reach = max(math.hypot(rect_a[i], rect_a[j]) for i in (0, 1) for j in (2, 3))
+        dyaw = abs(wrap_angle(after.pose[2] - before.pose[2]))
+        dz = abs(after.lift_m - before.lift_m)
+        bound = abs(distance_m) + reach * dyaw + dz + 0.5 * abs(after.spread_m - before.spread_m)
+        d_end, contact = self.query(after, names)
+        if contact is not None:
+            self.clearance_m = 0.0
+            return contact
+        d_start = 0.0 if restart else self.clearance_m
+        self.clearance_m = d_end
+        if bound <= 0.0 or d_start + d_end >= bound:
+            return None
+        tau = d_start / bound
+        stop = 1.0 - d_end / bound
+        while tau < stop:
+            state = self._between(before, after, distance_m, curvature_per_m, tau)
+            d, contact = self.query(state, names)
+            if contact is not None:
+                self.clearance_m = 0.0
+                return contact
+            tau += max(d, MIN_ADVANCE_M) / bound
+        return None
+
+    @staticmethod
+    def _between(
+        a: MovingState, b: MovingState, distance_m: float, curvature_per_m: float, tau: float
+    ) -> MovingState:
+        x, y, yaw = arc_end(*a.pose, tau * distance_m, curvature_per_m)
+        carried = b.carried if b.carried is not None else a.carried
+        return replace(
+            b,
+            pose=(x, y, yaw),
+            lift_m=a.lift_m + tau * (b.lift_m - a.lift_m),
+            spread_m=a.spread_m + tau * (b.spread_m - a.spread_m),
+            carried=carried,
+            carried_z_m=a.carried_z_m + tau * (b.carried_z_m - a.carried_z_m),
+            forks_engaged=a.forks_engaged or b.forks_engaged,
+        )
+
+
+# --------------------------------------------------------------------------- the env
+
+
+def _goal_vector(x: float, y: float, yaw: float, placed: bool) -> NDArray[np.float32]:
+    return np.array(
+        (x, y, math.cos(2.0 * yaw), math.sin(2.0 * yaw), 1.0 if placed else 0.0), dtype=np.float32
+    )
+
+
+def _has_display() -> bool:
+    if sys.platform.startswith("linux"):
+        return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    return True
+
+
+class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
+    """Pick up an EPAL Euro-pallet with a forklift and deliver it to a goal pose.
+
+    ## Description
+
+    A counterbalance forklift (front drive axle, rear steered wheels, a fork positioner)
+    drives kinematically in a warehouse scene (``forklift_env.scene``), slides its forks
+    into the pockets of the task pallet, lifts it, carries it to the goal pose, lowers it
+    onto the floor and backs out. pybullet checks contacts after every step: the truck
+    (every link) and the carried pallet against everything else. The task is
+    goal-conditioned like highway-env's ``parking-v0``, so hindsight experience replay
+    works (``compute_reward`` is vectorised).
+
+    ## Action Space
+
+    ``Box(-1, 1, (4,), float32)``; values outside are clipped, non-finite values or a
+    wrong shape raise ``ValueError``.
+
+    | index | action | -1 | +1 | unit |
+    |---|---|---|---|---|
+    | 0 | drive speed of the front-axle centre | -2.0 (reverse) | +2.0 (forks first) | m/s |
+    | 1 | steering target (rear wheels, 1.5 rad/s) | right at min. radius | left at min. radius | rad (+-0.686) |
+    | 2 | lift rate of the forks | -0.40 | +0.40 | m/s |
+    | 3 | spread rate of the fork positioner | -0.20 | +0.20 | m/s |
+
+    The numbers are those of ``FORKLIFT`` (``forklift_env.models``): ``max_speed_mps``,
+    ``max_reverse_speed_mps``, ``lift_rate_mps``, ``spread_rate_mps``,
+    ``steer_rate_radps``; the steering limit is ``atan(wheelbase / min_turn_radius)`` with
+    the scene's minimum turning radius (1.71 m by default: the planner's radius). The lift
+    stays in [0, 1.80] m and the spread in [0.30, 0.70] m. One step lasts ``DT_S`` = 0.05 s:
+    the steering moves towards its target at its rate, then the truck drives an exact
+    circular arc (``forklift_env.kinematics``).
+
+    ## Observation Space
+
+    ``Dict`` with ``observation``, ``achieved_goal`` and ``desired_goal`` (float32).
+    ``L`` is the position bound: the largest ``|coordinate|`` of the scene's floor bounds
+    plus 1 m (``RANDOM_SCENE_POSITION_LIMIT_M`` = 50 m when every reset draws a random scene).
+
+    ``observation`` (14 + ``lidar_rays``,):
+
+    | index | observation | min | max | unit |
+    |---|---|---|---|---|
+    | 0, 1 | x, y of the front-axle centre | -L | L | m |
+    | 2, 3 | cos, sin of the truck's yaw | -1 | 1 | |
+    | 4 | speed (signed, + = forks first) | -2.0 | 2.0 | m/s |
+    | 5 | rear steering angle (+ = wheels turned counter-clockwise) | -pi/2 | pi/2 | rad |
+    | 6 | lift: blade underside above the floor | 0 | 1.8 | m |
+    | 7 | spread: fork centre to fork centre | 0.3 | 0.7 | m |
+    | 8 | pallet attached to the forks | 0 | 1 | |
+    | 9, 10 | task pallet centre in the truck frame (x along the forks) | -3L | 3L | m |
+    | 11, 12 | cos, sin of twice the pallet's yaw relative to the truck | -1 | 1 | |
+    | 13 | height of the pallet's underside | 0 | 1.8 | m |
+    | 14... | lidar: free distance from the truck's bounding rectangle along ray ``i`` at ``2 pi i / lidar_rays`` from the forks, 0.13 m above the floor (pybullet ``rayTestBatch``) | 0 | 10 | m |
+
+    ``achieved_goal`` and ``desired_goal`` (5,): x, y (m, in [-L, L]), cos 2 yaw, sin 2 yaw
+    (so yaw and yaw + pi, the same placement of a symmetric pallet, coincide) and
+    ``placed`` (0/1): the pallet rests on the floor, released, with the forks withdrawn
+    clear of it. The desired goal is the scene's ``task.goal`` with ``placed = 1``.
+
+    ## Rewards
+
+    ``reward = compute_reward(achieved_goal, desired_goal, info)``:
+
+    - ``"sparse"``: 0 when the achieved goal is within the tolerances of the desired one
+      (position, yaw modulo pi, same ``placed``), else -1;
+    - ``"dense"``: ``-(d + 0.6 m/rad * dyaw + 1.0 m * |placed - placed_goal|)`` with the
+      position error ``d`` (m) and the yaw error modulo pi ``dyaw`` (rad);
+    - both: plus ``collision_reward`` (default -100) on the step of a collision
+      (``info["collision"]`` is not None). ``info`` may be one dict or a sequence of
+      dicts (vectorised calls); without it no collision term is added.
+
+    ## Starting State
+
+    The truck at the scene's ``forklift.pose``, standing, wheels straight, lift 0.03 m
+    (``insert_lift_m``), spread 0.30 m; every pallet at its scene pose on the floor. Fixed
+    scenes start identically on every reset; with ``scene=None`` each reset draws the scene
+    ``random:<k>`` with ``k`` from the env's seeded generator.
+
+    ## Pallet handling
+
+    The task pallet becomes attached when both blades are in its pockets
+    (``PocketGeometry``) and rise to touch the underside of its deck; it then rides on the
+    forks (its pose fixed in the truck frame, its underside at ``lift + 0.04 m - pocket
+    top``) and is released, resting on the floor, when the forks are lowered until it
+    touches down. A lift with the blades outside the pockets lifts nothing. Other pallets
+    are obstacles.
+
+    ## Episode End
+
+    - Termination, success (``info["is_success"]``): the pallet within
+      ``tolerance_position_m`` of the goal position and ``tolerance_yaw_rad`` of its yaw
+      (modulo pi), resting on the floor, released, forks withdrawn clear of it.
+    - Termination, collision: any contact (penetration > 0.1 mm) other than the engaged
+      forks with the task pallet; ``info["collision"]`` names the two bodies, e.g.
+      ``("forklift", "obstacle:0:wall")``. Leaving the floor's bounds is a collision with
+      ``"bounds"``. The check covers the swept motion of the step (``ContactMonitor``).
+    - Truncation: ``max_episode_steps`` steps (3000 = 150 s for the registered env).
+
+    ``info`` holds ``is_success``, ``collision`` (None or two body names),
+    ``collision_links`` (None or two link names), ``attached``, ``forks_in_pockets``,
+    ``placed``, ``position_error_m``, ``yaw_error_rad`` and ``pallet_pose``
+    (x, y, yaw, z_underside).
+
+    ## Arguments
+
+    ```python
+    import gymnasium as gym
+    import forklift_env  # registers ForkliftPallet-v0
+
+    env = gym.make("ForkliftPallet-v0", scene="thesis", render_mode="rgb_array")
+    ```
+
+    - ``scene``: a scene file, a built-in name (``thesis``, ``aisles``, ``loading``),
+      ``random:<seed>``, a parsed mapping or a ``Scene``; ``None`` (default) draws a
+      random scene at every reset. Invalid scenes raise ``SceneError``.
+    - ``render_mode``: ``None``, ``"rgb_array"`` (headless, pybullet's TinyRenderer) or
+      ``"human"`` (the pybullet window; needs a display).
+    - ``reward_type``: ``"dense"`` (default) or ``"sparse"``.
+    - ``lidar_rays``: number of lidar rays, 0 (default) for none.
+    - ``max_episode_steps``: ``gym.make``'s time limit (default 3000); given to the class
+      itself, the env truncates on its own.
+    - ``tolerance_position_m``, ``tolerance_yaw_rad``: success tolerances (> 0); default the
+      scene's (0.10 m and 5 degrees unless the scene says otherwise).
+    - ``collision_reward``: reward added on a collision (default -100; 0 for a pure 0/-1
+      sparse reward).
+    - ``camera``: ``"top"`` (default, the whole floor from above) or ``"chase"`` (behind
+      the truck); ``render_width``, ``render_height``: picture size in pixels (320 x 240).
+
+    ## Version History
+
+    - v0: initial version.
+    """
+
+    metadata: dict[str, Any] = {
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": round(1.0 / DT_S),
+    }
+
+    def __init__(
+        self,
+        scene: str | Path | Scene | Mapping[str, Any] | None = None,
+        render_mode: str | None = None,
+        reward_type: str = "dense",
+        lidar_rays: int = 0,
+        max_episode_steps: int | None = None,
+        tolerance_position_m: float | None = None,
+        tolerance_yaw_rad: float | None = None,
+        collision_reward: float = DEFAULT_COLLISION_REWARD,
+        camera: str = "top",
+        render_width: int = 320,
+        render_height: int = 240,
+    ) -> None:
+        EzPickle.__init__(
+            self,
+            scene=scene,
+            render_mode=render_mode,
+            reward_type=reward_type,
+            lidar_rays=lidar_rays,
+            max_episode_steps=max_episode_steps,
+            tolerance_position_m=tolerance_position_m,
+            tolerance_yaw_rad=tolerance_yaw_rad,
+            collision_reward=collision_reward,
+            camera=camera,
+            render_width=render_width,
+            render_height=render_height,
+        )
+        self._world: World | None = None
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be None, 'human' or 'rgb_array', got {render_mode!r}"
+            )
+        if render_mode == "human" and not _has_display():
+            raise RuntimeError(
+                "render_mode='human' needs a display (DISPLAY is not set); use 'rgb_array' headless"
+            )
+        if reward_type not in REWARD_TYPES:
+            raise ValueError(f"reward_type must be 'dense' or 'sparse', got {reward_type!r}")
+        if (
+            isinstance(lidar_rays, bool)
+            or not isinstance(lidar_rays, (int, np.integer))
+            or lidar_rays < 0
+        ):
+            raise ValueError(f"lidar_rays must be an integer >= 0, got {lidar_rays!r}")
+        if max_episode_steps is not None and (
+            isinstance(max_episode_steps, bool)
+            or not isinstance(max_episode_steps, (int, np.integer))
+            or max_episode_steps < 1
+        ):
+            raise ValueError(
+                f"max_episode_steps must be an integer >= 1 or None, got {max_episode_steps!r}"
+            )
+        for name, value in (
+            ("tolerance_position_m", tolerance_position_m),
+            ("tolerance_yaw_rad", tolerance_yaw_rad),
+        ):
+            if value is not None and not (
+                isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+            ):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if not (isinstance(collision_reward, (int, float)) and math.isfinite(collision_reward)):
+            raise ValueError(f"collision_reward must be a finite number, got {collision_reward!r}")
+        if camera not in CAMERAS:
+            raise ValueError(f"camera must be 'top' or 'chase', got {camera!r}")
+        for name, size in (("render_width", render_width), ("render_height", render_height)):
+            if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+                raise ValueError(f"{name} must be a positive integer, got {size!r}")
+
+        self.render_mode = render_mode
+        self.reward_type = reward_type
+        self.lidar_rays = int(lidar_rays)
+        self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
+        self.collision_reward = float(collision_reward)
+        self.camera = camera
+        self.render_size = (render_width, render_height)
+        self._tolerance_override = (tolerance_position_m, tolerance_yaw_rad)
+        self._fixed_scene: Scene | None = None
+        if scene is not None:
+            self._fixed_scene = scene if isinstance(scene, Scene) else load_scene(scene)
+            limit = max(abs(v) for v in self._fixed_scene.bounds) + 1.0
+        else:
+            limit = RANDOM_SCENE_POSITION_LIMIT_M
+        self.position_limit_m = float(limit)
+        self.pockets = PocketGeometry()
+        self.limits = TruckLimits.from_spec(FORKLIFT)
+        self.truck = Truck(self.limits)
+        self.scene: Scene | None = None
+        self._monitor: ContactMonitor | None = None
+        self._lidar_local: tuple[FloatArray, FloatArray] | None = None
+        self._lidar_rect: tuple[float, float, float, float] | None = None
+        self._collision: Contact | None = None
+        self._out_of_bounds = False
+        self._last_render_s = 0.0
+        self._define_spaces()
+        self._reset_episode_state()
+
+    # ------------------------------------------------------------------ spaces
+
+    def _define_spaces(self) -> None:
+        L = self.position_limit_m
+        f = FORKLIFT
+        low = [
+            -L,
+            -L,
+            -1,
+            -1,
+            -f.max_reverse_speed_mps,
+            -0.5 * math.pi,
+            f.lift_min_m,
+            f.spread_min_m,
+            0,
+        ]
+        high = [L, L, 1, 1, f.max_speed_mps, 0.5 * math.pi, f.lift_max_m, f.spread_max_m, 1]
+        low += [-3 * L, -3 * L, -1, -1, 0.0] + [0.0] * self.lidar_rays
+        high += [3 * L, 3 * L, 1, 1, f.lift_max_m] + [LIDAR_RANGE_M] * self.lidar_rays
+        goal_low = np.array([-L, -L, -1, -1, 0], dtype=np.float32)
+        goal_high = np.array([L, L, 1, 1, 1], dtype=np.float32)
+        self.observation_space = spaces.Dict(
+            {
+                "observation": spaces.Box(
+                    np.array(low, dtype=np.float32),
+                    np.array(high, dtype=np.float32),
+                    dtype=np.float32,
+                ),
+                "achieved_goal": spaces.Box(goal_low, goal_high, dtype=np.float32),
+                "desired_goal": spaces.Box(goal_low.copy(), goal_high.copy(), dtype=np.float32),
+            }
+        )
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(4,), dtype=np.float32)
+
+    def _reset_episode_state(self) -> None:
+        self.steps = 0
+        self.pallet_pose: Pose = (0.0, 0.0, 0.0)
+        self.pallet_z_m = 0.0
+        self.carried: Pose | None = None
+        self.forks_in_pockets = False
+        self.tolerance_position_m = 0.0
+        self.tolerance_yaw_rad = 0.0
+        self._goal = np.zeros(5, dtype=np.float32)
+
+    # ------------------------------------------------------------------ lifetime
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[dict[str, NDArray[np.float32]], dict[str, Any]]:
+        """Start an episode (see Starting State); ``options`` is accepted and unused."""
+        super().reset(seed=seed)
+        if self._fixed_scene is not None:
+            scene = self._fixed_scene
+        else:
+            scene = load_scene(f"random:{int(self.np_random.integers(0, 2**31 - 1))}")
+            if max(abs(v) for v in scene.bounds) > self.position_limit_m:
+                raise RuntimeError(f"random scene {scene.source} exceeds the observation bounds")
+        if scene is not self.scene or self._world is None:
+            self._build_world(scene)
+        assert self._world is not None and self._monitor is not None and self.scene is not None
+        self._reset_episode_state()
+        tol_p, tol_y = self._tolerance_override
+        self.tolerance_position_m = float(
+            tol_p if tol_p is not None else scene.task.tolerance_position_m
+        )
+        self.tolerance_yaw_rad = float(tol_y if tol_y is not None else scene.task.tolerance_yaw_rad)
+        self.limits = TruckLimits.from_spec(FORKLIFT, scene.forklift.min_turn_radius_m)
+        self.truck = Truck(
+            self.limits, scene.forklift.pose, FORKLIFT.insert_lift_m, FORKLIFT.spread_min_m
+        )
+        self.pallet_pose = scene.task_pallet.pose
+        self._monitor.invalidate()
+        self._monitor.place_task_pallet(self.pallet_pose)
+        self._monitor.clearance_m = 0.0
+        self._lidar_local = None
+        gx, gy, gyaw = scene.task.goal
+        self._goal = _goal_vector(gx, gy, gyaw, True)
+        self._collision = None
+        self._out_of_bounds = False
+        self.forks_in_pockets = self._in_pockets()
+        state = self._moving_state()
+        self._monitor.check_step(state, state, 0.0, 0.0, restart=True)
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(), self._info()
+
+    def _build_world(self, scene: Scene) -> None:
+        if self._world is not None:
+            self._world.close()
+            self._world = None
+        self._world = World(scene, gui=self.render_mode == "human")
+        self.scene = scene
+        margin = 1.1 * self._max_step_motion_m(scene) + 0.05
+        self._monitor = ContactMonitor(self._world, scene, margin)
+
+    def _max_step_motion_m(self, scene: Scene) -> float:
+        lim = TruckLimits.from_spec(FORKLIFT, scene.forklift.min_turn_radius_m)
+        rect = ContactMonitor.rectangle(
+            MovingState((0, 0, 0), 0, 0, 0, 0, (FORKLIFT.heel_x_m + 0.6, 0.0, 0.0), 0, False)
+        )
+        reach = max(math.hypot(rect[i], rect[j]) for i in (0, 1) for j in (2, 3))
+        speed = max(lim.max_speed_mps, lim.max_reverse_speed_mps)
+        return DT_S * (
+            speed * (1.0 + reach * lim.max_curvature_per_m)
+            + lim.lift_rate_mps
+            + lim.spread_rate_mps
+        )
+
+    def close(self) -> None:
+        """Release the pybullet client; closing twice is harmless."""
+        if self._world is not None:
+            self._world.close()
+            self._world = None
+        self._monitor = None
+
+    # ------------------------------------------------------------------ step
+
+    def step(
+        self, action: Any
+    ) -> tuple[dict[str, NDArray[np.float32]], SupportsFloat, bool, bool, dict[str, Any]]:
+        """Advance ``DT_S`` seconds under ``action`` (see Action Space)."""
+        if self._world is None or self._monitor is None or self.scene is None:
+            raise RuntimeError("call reset() before step() (or the env is closed)")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (4,):
+            raise ValueError(f"action must have shape (4,), got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be finite, got {a.tolist()}")
+        speed, steer, lift_rate, spread_rate = commands_from_action(a.tolist(), self.limits)
+
+        truck = self.truck
+        before = self._moving_state()
+        odometer = truck.odometer_m
+        truck.step(speed, steer, lift_rate, spread_rate, DT_S)
+        distance = math.copysign(truck.odometer_m - odometer, speed)
+        self.steps += 1
+
+        engaged_before = self.forks_in_pockets or self.carried is not None
+        attached_before = self.carried is not None
+        self._handle_pallet(before.lift_m)
+        after = self._moving_state()
+        changed = engaged_before != after.forks_engaged or attached_before != (
+            self.carried is not None
+        )
+        contact = self._monitor.check_step(
+            before, after, distance, truck.curvature_per_m, restart=changed
+        )
+        self._collision = contact
+        self._out_of_bounds = contact is None and self._outside_bounds(after)
+
+        observation = self._observation()
+        info = self._info()
+        reward = float(
+            self.compute_reward(observation["achieved_goal"], observation["desired_goal"], info)
+        )
+        terminated = bool(info["is_success"] or info["collision"] is not None)
+        truncated = (
+            not terminated
+            and self.max_episode_steps is not None
+            and self.steps >= self.max_episode_steps
+        )
+        if self.render_mode == "human":
+            self.render()
+        return observation, reward, terminated, bool(truncated), info
+
+    def _moving_state(self) -> MovingState:
+        t = self.truck
+        return MovingState(
+            pose=(t.x_m, t.y_m, t.yaw_rad),
+            lift_m=t.lift_m,
+            spread_m=t.spread_m,
+            steer_rad=t.steer_rad,
+            wheel_angle_rad=t.wheel_angle_rad,
+            carried=self.carried,
+            carried_z_m=self.pallet_z_m if self.carried is not None else 0.0,
+            forks_engaged=self.forks_in_pockets or self.carried is not None,
+        )
+
+    def _in_pockets(self) -> bool:
+        t = self.truck
+        return self.pockets.in_pockets(
+            (t.x_m, t.y_m, t.yaw_rad), t.lift_m, t.spread_m, self.pallet_pose
+        )
+
+    def _handle_pallet(self, lift_before_m: float) -> None:
+        """Attach, carry and release the task pallet after the truck moved."""
+        assert self._monitor is not None
+        t = self.truck
+        pose = (t.x_m, t.y_m, t.yaw_rad)
+        thickness = FORKLIFT.fork_thickness_m
+        if self.carried is not None:
+            entry = self.pockets.entry_for(pose, _compose(pose, self.carried))
+            z = t.lift_m + thickness - entry.top_m
+            self.pallet_pose = _compose(pose, self.carried)
+            if z <= RESTING_TOLERANCE_M:
+                self.pallet_z_m = 0.0
+                self.carried = None
+                self._monitor.place_task_pallet(self.pallet_pose)
+                self.forks_in_pockets = self._in_pockets()
+            else:
+                self.pallet_z_m = z
+            return
+        self.forks_in_pockets = self._in_pockets()
+        if not self.forks_in_pockets:
+            return
+        entry = self.pockets.entry_for(pose, self.pallet_pose)
+        rise = t.lift_m > lift_before_m
+        if rise and t.lift_m + thickness >= entry.top_m - VERTICAL_TOLERANCE_M:
+            self.carried = _relative(pose, self.pallet_pose)
+            self.pallet_z_m = max(0.0, t.lift_m + thickness - entry.top_m)
+            self._monitor.carry_task_pallet()
+
+    def _outside_bounds(self, state: MovingState) -> bool:
+        assert self.scene is not None
+        x0, y0, x1, y1 = _world_aabb(state.pose, ContactMonitor.rectangle(state))
+        bx0, by0, bx1, by1 = self.scene.bounds
+        return x0 < bx0 or y0 < by0 or x1 > bx1 or y1 > by1
+
+    # ------------------------------------------------------------------ observation
+
+    def _placed(self) -> bool:
+        t = self.truck
+        return (
+            self.carried is None
+            and self.pallet_z_m <= RESTING_TOLERANCE_M
+            and self.pockets.clear_of((t.x_m, t.y_m, t.yaw_rad), t.spread_m, self.pallet_pose)
+        )
+
+    def _observation(self) -> dict[str, NDArray[np.float32]]:
+        t = self.truck
+        px, py, pyaw = self.pallet_pose
+        rel = _relative((t.x_m, t.y_m, t.yaw_rad), self.pallet_pose)
+        values = [
+            t.x_m,
+            t.y_m,
+            math.cos(t.yaw_rad),
+            math.sin(t.yaw_rad),
+            t.speed_mps,
+            t.steer_rad,
+            t.lift_m,
+            t.spread_m,
+            1.0 if self.carried is not None else 0.0,
+            rel[0],
+            rel[1],
+            math.cos(2.0 * rel[2]),
+            math.sin(2.0 * rel[2]),
+            self.pallet_z_m,
+        ]
+        obs = np.array(values, dtype=np.float32)
+        if self.lidar_rays:
+            obs = np.concatenate([obs, self._lidar().astype(np.float32)])
+        return {
+            "observation": obs,
+            "achieved_goal": _goal_vector(px, py, pyaw, self._placed()),
+            "desired_goal": self._goal.copy(),
+        }
+
+    def _lidar(self) -> FloatArray:
+        """(lidar_rays,) free distances (m) from the bounding rectangle, capped at the range."""
+        assert self._world is not None and self._monitor is not None
+        state = self._moving_state()
+        self._monitor.sync(state)
+        rect = ContactMonitor.rectangle(state)
+        if self._lidar_local is None or self._lidar_rect != rect:
+            angles = 2.0 * np.pi * np.arange(self.lidar_rays) / self.lidar_rays
+            d = np.column_stack([np.cos(angles), np.sin(angles)])
+            centre = np.array([0.5 * (rect[0] + rect[1]), 0.5 * (rect[2] + rect[3])])
+            half = np.array([0.5 * (rect[1] - rect[0]), 0.5 * (rect[3] - rect[2])])
+            with np.errstate(divide="ignore"):
+                exit_t = np.min(half / np.maximum(np.abs(d), 1e-12), axis=1)
+            start = centre + d * exit_t[:, None]
+            self._lidar_local = (start, start + d * LIDAR_RANGE_M)
+            self._lidar_rect = rect
+        start, end = self._lidar_local
+        x, y, yaw = state.pose
+        rot = np.array([[math.cos(yaw), -math.sin(yaw)], [math.sin(yaw), math.cos(yaw)]])
+        origins = np.empty((self.lidar_rays, 3))
+        ends = np.empty((self.lidar_rays, 3))
+        origins[:, :2] = start @ rot.T + (x, y)
+        ends[:, :2] = end @ rot.T + (x, y)
+        origins[:, 2] = ends[:, 2] = LIDAR_HEIGHT_M
+        return self._world.ray_test_batch(origins, ends) * LIDAR_RANGE_M
+
+    def _errors(self) -> tuple[float, float]:
+        assert self.scene is not None
+        gx, gy, gyaw = self.scene.task.goal
+        px, py, pyaw = self.pallet_pose
+        dyaw = abs(wrap_angle(2.0 * (pyaw - gyaw))) / 2.0
+        return math.hypot(px - gx, py - gy), dyaw
+
+    def _info(self) -> dict[str, Any]:
+        position_error, yaw_error = self._errors()
+        placed = self._placed()
+        contact = self._collision
+        collision: tuple[str, str] | None = None
+        links: tuple[str, str] | None = None
+        if contact is not None:
+            collision, links = (contact.body_a, contact.body_b), (contact.link_a, contact.link_b)
+        elif self._out_of_bounds:
+            collision, links = (FORKLIFT_NAME, BOUNDS_NAME), ("chassis", BOUNDS_NAME)
+        success = (
+            collision is None
+            and placed
+            and position_error <= self.tolerance_position_m
+            and yaw_error <= self.tolerance_yaw_rad
+        )
+        return {
+            "is_success": bool(success),
+            "collision": collision,
+            "collision_links": links,
+            "attached": self.carried is not None,
+            "forks_in_pockets": bool(self.forks_in_pockets),
+            "placed": bool(placed),
+            "position_error_m": position_error,
+            "yaw_error_rad": yaw_error,
+            "pallet_pose": (*self.pallet_pose, self.pallet_z_m),
+        }
+
+    # ------------------------------------------------------------------ reward
+
+    def compute_reward(
+        self, achieved_goal: Any, desired_goal: Any, info: Any = None
+    ) -> NDArray[np.float64] | float:
+        """Reward of achieved vs desired goals, (..., 5) each (see Rewards); vectorised.
+
+        ``info``: None, one info dict, or a sequence / object array of info dicts (one per
+        goal pair) whose ``"collision"`` entries add ``collision_reward``. Returns a float
+        for a single pair, else an array of the goals' leading shape.
+        """
+        a = np.asarray(achieved_goal, dtype=np.float64)
+        d = np.asarray(desired_goal, dtype=np.float64)
+        position = np.hypot(a[..., 0] - d[..., 0], a[..., 1] - d[..., 1])
+        dot = a[..., 2] * d[..., 2] + a[..., 3] * d[..., 3]
+        cross = a[..., 2] * d[..., 3] - a[..., 3] * d[..., 2]
+        yaw = 0.5 * np.arctan2(np.abs(cross), dot)
+        placed = np.abs(a[..., 4] - d[..., 4])
+        if self.reward_type == "sparse":
+            ok = (
+                (position <= self.tolerance_position_m)
+                & (yaw <= self.tolerance_yaw_rad + 1e-6)
+                & (placed < 0.5)
+            )
+            reward = np.where(ok, 0.0, -1.0)
+        else:
+            reward = -(position + YAW_WEIGHT_M_PER_RAD * yaw + PLACED_WEIGHT_M * placed)
+        reward = reward + self.collision_reward * _collided(info, reward.shape)
+        if reward.ndim == 0:
+            return float(reward)
+        return reward
+
+    # ------------------------------------------------------------------ rendering
+
+    def render(self) -> NDArray[np.uint8] | None:
+        """``rgb_array``: an (h, w, 3) uint8 picture from the env's camera; ``human``:
+        update the pybullet window (paced to ``render_fps``); None without a render mode."""
+        if self.render_mode is None:
+            gym.logger.warn("render() called without a render_mode; pass render_mode='rgb_array'")
+            return None
+        if self._world is None or self._monitor is None:
+            raise RuntimeError("call reset() before render() (or the env is closed)")
+        self._sync()
+        if self.render_mode == "rgb_array":
+            return self._world.render(self.camera, *self.render_size)
+        wait = DT_S - (time.perf_counter() - self._last_render_s)
+        if wait > 0:
+            time.sleep(wait)
+        self._last_render_s = time.perf_counter()
+        return None
+
+    def render_view(self, camera: str, width: int, height: int) -> NDArray[np.uint8]:
+        """An (height, width, 3) uint8 picture of the current state from ``camera``."""
+        if self._world is None:
+            raise RuntimeError("call reset() before render_view() (or the env is closed)")
+        self._sync()
+        return self._world.render(camera, width, height)
+
+    def _sync(self) -> None:
+        assert self._monitor is not None
+        self._monitor.sync(self._moving_state())
+
+    @property
+    def world(self) -> World | None:
+        """The pybullet world of the current scene (None before ``reset`` or after ``close``)."""
+        return self._world
+
+
+def _collided(info: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
+    """1.0 where an info dict reports a collision, broadcast to ``shape``."""
+    if info is None:
+        return np.zeros(shape)
+    if isinstance(info, Mapping):
+        return np.full(shape, 1.0 if info.get("collision") is not None else 0.0)
+    flags = np.array(
+        [
+            1.0 if (isinstance(i, Mapping) and i.get("collision") is not None) else 0.0
+            for i in np.ravel(info)
+        ]
+    )
+    return (
+        flags.reshape(shape) if flags.size == int(np.prod(shape)) else np.broadcast_to(flags, shape)
+    )
