@@ -213,25 +213,36 @@ def shortest_path(q0: ArrayLike, q1: ArrayLike, radius: float) -> Path:
 # --------------------------------------------------------------------------- batches
 
 
-def _normalise_batch(q0s: ArrayLike, q1s: ArrayLike, radius: float) -> tuple[Normalised, float]:
+# Queries per block in the batch: keeps the temporaries cache-resident.
+BATCH_BLOCK = 8192
+
+
+def _check_batch(
+    q0s: ArrayLike, q1s: ArrayLike, radius: float
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
     a = as_poses(q0s, "q0s")
     b = as_poses(q1s, "q1s")
     if a.shape[0] != b.shape[0] and a.shape[0] != 1 and b.shape[0] != 1:
         raise ValueError(f"q0s and q1s must have the same length, got {a.shape} and {b.shape}")
-    r = check_radius(radius)
-    n = normalise(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1], a[:, 2], b[:, 2], r, ArrayOps)
-    return n, r
+    a, b = np.broadcast_arrays(a, b)
+    return a, b, check_radius(radius)
+
+
+def _normalise_block(a: NDArray[np.float64], b: NDArray[np.float64], r: float) -> Normalised:
+    return normalise(b[:, 0] - a[:, 0], b[:, 1] - a[:, 1], a[:, 2], b[:, 2], r, ArrayOps)
 
 
 def batch_word_lengths(q0s: ArrayLike, q1s: ArrayLike, radius: float) -> NDArray[np.float64]:
     """Lengths (m) of the six words, shape ``(n, 6)`` in the order of ``WORDS``; ``inf``
     where a word does not exist.  ``q0s``, ``q1s``: poses ``(n, 3)`` (or one pose ``(3,)``,
     broadcast)."""
-    n, r = _normalise_batch(q0s, q1s, radius)
-    out = np.empty((np.shape(n.d)[0], len(WORDS)))
-    for i, solver in enumerate(SOLVERS.values()):
-        t, p, q, ok = solver(n, ArrayOps)
-        out[:, i] = np.where(ok, (t + p + q) * r, np.inf)
+    a, b, r = _check_batch(q0s, q1s, radius)
+    out = np.empty((a.shape[0], len(WORDS)))
+    for lo in range(0, a.shape[0], BATCH_BLOCK):
+        n = _normalise_block(a[lo : lo + BATCH_BLOCK], b[lo : lo + BATCH_BLOCK], r)
+        for i, solver in enumerate(SOLVERS.values()):
+            t, p, q, ok = solver(n, ArrayOps)
+            out[lo : lo + BATCH_BLOCK, i] = np.where(ok, (t + p + q) * r, np.inf)
     return out
 
 
@@ -241,11 +252,14 @@ def batch_shortest_length(q0s: ArrayLike, q1s: ArrayLike, radius: float) -> NDAr
     ``q0s``, ``q1s``: start and goal poses ``(n, 3)`` (m, m, rad); a single ``(3,)`` pose
     broadcasts against the other.  ``ValueError`` for non-finite poses or ``radius <= 0``.
     """
-    n, r = _normalise_batch(q0s, q1s, radius)
-    best = np.full(np.shape(n.d)[0], np.inf)
-    for solver in SOLVERS.values():
-        t, p, q, ok = solver(n, ArrayOps)
-        np.minimum(best, np.where(ok, t + p + q, np.inf), out=best)
+    a, b, r = _check_batch(q0s, q1s, radius)
+    best = np.full(a.shape[0], np.inf)
+    for lo in range(0, a.shape[0], BATCH_BLOCK):
+        n = _normalise_block(a[lo : lo + BATCH_BLOCK], b[lo : lo + BATCH_BLOCK], r)
+        block = best[lo : lo + BATCH_BLOCK]
+        for solver in SOLVERS.values():
+            t, p, q, ok = solver(n, ArrayOps)
+            np.minimum(block, t + p + q, out=block, where=ok)
     return best * r
 
 

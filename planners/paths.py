@@ -59,7 +59,10 @@ def as_pose(q: ArrayLike, name: str) -> Pose:
 
 def as_poses(q: ArrayLike, name: str) -> NDArray[np.float64]:
     """Return ``q`` as a finite float array of shape ``(n, 3)`` (a single pose gives n = 1)."""
-    arr = np.asarray(q, dtype=np.float64)
+    try:
+        arr = np.asarray(q, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be an array of poses (n, 3) of reals") from exc
     if arr.ndim == 1:
         arr = arr[np.newaxis, :]
     if arr.ndim != 2 or arr.shape[1] != 3:
@@ -165,7 +168,8 @@ class ArrayOps:
 
     @staticmethod
     def hypot(x: Any, y: Any) -> Any:
-        return np.hypot(x, y)
+        # several times faster than np.hypot; no overflow risk at planning scales
+        return np.sqrt(x * x + y * y)
 
     @staticmethod
     def floor(v: Any) -> Any:
@@ -185,11 +189,11 @@ class ArrayOps:
 
     @staticmethod
     def acos(v: Any) -> Any:
-        return np.arccos(np.clip(v, -1.0, 1.0))
+        return np.arccos(np.minimum(np.maximum(v, -1.0), 1.0))
 
     @staticmethod
     def asin(v: Any) -> Any:
-        return np.arcsin(np.clip(v, -1.0, 1.0))
+        return np.arcsin(np.minimum(np.maximum(v, -1.0), 1.0))
 
 
 Ops = type[ScalarOps] | type[ArrayOps]

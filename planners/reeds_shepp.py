@@ -76,15 +76,18 @@ def polar(x: Any, y: Any, ops: Ops) -> tuple[Any, Any]:
     return ops.hypot(x, y), ops.atan2(y, x)
 
 
-def tau_omega(u: Any, v: Any, xi: Any, eta: Any, phi: Any, ops: Ops) -> tuple[Any, Any]:
+def tau_omega(
+    u: Any, v: Any, su: Any, cu: Any, sv: Any, cv: Any, xi: Any, eta: Any, phi: Any, ops: Ops
+) -> tuple[Any, Any]:
     """The outer arcs ``(tau, omega)`` of the CCCC words given the inner arcs ``u``, ``v``
-    (Reeds & Shepp 1990, eq. 8.7/8.8)."""
-    delta = mod2pi(u - v, ops)
-    a = ops.sin(u) - ops.sin(delta)
-    b = ops.cos(u) - ops.cos(delta) - 1.0
+    and their sines/cosines ``su, cu, sv, cv`` (Reeds & Shepp 1990, eq. 8.7/8.8)."""
+    sd = su * cv - cu * sv  # sin(u - v)
+    cd = cu * cv + su * sv  # cos(u - v)
+    a = su - sd
+    b = cu - cd - 1.0
     t1 = ops.atan2(eta * a - xi * b, xi * a + eta * b)
-    t2 = 2.0 * (ops.cos(delta) - ops.cos(v) - ops.cos(u)) + 3.0
-    tau = ops.where(t2 < 0.0, mod2pi(t1 + PI, ops), mod2pi(t1, ops))
+    t2 = 2.0 * (cd - cv - cu) + 3.0
+    tau = mod2pi(ops.where(t2 < 0.0, t1 + PI, t1), ops)
     omega = mod2pi(tau - u + v - phi, ops)
     return tau, omega
 
@@ -193,7 +196,8 @@ def left_right_x_left_right(q: Query, ops: Ops) -> tuple[Lengths, Any]:
     eta = q.y - 1.0 - q.cphi
     rho = 0.25 * (2.0 + ops.hypot(xi, eta))
     u = ops.acos(rho)
-    t, v = tau_omega(u, -u, xi, eta, q.phi, ops)
+    su = ops.sqrt(1.0 - rho * rho)  # sin(u), u in [0, pi]
+    t, v = tau_omega(u, -u, su, rho, -su, rho, xi, eta, q.phi, ops)
     return (t, u, -u, v), (rho <= 1.0 + EPS) & (t >= -EPS) & (v <= EPS)
 
 
@@ -203,7 +207,8 @@ def left_x_right_left_x_right(q: Query, ops: Ops) -> tuple[Lengths, Any]:
     eta = q.y - 1.0 - q.cphi
     rho = (20.0 - xi * xi - eta * eta) / 16.0
     u = -ops.acos(rho)
-    t, v = tau_omega(u, u, xi, eta, q.phi, ops)
+    su = -ops.sqrt(1.0 - rho * rho)  # sin(u), u in [-pi, 0]
+    t, v = tau_omega(u, u, su, rho, su, rho, xi, eta, q.phi, ops)
     exists = (rho >= -EPS) & (rho <= 1.0 + EPS) & (u >= -HALF_PI - EPS)
     return (t, u, u, v), exists & (t >= -EPS) & (v >= -EPS)
 
@@ -369,12 +374,17 @@ def shortest_path(q0: ArrayLike, q1: ArrayLike, radius: float) -> Path:
 # --------------------------------------------------------------------------- batches
 
 
+# Queries per block in the batch: keeps the temporaries cache-resident (about twice as
+# fast as one pass over 100,000 queries).
+BATCH_BLOCK = 4096
+
+
 def batch_shortest_length(q0s: ArrayLike, q1s: ArrayLike, radius: float) -> NDArray[np.float64]:
     """Shortest Reeds–Shepp length (m) for each query, shape ``(n,)``, vectorised.
 
     ``q0s``, ``q1s``: start and goal poses ``(n, 3)`` (m, m, rad); a single ``(3,)`` pose
     broadcasts against the other.  The four symmetric variants of every base word are
-    evaluated at once on stacked ``(4n,)`` arrays.
+    evaluated at once on stacked arrays, in blocks of ``BATCH_BLOCK`` queries.
     """
     a = as_poses(q0s, "q0s")
     b = as_poses(q1s, "q1s")
@@ -382,6 +392,19 @@ def batch_shortest_length(q0s: ArrayLike, q1s: ArrayLike, radius: float) -> NDAr
         raise ValueError(f"q0s and q1s must have the same length, got {a.shape} and {b.shape}")
     r = check_radius(radius)
     a, b = np.broadcast_arrays(a, b)
+    out = np.empty(a.shape[0])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for i in range(0, a.shape[0], BATCH_BLOCK):
+            out[i : i + BATCH_BLOCK] = _block_shortest(
+                a[i : i + BATCH_BLOCK], b[i : i + BATCH_BLOCK], r
+            )
+    return out * r
+
+
+def _block_shortest(
+    a: NDArray[np.float64], b: NDArray[np.float64], r: float
+) -> NDArray[np.float64]:
+    """Normalised shortest lengths for one block of start/goal poses ``(m, 3)``."""
     n = a.shape[0]
     dx, dy = b[:, 0] - a[:, 0], b[:, 1] - a[:, 1]
     c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
@@ -398,11 +421,11 @@ def batch_shortest_length(q0s: ArrayLike, q1s: ArrayLike, radius: float) -> NDAr
         np.concatenate([cphi, cphi, cphi, cphi]),
     )
     best = np.full(4 * n, np.inf)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        for solver, _, _ in BASE_WORDS:
-            lengths, ok = solver(stacked, ArrayOps)
-            total = np.abs(lengths[0])
-            for value in lengths[1:]:
-                total = total + np.abs(value)
-            np.minimum(best, np.where(ok, total, np.inf), out=best)
-    return best.reshape(4, n).min(axis=0) * r
+    for solver, _, _ in BASE_WORDS:
+        lengths, ok = solver(stacked, ArrayOps)
+        total = np.abs(lengths[0])
+        for value in lengths[1:]:
+            total = total + np.abs(value)
+        np.minimum(best, total, out=best, where=ok)
+    result: NDArray[np.float64] = best.reshape(4, n).min(axis=0)
+    return result
