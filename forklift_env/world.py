@@ -134,7 +134,10 @@ class _Client(BulletClient):
         self._shapes: dict[Any, Any] = {}
         self._pid = os.getpid()
         self._client = -1
-        client = pybullet.connect(connection_mode)
+        try:
+            client = pybullet.connect(connection_mode)
+        except pybullet.error as exc:
+            raise RuntimeError(f"cannot connect to a pybullet physics server: {exc}") from None
         if client < 0:
             raise RuntimeError("cannot connect to a pybullet physics server")
         self._client = client
@@ -196,10 +199,15 @@ class World:
         self._link_names: dict[int, dict[int, str]] = {}
         self._inertial: dict[int, tuple[Transform, Transform]] = {}
         self._pallet_movable: dict[str, bool] = {}
+        self.max_steer_rad = math.atan(FORKLIFT.wheelbase_m / scene.forklift.min_turn_radius_m)
+        """Largest ``steer_rad`` accepted: the steering angle of the scene's turning radius."""
         try:
             if gui:
                 self._bc.configureDebugVisualizer(pybullet.COV_ENABLE_GUI, 0)
             self._build()
+        except pybullet.error as exc:
+            self.close()
+            raise RuntimeError(f"cannot build the world of scene {scene.name!r}: {exc}") from None
         except BaseException:
             self.close()
             raise
@@ -410,11 +418,12 @@ class World:
     ) -> None:
         """Place the truck: base pose (x, y, yaw) of the front-axle centre, lift (blade
         underside above the floor, m), spread (fork centre to fork centre, m), rear steering
-        angle of the equivalent centre wheel (rad, positive counter-clockwise; each rear
-        wheel gets its Ackermann angle) and the rolling angle of the front wheels (rad).
+        angle of the equivalent centre wheel (rad, positive counter-clockwise, i.e. turning
+        right when driving forwards; each rear wheel gets its Ackermann angle, clipped to
+        its joint limits) and the rolling angle of the front wheels (rad).
 
         Raises ``ValueError`` naming the argument if a value is not finite or outside the
-        truck's limits.
+        truck's limits (lift and spread from ``FORKLIFT``, steering ``max_steer_rad``).
         """
         self._check_open()
         x, y, yaw = _pose3(pose, "pose")
@@ -425,7 +434,7 @@ class World:
         f = FORKLIFT
         _within(lift, f.lift_min_m, f.lift_max_m, "lift_m")
         _within(spread, f.spread_min_m, f.spread_max_m, "spread_m")
-        _within(steer, -f.max_steer_rad, f.max_steer_rad, "steer_rad")
+        _within(steer, -self.max_steer_rad, self.max_steer_rad, "steer_rad")
         self._place(self._forklift, (x, y, yaw), 0.0)
         left_steer, right_steer = _ackermann(steer)
         rear_wheel = wheel * f.front_wheel_radius_m / f.rear_wheel_radius_m
@@ -548,7 +557,7 @@ class World:
         other body, closer than ``distance_m`` (default ``CONTACT_DISTANCE_M``).
 
         Pairs in ``ignore_pairs`` (body names, either order) are skipped, and so is the floor
-        unless ``include_floor``. Obstacles are only checked against the bodies asked for.
+        unless ``include_floor`` (or ``"floor"`` is one of ``bodies``). Obstacles are only checked against the bodies asked for.
         One ``Contact`` per pair of links (the deepest point), sorted by names.
         """
         self._check_open()

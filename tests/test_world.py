@@ -184,6 +184,20 @@ def test_set_forklift_rejects_bad_values(world: World, kwargs: dict[str, Any], f
         world.set_forklift(**args)
 
 
+def test_steering_limit_follows_the_scene_turning_radius() -> None:
+    raw = {
+        "bounds": [-10, -10, 10, 10],
+        "forklift": {"pose": [-6.0, -6.0, 0.0], "min_turn_radius": 1.2},
+        "pallets": [{"id": "P", "pose": [0.0, 0.0, 0.0]}],
+        "task": {"pallet": "P", "goal": [5.0, 5.0, 0.0]},
+    }
+    with World(load_scene(raw)) as world:
+        assert world.max_steer_rad == pytest.approx(math.atan(FORKLIFT.wheelbase_m / 1.2))
+        world.set_forklift((0.0, -5.0, 0.0), 0.1, 0.4, steer_rad=-world.max_steer_rad)
+        with pytest.raises(ValueError, match="steer_rad"):
+            world.set_forklift((0.0, -5.0, 0.0), 0.1, 0.4, steer_rad=world.max_steer_rad + 0.01)
+
+
 def test_pallet_pose_round_trip_and_errors(world: World, thesis: Any) -> None:
     movable = thesis.task.pallet
     world.set_pallet(movable, (1.5, -2.5, 2.5), z_m=0.3)
