@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import pathlib
 import subprocess
 import sys
 import timeit
@@ -173,4 +174,6 @@ def test_planners_curves_import_without_simulator() -> None:
         "bad = [m for m in sys.modules if m.split('.')[0] in ('pybullet', 'forklift_env')]; "
         "sys.exit(1 if bad else 0)"
     )
-    assert subprocess.run([sys.executable, "-c", code], check=False).returncode == 0
+    root = pathlib.Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, "-c", code], cwd=root, check=False)
+    assert done.returncode == 0
