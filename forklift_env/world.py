@@ -558,7 +558,8 @@ class World:
 
         Pairs in ``ignore_pairs`` (body names, either order) are skipped, and so is the floor
         unless ``include_floor`` (or ``"floor"`` is one of ``bodies``). Obstacles are only checked against the bodies asked for.
-        One ``Contact`` per pair of links (the deepest point), sorted by names.
+        One ``Contact`` per pair of links (the deepest point), sorted by names. A mesh
+        obstacle collides as a surface: a body wholly inside a closed mesh does not touch it.
         """
         self._check_open()
         if bodies is None:
