@@ -1,0 +1,608 @@
+"""The manipulation planner on a scene: ``plan_scene``, its JSON and its picture.
+
+``plan_scene(scene)`` builds the planner's inputs from the scene and runs
+``planners.manipulation.plan_manipulation`` (algorithm 5.2 made real):
+
+- **grasps**: ``planners.pallet_grasps`` on a fine local grid around the task pallet (the
+  truck at insertion lift, the pallet's blocks and boards, every other solid);
+- **navigation C-spaces** (``planners.collision.build_cspace``, FFT, height bands, sound
+  margins) on the whole floor at the scene's resolution with ``N_THETA`` orientations:
+  the empty truck at insertion lift among every solid (transit), and the truck at carrying
+  lift with the pallet on its forks among every solid but that pallet (transfer, one per
+  pallet pose in the truck frame);
+- **exact box tests** (``BoxCollisionTest``: the truck's and the pallet's boxes against the
+  scene's boxes, 3-D) for the straight moves next to a pallet, where the forks run inside
+  the pockets: the insertion, and the reverse-out after placing. Near the pick-up and the
+  placement (``SITE_RADIUS_M``), where a pallet may stand a hand's width from its
+  neighbours, a transfer sample the 0.1 m C-space rejects is decided by the exact test.
+
+``plan_to_dict`` gives the JSON of the ``plan`` command (DESIGN.md §4) and ``draw_plan`` a
+picture in the style of the thesis's figures 5.23–5.30. Units: metres, radians, seconds.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from forklift_env.models import EPAL, FORKLIFT
+from forklift_env.scene import Scene, SceneError, solids_overlap
+from planners.collision import CSpace, build_cspace
+from planners.geometry import Box, Mesh, Solid, boxes_placed, compose, relative
+from planners.manipulation import ManipulationTask, PlannerConfig, plan_manipulation
+from planners.pallet_grasps import forklift_bands, synthesise_pallet_grasps, wheel_boxes
+from planners.plan import Plan, Segment, Trial
+from planners.raster import Grid
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+Pose = tuple[float, float, float]
+
+#: Orientations of the navigation C-spaces (θ_m = -π + m 2π/M).
+N_THETA = 128
+#: Safety distance (m) by which the truck is grown in the navigation C-spaces.
+CSPACE_CLEARANCE_M = 0.01
+#: Safety distance (m) of the exact box tests (a penetration of 0.1 mm is a contact).
+EXACT_CLEARANCE_M = 0.002
+#: Radius (m) around the pick-up and placement poses where the exact test refines the
+#: navigation C-space of the transfer.
+SITE_RADIUS_M = 2.5
+#: Fine grid (m) and orientations of the grasp synthesis around the pallet (in the pallet's
+#: frame, so the four approach axes are orientations of the grid; 16 give the same grasps
+#: as 32 on the built-in scenes in half the time).
+GRASP_RESOLUTION_M = 0.02
+GRASP_N_THETA = 16
+
+
+# --------------------------------------------------------------------------- the bodies
+
+
+def truck_parts(lift_m: float, spread_m: float) -> list[Box]:
+    """Every part of the truck (wheels as their bounding boxes), truck frame, m."""
+    return list(FORKLIFT.boxes(lift_m, spread_m)) + wheel_boxes(FORKLIFT.wheels())
+
+
+def entry_side(pallet_in_truck: Sequence[float]) -> str:
+    """``"short"`` when the forks run along the pallet's 1200 mm axis (they enter by an
+    800 mm side), else ``"long"``."""
+    return (
+        "short"
+        if abs(math.cos(pallet_in_truck[2])) >= abs(math.sin(pallet_in_truck[2]))
+        else "long"
+    )
+
+
+def pallet_underside_z_m(pallet_in_truck: Sequence[float], lift_m: float) -> float:
+    """Height (m) of the pallet's underside when the forks at ``lift_m`` carry it: it rests
+    on the blades' top faces by the top of its pockets, or on the floor."""
+    top = EPAL.pocket_height_m(entry_side(pallet_in_truck))[1]
+    return max(0.0, lift_m + FORKLIFT.fork_thickness_m - top)
+
+
+def canonical_pallet_pose(pallet_in_truck: Sequence[float]) -> Pose:
+    """The pallet pose with its yaw in [-pi/2, pi/2) (an EPAL is symmetric under a half
+    turn, so both poses are the same body), rounded to 1e-9 (a cache key)."""
+    yaw = (float(pallet_in_truck[2]) + 0.5 * math.pi) % math.pi - 0.5 * math.pi
+    return (round(float(pallet_in_truck[0]), 9), round(float(pallet_in_truck[1]), 9), round(yaw, 9))
+
+
+def carried_parts(pallet_in_truck: Sequence[float], spread_m: float) -> list[Box]:
+    """The composite robot of the transfer: the truck at carrying lift and the pallet on
+    its forks (pallet boxes placed at ``pallet_in_truck``), truck frame, m."""
+    z = pallet_underside_z_m(pallet_in_truck, FORKLIFT.carry_lift_m)
+    pallet = boxes_placed(EPAL.boxes(), pallet_in_truck, z_offset_m=z)
+    return truck_parts(FORKLIFT.carry_lift_m, spread_m) + pallet
+
+
+# --------------------------------------------------------------------------- exact test
+
+
+class BoxCollisionTest:
+    """Exact 3-D overlap test of a robot made of boxes against a scene of solids.
+
+    robot : boxes in the robot frame; solids : boxes (exact) and meshes (the convex hull of
+    their footprint over their height, conservative) in the world. A pose is free when no
+    robot box, grown by ``clearance_m`` on its sides, overlaps a solid with positive
+    volume (separating axes on the footprints, open z-intervals). ``are_free(poses (k, 3))
+    -> (k,) bool``.
+    """
+
+    def __init__(
+        self, robot: Sequence[Box], solids: Sequence[Solid], clearance_m: float = EXACT_CLEARANCE_M
+    ):
+        c = float(clearance_m)
+        self._local = np.stack(
+            [
+                Box(
+                    b.center_m, (b.size_m[0] + 2 * c, b.size_m[1] + 2 * c, b.size_m[2]), b.yaw_rad
+                ).footprint()
+                for b in robot
+            ]
+        )  # (R, 4, 2)
+        self._rz = np.array([(b.z_min_m, b.z_max_m) for b in robot])
+        self._radius = float(np.hypot(self._local[..., 0], self._local[..., 1]).max())
+        self._shapes: list[tuple[FloatArray, float, float, FloatArray, float]] = []
+        for s in solids:
+            poly = s.footprint() if isinstance(s, Box) else _hull(s.vertices_m[:, :2])
+            centre = poly.mean(axis=0)
+            radius = float(np.hypot(*(poly - centre).T).max())
+            self._shapes.append((poly, float(s.z_min_m), float(s.z_max_m), centre, radius))
+
+    def are_free(self, poses: FloatArray) -> BoolArray:
+        q = np.asarray(poses, dtype=float).reshape(-1, 3)
+        free = np.ones(q.shape[0], dtype=bool)
+        if not self._shapes or q.shape[0] == 0:
+            return free
+        c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
+        for poly, z0, z1, centre, radius in self._shapes:
+            near = np.flatnonzero(
+                free & (np.hypot(q[:, 0] - centre[0], q[:, 1] - centre[1]) < self._radius + radius)
+            )
+            parts = np.flatnonzero((self._rz[:, 0] < z1 - 1e-9) & (self._rz[:, 1] > z0 + 1e-9))
+            if near.size == 0 or parts.size == 0:
+                continue
+            loc = self._local[parts]  # (r, 4, 2)
+            cn, sn = c[near], s[near]
+            wx = (
+                cn[:, None, None] * loc[None, ..., 0]
+                - sn[:, None, None] * loc[None, ..., 1]
+                + q[near, 0, None, None]
+            )
+            wy = (
+                sn[:, None, None] * loc[None, ..., 0]
+                + cn[:, None, None] * loc[None, ..., 1]
+                + q[near, 1, None, None]
+            )
+            world = np.stack([wx, wy], axis=-1)  # (k, r, 4, 2)
+            free[near] &= ~_overlaps(world, poly).any(axis=1)
+        return free
+
+    def __call__(self, poses: FloatArray) -> BoolArray:
+        return self.are_free(poses)
+
+
+def _hull(points: FloatArray) -> FloatArray:
+    """(h, 2) convex hull of points (h >= 3), counter-clockwise (monotone chain)."""
+    p = np.unique(np.asarray(points, dtype=float), axis=0)
+    if p.shape[0] < 3:
+        return np.vstack([p, p[:1] + 1e-9, p[:1] - 1e-9])[:3]
+
+    def half(pts: FloatArray) -> list[FloatArray]:
+        out: list[FloatArray] = []
+        for pt in pts:
+            while len(out) >= 2 and np.cross(out[-1] - out[-2], pt - out[-2]) <= 0:
+                out.pop()
+            out.append(pt)
+        return out
+
+    lower, upper = half(p), half(p[::-1])
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def _overlaps(rects: FloatArray, poly: FloatArray) -> BoolArray:
+    """(k, r) bool: rectangles (k, r, 4, 2) overlapping the convex polygon (n, 2) with
+    positive area (separating-axis theorem)."""
+    edges = np.concatenate(
+        [rects[..., 1, :] - rects[..., 0, :], rects[..., 3, :] - rects[..., 0, :]], axis=-1
+    )
+    axes_r = edges.reshape(*rects.shape[:2], 2, 2)  # (k, r, 2 axes, 2)
+    sep = np.zeros(rects.shape[:2], dtype=bool)
+    for a in range(2):
+        ax = axes_r[..., a, :]
+        pr = np.einsum("krmi,kri->krm", rects, ax)
+        pp = np.einsum("ni,kri->krn", poly, ax)
+        sep |= (pr.max(-1) <= pp.min(-1)) | (pp.max(-1) <= pr.min(-1))
+    e = np.roll(poly, -1, axis=0) - poly
+    for n in np.stack([-e[:, 1], e[:, 0]], axis=1):
+        if not np.any(n):
+            continue
+        pr = np.einsum("krmi,i->krm", rects, n)
+        pp = poly @ n
+        sep |= (pr.max(-1) <= pp.min()) | (pp.max() <= pr.min(-1))
+    return ~sep
+
+
+# --------------------------------------------------------------------------- the spaces
+
+
+@dataclass(frozen=True)
+class _Site:
+    """A place where exact checks refine the C-space: samples within ``radius_m``."""
+
+    xy: tuple[float, float]
+    radius_m: float
+
+
+class SceneSpaces:
+    """The ``ManipulationSpaces`` of a scene (see the module docstring); C-spaces are
+    built on first use and kept, their construction time added to ``cspace_s``."""
+
+    def __init__(self, scene: Scene, n_theta: int = N_THETA):
+        self.scene = scene
+        self.n_theta = int(n_theta)
+        self.grid = Grid.covering(scene.bounds, scene.resolution_m)
+        task_id = scene.task.pallet
+        others: list[Solid] = list(scene.obstacle_solids())
+        for p in scene.pallets:
+            if p.movable and p.id != task_id:
+                others.extend(p.boxes())
+        self.others = others  # every solid but the task pallet
+        self.pallet_boxes: list[Solid] = list(scene.task_pallet.boxes())
+        self._transit: dict[float, CSpace] = {}
+        self._transfer: dict[tuple[Pose, float], CSpace] = {}
+        self.cspace_s = 0.0
+        self.sites: list[_Site] = []
+
+    def _build(
+        self, robot: Callable[[float], Sequence[Box]], solids: Sequence[Solid], spread: float
+    ) -> CSpace:
+        t0 = time.perf_counter()
+        parts = list(robot(spread))
+        cs = build_cspace(
+            parts,
+            list(solids),
+            self.grid,
+            self.n_theta,
+            (spread,),
+            forklift_bands(parts),
+            clearance_m=CSPACE_CLEARANCE_M,
+        )
+        self.cspace_s += time.perf_counter() - t0
+        return cs
+
+    def transit_cspace(self, spread_m: float) -> CSpace:
+        key = round(float(spread_m), 9)
+        if key not in self._transit:
+            self._transit[key] = self._build(
+                lambda s: truck_parts(FORKLIFT.insert_lift_m, s),
+                self.others + self.pallet_boxes,
+                key,
+            )
+        return self._transit[key]
+
+    def transfer_cspace(self, pallet_in_truck: Pose, spread_m: float) -> CSpace:
+        key = (canonical_pallet_pose(pallet_in_truck), round(float(spread_m), 9))
+        if key not in self._transfer:
+            pit = key[0]
+            self._transfer[key] = self._build(lambda s: carried_parts(pit, s), self.others, key[1])
+        return self._transfer[key]
+
+    def transit(self, spread_m: float) -> Callable[[FloatArray], BoolArray]:
+        return self.transit_cspace(spread_m).are_free
+
+    def insertion(self, spread_m: float) -> Callable[[FloatArray], BoolArray]:
+        return BoxCollisionTest(
+            truck_parts(FORKLIFT.insert_lift_m, spread_m), self.others + self.pallet_boxes
+        )
+
+    def transfer(self, pallet_in_truck: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
+        cs = self.transfer_cspace(pallet_in_truck, spread_m)
+        exact = BoxCollisionTest(carried_parts(pallet_in_truck, spread_m), self.others)
+        pallet_pose = self.scene.task_pallet.pose
+        grasp = compose(pallet_pose, relative(pallet_in_truck, (0.0, 0.0, 0.0)))
+        goal = self.scene.task.goal
+        sites = [_Site((grasp[0], grasp[1]), SITE_RADIUS_M)]
+        inverse = relative(pallet_in_truck, (0.0, 0.0, 0.0))
+        for flip in (0.0, math.pi):
+            place = compose((goal[0], goal[1], goal[2] + flip), inverse)
+            sites.append(_Site((place[0], place[1]), SITE_RADIUS_M))
+        return _Refined(cs.are_free, exact.are_free, sites)
+
+    def placement(self, pallet_pose: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
+        pallet: list[Solid] = list(boxes_placed(EPAL.boxes(), pallet_pose))
+        return BoxCollisionTest(truck_parts(FORKLIFT.insert_lift_m, spread_m), self.others + pallet)
+
+    def carried_pallet_z_m(self, pallet_in_truck: Pose) -> float:
+        return pallet_underside_z_m(pallet_in_truck, FORKLIFT.carry_lift_m)
+
+
+@dataclass(frozen=True)
+class _Refined:
+    """Free where the C-space says so, or, near a site, where the exact test says so."""
+
+    coarse: Callable[[FloatArray], BoolArray]
+    exact: Callable[[FloatArray], BoolArray]
+    sites: Sequence[_Site]
+
+    def __call__(self, poses: FloatArray) -> BoolArray:
+        q = np.asarray(poses, dtype=float).reshape(-1, 3)
+        free = np.asarray(self.coarse(q), dtype=bool).copy()
+        doubt = ~free
+        if doubt.any():
+            near = np.zeros(q.shape[0], dtype=bool)
+            for s in self.sites:
+                near |= np.hypot(q[:, 0] - s.xy[0], q[:, 1] - s.xy[1]) <= s.radius_m
+            ask = np.flatnonzero(doubt & near)
+            if ask.size:
+                free[ask] = self.exact(q[ask])
+        return free
+
+
+# --------------------------------------------------------------------------- planning
+
+
+def _check_scene(scene: Scene) -> None:
+    """The errors of the planner's input (load_scene checks them too): a task pallet that
+    is missing or fixed, a goal off the floor, a start in collision."""
+    try:
+        pallet = scene.task_pallet
+    except KeyError:
+        raise SceneError(f"task.pallet: no pallet with id {scene.task.pallet!r}") from None
+    if not pallet.movable:
+        raise SceneError(f"task.pallet: pallet {pallet.id!r} is not movable")
+    xmin, ymin, xmax, ymax = scene.bounds
+    corners = np.vstack([b.footprint() for b in boxes_placed(EPAL.boxes(), scene.task.goal)])
+    if (
+        corners[:, 0].min() < xmin
+        or corners[:, 1].min() < ymin
+        or corners[:, 0].max() > xmax
+        or corners[:, 1].max() > ymax
+    ):
+        raise SceneError(
+            f"task.goal: the pallet at {list(scene.task.goal)} reaches outside the floor {list(scene.bounds)}"
+        )
+    truck = boxes_placed(
+        truck_parts(FORKLIFT.insert_lift_m, FORKLIFT.spread_min_m), scene.forklift.pose
+    )
+    solids: list[Solid] = list(scene.obstacle_solids())
+    for p in scene.pallets:
+        if p.movable:
+            solids.extend(p.boxes())
+    if solids_overlap(truck, solids):
+        raise SceneError(
+            f"forklift.pose: the forklift at {list(scene.forklift.pose)} is in collision"
+        )
+
+
+def manipulation_task(scene: Scene) -> ManipulationTask:
+    """The planner's task of a scene."""
+    return ManipulationTask(
+        start=scene.forklift.pose,
+        pallet_pose=scene.task_pallet.pose,
+        goal_pallet_pose=scene.task.goal,
+        pallet_size_m=(EPAL.length_m, EPAL.width_m),
+        fork_tip_x_m=FORKLIFT.fork_tip_x_m,
+        turn_radius_m=scene.forklift.min_turn_radius_m,
+        bounds=scene.bounds,
+        insert_lift_m=FORKLIFT.insert_lift_m,
+        carry_lift_m=FORKLIFT.carry_lift_m,
+    )
+
+
+def plan_scene(
+    scene: Scene, config: PlannerConfig | None = None, *, n_theta: int = N_THETA
+) -> Plan:
+    """Grasps, transit, insertion, lift, transfer, lowering and retreat for the scene's task.
+
+    ``config`` tunes the planner (curve families, fallback search, full tables);
+    ``n_theta`` is the number of orientations of the navigation C-spaces. Raises
+    ``SceneError`` naming the field for a fixed or missing task pallet, a goal outside the
+    floor or a start in collision; an infeasible task is a ``Plan`` with a ``reason``.
+    Timings: ``grasps`` is the whole grasp synthesis (its local C-space included),
+    ``cspace`` the navigation C-spaces, ``transit`` and ``transfer`` the curve checks and
+    searches.
+    """
+    _check_scene(scene)
+    t0 = time.perf_counter()
+    pallet = scene.task_pallet
+    spaces = SceneSpaces(scene, n_theta)
+    synthesis = synthesise_pallet_grasps(
+        lambda s: truck_parts(FORKLIFT.insert_lift_m, s),
+        pallet.boxes(),
+        pallet.pose,
+        spaces.others,
+        floor_bounds_m=scene.bounds,
+        spread_limits_m=(FORKLIFT.spread_min_m, FORKLIFT.spread_max_m),
+        resolution_m=GRASP_RESOLUTION_M,
+        n_theta=GRASP_N_THETA,
+    )
+    t_grasps = time.perf_counter() - t0
+    plan = plan_manipulation(
+        manipulation_task(scene),
+        synthesis.grasps,
+        spaces,
+        config,
+        {"grasps": t_grasps, "cspace": 0.0},
+    )
+    return plan
+
+
+# --------------------------------------------------------------------------- JSON
+
+
+def _num(v: float, digits: int = 4) -> float | None:
+    return round(float(v), digits) if math.isfinite(v) else None
+
+
+def _pose_list(q: Sequence[float] | None, digits: int = 4) -> list[float] | None:
+    if q is None:
+        return None
+    return [round(float(v), digits) for v in q]
+
+
+def _segment_dict(s: Segment) -> dict[str, Any]:
+    return {
+        "kind": s.kind,
+        "word": s.word,
+        "length": _num(s.length_m),
+        "lift": _num(s.lift_m),
+        "spread": _num(s.spread_m),
+        "start": _pose_list(s.start),
+        "end": _pose_list(s.end),
+        "samples": int(s.poses.shape[0]),
+    }
+
+
+def _trial_dict(t: Trial) -> dict[str, Any]:
+    return {
+        "phase": t.phase,
+        "grasp": t.grasp_index,
+        "word": t.word,
+        "family": t.family,
+        "length": _num(t.length_m),
+        "feasible": t.feasible,
+        "collision": _pose_list(t.first_collision, 3),
+        "goal": _pose_list(t.goal),
+        "note": t.note,
+    }
+
+
+def plan_to_dict(plan: Plan) -> dict[str, Any]:
+    """The JSON of ``forklift-env plan`` (DESIGN.md §4).
+
+    Keys: ``grasps`` ({pose, spread, quality}, best first), ``transit`` and ``transfer``
+    ({word, length, grasp} or null), ``tried`` (every candidate in the order evaluated:
+    phase, grasp index, word, family, length, feasible, first colliding pose or null, goal),
+    ``timings_s`` ({cspace, grasps, transit, transfer, total}), ``reason``; also ``found``,
+    ``segments`` (kind, word, length, lift, spread, start, end, samples) and
+    ``carried_pallet_pose_in_truck``.
+    """
+    grasps = [
+        {"pose": _pose_list(g.pose), "spread": _num(g.spread_m), "quality": int(g.quality)}
+        for g in plan.grasps
+    ]
+
+    def leg(kind: str) -> dict[str, Any] | None:
+        s = plan.segment(kind)
+        if s is None:
+            return None
+        return {"word": s.word, "length": _num(s.length_m), "grasp": plan.grasp_index}
+
+    return {
+        "found": plan.found,
+        "reason": plan.reason,
+        "grasps": grasps,
+        "transit": leg("transit"),
+        "transfer": leg("transfer"),
+        "tried": [_trial_dict(t) for t in plan.tried],
+        "timings_s": {k: round(v, 4) for k, v in plan.timings_s.items()},
+        "segments": [_segment_dict(s) for s in plan.segments],
+        "carried_pallet_pose_in_truck": _pose_list(plan.carried_pallet_pose_in_truck),
+    }
+
+
+# --------------------------------------------------------------------------- picture
+
+
+def _solid_outline(s: Solid) -> FloatArray:
+    if isinstance(s, Box):
+        return s.footprint()
+    assert isinstance(s, Mesh)
+    return _hull(s.vertices_m[:, :2])
+
+
+def _truck_outline(pose: Sequence[float], spread_m: float) -> list[FloatArray]:
+    parts = [
+        b
+        for b in truck_parts(FORKLIFT.insert_lift_m, spread_m)
+        if "blade" in b.name or b.name in ("deck", "counterweight")
+    ]
+    return [b.footprint() for b in boxes_placed(parts, pose)]
+
+
+def draw_plan(scene: Scene, plan: Plan, png_path: str | Path) -> Path:
+    """A top view of the plan (thesis figs. 5.23–5.30): the scene, the grasps as stars,
+    every candidate curve tried (free solid, colliding dashed with its first collision
+    marked ×), the chosen transit and transfer in bold, the truck at start, grasp and
+    placement. Written whole to ``png_path`` (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+    from matplotlib.patches import Polygon as MplPolygon
+
+    from forklift_env.outputs import write_figure
+
+    xmin, ymin, xmax, ymax = scene.bounds
+    fig, ax = plt.subplots(figsize=(9.0, 9.0 * (ymax - ymin) / (xmax - xmin) + 0.6))
+    ax.set_xlim(xmin, xmax)
+    ax.set_ylim(ymin, ymax)
+    ax.set_aspect("equal")
+    ax.set_facecolor("#f4f4f2")
+    for s in scene.obstacle_solids():
+        ax.add_patch(MplPolygon(_solid_outline(s), closed=True, fc="#5b7fb3", ec="#2e4a73", lw=0.5))
+    for p in scene.pallets:
+        if p.movable:
+            color = "#4caf50" if p.id == scene.task.pallet else "#8bc34a"
+            for b in p.boxes():
+                if b.name.startswith("deck") or b.name.startswith("block"):
+                    ax.add_patch(
+                        MplPolygon(b.footprint(), closed=True, fc=color, ec="#2e7d32", lw=0.3)
+                    )
+    goal = boxes_placed([Box((0, 0, 0.07), (EPAL.length_m, EPAL.width_m, 0.144))], scene.task.goal)[
+        0
+    ]
+    ax.add_patch(
+        MplPolygon(goal.footprint(), closed=True, fill=False, ec="#2e7d32", lw=1.5, ls="--")
+    )
+    ax.annotate("goal", scene.task.goal[:2], color="#2e7d32", fontsize=8, ha="center", va="center")
+
+    chosen_spread = (
+        plan.grasps[plan.grasp_index].spread_m
+        if plan.grasp_index is not None
+        else FORKLIFT.spread_min_m
+    )
+    for outline in _truck_outline(scene.forklift.pose, chosen_spread):
+        ax.add_patch(MplPolygon(outline, closed=True, fill=False, ec="#444444", lw=0.8))
+    ax.plot(*scene.forklift.pose[:2], "o", color="#444444", ms=4)
+
+    styles = {
+        "transit": "#1f77b4",
+        "transfer": "#d62728",
+        "transit_search": "#17becf",
+        "transfer_search": "#ff7f0e",
+    }
+    for t in plan.tried:
+        if t.phase not in styles or t.poses.shape[0] < 2:
+            continue
+        ls = "-" if t.feasible else "--"
+        ax.plot(t.poses[:, 0], t.poses[:, 1], ls, color=styles[t.phase], lw=0.6, alpha=0.55)
+        if t.first_collision is not None:
+            ax.plot(*t.first_collision[:2], "x", color="black", ms=5, mew=1.0)
+    for kind, color in (("transit", "#0b3d91"), ("transfer", "#9b111e")):
+        seg = plan.segment(kind)
+        if seg is not None:
+            ax.plot(
+                seg.poses[:, 0],
+                seg.poses[:, 1],
+                "-",
+                color=color,
+                lw=2.4,
+                label=f"{kind} {seg.word} {seg.length_m:.1f} m",
+            )
+    for kind in ("insert", "retreat"):
+        seg = plan.segment(kind)
+        if seg is not None:
+            ax.plot(seg.poses[:, 0], seg.poses[:, 1], "-", color="#6a1b9a", lw=2.0)
+    if plan.found:
+        place = plan.segments[3].end
+        for outline in _truck_outline(place, chosen_spread):
+            ax.add_patch(MplPolygon(outline, closed=True, fill=False, ec="#9b111e", lw=0.8))
+        g = plan.grasps[plan.grasp_index or 0]
+        for outline in _truck_outline(g.pose, chosen_spread):
+            ax.add_patch(MplPolygon(outline, closed=True, fill=False, ec="#0b3d91", lw=0.8))
+    if plan.grasps:
+        gxy = np.array([g.pose[:2] for g in plan.grasps])
+        ax.plot(
+            gxy[:, 0], gxy[:, 1], "*", color="red", ms=11, mec="darkred", label="grasps", zorder=5
+        )
+    ax.plot([], [], "--", color="grey", lw=0.8, label="colliding candidate (× first collision)")
+    ax.plot([], [], "-", color="grey", lw=0.8, label="free candidate")
+    title = f"{scene.name}: " + ("plan found" if plan.found else f"no plan ({plan.reason})")
+    title += f" — {plan.timings_s.get('total', 0.0):.2f} s"
+    ax.set_title(title, fontsize=10)
+    ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("y (m)")
+    fig.tight_layout()
+    try:
+        return write_figure(png_path, fig, dpi=110)
+    finally:
+        plt.close(fig)
