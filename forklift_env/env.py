@@ -437,7 +437,7 @@ class ContactMonitor:
             state.pose,
             state.lift_m,
             state.spread_m,
-            min(max(state.steer_rad, -FORKLIFT.max_steer_rad), FORKLIFT.max_steer_rad),
+            min(max(state.steer_rad, -self.world.max_steer_rad), self.world.max_steer_rad),
             state.wheel_angle_rad,
         )
         if state.carried is not None:

@@ -1,0 +1,284 @@
+"""Headless episodes driven by the planner agent, and batches of them.
+
+``run_episode(scene_source, seed, json_path, png_path, gif_path)`` plans the scene's task,
+executes the plan in ``ForkliftPalletEnv`` and returns the result dict of DESIGN.md §4
+(``forklift-env run``): ``delivered``, ``collisions``, ``steps``, ``sim_time_s``,
+``plan_time_s``, ``pallet_final_pose``, ``goal``, ``position_error_m``, ``yaw_error_rad``,
+``reason`` (null, ``no_grasp``, ``no_transit``, ``no_transfer``, ``collision`` or
+``timeout``), plus ``scene``, ``seed``, ``collision_bodies`` and ``wall_time_s``. It can
+write that dict as JSON, a PNG of the final state seen from above with the path driven,
+and a GIF of the episode (top view with the trail beside the chase view).
+
+``run_batch(sources)`` runs many episodes with a progress bar and prints the success rate;
+``batch_main`` is its command line (``scripts/run_batch.py``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from forklift_env.env import DEFAULT_MAX_EPISODE_STEPS, DT_S, ForkliftPalletEnv
+from forklift_env.kinematics import TruckLimits
+from forklift_env.models import FORKLIFT
+from forklift_env.scene import Scene, SceneError, load_scene
+
+#: Simulated seconds between two GIF frames, and the GIF's frame rate (2x real time).
+GIF_FRAME_INTERVAL_S = 0.2
+GIF_FPS = 10.0
+#: Size (pixels) of each of the two views of a GIF frame, and of the PNG.
+GIF_VIEW_SIZE = (400, 300)
+PNG_SIZE = (960, 720)
+#: Trail colours (RGB) of the path driven empty and with the pallet, and its width (px).
+TRAIL_EMPTY_RGB = (30, 110, 220)
+TRAIL_LOADED_RGB = (220, 60, 30)
+TRAIL_WIDTH_PX = 3
+
+REASONS = ("no_grasp", "no_transit", "no_transfer", "collision", "timeout")
+
+
+def run_episode(
+    scene_source: str | Path | Scene,
+    seed: int = 0,
+    json_path: str | Path | None = None,
+    png_path: str | Path | None = None,
+    gif_path: str | Path | None = None,
+    *,
+    max_episode_steps: int = DEFAULT_MAX_EPISODE_STEPS,
+) -> dict[str, Any]:
+    """Plan and execute one episode headless; write the outputs that are asked for.
+
+    ``scene_source``: a file, built-in name, ``random:<seed>`` or a ``Scene`` (invalid
+    input raises ``SceneError``); ``seed``: the env's reset seed (a fixed scene starts the
+    same way whatever it is); paths: where to write the JSON result, the PNG and the GIF
+    (None = not written). Returns the result dict (see the module docstring).
+    """
+    from forklift_env.agents import PlannerAgent
+    from forklift_env.outputs import write_json
+    from forklift_env.planning import plan_scene
+
+    t_start = time.perf_counter()
+    scene = scene_source if isinstance(scene_source, Scene) else load_scene(scene_source)
+    plan = plan_scene(scene)
+    plan_time = time.perf_counter() - t_start
+    pictures = png_path is not None or gif_path is not None
+    env = ForkliftPalletEnv(
+        scene=scene,
+        render_mode="rgb_array" if pictures else None,
+        max_episode_steps=max_episode_steps,
+    )
+    try:
+        obs, info = env.reset(seed=seed)
+        trail: list[tuple[float, float, bool]] = [(*scene.forklift.pose[:2], False)]
+        frames: list[NDArray[np.uint8]] = []
+        every = max(1, round(GIF_FRAME_INTERVAL_S / DT_S))
+        if gif_path is not None:
+            frames.append(_frame(env, trail))
+        steps, terminated, truncated = 0, False, False
+        if plan.found:
+            limits = TruckLimits.from_spec(FORKLIFT, scene.forklift.min_turn_radius_m)
+            agent = PlannerAgent(plan, limits, DT_S)
+            while not (terminated or truncated or agent.done):
+                obs, _, terminated, truncated, info = env.step(agent.act(obs))
+                steps += 1
+                truck = env.truck
+                trail.append((truck.x_m, truck.y_m, bool(info["attached"])))
+                if gif_path is not None and (steps % every == 0 or terminated or truncated):
+                    frames.append(_frame(env, trail))
+        if not info["is_success"] and plan.found and not (terminated or truncated):
+            # the plan is over but the pallet is not delivered: let the clock run out
+            while not (terminated or truncated):
+                obs, _, terminated, truncated, info = env.step(np.zeros(4, dtype=np.float32))
+                steps += 1
+        result = _result(scene, seed, plan.reason, plan_time, steps, info)
+        result["wall_time_s"] = round(time.perf_counter() - t_start, 4)
+        if png_path is not None:
+            _write_picture(png_path, _top_with_trail(env, trail, PNG_SIZE))
+        if gif_path is not None:
+            from forklift_env.outputs import write_gif
+
+            write_gif(gif_path, frames, GIF_FPS)
+    finally:
+        env.close()
+    if json_path is not None:
+        write_json(json_path, result)
+    return result
+
+
+def _result(
+    scene: Scene,
+    seed: int,
+    plan_reason: str | None,
+    plan_time_s: float,
+    steps: int,
+    info: dict[str, Any],
+) -> dict[str, Any]:
+    x, y, yaw, _ = info["pallet_pose"]
+    collision = info["collision"]
+    if plan_reason is not None:
+        reason: str | None = plan_reason
+    elif info["is_success"]:
+        reason = None
+    elif collision is not None:
+        reason = "collision"
+    else:
+        reason = "timeout"
+    return {
+        "delivered": bool(info["is_success"]),
+        "collisions": 0 if collision is None else 1,
+        "steps": int(steps),
+        "sim_time_s": round(steps * DT_S, 4),
+        "plan_time_s": round(plan_time_s, 4),
+        "pallet_final_pose": [round(float(v), 6) for v in (x, y, yaw)],
+        "goal": [float(v) for v in scene.task.goal],
+        "position_error_m": round(float(info["position_error_m"]), 6),
+        "yaw_error_rad": round(float(info["yaw_error_rad"]), 6),
+        "reason": reason,
+        "scene": scene.source or scene.name,
+        "seed": int(seed),
+        "collision_bodies": None if collision is None else list(collision),
+    }
+
+
+# --------------------------------------------------------------------------- pictures
+
+
+def _top_with_trail(
+    env: ForkliftPalletEnv, trail: Sequence[tuple[float, float, bool]], size: tuple[int, int]
+) -> NDArray[np.uint8]:
+    """The top view (h, w, 3) uint8 with the path driven drawn over it."""
+    from PIL import Image, ImageDraw
+
+    assert env.scene is not None
+    width, height = size
+    image = Image.fromarray(env.render_view("top", width, height))
+    draw = ImageDraw.Draw(image)
+    pixels = [
+        (*_top_pixel(env.scene.bounds, width, height, x, y), loaded) for x, y, loaded in trail
+    ]
+    for (u0, v0, _), (u1, v1, loaded) in zip(pixels[:-1], pixels[1:], strict=True):
+        colour = TRAIL_LOADED_RGB if loaded else TRAIL_EMPTY_RGB
+        draw.line([(u0, v0), (u1, v1)], fill=colour, width=TRAIL_WIDTH_PX)
+    return np.asarray(image, dtype=np.uint8)
+
+
+def _top_pixel(
+    bounds: tuple[float, float, float, float], width: int, height: int, x: float, y: float
+) -> tuple[float, float]:
+    """Pixel (u right, v down) of floor point (x, y) in the world's top camera: the whole
+    floor centred, orthographic, +x right and +y up."""
+    xmin, ymin, xmax, ymax = bounds
+    aspect = width / height
+    half_w = max(0.5 * (xmax - xmin), 0.5 * (ymax - ymin) * aspect)
+    half_h = half_w / aspect
+    cx, cy = 0.5 * (xmin + xmax), 0.5 * (ymin + ymax)
+    return (0.5 * width * (1.0 + (x - cx) / half_w), 0.5 * height * (1.0 - (y - cy) / half_h))
+
+
+def _frame(env: ForkliftPalletEnv, trail: Sequence[tuple[float, float, bool]]) -> NDArray[np.uint8]:
+    """One GIF frame: top view with the trail | chase view."""
+    top = _top_with_trail(env, trail, GIF_VIEW_SIZE)
+    chase = env.render_view("chase", *GIF_VIEW_SIZE)
+    return np.ascontiguousarray(np.concatenate([top, chase], axis=1))
+
+
+def _write_picture(path: str | Path, image: NDArray[np.uint8]) -> None:
+    from forklift_env.outputs import write_png
+
+    write_png(path, image)
+
+
+# --------------------------------------------------------------------------- batches
+
+
+def _run_quiet(source: str) -> dict[str, Any]:
+    return run_episode(source, 0)
+
+
+def run_batch(
+    sources: Sequence[str], workers: int = 1, progress: bool = True
+) -> list[dict[str, Any]]:
+    """Run one episode per scene source (seed 0) with a tqdm progress bar; print and
+    return the results in order. ``workers`` > 1 runs them in that many processes."""
+    from tqdm import tqdm
+
+    results: list[dict[str, Any]] = []
+    bar = tqdm(total=len(sources), disable=not progress, unit="episode")
+    delivered = 0
+    if workers > 1:
+        with ProcessPoolExecutor(max_workers=workers) as pool:
+            for result in pool.map(_run_quiet, sources):
+                results.append(result)
+                delivered += bool(result["delivered"])
+                bar.update(1)
+                bar.set_postfix(delivered=f"{delivered}/{len(results)}")
+    else:
+        for source in sources:
+            result = _run_quiet(source)
+            results.append(result)
+            delivered += bool(result["delivered"])
+            bar.update(1)
+            bar.set_postfix(delivered=f"{delivered}/{len(results)}")
+    bar.close()
+    return results
+
+
+def summary_line(results: Sequence[dict[str, Any]]) -> str:
+    """``delivered 19/20 (95.0 %), collisions 1, mean plan 1.52 s, mean sim 27.1 s``."""
+    n = len(results)
+    if n == 0:
+        return "no episodes"
+    ok = sum(bool(r["delivered"]) for r in results)
+    collisions = sum(int(r["collisions"]) for r in results)
+    plan = sum(float(r["plan_time_s"]) for r in results) / n
+    sim = sum(float(r["sim_time_s"]) for r in results) / n
+    return (
+        f"delivered {ok}/{n} ({100.0 * ok / n:.1f} %), collisions {collisions}, "
+        f"mean plan {plan:.2f} s, mean sim {sim:.1f} s"
+    )
+
+
+def batch_main(argv: Sequence[str] | None = None) -> int:
+    """Command line of a batch: ``--scenes`` names and/or ``--random N [--first K]``
+    (``random:K`` .. ``random:K+N-1``), ``--workers``, ``--json OUT``. Exit 0 iff every
+    episode delivered."""
+    parser = argparse.ArgumentParser(
+        description="Run planner-agent episodes and print the success rate."
+    )
+    parser.add_argument("--scenes", nargs="*", default=[], help="scene files or built-in names")
+    parser.add_argument("--random", type=int, default=0, help="number of random scenes")
+    parser.add_argument("--first", type=int, default=0, help="seed of the first random scene")
+    parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    parser.add_argument("--json", help="write every result as a JSON list here")
+    args = parser.parse_args(argv)
+    if args.random < 0 or args.first < 0 or args.workers < 1:
+        parser.error("--random and --first must be >= 0, --workers >= 1")
+    sources = list(args.scenes) + [f"random:{args.first + i}" for i in range(args.random)]
+    if not sources:
+        parser.error("give --scenes and/or --random N")
+    try:
+        for source in sources:
+            load_scene(source)  # bad input fails before any episode runs
+    except SceneError as exc:
+        print(f"run_batch: error: {exc}", file=sys.stderr)
+        return 2
+    results = run_batch(sources, workers=args.workers)
+    for r in results:
+        if not r["delivered"]:
+            print(
+                f"not delivered: {r['scene']}: {r['reason']} {r['collision_bodies'] or ''}".rstrip()
+            )
+    print(summary_line(results))
+    if args.json:
+        from forklift_env.outputs import write_json
+
+        write_json(args.json, results)
+    return 0 if all(r["delivered"] for r in results) else 1
