@@ -149,6 +149,7 @@ def compute_cspace(
     *,
     mode: str | None = None,
     keep_stacks: bool = False,
+    with_ace: bool = True,
     workers: int | None = None,
     max_bytes: float = MAX_BYTES,
     chunk: int | None = None,
@@ -158,6 +159,8 @@ def compute_cspace(
     scene : E*, AE* per band (``rasterise_scene``); kernels : A* per (p, m, band), same
         bands and resolution as the scene.
     keep_stacks : also return the full CE and ACE stacks (P, M, nx, ny) int64.
+    with_ace : compute ACE and the grasp boundary (False: only the free stack, for a pure
+        collision test).
     workers : threads for scipy.fft (default: every core).
     max_bytes : refuse (ValueError) before allocating if the kept stacks and the working
         spectra would exceed this many bytes.
@@ -203,7 +206,7 @@ def compute_cspace(
     e_norm2 = float(scene.e.astype(np.float64).sum()) + nb * outside
     ae_norm2 = float((scene.ae.astype(np.float64) ** 2).sum()) + nb * outside
     dt_ce = _choose_dtype(math.sqrt(a_norm2 * e_norm2), fft_shape)
-    dt_ace = _choose_dtype(math.sqrt(a_norm2 * ae_norm2), fft_shape)
+    dt_ace = _choose_dtype(math.sqrt(a_norm2 * ae_norm2), fft_shape) if with_ace else dt_ce
     dt_k = np.float64 if np.float64 in (dt_ce, dt_ace) else np.float32
     cdt = {np.float32: np.complex64, np.float64: np.complex128}
     csize = {t: np.dtype(cdt[t]).itemsize for t in cdt}
@@ -233,12 +236,13 @@ def compute_cspace(
         return sfft.rfft2(big, axes=(1, 2), workers=workers)
 
     e_hat = spectrum(scene.e, dt_ce)
-    ae_hat = spectrum(scene.ae, dt_ace)
+    ae_hat = spectrum(scene.ae, dt_ace) if with_ace else e_hat
 
-    valid = np.ones((nx, ny), dtype=bool)
-    if mode == "valid":
-        valid[:] = False
-        valid[c : nx - c, c : ny - c] = True
+    # The poses evaluated: all, or (mode "valid") those whose kernel lies inside the grid.
+    wi, wj = (
+        (slice(c, nx - c), slice(c, ny - c)) if mode == "valid" else (slice(0, nx), slice(0, ny))
+    )
+    scene_conj = {"ce": np.conj(e_hat), "ace": np.conj(ae_hat)}
 
     occ_all, fa_all = kernels.occupancy, kernels.fa
     # Bands whose bitmap does not depend on the spread: one spectrum serves every spread.
@@ -261,7 +265,8 @@ def compute_cspace(
     if sym:
         k1 = sfft.fftfreq(L1, d=1.0 / L1)[:, None]
         k2 = np.arange(L2h)[None, :]
-        phase = np.exp(-2j * np.pi * (k1 * (2 * c) / L1 + k2 * (2 * c) / L2)).astype(cdt[dt_k])
+        phase = np.exp(2j * np.pi * (k1 * (2 * c) / L1 + k2 * (2 * c) / L2))  # conj(phase)
+        phase_conj = {"ce": phase.astype(cdt[dt_ce]), "ace": phase.astype(cdt[dt_ace])}
     base = list(range(half)) if sym else list(range(M))
 
     free_bits = np.zeros((P, M, nx, math.ceil(ny / 8)), dtype=np.uint8)
@@ -282,40 +287,60 @@ def compute_cspace(
         spec = _kernel_spectra(wts, fft_shape, workers)
         del wts
         where = {key: n for n, key in enumerate(todo)}
-        a_hat = np.empty((P, len(ms), nb, L1, L2h), dtype=cdt[dt_k])
+        nm = len(ms)
+        # ce_hat(m) = conj(Σ_b K_b · conj(E_b)); ce_hat(m + M/2) = conj(phase) · Σ_b K_b · E_b
+        outs = {
+            key: np.empty((P, nm, L1, L2h), dtype=cdt[dt])
+            for key, dt in (("ce", dt_ce), ("ace", dt_ace), ("ce2", dt_ce), ("ace2", dt_ace))
+            if (sym or not key.endswith("2")) and (with_ace or not key.startswith("a"))
+        }
         for n_m, m in enumerate(ms):
-            for b in range(nb):
-                for p in range(P):
-                    a_hat[p, n_m, b] = spec[where[(0 if shared[m, b] else p, m, b)]]
+            for p in range(P):
+                ks = [spec[where[(0 if shared[m, b] else p, m, b)]] for b in range(nb)]
+                for key, scene_hat, dt in (("ce", e_hat, dt_ce), ("ace", ae_hat, dt_ace)):
+                    if key not in outs:
+                        continue
+                    kk = [k.astype(cdt[dt], copy=False) for k in ks]
+                    acc = outs[key][p, n_m]
+                    np.multiply(kk[0], scene_conj[key][0], out=acc)
+                    for b in range(1, nb):
+                        acc += kk[b] * scene_conj[key][b]
+                    np.conjugate(acc, out=acc)
+                    if sym:
+                        acc2 = outs[key + "2"][p, n_m]
+                        np.multiply(kk[0], scene_hat[0], out=acc2)
+                        for b in range(1, nb):
+                            acc2 += kk[b] * scene_hat[b]
+                        acc2 *= phase_conj[key]
         del spec
-        targets = [(ms, a_hat.conj())]
+        targets = [(ms, "ce", "ace")]
         if sym:
-            # conj(phase · conj(A)) = conj(phase) · A
-            targets.append(([m + half for m in ms], np.conj(phase) * a_hat))
-        del a_hat
-        for mt, ac in targets:
-            ce_hat = np.einsum("pmbxy,bxy->pmxy", ac.astype(cdt[dt_ce], copy=False), e_hat)
-            ce = sfft.irfft2(ce_hat, s=fft_shape, workers=workers)[..., :nx, :ny]
-            del ce_hat
-            ace_hat = np.einsum("pmbxy,bxy->pmxy", ac.astype(cdt[dt_ace], copy=False), ae_hat)
-            ace = sfft.irfft2(ace_hat, s=fft_shape, workers=workers)[..., :nx, :ny]
-            del ace_hat
-            free = (ce < 0.5) & valid
-            ace_i = np.rint(ace).astype(np.int64)
-            bnd = free & (ace_i > 0)
+            targets.append(([m + half for m in ms], "ce2", "ace2"))
+        for mt, k_ce, k_ace in targets:
+            ce = sfft.irfft2(outs.pop(k_ce), s=fft_shape, workers=workers)[..., wi, wj]
+            free_w = ce < 0.5
+            if with_ace:
+                ace = sfft.irfft2(outs.pop(k_ace), s=fft_shape, workers=workers)[..., wi, wj]
+                ace_i = np.rint(ace).astype(np.int64)
+            else:
+                ace_i = np.zeros(ce.shape, dtype=np.int64)
+            bnd = free_w & (ace_i > 0)
             mt_arr = np.asarray(mt)
+            free = np.zeros((P, nm, nx, ny), dtype=bool)
+            free[..., wi, wj] = free_w
             free_bits[:, mt_arr] = np.packbits(free, axis=-1)
             if keep_stacks:
                 assert ce_stack is not None and ace_stack is not None
-                ce_stack[:, mt_arr] = np.rint(ce).astype(np.int64)
-                ace_stack[:, mt_arr] = ace_i
+                for n_m, m in enumerate(mt):
+                    ce_stack[:, m][..., wi, wj] = np.rint(ce[:, n_m]).astype(np.int64)
+                    ace_stack[:, m][..., wi, wj] = ace_i[:, n_m]
             pp, mm, ii, jj = np.nonzero(bnd)
             parts.append(
                 (
                     pp.astype(np.int32),
                     mt_arr[mm].astype(np.int32),
-                    ii.astype(np.int32),
-                    jj.astype(np.int32),
+                    (ii + wi.start).astype(np.int32),
+                    (jj + wj.start).astype(np.int32),
                 )
             )
             values.append(ace_i[pp, mm, ii, jj])

@@ -2,9 +2,11 @@
 
 The grasp boundary is ``CE = 0 ∧ ACE > 0``; a grasp is a configuration of it whose ACE is
 the absolute maximum, or a local maximum at or above a threshold ``u``. Local maxima are
-taken per (spread, orientation) slice, as in the thesis (4.3 line 19, 4.4 line 23), in the
-8-neighbourhood and non-strictly, so a plateau of equal values gives all its cells (the
-finger-only grasps sliding along a bar of table 4.1). Grasps are sorted best first.
+taken per (spread, orientation) slice, as in the thesis (4.3 line 19, 4.4 line 23), as the
+maxima of the boundary's profiles: a cell not exceeded by its neighbours along x, or not
+exceeded by its neighbours along y (non-strictly). So a ridge of the boundary — the finger-only
+grasps sliding along a bar, table 4.1, or the grasps along one side of table 4.2 — gives all
+its cells, as in the thesis's tables. Grasps are sorted best first.
 
 ``synthesise_grasps`` runs the whole method from solids: rasterise the scene and the robot,
 compute the C-space by FFT, select the grasps.
@@ -23,7 +25,6 @@ from planners.cspace import CSpaceResult, compute_cspace
 from planners.geometry import compose
 from planners.raster import (
     ALL_HEIGHTS,
-    EIGHT,
     Band,
     Grid,
     RobotKernels,
@@ -36,6 +37,11 @@ from planners.raster import (
     rasterise_scene,
     robot_kernels,
 )
+
+
+#: Neighbourhoods of the profile maxima: along x and along y.
+_ALONG_X = np.ones((3, 1), dtype=bool)
+_ALONG_Y = np.ones((1, 3), dtype=bool)
 
 
 @dataclass(frozen=True)
@@ -108,8 +114,10 @@ def select_grasps(
     keys = np.unique(np.stack([bnd.p[bnd.ace >= u], bnd.m[bnd.ace >= u]], axis=1), axis=0)
     for p, m in keys:
         v = bnd.slice_values(int(p), int(m), shape)
-        peak = ndimage.maximum_filter(v, footprint=EIGHT, mode="constant", cval=0)
-        ii, jj = np.nonzero((v == peak) & (v >= u) & (v > 0))
+        ridge = (v >= ndimage.maximum_filter(v, footprint=_ALONG_X, mode="constant")) | (
+            v >= ndimage.maximum_filter(v, footprint=_ALONG_Y, mode="constant")
+        )
+        ii, jj = np.nonzero(ridge & (v >= u) & (v > 0))
         theta = float(result.thetas_rad[m])
         for i, j in zip(ii, jj):
             out.append(

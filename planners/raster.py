@@ -330,6 +330,69 @@ def rasterise_polygons(
     return mask
 
 
+def rasterise_convex_batch(
+    polygons: NDArray[np.floating], grid: Grid, *, dilate_m: float = 0.0
+) -> BoolArray:
+    """Conservative rasterisation of many convex polygons at once (column scanlines).
+
+    polygons : (B, k, 2) metres, convex, vertices in order (repeat a vertex to pad; k = 2
+        gives segments). dilate_m : cells grown by this on every side (as in
+        ``rasterise_polygons``, whose result this equals).
+    Returns (B, nx, ny) bool. For each column strip of cells the y-range of the polygon
+    clipped to the strip is the range of its vertices inside the strip and of its edges'
+    crossings of the strip's two sides (exact for convex polygons); a cell is marked when that
+    range overlaps the cell's rows by more than the tolerance and the polygon reaches into the
+    strip. Vectorised over polygons and columns.
+    """
+    poly = np.asarray(polygons, dtype=float)
+    B, k = poly.shape[:2]
+    nx, ny = grid.shape
+    r = grid.resolution_m
+    d = float(dilate_m)
+    tol = _OVERLAP_TOL * r
+    x0, y0 = grid.origin_m
+    xa = x0 + np.arange(nx) * r - d  # (nx,) strip left sides
+    xb = xa + r + 2 * d
+    px, py = poly[..., 0], poly[..., 1]  # (B, k)
+    qx, qy = np.roll(px, -1, axis=1), np.roll(py, -1, axis=1)
+    if k == 2:
+        qx, qy = qx.copy(), qy.copy()
+        qx[:, 1], qy[:, 1] = px[:, 1], py[:, 1]  # one edge, the second degenerate
+
+    def crossing(lines: FloatArray) -> tuple[FloatArray, FloatArray]:
+        X = lines[None, None, :]  # (1, 1, L)
+        ax, ay, bx, by = (v[..., None] for v in (px, py, qx, qy))
+        dx = bx - ax
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (X - ax) / dx
+            yi = ay + t * (by - ay)
+        ok = (t >= 0.0) & (t <= 1.0) & (dx != 0.0)
+        lo = np.where(ok, yi, np.inf).min(axis=1)
+        hi = np.where(ok, yi, -np.inf).max(axis=1)
+        vert = (dx == 0.0) & (np.abs(X - ax) <= 1e-12)
+        lo = np.minimum(lo, np.where(vert, np.minimum(ay, by), np.inf).min(axis=1))
+        hi = np.maximum(hi, np.where(vert, np.maximum(ay, by), -np.inf).max(axis=1))
+        return lo, hi  # (B, L)
+
+    lo_a, hi_a = crossing(xa)
+    lo_b, hi_b = crossing(xb)
+    inside = (px[:, :, None] >= xa[None, None, :]) & (px[:, :, None] <= xb[None, None, :])
+    lo_v = np.where(inside, py[:, :, None], np.inf).min(axis=1)
+    hi_v = np.where(inside, py[:, :, None], -np.inf).max(axis=1)
+    lo = np.minimum(np.minimum(lo_a, lo_b), lo_v)  # (B, nx)
+    hi = np.maximum(np.maximum(hi_a, hi_b), hi_v)
+    reach = (px.max(axis=1)[:, None] > xa[None, :] + tol) & (
+        px.min(axis=1)[:, None] < xb[None, :] - tol
+    )
+    ya = y0 + np.arange(ny) * r - d
+    yb = ya + r + 2 * d
+    return (
+        reach[:, :, None]
+        & (hi[:, :, None] > ya[None, None, :] + tol)
+        & (lo[:, :, None] < yb[None, None, :] - tol)
+    )
+
+
 def rasterise_shape(
     shape: Shape, grid: Grid, band: Band, *, dilate_m: float = 0.0, inflate_m: float = 0.0
 ) -> BoolArray:
@@ -440,6 +503,7 @@ def rasterise_scene(
     weights: SceneWeights = SceneWeights(),
     border: bool = True,
     floor_polygon_m: FloatArray | None = None,
+    max_bytes: float = 2e9,
 ) -> SceneBitmaps:
     """E*, AE*, movable and FM bitmaps of ``solids`` on ``grid`` for each band.
 
@@ -448,11 +512,18 @@ def rasterise_scene(
         FFT correlation equal to the zero-padded one for connected robots).
     floor_polygon_m : optional convex (k, 2) polygon of the floor in grid coordinates; cells
         not entirely on the floor are obstacles.
-    An empty scene is allowed (only the border, if any).
+    An empty scene is allowed (only the border, if any). A grid whose bitmaps would exceed
+    ``max_bytes`` is refused before allocating.
     """
     if not bands:
         raise ValueError("bands is empty")
     nb = len(bands)
+    need = 14.0 * nb * grid.shape[0] * grid.shape[1]
+    if need > max_bytes:
+        raise ValueError(
+            f"grid {grid.shape[0]} x {grid.shape[1]} x {nb} bands needs {need / 1e9:.2f} GB of "
+            f"bitmaps (> max_bytes={max_bytes / 1e9:.2f} GB); use a coarser resolution"
+        )
     shape = (nb, *grid.shape)
     obst = np.zeros(shape, dtype=bool)
     mov = np.zeros(shape, dtype=bool)
@@ -611,6 +682,32 @@ class RobotKernels:
         return True
 
 
+def _draw_part(
+    shape: Shape, theta: float, kgrid: Grid, bands: Sequence[Band], margins: RobotMargins
+) -> tuple[BoolArray, BoolArray | None, list[int]]:
+    """Cells (and FA cells) of one robot part rotated by theta; per band only for meshes."""
+    d = margins.inflation_m(shape_radius(shape))
+    rs = _rotated(shape, theta)
+    is_box = isinstance(rs, Box)
+    dil = margins.translation_m + (0.0 if is_box else d)
+    segs = grasp_segments(rs, d if is_box else 0.0)
+    in_bands = [b for b, band in enumerate(bands) if band.overlaps(*z_range(rs))]
+    if not in_bands:
+        return np.zeros(kgrid.shape, dtype=bool), None, []
+    seg_cells = (
+        rasterise_polygons(segs, kgrid, dilate_m=dil + 0.25 * kgrid.resolution_m) if segs else None
+    )
+    if isinstance(rs, Mesh):
+        stack = np.zeros((len(bands), *kgrid.shape), dtype=bool)
+        for b in in_bands:
+            stack[b] = rasterise_shape(rs, kgrid, bands[b], dilate_m=dil)
+        return stack, None, in_bands
+    cells = rasterise_shape(
+        rs, kgrid, bands[in_bands[0]], dilate_m=dil, inflate_m=d if is_box else 0.0
+    )
+    return cells, (cells & seg_cells) if seg_cells is not None else None, in_bands
+
+
 def robot_kernels(
     parts: RobotParts | object,
     resolution_m: float,
@@ -665,23 +762,73 @@ def robot_kernels(
     kgrid = Grid((-(c + 0.5) * r, -(c + 0.5) * r), r, (size, size))
     occ = np.zeros((sp.size, th.size, len(bands), size, size), dtype=bool)
     fa = np.zeros_like(occ)
+    # Distinct parts (boxes compare by value: a part common to every spread is drawn once).
+    uniq: list[Shape] = []
+    users: list[list[int]] = []
     for p, pl in enumerate(part_lists):
-        infl = [margins.inflation_m(shape_radius(s)) for s in pl]
-        for m, theta in enumerate(th):
-            for s, d in zip(pl, infl):
-                rs = _rotated(s, float(theta))
-                is_box = isinstance(rs, Box)
-                dil = margins.translation_m + (0.0 if is_box else d)
-                segs = grasp_segments(rs, d if is_box else 0.0)
-                for b, band in enumerate(bands):
-                    cells = rasterise_shape(
-                        rs, kgrid, band, dilate_m=dil, inflate_m=d if is_box else 0.0
-                    )
-                    if not cells.any():
-                        continue
-                    occ[p, m, b] |= cells
-                    if segs:
-                        fa[p, m, b] |= cells & rasterise_polygons(segs, kgrid, dilate_m=dil)
+        for s in pl:
+            for u, known in enumerate(uniq):
+                if known is s or (isinstance(s, Box) and s == known):
+                    if p not in users[u]:
+                        users[u].append(p)
+                    break
+            else:
+                uniq.append(s)
+                users.append([p])
+    rots = np.stack([rotation_2d(float(t)) for t in th])  # (M, 2, 2)
+    # Polygons of every part at every orientation, drawn in batches of equal vertex count
+    # and growth; segments of the grasp faces likewise.
+    jobs: dict[tuple[int, float], list[tuple[int, int, FloatArray]]] = {}
+    for u, s in enumerate(uniq):
+        in_bands = [b for b, band in enumerate(bands) if band.overlaps(*z_range(s))]
+        if not in_bands:
+            continue
+        d = margins.inflation_m(shape_radius(s))
+        if isinstance(s, Mesh):
+            for m, theta in enumerate(th):
+                cells3, _, _ = _draw_part(s, float(theta), kgrid, bands, margins)
+                for p in users[u]:
+                    occ[p, m] |= cells3
+            continue
+        if isinstance(s, Box):
+            hx, hy = 0.5 * s.size_m[0] + d, 0.5 * s.size_m[1] + d
+            local = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
+            local = local @ rotation_2d(s.yaw_rad).T + np.asarray(s.center_m[:2])
+            dil = margins.translation_m
+            segs = grasp_segments(s, d)
+        else:
+            local = s.vertices_m
+            dil = margins.translation_m + d
+            segs = grasp_segments(s)
+        jobs.setdefault((local.shape[0], dil), []).append((u, -1, local))
+        # grasp faces often lie on cell edges: a quarter cell more catches the cells on
+        # both sides, and the part's own cells among them are its FA cells
+        for n_s, seg in enumerate(segs):
+            jobs.setdefault((2, dil + 0.25 * r), []).append((u, n_s, seg))
+    drawn: dict[tuple[int, int], BoolArray] = {}
+    cell_budget = max(1, int(3e7 // (size * size)))
+    for (_k, dil), items in jobs.items():
+        polys = np.concatenate([np.einsum("kd,med->mke", loc, rots) for _, _, loc in items])
+        cells = np.concatenate(
+            [
+                rasterise_convex_batch(polys[i : i + cell_budget], kgrid, dilate_m=dil)
+                for i in range(0, polys.shape[0], cell_budget)
+            ]
+        ).reshape(len(items), th.size, size, size)
+        for n, (u, n_s, _) in enumerate(items):
+            drawn[(u, n_s)] = cells[n]
+    for u, s in enumerate(uniq):
+        if (u, -1) not in drawn:
+            continue
+        cells = drawn[(u, -1)]
+        hits = [drawn[key] for key in drawn if key[0] == u and key[1] >= 0]
+        fa_cells = cells & np.logical_or.reduce(hits) if hits else None
+        in_bands = [b for b, band in enumerate(bands) if band.overlaps(*z_range(s))]
+        for p in users[u]:
+            for b in in_bands:
+                occ[p, :, b] |= cells
+                if fa_cells is not None:
+                    fa[p, :, b] |= fa_cells
     if not occ.any(axis=(2, 3, 4)).all():
         raise ValueError("parts: the robot has no cell in any band at some orientation")
     pts = np.vstack([_footprint_points(s) for s in part_lists[0]])

@@ -1,0 +1,221 @@
+"""The kept C-space as an O(1) collision test (thesis §4.6): "is pose (x, y, θ) free?".
+
+``CSpace`` stores, bit-packed, the free configurations ``CE = 0`` of a robot for every
+orientation θ_m = -π + m 2π/M (and spread) on a grid, and answers for single poses and for
+arrays of poses by looking up the pose's cell and nearest orientation.
+
+**Soundness.** ``build_cspace`` draws the robot grown for the discretisation, so that a pose
+it calls free has no contact in the 3-D world (the solids given):
+
+* translation: the pose lies in the cell whose centre it is looked up at, at most r/2 away
+  in x and in y; every robot bitmap is drawn with its cells grown by r/2 (the Minkowski sum of
+  the robot with the square [-r/2, r/2]², ``translation_margin_m``);
+* rotation: the pose's θ is at most π/M from the orientation looked up; a point at distance
+  ρ from the robot's origin moves by at most 2ρ sin(π/2M), so every part is inflated by that
+  for its farthest corner (``margin_rad = π/M``);
+* touching: every part is inflated by ``clearance_m`` (> 0) as well, so contacts of zero
+  area (faces touching) are caught; obstacle cells are marked on any overlap, robot cells too;
+* heights: the bands partition z, so two solids whose z-ranges overlap share a band, in
+  which both are drawn;
+* leaving the floor: the grid's border ring is an obstacle and a pose outside the grid is
+  not free.
+
+So the robot at the true pose is contained in the grown robot at the looked-up grid pose; if
+it overlapped an obstacle, that overlap would mark a common cell and CE there would be > 0.
+``margin_m`` is the largest distance by which the robot was grown (its farthest point).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from planners.cspace import MAX_BYTES, CSpaceResult, compute_cspace
+from planners.geometry import FloatArray
+from planners.raster import (
+    ALL_HEIGHTS,
+    Band,
+    BoolArray,
+    Grid,
+    RobotMargins,
+    SceneSolid,
+    SceneWeights,
+    Shape,
+    orientations,
+    rasterise_scene,
+    robot_kernels,
+)
+
+#: Relative slack added to the margins so that poses exactly on a cell or angle limit are
+#: covered despite rounding.
+_SLACK = 1e-6
+
+
+@dataclass(frozen=True, eq=False)
+class CSpace:
+    """Free configurations of a robot, bit-packed, with the grid they live on.
+
+    grid : cells of positions (origin_m, resolution_m, shape (nx, ny)).
+    thetas_rad : (M,) orientations θ_m = -π + m 2π/M.
+    spreads_m : (P,) spreads (gripper openings) the stack was computed for.
+    free_bits : (P, M, nx, ceil(ny / 8)) uint8, ``np.packbits`` along y of "free".
+    translation_margin_m : growth of the robot in x and y for the position error (m).
+    margin_rad : largest orientation error covered (rad), π/M.
+    margin_m : largest growth of the robot (m): translation (half a cell diagonal), rotation
+        sweep of the farthest point and clearance.
+    clearance_m : the safety distance included in the growth (m).
+    """
+
+    grid: Grid
+    thetas_rad: NDArray[np.float64]
+    spreads_m: NDArray[np.float64]
+    free_bits: NDArray[np.uint8]
+    translation_margin_m: float
+    margin_rad: float
+    margin_m: float
+    clearance_m: float
+
+    @property
+    def origin_m(self) -> tuple[float, float]:
+        return self.grid.origin_m
+
+    @property
+    def resolution_m(self) -> float:
+        return self.grid.resolution_m
+
+    @property
+    def n_theta(self) -> int:
+        return int(self.thetas_rad.size)
+
+    @property
+    def nbytes(self) -> int:
+        return int(self.free_bits.nbytes)
+
+    def free_mask(self, m: int, p: int = 0) -> BoolArray:
+        """(nx, ny) bool free cells at orientation index m and spread index p."""
+        ny = self.grid.shape[1]
+        return np.unpackbits(self.free_bits[p, m], axis=-1, count=ny).astype(bool)
+
+    def theta_index(self, theta_rad: ArrayLike) -> NDArray[np.int64]:
+        """Index of the nearest orientation θ_m for angles (rad), any range."""
+        t = np.asarray(theta_rad, dtype=float)
+        M = self.n_theta
+        return np.mod(np.rint((t + math.pi) * (M / (2 * math.pi))), M).astype(np.int64)
+
+    def are_free(self, poses: ArrayLike, spread_index: int = 0) -> BoolArray:
+        """(k,) bool: which of the poses (k, 3) = (x_m, y_m, theta_rad) are free.
+
+        A pose off the grid is not free. Non-finite poses raise ValueError.
+        """
+        q = np.asarray(poses, dtype=float)
+        if q.ndim == 1:
+            q = q[None, :]
+        if q.ndim != 2 or q.shape[1] != 3:
+            raise ValueError(f"poses must have shape (k, 3), got {np.shape(poses)}")
+        if not np.all(np.isfinite(q)):
+            raise ValueError("poses must be finite (got NaN or inf)")
+        P = self.spreads_m.size
+        if not 0 <= int(spread_index) < P:
+            raise ValueError(f"spread_index must be in [0, {P}), got {spread_index}")
+        ij = self.grid.cell_of(q[:, :2])
+        nx, ny = self.grid.shape
+        inside = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
+        out = np.zeros(q.shape[0], dtype=bool)
+        if inside.any():
+            i, j = ij[inside, 0], ij[inside, 1]
+            m = self.theta_index(q[inside, 2])
+            byte = self.free_bits[int(spread_index), m, i, j >> 3]
+            out[inside] = ((byte >> (7 - (j & 7))) & 1).astype(bool)
+        return out
+
+    def is_free(self, pose: Sequence[float], spread_index: int = 0) -> bool:
+        """True when the single pose (x_m, y_m, theta_rad) is free."""
+        q = np.asarray(pose, dtype=float).reshape(-1)
+        if q.size != 3:
+            raise ValueError(f"pose must be (x, y, theta), got {pose!r}")
+        return bool(self.are_free(q[None, :], spread_index)[0])
+
+    def __call__(self, poses: ArrayLike) -> BoolArray:
+        """``are_free`` at spread 0: usable as a planner's ``collision_fn``."""
+        return self.are_free(poses)
+
+
+def soundness_margins(resolution_m: float, n_theta: int, clearance_m: float) -> RobotMargins:
+    """The growth that makes the nearest-cell, nearest-angle look-up sound (see module)."""
+    return RobotMargins(
+        translation_m=0.5 * resolution_m * (1 + _SLACK),
+        rotation_rad=math.pi / n_theta * (1 + _SLACK),
+        clearance_m=clearance_m,
+    )
+
+
+def build_cspace(
+    robot: Sequence[Shape] | Callable[[float], Sequence[Shape]],
+    solids: Sequence[SceneSolid | Shape],
+    grid: Grid,
+    n_theta: int,
+    spreads_m: Sequence[float] = (0.0,),
+    bands: Sequence[Band] = ALL_HEIGHTS,
+    *,
+    clearance_m: float = 0.01,
+    floor_polygon_m: FloatArray | None = None,
+    max_bytes: float = MAX_BYTES,
+) -> CSpace:
+    """A sound ``CSpace`` of ``robot`` among ``solids`` on ``grid`` for M = n_theta angles.
+
+    robot : parts in the robot frame (or ``spread_m -> parts``); solids : the scene (plain
+    solids are obstacles); bands : height bands partitioning z; clearance_m : safety distance
+    (> 0 also catches faces that only touch); floor_polygon_m : optional convex floor outline
+    (cells off it are obstacles). The grid's border ring is an obstacle: the robot may not
+    leave the grid. Raises ValueError for bad input or a stack beyond ``max_bytes``.
+    """
+    th = orientations(n_theta)
+    if not (math.isfinite(clearance_m) and clearance_m >= 0):
+        raise ValueError(f"clearance_m must be finite and >= 0, got {clearance_m!r}")
+    scene_solids = [s if isinstance(s, SceneSolid) else SceneSolid(s, "obstacle") for s in solids]
+    nx, ny = grid.shape
+    P = len(tuple(spreads_m))
+    packed = P * len(th) * nx * math.ceil(ny / 8)
+    if packed > max_bytes:
+        raise ValueError(
+            f"grid {nx} x {ny} with {len(th)} orientations needs {packed / 1e9:.2f} GB "
+            f"(> max_bytes={max_bytes / 1e9:.2f} GB)"
+        )
+    margins = soundness_margins(grid.resolution_m, len(th), clearance_m)
+    kernels = robot_kernels(
+        robot, grid.resolution_m, th, spreads_m, bands, margins=margins, v_grasp=1
+    )
+    scene = rasterise_scene(
+        scene_solids,
+        grid,
+        bands,
+        weights=SceneWeights(v_grasp=1),
+        border=True,
+        floor_polygon_m=floor_polygon_m,
+        max_bytes=max_bytes,
+    )
+    result = compute_cspace(scene, kernels, with_ace=False, max_bytes=max_bytes)
+    return from_result(result, margins, kernels.radius_m)
+
+
+def from_result(result: CSpaceResult, margins: RobotMargins, radius_m: float) -> CSpace:
+    """Wrap a computed C-space whose robot was grown by ``margins`` as a ``CSpace``."""
+    margin_m = (
+        math.hypot(margins.translation_m, margins.translation_m)
+        + 2 * radius_m * math.sin(0.5 * margins.rotation_rad)
+        + margins.clearance_m
+    )
+    return CSpace(
+        result.grid,
+        result.thetas_rad,
+        result.spreads_m,
+        result.free_bits,
+        margins.translation_m,
+        margins.rotation_rad,
+        margin_m,
+        margins.clearance_m,
+    )

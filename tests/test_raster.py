@@ -1,0 +1,181 @@
+"""Rasterisation: conservative cells, batch = per-polygon, boundaries, bands, meshes, pockets."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+
+from planners.geometry import Box, Mesh
+from planners.raster import (
+    ALL_HEIGHTS,
+    Band,
+    Grid,
+    Prism,
+    SceneSolid,
+    bands_from_breaks,
+    contour_length,
+    exterior_boundary,
+    orientations,
+    rasterise_convex_batch,
+    rasterise_polygons,
+    rasterise_scene,
+    rasterise_shape,
+    robot_kernels,
+)
+
+GRID = Grid((-1.03, -0.97), 0.1, (21, 23))
+
+
+def random_polygons(seed: int, count: int) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for t in range(count):
+        c = rng.uniform(-0.8, 0.8, 2)
+        kind = t % 3
+        if kind == 0:
+            hx, hy = rng.uniform(0.01, 0.5, 2)
+            th = 0.0 if t % 5 == 0 else rng.uniform(-3, 3)
+            rot = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+            out.append(np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]]) @ rot.T + c)
+        elif kind == 1:
+            p = c + rng.uniform(-0.5, 0.5, (3, 2))
+            d1, d2 = p[1] - p[0], p[2] - p[0]
+            out.append(p if d1[0] * d2[1] - d1[1] * d2[0] > 0 else p[::-1].copy())
+        else:
+            p = c + rng.uniform(-0.5, 0.5, (2, 2))
+            if t % 7 == 2:
+                p[1, 0] = p[0, 0]  # vertical segment
+            out.append(p)
+    return out
+
+
+def test_rasterisation_is_conservative_and_only_marks_overlapped_cells() -> None:
+    rng = np.random.default_rng(7)
+    for poly in random_polygons(1, 60):
+        if len(poly) < 3:
+            continue
+        mask = rasterise_polygons([poly], GRID)
+        # every point inside the polygon lies in a marked cell
+        w = rng.random((400, len(poly)))
+        w /= w.sum(axis=1, keepdims=True)
+        pts = w @ poly
+        ij = GRID.cell_of(pts)
+        ok = (ij[:, 0] >= 0) & (ij[:, 0] < 21) & (ij[:, 1] >= 0) & (ij[:, 1] < 23)
+        assert mask[ij[ok, 0], ij[ok, 1]].all()
+        # a marked cell never lies entirely outside the polygon's bounding box
+        ii, jj = np.nonzero(mask)
+        x, y = GRID.centres_x()[ii], GRID.centres_y()[jj]
+        lo, hi = poly.min(axis=0), poly.max(axis=0)
+        assert np.all(x + 0.05 > lo[0]) and np.all(x - 0.05 < hi[0])
+        assert np.all(y + 0.05 > lo[1]) and np.all(y - 0.05 < hi[1])
+
+
+@pytest.mark.parametrize("dilate", [0.0, 0.03])
+def test_batch_scanline_equals_separating_axis_rasteriser(dilate: float) -> None:
+    for poly in random_polygons(2, 150):
+        a = rasterise_polygons([poly], GRID, dilate_m=dilate)
+        b = rasterise_convex_batch(poly[None], GRID, dilate_m=dilate)[0]
+        np.testing.assert_array_equal(a, b)
+
+
+def test_edges_on_cell_boundaries_mark_no_extra_cells() -> None:
+    g = Grid((0.0, 0.0), 1.0, (10, 10))
+    box = Box((3.0, 4.5, 0.5), (2.0, 3.0, 1.0))  # x 2..4, y 3..6
+    m = rasterise_shape(box, g, ALL_HEIGHTS[0])
+    assert np.count_nonzero(m) == 6 and m[2:4, 3:6].all()
+
+
+def test_exterior_boundary_and_contour_length() -> None:
+    m = np.zeros((9, 9), dtype=bool)
+    m[4, 4] = True
+    ring = exterior_boundary(m)
+    assert np.count_nonzero(ring) == 8 and not ring[4, 4]
+    r = np.zeros((10, 10), dtype=bool)
+    r[2:5, 3:7] = True  # 3 x 4
+    assert contour_length(r) == 10
+    assert np.count_nonzero(exterior_boundary(r)) == 5 * 6 - 12
+    assert contour_length(np.zeros((3, 3), bool)) == 0
+
+
+def test_bands_partition_heights_and_select_solids() -> None:
+    bands = bands_from_breaks([0.03, 0.07], ("floor", "fork", "body"))
+    assert bands[0].z_min_m == -math.inf and bands[-1].z_max_m == math.inf
+    blade = Box((0, 0, 0.05), (1, 0.1, 0.04))
+    assert [b.overlaps(blade.z_min_m, blade.z_max_m) for b in bands] == [False, True, False]
+    with pytest.raises(ValueError, match="increasing"):
+        bands_from_breaks([0.1, 0.05])
+    with pytest.raises(ValueError):
+        Band(1.0, 1.0)
+
+
+def test_mesh_is_rasterised_with_its_section_filled() -> None:
+    tm = trimesh.creation.box(extents=(0.8, 0.5, 1.0))
+    tm.apply_translation((0.1, -0.2, 0.5))
+    mesh = Mesh(np.asarray(tm.vertices), np.asarray(tm.faces))
+    box = Box((0.1, -0.2, 0.5), (0.8, 0.5, 1.0))
+    band = Band(0.2, 0.4)
+    np.testing.assert_array_equal(
+        rasterise_shape(mesh, GRID, band), rasterise_shape(box, GRID, band)
+    )
+    assert not rasterise_shape(mesh, GRID, Band(1.5, 2.0)).any()
+
+
+def test_scene_values_and_grasp_zone_on_the_exterior_boundary() -> None:
+    g = Grid((0.0, 0.0), 1.0, (20, 20))
+    seg = np.array([[5.0, 5.0], [5.0, 8.0]])  # the movable's -x face
+    solids = [
+        SceneSolid(Box((6.5, 6.5, 0.5), (3.0, 3.0, 1.0)), "movable", (seg,)),
+        SceneSolid(Prism(np.array([[12.0, 12.0], [15.0, 12.0], [15.0, 14.0]]))),
+    ]
+    sc = rasterise_scene(solids, g)
+    e, ae, fm = sc.e[0], sc.ae[0], sc.fm[0]
+    assert e[5:8, 5:8].all() and e[0].all() and e[:, -1].all()  # object and border
+    assert (ae[5:8, 5:8] == 2).all() and ae[4, 6] == sc.v_grasp  # FM left of the face
+    assert fm[4, 4:9].all() and fm.sum() <= 9  # across the face (and round its ends)
+    ii, jj = np.nonzero(fm)
+    assert np.all(ii <= 6) and np.all((jj >= 4) & (jj <= 8))
+    assert (fm <= exterior_boundary(sc.movable[0])).all()
+    assert ae[13, 12] == 1 and ae[11, 12] == 1  # obstacle and its exterior boundary
+
+
+def test_pallet_pockets_are_resolved_at_two_centimetres() -> None:
+    from forklift_env.models import EPAL
+
+    g = Grid((-0.71, -0.51), 0.02, (71, 51))
+    fork = Band(0.03, 0.07)
+    m = np.zeros(g.shape, dtype=bool)
+    for b in EPAL.boxes():
+        m |= rasterise_shape(b, g, fork)
+    assert not any(b.name.startswith("bottom") and b.z_max_m > 0.03 for b in EPAL.boxes())
+    # from the 800 mm side, along x: free rows between the block rows
+    free_rows = ~m.any(axis=0)
+    y = g.centres_y()
+    for c in EPAL.pocket_centres_m("short"):
+        in_pocket = np.abs(y - c) < 0.5 * EPAL.pocket_width_m("short")
+        assert np.count_nonzero(free_rows & in_pocket) >= 10  # 227.5 mm -> >= 10 free cells
+
+
+def test_thin_forks_are_drawn_anew_at_every_orientation() -> None:
+    blade = Box((1.0, 0.2, 0.05), (1.15, 0.1, 0.04), name="blade", grasp_faces=("-y",))
+    k = robot_kernels([blade], 0.04, orientations(64))
+    counts = k.occupancy[0, :, 0].sum(axis=(1, 2))
+    area_cells = 1.15 * 0.1 / 0.04**2
+    assert counts.min() >= area_cells and counts.max() <= 3.5 * area_cells
+    assert k.fa[0].any(axis=(2, 3)).all()  # the inner face is there at every angle
+    # θ and θ + π are point reflections of each other about the origin cell
+    np.testing.assert_array_equal(k.occupancy[0, 32:], k.occupancy[0, :32, :, ::-1, ::-1])
+
+
+def test_grid_rejects_bad_values() -> None:
+    with pytest.raises(ValueError, match="resolution_m"):
+        Grid((0.0, 0.0), 0.0, (3, 3))
+    with pytest.raises(ValueError, match="resolution_m"):
+        Grid((0.0, 0.0), float("nan"), (3, 3))
+    with pytest.raises(ValueError, match="shape"):
+        Grid((0.0, 0.0), 0.1, (0, 3))
+    with pytest.raises(ValueError, match="bounds_m"):
+        Grid.covering((0, 0, 0, 1), 0.1)
+    assert Grid.covering((-10, -10, 10, 10), 0.1).shape == (200, 200)
