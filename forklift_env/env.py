@@ -99,7 +99,7 @@ CAMERAS = ("top", "chase")
 
 
 def commands_from_action(
-    action: Sequence[float], limits: TruckLimits
+    action: Sequence[float] | NDArray[np.floating[Any]], limits: TruckLimits
 ) -> tuple[float, float, float, float]:
     """Physical commands of a normalised action (each component clipped to [-1, 1]).
 
