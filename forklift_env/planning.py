@@ -12,7 +12,8 @@
   pallet pose in the truck frame);
 - **exact box tests** (``BoxCollisionTest``: the truck's and the pallet's boxes against the
   scene's boxes, 3-D) for the straight moves next to a pallet, where the forks run inside
-  the pockets: the insertion, and the reverse-out after placing. Near the pick-up and the
+  the pockets: the insertion, the lifting and lowering of the pallet (the vertical sweep of
+  the forks and the pallet) and the reverse-out after placing. Near the pick-up and the
   placement (``SITE_RADIUS_M``), where a pallet may stand a hand's width from its
   neighbours, a transfer sample the 0.1 m C-space rejects is decided by the exact test.
 
@@ -99,6 +100,35 @@ def carried_parts(pallet_in_truck: Sequence[float], spread_m: float) -> list[Box
     z = pallet_underside_z_m(pallet_in_truck, FORKLIFT.carry_lift_m)
     pallet = boxes_placed(EPAL.boxes(), pallet_in_truck, z_offset_m=z)
     return truck_parts(FORKLIFT.carry_lift_m, spread_m) + pallet
+
+
+def lift_sweep_parts(pallet_in_truck: Sequence[float], spread_m: float) -> list[Box]:
+    """The truck and the pallet while the forks rise from insertion to carrying lift: every
+    part that moves (forks, carriage, backrest; the pallet) as the box spanning its whole
+    vertical travel, truck frame, m."""
+    low = truck_parts(FORKLIFT.insert_lift_m, spread_m)
+    high = truck_parts(FORKLIFT.carry_lift_m, spread_m)
+    out = [_vertical_union(a, b) for a, b in zip(low, high, strict=True)]
+    z = pallet_underside_z_m(pallet_in_truck, FORKLIFT.carry_lift_m)
+    for b in boxes_placed(EPAL.boxes(), pallet_in_truck):
+        out.append(
+            _vertical_union(
+                b,
+                Box((b.center_m[0], b.center_m[1], b.center_m[2] + z), b.size_m, b.yaw_rad, b.name),
+            )
+        )
+    return out
+
+
+def _vertical_union(a: Box, b: Box) -> Box:
+    """The box covering ``a`` and ``b``, the same box at two heights."""
+    z0, z1 = min(a.z_min_m, b.z_min_m), max(a.z_max_m, b.z_max_m)
+    return Box(
+        (a.center_m[0], a.center_m[1], 0.5 * (z0 + z1)),
+        (a.size_m[0], a.size_m[1], z1 - z0),
+        a.yaw_rad,
+        a.name,
+    )
 
 
 # --------------------------------------------------------------------------- exact test
@@ -298,6 +328,9 @@ class SceneSpaces:
     def placement(self, pallet_pose: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         pallet: list[Solid] = list(boxes_placed(EPAL.boxes(), pallet_pose))
         return BoxCollisionTest(truck_parts(FORKLIFT.insert_lift_m, spread_m), self.others + pallet)
+
+    def lifting(self, pallet_in_truck: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
+        return BoxCollisionTest(lift_sweep_parts(pallet_in_truck, spread_m), self.others)
 
     def carried_pallet_z_m(self, pallet_in_truck: Pose) -> float:
         return pallet_underside_z_m(pallet_in_truck, FORKLIFT.carry_lift_m)

@@ -73,7 +73,10 @@ class ManipulationSpaces(Protocol):
     the pallet on its forks at ``pallet_in_truck`` (pallet pose in the truck frame), in the
     scene without the task pallet. ``placement``: the empty truck at insertion lift with the
     task pallet standing at ``pallet_pose`` (the reverse-out after placing it).
-    ``carried_pallet_z_m``: the height of the pallet's underside while carried (m).
+    ``lifting``: the truck raising (or lowering) the pallet on its forks from insertion
+    to carrying lift at a standing pose, among every solid but the task pallet (the vertical
+    sweep of the forks and the pallet). ``carried_pallet_z_m``: the height of the pallet's
+    underside while carried (m).
     """
 
     def transit(self, spread_m: float) -> CollisionFn: ...
@@ -83,6 +86,8 @@ class ManipulationSpaces(Protocol):
     def transfer(self, pallet_in_truck: Pose, spread_m: float) -> CollisionFn: ...
 
     def placement(self, pallet_pose: Pose, spread_m: float) -> CollisionFn: ...
+
+    def lifting(self, pallet_in_truck: Pose, spread_m: float) -> CollisionFn: ...
 
     def carried_pallet_z_m(self, pallet_in_truck: Pose) -> float: ...
 
@@ -346,8 +351,9 @@ def _grasp_pose(g: GraspLike) -> Pose:
 
 
 def _insertion(run: _Run, gi: int) -> tuple[Pose, FloatArray, float, bool]:
-    """Pre-grasp pose, insertion samples, standoff distance and whether the insertion is
-    free (recorded as an ``insert`` trial)."""
+    """Pre-grasp pose, insertion samples, standoff distance and whether the grasp can be
+    taken: the straight insertion is free (an ``insert`` trial) and so is the lifting of the
+    pallet at the grasp (a ``lift`` trial)."""
     t, cfg = run.task, run.cfg
     g = run.grasps[gi]
     pose = _grasp_pose(g)
@@ -358,7 +364,26 @@ def _insertion(run: _Run, gi: int) -> tuple[Pose, FloatArray, float, bool]:
     fn = run.space(run.spaces.insertion, float(g.spread_m))
     hit = first_collision(fn, poses)
     run.record("insert", gi, "S", "straight", pre, pose, d, poses, hit)
-    return pre, poses, d, hit is None
+    if hit is not None:
+        return pre, poses, d, False
+    return pre, poses, d, _vertical(run, "lift", gi, pose)
+
+
+def _vertical(run: _Run, phase: str, gi: int, pose: Pose) -> bool:
+    """Check (and record) raising or lowering the pallet at a standing truck pose."""
+    g = run.grasps[gi]
+    pit = as_pose(relative(_grasp_pose(g), run.task.pallet_pose))
+    fn = run.space(run.spaces.lifting, pit, float(g.spread_m))
+    at = np.asarray([pose], dtype=float)
+    hit = first_collision(fn, at)
+    run.record(phase, gi, phase, "vertical", pose, pose, 0.0, at, hit)
+    return hit is None
+
+
+def _grasp_usable(run: _Run, gi: int) -> bool:
+    """Whether the insertion and the lift of grasp ``gi`` were found free."""
+    checks = [t for t in run.trials if t.grasp_index == gi and t.phase in ("insert", "lift")]
+    return len(checks) == 2 and all(t.feasible for t in checks)
 
 
 def _curves(
@@ -477,6 +502,8 @@ def _transfer(
         ]
         free_retreats: dict[int, FloatArray] = {}
         for k, (place, goal_pallet) in enumerate(zip(places, goal_pallets, strict=True)):
+            if not _vertical(run, "lower", gi, place):
+                continue
             poses = straight_poses(place, -d, cfg.straight_step_m)
             fn_p = run.space(run.spaces.placement, goal_pallet, spread)
             hit = first_collision(fn_p, poses)
@@ -672,7 +699,7 @@ def _plan_with_search(run: _Run) -> tuple[Plan | None, bool]:
     free_inserts: dict[int, tuple[Pose, FloatArray, float]] = {}
     for trial_gi in range(len(run.grasps)):
         ins = [t for t in run.trials if t.phase == "insert" and t.grasp_index == trial_gi]
-        if ins and ins[0].feasible:
+        if ins and _grasp_usable(run, trial_gi):
             g = run.grasps[trial_gi]
             pose = _grasp_pose(g)
             pre = ins[0].start

@@ -26,8 +26,18 @@ SEGMENT_KINDS = ("transit", "insert", "lift", "transfer", "lower", "retreat")
 #: Why no plan exists (``Plan.reason``).
 REASONS = ("no_grasp", "no_transit", "no_transfer")
 #: Phases of a ``Trial``: the curves to a pre-grasp pose, the straight fork insertion, the
-#: curves to the placement pose, the straight reverse-out, and the fallback searches.
-PHASES = ("transit", "insert", "transfer", "retreat", "transit_search", "transfer_search")
+#: lifting of the pallet at the grasp, the curves to the placement pose, the lowering there,
+#: the straight reverse-out, and the fallback searches.
+PHASES = (
+    "transit",
+    "insert",
+    "lift",
+    "transfer",
+    "lower",
+    "retreat",
+    "transit_search",
+    "transfer_search",
+)
 
 
 def _pose_tuple(q: Sequence[float]) -> Pose:
@@ -98,9 +108,10 @@ class Trial:
     ----------
     phase : one of ``PHASES``.
     grasp_index : index into ``Plan.grasps`` of the grasp the candidate serves.
-    word : curve word (``"LSR"``, ``"L+S-R+"``), ``"S"`` for a straight move or
+    word : curve word (``"LSR"``, ``"L+S-R+"``), ``"S"`` for a straight move,
+        ``"lift"`` / ``"lower"`` for the vertical move of the forks, or ``"search"``.
+    family : ``"dubins"``, ``"reeds_shepp"``, ``"straight"``, ``"vertical"`` or
         ``"search"``.
-    family : ``"dubins"``, ``"reeds_shepp"``, ``"straight"`` or ``"search"``.
     start, goal : (x, y, yaw) the candidate runs between [m, rad].
     length_m : its length [m] (``inf`` for a search that found nothing).
     feasible : every sample free in the C-space.

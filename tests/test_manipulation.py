@@ -155,6 +155,12 @@ class ExactSpaces:
         others = [p for i, p in enumerate(self.pallets) if i != self.task]
         return self._empty(spread_m, [*others, tuple(pallet_pose)])
 
+    def lifting(self, pallet_in_truck, spread_m: float):
+        self.calls.append("lifting")
+        others = [p for i, p in enumerate(self.pallets) if i != self.task]
+        parts = [*forks(spread_m), placed(box(0, 0, 1.2, 0.8), pallet_in_truck)]
+        return collision_fn(parts, self.walls + [pallet_footprint(p) for p in others])
+
     def carried_pallet_z_m(self, pallet_in_truck) -> float:
         return FORKLIFT.carry_lift_m + FORKLIFT.fork_thickness_m - 0.122
 
