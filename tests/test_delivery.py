@@ -120,7 +120,7 @@ def test_agent_actions_are_in_the_action_space() -> None:
 
     env = ForkliftPalletEnv(scene=scene)
     obs, _ = env.reset(seed=0)
-    phases = []
+    phases: list[str] = []
     while not agent.done:
         action = agent.act(obs)
         assert action.shape == (4,) and action.dtype == np.float32
