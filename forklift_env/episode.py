@@ -99,6 +99,8 @@ def run_episode(
                 obs, _, terminated, truncated, info = env.step(np.zeros(4, dtype=np.float32))
                 steps += 1
         result = _result(scene, seed, plan.reason, plan_time, steps, info)
+        if not isinstance(scene_source, Scene):
+            result["scene"] = str(scene_source)
         result["wall_time_s"] = round(time.perf_counter() - t_start, 4)
         if png_path is not None:
             _write_picture(png_path, _top_with_trail(env, trail, PNG_SIZE))
