@@ -668,14 +668,23 @@ def _plan_with_curves(run: _Run) -> tuple[Plan | None, list[_Reached]]:
             leg = None
             if insert_free:
                 fn = run.space(run.spaces.transit, float(g.spread_m))
-                leg = _curves(run, "transit", gi, as_pose(run.task.start), [pre], [0], fn, False)
+                leg = _curves(
+                    run,
+                    "transit",
+                    gi,
+                    as_pose(run.task.start),
+                    [pre],
+                    [0],
+                    fn,
+                    run.cfg.tabulate_all,
+                )
         if leg is None:
             continue
         reached.append((gi, leg, insert_poses, d))
         if len(reached) > run.cfg.max_transfer_attempts:
             continue
         with _phase(run, "transfer"):
-            transfer = _transfer(run, gi, False)
+            transfer = _transfer(run, gi, run.cfg.tabulate_all)
         if transfer is not None:
             return _assemble(run, gi, leg, insert_poses, d, transfer), reached
     return None, reached
@@ -741,61 +750,36 @@ def _plan_with_search(run: _Run) -> tuple[Plan | None, bool]:
 
 
 def _tabulate(run: _Run, plan: Plan) -> None:
-    """Check every curve of every grasp (tables 5.2/5.3) without changing the plan."""
-    done = {(t.phase, t.grasp_index) for t in run.trials if t.feasible}
-    groups_done: set[tuple[int, int]] = set()
+    """Complete the tables 5.2/5.3 without changing the plan: every curve of the grasps the
+    planner did not reach, and the transfer curves from one grasp of each group (the side
+    of the pallet and the spread) that has a free transit."""
+    start = as_pose(run.task.start)
+    for gi in range(len(run.grasps)):
+        if any(t.grasp_index == gi and t.phase == "insert" for t in run.trials):
+            continue
+        g = run.grasps[gi]
+        with _phase(run, "transit"):
+            pre, _, _, usable = _insertion(run, gi)
+            if usable:
+                fn = run.space(run.spaces.transit, float(g.spread_m))
+                _curves(run, "transit", gi, start, [pre], [0], fn, True)
+    groups_done = {
+        grasp_group(
+            _grasp_pose(run.grasps[t.grasp_index]),
+            run.task.pallet_pose,
+            float(run.grasps[t.grasp_index].spread_m),
+        )
+        for t in run.trials
+        if t.phase in ("transfer", "transfer_search", "retreat", "lower")
+    }
     for gi in range(len(run.grasps)):
         g = run.grasps[gi]
-        pose = _grasp_pose(g)
-        group = grasp_group(pose, run.task.pallet_pose, float(g.spread_m))
-        transit_free = ("transit", gi) in done
-        if gi != plan.grasp_index:
-            with _phase(run, "transit"):
-                pre, _, _, insert_free = _insertion(run, gi)
-                fn = run.space(run.spaces.transit, float(g.spread_m))
-                transit_free = (
-                    _curves(run, "transit", gi, as_pose(run.task.start), [pre], [0], fn, True)
-                    is not None
-                    and insert_free
-                )
-        else:
-            with _phase(run, "transit"):
-                pre = as_pose(run.trials[[t.grasp_index for t in run.trials].index(gi)].start)
-                fn = run.space(run.spaces.transit, float(g.spread_m))
-                start = as_pose(run.task.start)
-                _recheck_remaining(run, "transit", gi, start, [pre], fn)
-        if transit_free and group not in groups_done:
-            groups_done.add(group)
-            with _phase(run, "transfer"):
-                if gi == plan.grasp_index:
-                    pit = as_pose(relative(pose, run.task.pallet_pose))
-                    places = placement_poses(run.task.goal_pallet_pose, pit)
-                    fn_t = run.space(run.spaces.transfer, pit, float(g.spread_m))
-                    _recheck_remaining(run, "transfer", gi, pose, places, fn_t)
-                else:
-                    _transfer(run, gi, True)
-
-
-def _recheck_remaining(
-    run: _Run, phase: str, gi: int, start: Pose, goals: Sequence[Pose], fn: CollisionFn
-) -> None:
-    """Check the curves of (phase, grasp) that the planner did not reach (it stopped at the
-    first free one), appending them to the trials in the same order."""
-    seen = {
-        (t.word, round(t.length_m, 9))
-        for t in run.trials
-        if t.phase == phase and t.grasp_index == gi
-    }
-    merged: list[tuple[float, int, str, Path]] = []
-    for goal in goals:
-        for k, (family, path) in enumerate(
-            curve_candidates(start, goal, run.task.turn_radius_m, run.cfg.families)
-        ):
-            merged.append((path.length, k, family, path))
-    merged.sort(key=lambda m: (round(m[0], 9), m[1]))
-    for _, _, family, path in merged:
-        if (path.word, round(path.length, 9)) in seen:
+        group = grasp_group(_grasp_pose(g), run.task.pallet_pose, float(g.spread_m))
+        transit_free = any(
+            t.grasp_index == gi and t.phase == "transit" and t.feasible for t in run.trials
+        )
+        if group in groups_done or not transit_free or not _grasp_usable(run, gi):
             continue
-        poses = path.sample(run.cfg.curve_step_m)
-        hit = first_collision(fn, poses)
-        run.record(phase, gi, path.word, family, start, path.q1, path.length, poses, hit)
+        groups_done.add(group)
+        with _phase(run, "transfer"):
+            _transfer(run, gi, True)

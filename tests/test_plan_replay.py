@@ -119,7 +119,9 @@ def test_random_scene_plans_replay_without_contacts(seed: int) -> None:
     assert replay_contacts(scene, plan) == []
 
 
-def test_thesis_grasps_three_sides_and_the_tables(builtin_plans: dict[str, tuple[Scene, Plan]]) -> None:
+def test_thesis_grasps_three_sides_and_the_tables(
+    builtin_plans: dict[str, tuple[Scene, Plan]],
+) -> None:
     scene, plan = builtin_plans["thesis"]
     pallet = scene.task_pallet.pose
     sides = set()
@@ -138,7 +140,9 @@ def test_thesis_grasps_three_sides_and_the_tables(builtin_plans: dict[str, tuple
     # the table lists the curves of each grasp in the order evaluated: shortest first
     for phase in ("transit", "transfer"):
         for gi in {t["grasp"] for t in data["tried"] if t["phase"] == phase}:
-            lengths = [t["length"] for t in data["tried"] if t["phase"] == phase and t["grasp"] == gi]
+            lengths = [
+                t["length"] for t in data["tried"] if t["phase"] == phase and t["grasp"] == gi
+            ]
             assert lengths == sorted(lengths)
     for t in data["tried"]:
         assert t["feasible"] == (t["collision"] is None) or t["phase"].endswith("search")
@@ -180,19 +184,27 @@ def test_bad_input_is_a_clear_error() -> None:
 
 
 def _thesis_with(walls: list[tuple[tuple[float, float], tuple[float, float]]]) -> Scene:
+    from importlib import resources
+
     import yaml
 
-    from forklift_env.scene import _scenes_dir
-
-    raw = yaml.safe_load((_scenes_dir() / "thesis.yaml").read_text())
+    raw = yaml.safe_load((resources.files("forklift_env") / "scenes" / "thesis.yaml").read_text())
     for start, end in walls:
         raw["obstacles"].append(
-            {"kind": "wall", "start": list(start), "end": list(end), "thickness": 0.2, "height": 3.0}
+            {
+                "kind": "wall",
+                "start": list(start),
+                "end": list(end),
+                "thickness": 0.2,
+                "height": 3.0,
+            }
         )
     return load_scene(raw)
 
 
-def _room(x0: float, y0: float, x1: float, y1: float) -> list[tuple[tuple[float, float], tuple[float, float]]]:
+def _room(
+    x0: float, y0: float, x1: float, y1: float
+) -> list[tuple[tuple[float, float], tuple[float, float]]]:
     return [((x0, y0), (x1, y0)), ((x1, y0), (x1, y1)), ((x1, y1), (x0, y1)), ((x0, y1), (x0, y0))]
 
 
@@ -203,7 +215,9 @@ def test_a_boxed_in_pallet_has_no_transit() -> None:
     assert plan.reason == "no_transit"
     assert plan.grasps and not plan.segments
     assert not any(t.feasible for t in plan.trials("transit"))
-    assert plan.trials("transit_search") and not any(t.feasible for t in plan.trials("transit_search"))
+    assert plan.trials("transit_search") and not any(
+        t.feasible for t in plan.trials("transit_search")
+    )
     assert json.loads(json.dumps(plan_to_dict(plan), allow_nan=False))["reason"] == "no_transit"
 
 
