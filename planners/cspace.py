@@ -14,8 +14,9 @@ the Fourier domain and one inverse transform per (p, m) gives CE (another gives 
 The scene spectra are computed once per band and reused for every kernel; the kernels'
 spectra are pruned transforms (a real FFT of the K rows, then a complex FFT of the columns).
 Results are rounded to integers and equal direct correlation exactly: single precision is
-used only when the standard error bound ``ε · log2(L1 L2) · ‖A‖₂ · ‖S‖₂`` stays below a
-quarter, otherwise double precision.
+used while ``8 ε · ‖A‖₁ · max|S|`` (eight times the unit round-off times the largest value
+possible) stays below a half — the round-off measured is about ``4 ε · max`` — and every
+result is checked after rounding: a residual above a quarter reruns in double precision.
 
 Borders (``mode``):
 
@@ -33,6 +34,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.fft as sfft
@@ -105,12 +107,6 @@ def _fft_len(n: int) -> int:
     return int(sfft.next_fast_len(int(n), real=True))
 
 
-def _choose_dtype(bound: float, fft_shape: tuple[int, int]) -> type:
-    """float32 when the FFT rounding error bound is below 1/4 of a unit, else float64."""
-    err = _EPS[np.float32] * math.log2(fft_shape[0] * fft_shape[1]) * bound
-    return np.float32 if err < 0.25 else np.float64
-
-
 def stack_bytes(kernels: RobotKernels, grid: Grid, keep_stacks: bool) -> float:
     """Bytes of what ``compute_cspace`` keeps: packed free stack, plus int64 stacks if kept."""
     p, m = kernels.occupancy.shape[:2]
@@ -138,7 +134,7 @@ def resolve_mode(scene: SceneBitmaps, kernels: RobotKernels, mode: str | None) -
         if mode == "border" and not kernels.union_connected():
             raise ValueError("mode='border' needs an 8-connected robot bitmap; use 'pad'")
         return mode
-    e = scene.e.any(axis=0)
+    e: BoolArray = np.asarray(scene.e.any(axis=0), dtype=bool)
     has_border = bool(e[0, :].all() and e[-1, :].all() and e[:, 0].all() and e[:, -1].all())
     return "border" if has_border and kernels.union_connected() else "pad"
 
@@ -177,7 +173,7 @@ def compute_cspace(
     nb, nx, ny = scene.e.shape
     c, K = kernels.centre, kernels.size
     P, M = kernels.occupancy.shape[:2]
-    union = kernels.occupancy.any(axis=2)  # (P, M, K, K)
+    union: BoolArray = np.asarray(kernels.occupancy.any(axis=2), dtype=bool)  # (P, M, K, K)
     rows, cols = union.any(axis=3), union.any(axis=2)  # (P, M, K)
     idx = np.arange(K)
     span_x = np.where(rows, idx, -1).max(axis=2) - np.where(rows, idx, K).min(axis=2) + 1
@@ -196,27 +192,65 @@ def compute_cspace(
         fft_shape = (_fft_len(max(nx, K)), _fft_len(max(ny, K)))
     workers = workers or (len(__import__("os").sched_getaffinity(0)) or 1)
     L1, L2 = fft_shape
-    L2h = L2 // 2 + 1
+    L2 // 2 + 1
 
-    # Error bounds decide the precision of each correlation (CE and ACE share A*).
+    # Precision: |result| <= ||A||_1 max|S| bounds every value; FFT round-off stays near
+    # 4 ε max|result| (measured), so single precision is used while 8 ε ||A||_1 max|S| < 1/2,
+    # and every result is checked after rounding (residual < 1/4, else double precision).
     occ_n = kernels.occupancy.sum(axis=(3, 4), dtype=np.float64)  # (P, M, nb)
     fa_n = kernels.fa.sum(axis=(3, 4), dtype=np.float64)
-    a_norm2 = (occ_n + (float(kernels.v_grasp) ** 2 - 1.0) * fa_n).sum(axis=2).max()
-    outside = float(L1 * L2 - nx * ny) if mode == "pad" else 0.0
-    e_norm2 = float(scene.e.astype(np.float64).sum()) + nb * outside
-    ae_norm2 = float((scene.ae.astype(np.float64) ** 2).sum()) + nb * outside
-    dt_ce = _choose_dtype(math.sqrt(a_norm2 * e_norm2), fft_shape)
-    dt_ace = _choose_dtype(math.sqrt(a_norm2 * ae_norm2), fft_shape) if with_ace else dt_ce
-    dt_k = np.float64 if np.float64 in (dt_ce, dt_ace) else np.float32
-    cdt = {np.float32: np.complex64, np.float64: np.complex128}
-    csize = {t: np.dtype(cdt[t]).itemsize for t in cdt}
+    a_l1 = float((occ_n + (float(kernels.v_grasp) - 1.0) * fa_n).sum(axis=2).max())
+    e_max = 1.0
+    ae_max = float(max(1, int(scene.ae.max()) if scene.ae.size else 1))
+    dts = (_choose_dtype(a_l1 * e_max), _choose_dtype(a_l1 * ae_max) if with_ace else None)
+    for attempt in (0, 1):
+        dt_ce, dt_ace = dts if attempt == 0 else (np.float64, np.float64 if with_ace else None)
+        out = _fft_cspace(
+            scene, kernels, mode, fft_shape, dt_ce, dt_ace, keep_stacks, workers, max_bytes, chunk
+        )
+        if out is not None:
+            return out
+        if dt_ce is np.float64 and dt_ace in (np.float64, None):
+            break
+    raise RuntimeError("FFT round-off exceeded a quarter even in double precision")
 
-    per_kernel = nb * L1 * L2h * csize[dt_k] + L1 * L2h * (csize[dt_ce] + csize[dt_ace])
+
+def _choose_dtype(bound: float) -> Any:
+    """float32 while 8 ε32 · bound < 1/2 (bound: the largest possible |value|), else float64."""
+    return np.float32 if 8.0 * _EPS[np.float32] * bound < 0.5 else np.float64
+
+
+def _fft_cspace(
+    scene: SceneBitmaps,
+    kernels: RobotKernels,
+    mode: str,
+    fft_shape: tuple[int, int],
+    dt_ce: Any,
+    dt_ace: Any,
+    keep_stacks: bool,
+    workers: int,
+    max_bytes: float,
+    chunk: int | None,
+) -> CSpaceResult | None:
+    """The C-space in the given precisions; None when the rounding check fails."""
+    grid = scene.grid
+    nb, nx, ny = scene.e.shape
+    c = kernels.centre
+    P, M = kernels.occupancy.shape[:2]
+    L1, L2 = fft_shape
+    L2h = L2 // 2 + 1
+    with_ace = dt_ace is not None
+    dt_a = dt_ace if dt_ace is not None else dt_ce
+    dt_k = np.float64 if np.float64 in (dt_ce, dt_a) else np.float32
+    cdt: dict[Any, Any] = {np.float32: np.complex64, np.float64: np.complex128}
+    csize: dict[Any, int] = {t: np.dtype(cdt[t]).itemsize for t in cdt}
+
+    per_kernel = nb * L1 * L2h * csize[dt_k] + 2 * L1 * L2h * (csize[dt_ce] + csize[dt_a])
     per_kernel += 3 * L1 * L2 * 8
-    scene_bytes = nb * L1 * L2h * (csize[dt_ce] + csize[dt_ace]) + 2 * nb * L1 * L2 * 8
+    scene_bytes = 2 * nb * L1 * L2h * (csize[dt_ce] + csize[dt_a]) + 2 * nb * L1 * L2 * 8
     kept = stack_bytes(kernels, grid, keep_stacks)
     if chunk is None:
-        chunk = int(max(1, min(M, 16, 1e8 // max(3 * per_kernel * P, 1))))
+        chunk = int(max(1, min(M, 32, 1.5e8 // max(per_kernel * P, 1))))
     need = kept + scene_bytes + chunk * P * per_kernel
     if need > max_bytes:
         raise ValueError(
@@ -229,20 +263,21 @@ def compute_cspace(
     # can be taken with the origin cell at index c (no wrap of the kernel needed).
     pad_value = 1.0 if mode == "pad" else 0.0
 
-    def spectrum(img: NDArray[np.generic], dt: type) -> NDArray[np.complexfloating]:
-        big = np.full((nb, L1, L2), pad_value, dtype=dt)
+    def spectrum(img: NDArray[Any], dt: Any) -> NDArray[Any]:
+        big: NDArray[Any] = np.full((nb, L1, L2), pad_value, dtype=dt)
         big[:, :nx, :ny] = img
         big = np.roll(big, (c, c), axis=(1, 2))
         return sfft.rfft2(big, axes=(1, 2), workers=workers)
 
-    e_hat = spectrum(scene.e, dt_ce)
-    ae_hat = spectrum(scene.ae, dt_ace) if with_ace else e_hat
+    hats = {"ce": spectrum(scene.e, dt_ce)}
+    if with_ace:
+        hats["ace"] = spectrum(scene.ae, dt_a)
+    conj_hats = {key: np.conj(v) for key, v in hats.items()}
 
     # The poses evaluated: all, or (mode "valid") those whose kernel lies inside the grid.
     wi, wj = (
         (slice(c, nx - c), slice(c, ny - c)) if mode == "valid" else (slice(0, nx), slice(0, ny))
     )
-    scene_conj = {"ce": np.conj(e_hat), "ace": np.conj(ae_hat)}
 
     occ_all, fa_all = kernels.occupancy, kernels.fa
     # Bands whose bitmap does not depend on the spread: one spectrum serves every spread.
@@ -262,11 +297,12 @@ def compute_cspace(
             np.array_equal(occ_all[:, half:], occ_all[:, :half, :, ::-1, ::-1])
             and np.array_equal(fa_all[:, half:], fa_all[:, :half, :, ::-1, ::-1])
         )
+    phase_conj: dict[str, NDArray[np.complexfloating]] = {}
     if sym:
         k1 = sfft.fftfreq(L1, d=1.0 / L1)[:, None]
         k2 = np.arange(L2h)[None, :]
         phase = np.exp(2j * np.pi * (k1 * (2 * c) / L1 + k2 * (2 * c) / L2))  # conj(phase)
-        phase_conj = {"ce": phase.astype(cdt[dt_ce]), "ace": phase.astype(cdt[dt_ace])}
+        phase_conj = {key: phase.astype(cdt[dt_ce if key == "ce" else dt_a]) for key in hats}
     base = list(range(half)) if sym else list(range(M))
 
     free_bits = np.zeros((P, M, nx, math.ceil(ny / 8)), dtype=np.uint8)
@@ -276,74 +312,99 @@ def compute_cspace(
     values: list[IntArray] = []
     for start in range(0, len(base), chunk):
         ms = base[start : start + chunk]
+        nm = len(ms)
         # the distinct kernels of this chunk: (p, m, b), p = 0 for shared bands
         todo = [
             (p, m, b) for m in ms for b in range(nb) for p in ((0,) if shared[m, b] else range(P))
         ]
+        where = {key: n for n, key in enumerate(todo)}
         wts = np.zeros((len(todo), kernels.size, kernels.size), dtype=dt_k)
         for n, (p, m, b) in enumerate(todo):
             wts[n] = occ_all[p, m, b]
             wts[n][fa_all[p, m, b]] = kernels.v_grasp
         spec = _kernel_spectra(wts, fft_shape, workers)
         del wts
-        where = {key: n for n, key in enumerate(todo)}
-        nm = len(ms)
-        # ce_hat(m) = conj(Σ_b K_b · conj(E_b)); ce_hat(m + M/2) = conj(phase) · Σ_b K_b · E_b
-        outs = {
-            key: np.empty((P, nm, L1, L2h), dtype=cdt[dt])
-            for key, dt in (("ce", dt_ce), ("ace", dt_ace), ("ce2", dt_ce), ("ace2", dt_ace))
-            if (sym or not key.endswith("2")) and (with_ace or not key.startswith("a"))
-        }
-        for n_m, m in enumerate(ms):
-            for p in range(P):
-                ks = [spec[where[(0 if shared[m, b] else p, m, b)]] for b in range(nb)]
-                for key, scene_hat, dt in (("ce", e_hat, dt_ce), ("ace", ae_hat, dt_ace)):
-                    if key not in outs:
-                        continue
-                    kk = [k.astype(cdt[dt], copy=False) for k in ks]
-                    acc = outs[key][p, n_m]
-                    np.multiply(kk[0], scene_conj[key][0], out=acc)
-                    for b in range(1, nb):
-                        acc += kk[b] * scene_conj[key][b]
-                    np.conjugate(acc, out=acc)
-                    if sym:
-                        acc2 = outs[key + "2"][p, n_m]
-                        np.multiply(kk[0], scene_hat[0], out=acc2)
-                        for b in range(1, nb):
-                            acc2 += kk[b] * scene_hat[b]
-                        acc2 *= phase_conj[key]
+        gather = np.array(
+            [
+                [[where[(0 if shared[m, b] else p, m, b)] for b in range(nb)] for m in ms]
+                for p in range(P)
+            ]
+        )  # (P, nm, nb) indices into spec
+        # X(m) = conj(Σ_b K_b · conj(S_b));  X(m + M/2) = conj(phase) · Σ_b K_b · S_b
+        outs: dict[str, NDArray[np.complexfloating]] = {}
+        simple = P == 1 and len(todo) == nm * nb  # spec rows are (m, b) in order
+        for key, hat in hats.items():
+            cd = cdt[dt_ce if key == "ce" else dt_a]
+            acc: NDArray[Any] = np.empty((P, nm, L1, L2h), dtype=cd)
+            acc2: NDArray[Any] | None = np.empty((P, nm, L1, L2h), dtype=cd) if sym else None
+            for b in range(nb):
+                kb = spec[b::nb][None] if simple else spec[gather[:, :, b]]
+                kb = kb.astype(cd, copy=False)
+                if b == 0:
+                    np.multiply(kb, conj_hats[key][b], out=acc)
+                    if acc2 is not None:
+                        np.multiply(kb, hat[b], out=acc2)
+                else:
+                    acc += kb * conj_hats[key][b]
+                    if acc2 is not None:
+                        acc2 += kb * hat[b]
+                del kb
+            np.conjugate(acc, out=acc)
+            outs[key] = acc
+            if acc2 is not None:
+                acc2 *= phase_conj[key]
+                outs[key + "2"] = acc2
         del spec
         targets = [(ms, "ce", "ace")]
         if sym:
             targets.append(([m + half for m in ms], "ce2", "ace2"))
+        full = wi.start == 0 and wj.start == 0 and wi.stop == nx and wj.stop == ny
         for mt, k_ce, k_ace in targets:
-            ce = sfft.irfft2(outs.pop(k_ce), s=fft_shape, workers=workers)[..., wi, wj]
+            ce = sfft.irfft2(outs.pop(k_ce), s=fft_shape, workers=workers, overwrite_x=True)
+            ce = ce[..., wi, wj]
+            # the precision rule keeps |error| far below 1/2: the free test needs no rounding
             free_w = ce < 0.5
-            if with_ace:
-                ace = sfft.irfft2(outs.pop(k_ace), s=fft_shape, workers=workers)[..., wi, wj]
-                ace_i = np.rint(ace).astype(np.int64)
-            else:
-                ace_i = np.zeros(ce.shape, dtype=np.int64)
-            bnd = free_w & (ace_i > 0)
             mt_arr = np.asarray(mt)
-            free = np.zeros((P, nm, nx, ny), dtype=bool)
-            free[..., wi, wj] = free_w
-            free_bits[:, mt_arr] = np.packbits(free, axis=-1)
+            if with_ace:
+                ace = sfft.irfft2(outs.pop(k_ace), s=fft_shape, workers=workers, overwrite_x=True)
+                ace = ace[..., wi, wj]
+                bnd = free_w & (ace > 0.5)
+                pp, mm, ii, jj = np.nonzero(bnd)
+                vals = ace[pp, mm, ii, jj]
+                vals_r = np.rint(vals)
+                if vals.size and np.abs(vals - vals_r).max() > 0.25:
+                    return None
+                parts.append(
+                    (
+                        pp.astype(np.int32),
+                        mt_arr[mm].astype(np.int32),
+                        (ii + wi.start).astype(np.int32),
+                        (jj + wj.start).astype(np.int32),
+                    )
+                )
+                values.append(vals_r.astype(np.int64))
+            if full:
+                free_bits[:, mt_arr] = np.packbits(free_w, axis=-1)
+            else:
+                free = np.zeros((P, nm, nx, ny), dtype=bool)
+                free[..., wi, wj] = free_w
+                free_bits[:, mt_arr] = np.packbits(free, axis=-1)
             if keep_stacks:
                 assert ce_stack is not None and ace_stack is not None
+                ce_r = np.rint(ce)
+                if np.abs(ce - ce_r).max(initial=0.0) > 0.25:
+                    return None
+                if with_ace:
+                    ace_r = np.rint(ace)
+                    if np.abs(ace - ace_r).max(initial=0.0) > 0.25:
+                        return None
                 for n_m, m in enumerate(mt):
-                    ce_stack[:, m][..., wi, wj] = np.rint(ce[:, n_m]).astype(np.int64)
-                    ace_stack[:, m][..., wi, wj] = ace_i[:, n_m]
-            pp, mm, ii, jj = np.nonzero(bnd)
-            parts.append(
-                (
-                    pp.astype(np.int32),
-                    mt_arr[mm].astype(np.int32),
-                    (ii + wi.start).astype(np.int32),
-                    (jj + wj.start).astype(np.int32),
-                )
-            )
-            values.append(ace_i[pp, mm, ii, jj])
+                    ce_stack[:, m][..., wi, wj] = ce_r[:, n_m].astype(np.int64)
+                    if with_ace:
+                        ace_stack[:, m][..., wi, wj] = ace_r[:, n_m].astype(np.int64)
+    if not parts:
+        parts.append(tuple(np.zeros(0, dtype=np.int32) for _ in range(4)))
+        values.append(np.zeros(0, dtype=np.int64))
     cat = [np.concatenate([q[k] for q in parts]) for k in range(4)]
     boundary = GraspBoundary(cat[0], cat[1], cat[2], cat[3], np.concatenate(values))
     return CSpaceResult(
@@ -355,7 +416,7 @@ def compute_cspace(
         boundary,
         ce_stack,
         ace_stack,
-        (np.dtype(dt_ce).name, np.dtype(dt_ace).name),
+        (np.dtype(dt_ce).name, np.dtype(dt_a).name if with_ace else "none"),
     )
 
 

@@ -25,6 +25,8 @@ from planners.cspace import CSpaceResult, compute_cspace
 from planners.geometry import compose
 from planners.raster import (
     ALL_HEIGHTS,
+    DEFAULT_WEIGHTS,
+    NO_MARGINS,
     Band,
     Grid,
     RobotKernels,
@@ -37,7 +39,6 @@ from planners.raster import (
     rasterise_scene,
     robot_kernels,
 )
-
 
 #: Neighbourhoods of the profile maxima: along x and along y.
 _ALONG_X = np.ones((3, 1), dtype=bool)
@@ -66,7 +67,8 @@ def _frame_pose(
     x, y = grid.cell_centre(i, j)
     if frame is None:
         return (float(x), float(y), float(theta))
-    return compose(frame, (x, y, theta))
+    wx, wy, wt = compose(frame, (x, y, theta))
+    return (float(wx), float(wy), float(wt))
 
 
 def threshold_value(result: CSpaceResult, threshold: float | None, relative: float | None) -> int:
@@ -119,7 +121,7 @@ def select_grasps(
         )
         ii, jj = np.nonzero(ridge & (v >= u) & (v > 0))
         theta = float(result.thetas_rad[m])
-        for i, j in zip(ii, jj):
+        for i, j in zip(ii, jj, strict=False):
             out.append(
                 Grasp(
                     _frame_pose(result.grid, frame, int(i), int(j), theta),
@@ -153,9 +155,9 @@ def synthesise_grasps(
     thetas_rad: Sequence[float] | None = None,
     threshold: float | None = None,
     relative: float | None = None,
-    weights: SceneWeights = SceneWeights(),
+    weights: SceneWeights = DEFAULT_WEIGHTS,
     v_grasp: int | None = None,
-    margins: RobotMargins = RobotMargins(),
+    margins: RobotMargins = NO_MARGINS,
     mode: str | None = None,
     border: bool = True,
 ) -> GraspSynthesis:

@@ -333,7 +333,8 @@ def _group_grasps(
             k = int(np.argmin((ii - ci) ** 2 + (jj - cj) ** 2))
             i, j = int(ii[k]), int(jj[k])
             x, y = grid.cell_centre(i, j)
-            pose = compose(frame, (x, y, float(cs.thetas_rad[m])))
+            px, py, pt = compose(frame, (x, y, float(cs.thetas_rad[m])))
+            pose = (float(px), float(py), float(pt))
             g = Grasp(pose, float(cs.spreads_m[p]), int(val[i, j]), (i, j, int(m), int(p)))
             comps.append((g, int(ii.size)))
     # Group components of neighbouring orientations at nearby places (one approach).

@@ -27,7 +27,7 @@ Robot bitmaps are always drawn from the transformed polygons, never by rotating 
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -105,11 +105,15 @@ class Grid:
 
     def centres_x(self) -> FloatArray:
         """(nx,) x of the cell centres (m)."""
-        return self.origin_m[0] + (np.arange(self.shape[0]) + 0.5) * self.resolution_m
+        return np.asarray(
+            self.origin_m[0] + (np.arange(self.shape[0]) + 0.5) * self.resolution_m, dtype=float
+        )
 
     def centres_y(self) -> FloatArray:
         """(ny,) y of the cell centres (m)."""
-        return self.origin_m[1] + (np.arange(self.shape[1]) + 0.5) * self.resolution_m
+        return np.asarray(
+            self.origin_m[1] + (np.arange(self.shape[1]) + 0.5) * self.resolution_m, dtype=float
+        )
 
     def cell_centre(self, i: float, j: float) -> tuple[float, float]:
         """World (x, y) in metres of the centre of cell (i, j)."""
@@ -157,13 +161,15 @@ def bands_from_breaks(breaks_m: Sequence[float], names: Sequence[str] = ()) -> t
     test sound: two solids whose z-ranges overlap share at least one band.
     """
     b = [float(v) for v in breaks_m]
-    if any(not math.isfinite(v) for v in b) or any(b2 <= b1 for b1, b2 in zip(b, b[1:])):
+    if any(not math.isfinite(v) for v in b) or any(
+        b2 <= b1 for b1, b2 in zip(b, b[1:], strict=False)
+    ):
         raise ValueError(f"breaks_m must be finite and strictly increasing, got {breaks_m!r}")
     edges = [-math.inf, *b, math.inf]
     labels = list(names) if names else [f"band{k}" for k in range(len(edges) - 1)]
     if len(labels) != len(edges) - 1:
         raise ValueError(f"names needs {len(edges) - 1} entries, got {len(labels)}")
-    return tuple(Band(lo, hi, n) for lo, hi, n in zip(edges[:-1], edges[1:], labels))
+    return tuple(Band(lo, hi, n) for lo, hi, n in zip(edges[:-1], edges[1:], labels, strict=False))
 
 
 @dataclass(frozen=True, eq=False)
@@ -351,8 +357,8 @@ def rasterise_convex_batch(
     d = float(dilate_m)
     tol = _OVERLAP_TOL * r
     x0, y0 = grid.origin_m
-    xa = x0 + np.arange(nx) * r - d  # (nx,) strip left sides
-    xb = xa + r + 2 * d
+    xa: FloatArray = np.asarray(x0 + np.arange(nx) * r - d, dtype=float)  # strip left sides
+    xb: FloatArray = np.asarray(xa + r + 2 * d, dtype=float)
     px, py = poly[..., 0], poly[..., 1]  # (B, k)
     qx, qy = np.roll(px, -1, axis=1), np.roll(py, -1, axis=1)
     if k == 2:
@@ -414,7 +420,7 @@ def outside_polygon(polygon: FloatArray, grid: Grid) -> BoolArray:
     area = 0.5 * float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
     sign = 1.0 if area >= 0 else -1.0
     inside = np.ones(X.shape, dtype=bool)
-    for a, b in zip(p, np.roll(p, -1, axis=0)):
+    for a, b in zip(p, np.roll(p, -1, axis=0), strict=False):
         cross = (b[0] - a[0]) * (Y - a[1]) - (b[1] - a[1]) * (X - a[0])
         inside &= sign * cross >= -1e-12
     corners = inside[:-1, :-1] & inside[1:, :-1] & inside[:-1, 1:] & inside[1:, 1:]
@@ -472,6 +478,10 @@ class SceneWeights:
             raise ValueError(f"k must be > 1, got {self.k}")
 
 
+#: The thesis's default weights (immutable, shared).
+DEFAULT_WEIGHTS = SceneWeights()
+
+
 @dataclass(frozen=True, eq=False)
 class SceneBitmaps:
     """The scene on a grid, per height band.
@@ -500,7 +510,7 @@ def rasterise_scene(
     grid: Grid,
     bands: Sequence[Band] = ALL_HEIGHTS,
     *,
-    weights: SceneWeights = SceneWeights(),
+    weights: SceneWeights = DEFAULT_WEIGHTS,
     border: bool = True,
     floor_polygon_m: FloatArray | None = None,
     max_bytes: float = 2e9,
@@ -582,7 +592,9 @@ def orientations(n_theta: int) -> FloatArray:
         raise ValueError(f"n_theta must be an integer, got {n_theta!r}")
     if not 1 <= int(n_theta) <= 4096:
         raise ValueError(f"n_theta must be in [1, 4096], got {n_theta}")
-    return -math.pi + np.arange(int(n_theta)) * (2.0 * math.pi / int(n_theta))
+    return np.asarray(
+        -math.pi + np.arange(int(n_theta)) * (2.0 * math.pi / int(n_theta)), dtype=float
+    )
 
 
 def _rotated(shape: Shape, theta: float) -> Shape:
@@ -636,6 +648,10 @@ class RobotMargins:
     def inflation_m(self, radius_m: float) -> float:
         """Inflation (m) of a part whose farthest point is ``radius_m`` from the origin."""
         return 2.0 * radius_m * math.sin(0.5 * self.rotation_rad) + self.clearance_m
+
+
+#: No growth: bitmaps exact for poses on the grid (immutable, shared).
+NO_MARGINS = RobotMargins()
 
 
 @dataclass(frozen=True, eq=False)
@@ -709,13 +725,13 @@ def _draw_part(
 
 
 def robot_kernels(
-    parts: RobotParts | object,
+    parts: RobotParts | Callable[[float], RobotParts],
     resolution_m: float,
     thetas_rad: Sequence[float] | FloatArray,
     spreads_m: Sequence[float] = (0.0,),
     bands: Sequence[Band] = ALL_HEIGHTS,
     *,
-    margins: RobotMargins = RobotMargins(),
+    margins: RobotMargins = NO_MARGINS,
     v_grasp: int | None = None,
     k: float = 2.0,
     max_bytes: float = 2e9,
@@ -741,8 +757,11 @@ def robot_kernels(
         raise ValueError("spreads_m must be a non-empty finite sequence")
     if not bands:
         raise ValueError("bands is empty")
-    at_spread = parts if callable(parts) else (lambda _s: parts)
-    part_lists = [list(at_spread(float(s))) for s in sp]  # type: ignore[operator]
+    fixed = parts
+    at_spread: Callable[[float], Sequence[Shape]] = (
+        parts if callable(parts) else (lambda _s: fixed)  # type: ignore[assignment,return-value]
+    )
+    part_lists = [list(at_spread(float(s))) for s in sp]
     if any(not pl for pl in part_lists):
         raise ValueError("parts is empty: the robot has no solid")
     for pl in part_lists:

@@ -1,0 +1,199 @@
+"""Benchmark of the FFT C-space and the grasp synthesis (planners.cspace, planners.pallet_grasps).
+
+For N = 128 / 256 / 512 cells of 0.1 m and M = 64 / 128 / 256 orientations it times, in one
+run and side by side:
+
+* ``fft``: the full C-space of the forklift (CE and ACE, every orientation, drawing the robot
+  bitmaps included) as ``compute_cspace`` keeps it (the packed free stack and the grasp
+  boundary), on the thesis scene of DESIGN.md §1 (a wall, two columns, three fixed pallets and
+  the movable EPAL at (-2.95, 0, 0) on the 20 m floor [-10, 10]², the grid centred on it);
+* ``direct``: ``scipy.ndimage.correlate`` with the same kernels (CE and ACE, every band),
+  timed on a few orientations and scaled to M;
+
+with their ratio and the peak memory of the FFT run (tracemalloc), for a one-band footprint
+of the truck (every part in one band) and for the three height bands. It then times the
+whole grasp synthesis on the thesis scene (``synthesise_pallet_grasps``: rasterisation,
+local 2 cm C-space, grasp selection) and the navigation collision test (``build_cspace``,
+N = 256 at 0.1 m, M = 256, three bands).
+
+Usage: ``python scripts/bench_cspace.py [--quick] [--repeat R]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+import tracemalloc
+from collections.abc import Callable
+
+import numpy as np
+import scipy
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+from forklift_env.models import EPAL, FORKLIFT  # noqa: E402
+from planners.collision import build_cspace  # noqa: E402
+from planners.cspace import compute_cspace, correlate_direct  # noqa: E402
+from planners.geometry import Box, boxes_placed  # noqa: E402
+from planners.pallet_grasps import (  # noqa: E402
+    PalletGrasps,
+    forklift_bands,
+    synthesise_pallet_grasps,
+    wheel_boxes,
+)
+from planners.raster import (  # noqa: E402
+    ALL_HEIGHTS,
+    Grid,
+    SceneSolid,
+    orientations,
+    rasterise_scene,
+    robot_kernels,
+)
+
+FLOOR = (-10.0, -10.0, 10.0, 10.0)
+MOVABLE_POSE = (-2.95, 0.0, 0.0)
+SPREAD = 0.3725
+
+
+def thesis_obstacles() -> list[Box]:
+    """The fixed solids of the thesis scene (fig. 5.23 layout, our coordinates)."""
+    obs = [
+        Box((-3.0, 5.0, 1.5), (14.0, 0.2, 3.0), name="wall"),
+        Box((-6.0, -4.0, 2.0), (0.6, 0.6, 4.0), name="column_0"),
+        Box((2.0, -5.0, 2.0), (0.6, 0.6, 4.0), name="column_1"),
+    ]
+    for pose in ((-2.95, 1.25, 0.0), (0.5, 3.8, 0.0), (6.0, -3.0, 1.5708)):
+        obs += boxes_placed(EPAL.boxes(), pose)
+    return obs
+
+
+def truck(spread: float) -> list[Box]:
+    return FORKLIFT.boxes(FORKLIFT.insert_lift_m, spread) + wheel_boxes(FORKLIFT.wheels())
+
+
+def scene_solids() -> list[SceneSolid]:
+    pallet = boxes_placed(EPAL.boxes(), MOVABLE_POSE)
+    return [SceneSolid(b) for b in thesis_obstacles()] + [SceneSolid(b, "movable") for b in pallet]
+
+
+def best_of(fn: Callable[[], object], repeat: int) -> float:
+    best = float("inf")
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def bench_row(n: int, m: int, banded: bool, repeat: int, direct_angles: int) -> dict[str, float]:
+    r = 0.1
+    grid = Grid((-0.5 * n * r, -0.5 * n * r), r, (n, n))
+    parts = truck(SPREAD)
+    bands = forklift_bands(parts) if banded else ALL_HEIGHTS
+    floor = np.array(
+        [[FLOOR[0], FLOOR[1]], [FLOOR[2], FLOOR[1]], [FLOOR[2], FLOOR[3]], [FLOOR[0], FLOOR[3]]]
+    )
+    scene = rasterise_scene(scene_solids(), grid, bands, floor_polygon_m=floor)
+    th = orientations(m)
+
+    def fft_run() -> None:
+        k = robot_kernels(parts, r, th, (SPREAD,), bands)
+        compute_cspace(scene, k)
+
+    fft_run()  # warm-up (FFT plans, caches)
+    t_fft = best_of(fft_run, repeat)
+    tracemalloc.start()
+    fft_run()
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+
+    kern = robot_kernels(parts, r, th, (SPREAD,), bands)
+    picks = np.linspace(0, m - 1, direct_angles).astype(int)
+
+    def direct_run() -> None:
+        for mm in picks:
+            w = kern.weights(0, int(mm))
+            for b in range(len(bands)):
+                correlate_direct(scene.e[b], w[b])
+                correlate_direct(scene.ae[b], w[b])
+
+    t_direct = best_of(direct_run, 1) * m / direct_angles
+    return {
+        "n": n,
+        "m": m,
+        "bands": len(bands),
+        "k": kern.size,
+        "fft": t_fft,
+        "direct": t_direct,
+        "ratio": t_direct / t_fft,
+        "peak_mb": peak / 1e6,
+    }
+
+
+def bench_grasps(repeat: int) -> tuple[float, int, dict[str, float]]:
+    pallet = boxes_placed(EPAL.boxes(), MOVABLE_POSE)
+    limits = (FORKLIFT.spread_min_m, FORKLIFT.spread_max_m)
+
+    def run() -> PalletGrasps:
+        return synthesise_pallet_grasps(
+            truck,
+            pallet,
+            MOVABLE_POSE,
+            thesis_obstacles(),
+            floor_bounds_m=FLOOR,
+            spread_limits_m=limits,
+        )
+
+    res = run()
+    t = best_of(run, repeat)
+    return t, len(res.grasps), res.timings_s
+
+
+def bench_navigation(repeat: int) -> float:
+    parts = truck(SPREAD)
+    grid = Grid.covering(FLOOR, 20.0 / 256)
+    solids = thesis_obstacles() + boxes_placed(EPAL.boxes(), MOVABLE_POSE)
+
+    def run() -> None:
+        build_cspace(parts, solids, grid, 256, bands=forklift_bands(parts))
+
+    run()
+    return best_of(run, repeat)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="N = 128, 256 and M = 64, 256 only")
+    ap.add_argument("--repeat", type=int, default=3, help="best of R runs (default 3)")
+    ap.add_argument("--direct-angles", type=int, default=3, help="orientations timed directly")
+    args = ap.parse_args()
+    ns = (128, 256) if args.quick else (128, 256, 512)
+    ms = (64, 256) if args.quick else (64, 128, 256)
+    print(
+        f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
+        f"Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}"
+    )
+    print("| bands | N | M | kernel | fft (s) | direct, scaled (s) | ratio | peak memory (MB) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for banded in (False, True):
+        for n in ns:
+            for m in ms:
+                row = bench_row(n, m, banded, args.repeat, args.direct_angles)
+                print(
+                    f"| {row['bands']} | {n} | {m} | {row['k']}x{row['k']} | {row['fft']:.3f} "
+                    f"| {row['direct']:.2f} | {row['ratio']:.0f}x | {row['peak_mb']:.0f} |",
+                    flush=True,
+                )
+    t, count, stages = bench_grasps(args.repeat)
+    parts = ", ".join(f"{k} {v:.3f} s" for k, v in stages.items())
+    print(f"\ngrasp synthesis, thesis scene: {t:.3f} s ({count} grasps; last run: {parts})")
+    print(
+        f"navigation collision test (N = 256, M = 256, 3 bands): {bench_navigation(args.repeat):.3f} s"
+    )
+
+
+if __name__ == "__main__":
+    main()
