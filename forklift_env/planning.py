@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -422,8 +422,8 @@ def plan_scene(
     ``cspace`` the navigation C-spaces, ``transit`` and ``transfer`` the curve checks and
     searches.
     """
-    _check_scene(scene)
     t0 = time.perf_counter()
+    _check_scene(scene)
     pallet = scene.task_pallet
     spaces = SceneSpaces(scene, n_theta)
     synthesis = synthesise_pallet_grasps(
@@ -444,7 +444,7 @@ def plan_scene(
         config,
         {"grasps": t_grasps, "cspace": 0.0},
     )
-    return plan
+    return replace(plan, timings_s={**plan.timings_s, "total": time.perf_counter() - t0})
 
 
 # --------------------------------------------------------------------------- JSON
@@ -554,7 +554,7 @@ def draw_plan(scene: Scene, plan: Plan, png_path: str | Path) -> Path:
     from forklift_env.outputs import write_figure
 
     xmin, ymin, xmax, ymax = scene.bounds
-    fig, ax = plt.subplots(figsize=(9.0, 9.0 * (ymax - ymin) / (xmax - xmin) + 0.6))
+    fig, ax = plt.subplots(figsize=(11.5, 8.5 * (ymax - ymin) / (xmax - xmin) + 0.8))
     ax.set_xlim(xmin, xmax)
     ax.set_ylim(ymin, ymax)
     ax.set_aspect("equal")
@@ -626,12 +626,17 @@ def draw_plan(scene: Scene, plan: Plan, png_path: str | Path) -> Path:
         ax.plot(
             gxy[:, 0], gxy[:, 1], "*", color="red", ms=11, mec="darkred", label="grasps", zorder=5
         )
-    ax.plot([], [], "--", color="grey", lw=0.8, label="colliding candidate (× first collision)")
-    ax.plot([], [], "-", color="grey", lw=0.8, label="free candidate")
+    ax.plot([], [], "-", color=styles["transit"], lw=0.8, label="transit candidates")
+    ax.plot([], [], "-", color=styles["transfer"], lw=0.8, label="transfer candidates")
+    if any(t.phase.endswith("search") for t in plan.tried):
+        ax.plot([], [], "-", color=styles["transit_search"], lw=0.8, label="search results")
+    ax.plot([], [], "--", color="grey", lw=0.8, label="colliding (× first collision)")
+    ax.plot([], [], "-", color="grey", lw=0.8, label="free")
+    ax.plot([], [], "-", color="#6a1b9a", lw=2.0, label="insertion / reverse-out")
     title = f"{scene.name}: " + ("plan found" if plan.found else f"no plan ({plan.reason})")
     title += f" — {plan.timings_s.get('total', 0.0):.2f} s"
     ax.set_title(title, fontsize=10)
-    ax.legend(loc="upper left", fontsize=7, framealpha=0.85)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, framealpha=0.9)
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     fig.tight_layout()
