@@ -517,13 +517,16 @@ class ContactMonitor:
             return None
         tau = d_start / bound
         stop = 1.0 - d_end / bound
-        while tau < stop:
-            state = self._between(before, after, distance_m, curvature_per_m, tau)
-            d, contact = self.query(state, names)
-            if contact is not None:
-                self.clearance_m = 0.0
-                return contact
-            tau += max(d, MIN_ADVANCE_M) / bound
+        try:
+            while tau < stop:
+                state = self._between(before, after, distance_m, curvature_per_m, tau)
+                d, contact = self.query(state, names)
+                if contact is not None:
+                    self.clearance_m = 0.0
+                    return contact
+                tau += max(d, MIN_ADVANCE_M) / bound
+        finally:
+            self.sync(after)
         return None
 
     @staticmethod
@@ -531,13 +534,13 @@ class ContactMonitor:
         a: MovingState, b: MovingState, distance_m: float, curvature_per_m: float, tau: float
     ) -> MovingState:
         x, y, yaw = arc_end(*a.pose, tau * distance_m, curvature_per_m)
-        carried = b.carried if b.carried is not None else a.carried
+        # a pallet picked up in this step rides along from its start; one set down in this
+        # step already rests where it was released
         return replace(
             b,
             pose=(x, y, yaw),
             lift_m=a.lift_m + tau * (b.lift_m - a.lift_m),
             spread_m=a.spread_m + tau * (b.spread_m - a.spread_m),
-            carried=carried,
             carried_z_m=a.carried_z_m + tau * (b.carried_z_m - a.carried_z_m),
             forks_engaged=a.forks_engaged or b.forks_engaged,
         )

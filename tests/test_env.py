@@ -385,6 +385,8 @@ def test_pick_carry_place_and_withdraw() -> None:
     _, reward, terminated, _, info = set_lift(env, FORKLIFT.insert_lift_m)
     assert not info["attached"] and info["pallet_pose"][3] == 0.0 and not terminated
     assert not info["placed"] and reward == -1.0  # the forks are still in the pockets
+    assert env.world is not None
+    assert env.world.pallet_pose("P") == pytest.approx((1.0, 0.0, 0.0, 0.0), abs=1e-6)
     obs, reward, terminated, _, info = travel(env, -(INSERT_M + 0.1))
     assert info["placed"] and info["is_success"] and terminated and reward == 0.0
     assert obs["achieved_goal"][4] == 1.0
