@@ -16,6 +16,7 @@ and a GIF of the episode (top view with the trail beside the chase view).
 from __future__ import annotations
 
 import argparse
+import multiprocessing
 import sys
 import time
 from collections.abc import Sequence
@@ -216,7 +217,9 @@ def run_batch(
     bar = tqdm(total=len(sources), disable=not progress, unit="episode")
     delivered = 0
     if workers > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
+        # spawn, not fork: the parent may hold threads (BLAS) and pybullet state
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
             for result in pool.map(_run_quiet, sources):
                 results.append(result)
                 delivered += bool(result["delivered"])

@@ -261,7 +261,11 @@ def test_env_pickles() -> None:
 
 def test_async_vector_env_with_four_workers() -> None:
     envs = gym.vector.AsyncVectorEnv(
-        [lambda: gym.make("ForkliftPallet-v0", scene="thesis", lidar_rays=8) for _ in range(4)]
+        [
+            lambda: gym.make("forklift_env:ForkliftPallet-v0", scene="thesis", lidar_rays=8)
+            for _ in range(4)
+        ],
+        context="spawn",
     )
     obs, _ = envs.reset(seed=[0, 1, 2, 3])
     assert obs["observation"].shape == (4, 22)
