@@ -10,9 +10,11 @@ it calls free has no contact in the 3-D world (the solids given):
 * translation: the pose lies in the cell whose centre it is looked up at, at most r/2 away
   in x and in y; every robot bitmap is drawn with its cells grown by r/2 (the Minkowski sum of
   the robot with the square [-r/2, r/2]², ``translation_margin_m``);
-* rotation: the pose's θ is at most π/M from the orientation looked up; a point at distance
-  ρ from the robot's origin moves by at most 2ρ sin(π/2M), so every part is inflated by that
-  for its farthest corner (``margin_rad = π/M``);
+* rotation: the pose's θ is at most Φ = π/M from the orientation looked up
+  (``margin_rad``); a point q of a box, in the box's axes from the robot's origin, moves by
+  at most (1 - cos Φ)|qx| + sin Φ |qy| along the box's x and sin Φ |qx| + (1 - cos Φ)|qy|
+  along its y, so every box is inflated by those bounds over its corners
+  (``RobotMargins.box_inflation_m``; other solids by 2ρ sin(Φ/2), ρ their farthest point);
 * touching: every part is inflated by ``clearance_m`` (> 0) as well, so contacts of zero
   area (faces touching) are caught; obstacle cells are marked on any overlap, robot cells too;
 * heights: the bands partition z, so two solids whose z-ranges overlap share a band, in

@@ -272,7 +272,6 @@ def _fft_cspace(
     hats = {"ce": spectrum(scene.e, dt_ce)}
     if with_ace:
         hats["ace"] = spectrum(scene.ae, dt_a)
-    conj_hats = {key: np.conj(v) for key, v in hats.items()}
 
     # The poses evaluated: all, or (mode "valid") those whose kernel lies inside the grid.
     wi, wj = (
@@ -297,12 +296,12 @@ def _fft_cspace(
             np.array_equal(occ_all[:, half:], occ_all[:, :half, :, ::-1, ::-1])
             and np.array_equal(fa_all[:, half:], fa_all[:, :half, :, ::-1, ::-1])
         )
-    phase_conj: dict[str, NDArray[np.complexfloating]] = {}
+    ph_hats: dict[str, NDArray[Any]] = {}
     if sym:
         k1 = sfft.fftfreq(L1, d=1.0 / L1)[:, None]
         k2 = np.arange(L2h)[None, :]
         phase = np.exp(2j * np.pi * (k1 * (2 * c) / L1 + k2 * (2 * c) / L2))  # conj(phase)
-        phase_conj = {key: phase.astype(cdt[dt_ce if key == "ce" else dt_a]) for key in hats}
+        ph_hats = {key: (hat * phase).astype(hat.dtype) for key, hat in hats.items()}
     base = list(range(half)) if sym else list(range(M))
 
     free_bits = np.zeros((P, M, nx, math.ceil(ny / 8)), dtype=np.uint8)
@@ -330,30 +329,26 @@ def _fft_cspace(
                 for p in range(P)
             ]
         )  # (P, nm, nb) indices into spec
-        # X(m) = conj(Σ_b K_b · conj(S_b));  X(m + M/2) = conj(phase) · Σ_b K_b · S_b
-        outs: dict[str, NDArray[np.complexfloating]] = {}
+        # X(m) = Σ_b conj(K_b) · S_b;  X(m + M/2) = Σ_b K_b · (conj(phase) · S_b)
+        outs: dict[str, NDArray[Any]] = {}
         simple = P == 1 and len(todo) == nm * nb  # spec rows are (m, b) in order
-        for key, hat in hats.items():
-            cd = cdt[dt_ce if key == "ce" else dt_a]
-            acc: NDArray[Any] = np.empty((P, nm, L1, L2h), dtype=cd)
-            acc2: NDArray[Any] | None = np.empty((P, nm, L1, L2h), dtype=cd) if sym else None
-            for b in range(nb):
-                kb = spec[b::nb][None] if simple else spec[gather[:, :, b]]
-                kb = kb.astype(cd, copy=False)
-                if b == 0:
-                    np.multiply(kb, conj_hats[key][b], out=acc)
-                    if acc2 is not None:
-                        np.multiply(kb, hat[b], out=acc2)
-                else:
-                    acc += kb * conj_hats[key][b]
-                    if acc2 is not None:
-                        acc2 += kb * hat[b]
-                del kb
-            np.conjugate(acc, out=acc)
-            outs[key] = acc
-            if acc2 is not None:
-                acc2 *= phase_conj[key]
-                outs[key + "2"] = acc2
+        for b in range(nb):
+            kb = spec[b::nb][None] if simple else spec[gather[:, :, b]]
+            kc = np.conj(kb)
+            for key in hats:
+                cd = cdt[dt_ce if key == "ce" else dt_a]
+                for name, factor, scene_hat in (
+                    (key, kc, hats[key]),
+                    (key + "2", kb, ph_hats.get(key)),
+                ):
+                    if scene_hat is None:
+                        continue
+                    f = factor.astype(cd, copy=False)
+                    if b == 0:
+                        outs[name] = f * scene_hat[b]
+                    else:
+                        outs[name] += f * scene_hat[b]
+            del kb, kc
         del spec
         targets = [(ms, "ce", "ace")]
         if sym:
@@ -368,9 +363,11 @@ def _fft_cspace(
             if with_ace:
                 ace = sfft.irfft2(outs.pop(k_ace), s=fft_shape, workers=workers, overwrite_x=True)
                 ace = ace[..., wi, wj]
-                bnd = free_w & (ace > 0.5)
-                pp, mm, ii, jj = np.nonzero(bnd)
-                vals = ace[pp, mm, ii, jj]
+                bnd = ace > 0.5
+                bnd &= free_w
+                flat = np.flatnonzero(bnd)
+                pp, mm, ii, jj = np.unravel_index(flat, bnd.shape)
+                vals = ace.reshape(-1)[flat]
                 vals_r = np.rint(vals)
                 if vals.size and np.abs(vals - vals_r).max() > 0.25:
                     return None

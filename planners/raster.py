@@ -649,6 +649,25 @@ class RobotMargins:
         """Inflation (m) of a part whose farthest point is ``radius_m`` from the origin."""
         return 2.0 * radius_m * math.sin(0.5 * self.rotation_rad) + self.clearance_m
 
+    def box_inflation_m(self, box: Box) -> tuple[float, float]:
+        """Inflation (m) of a box along its own x and y axes covering its rotation by up to
+        ``rotation_rad`` about the robot's origin, plus the clearance.
+
+        A point q (in the box's axes, from the robot's origin) rotated by φ moves by
+        ((cos φ - 1) qx - sin φ qy, sin φ qx + (cos φ - 1) qy) in those axes (rotations
+        commute), so |Δx| <= (1 - cos Φ) max|qx| + sin Φ max|qy| and likewise for y, Φ the
+        largest angle: tighter than the isotropic ``inflation_m`` for long parts.
+        """
+        phi = self.rotation_rad
+        c1 = 1.0 - math.cos(min(phi, math.pi))
+        s1 = math.sin(min(phi, 0.5 * math.pi))
+        q = box.footprint() @ rotation_2d(box.yaw_rad)  # corners in the box's axes
+        qx, qy = float(np.abs(q[:, 0]).max()), float(np.abs(q[:, 1]).max())
+        return (
+            c1 * qx + s1 * qy + self.clearance_m,
+            s1 * qx + c1 * qy + self.clearance_m,
+        )
+
 
 #: No growth: bitmaps exact for poses on the grid (immutable, shared).
 NO_MARGINS = RobotMargins()
@@ -794,7 +813,14 @@ def robot_kernels(
             else:
                 uniq.append(s)
                 users.append([p])
-    rots = np.stack([rotation_2d(float(t)) for t in th])  # (M, 2, 2)
+    # θ + π is the point reflection of θ about the origin (the growth is symmetric too):
+    # with the thesis's orientations only the first half is drawn, the rest reflected.
+    half = th.size // 2
+    mirror = th.size % 2 == 0 and bool(
+        np.allclose(np.angle(np.exp(1j * (th[half:] - th[:half] - math.pi))), 0.0, atol=1e-12)
+    )
+    th_draw = th[:half] if mirror else th
+    rots = np.stack([rotation_2d(float(t)) for t in th_draw])  # (M', 2, 2)
     # Polygons of every part at every orientation, drawn in batches of equal vertex count
     # and growth; segments of the grasp faces likewise.
     jobs: dict[tuple[int, float], list[tuple[int, int, FloatArray]]] = {}
@@ -810,11 +836,16 @@ def robot_kernels(
                     occ[p, m] |= cells3
             continue
         if isinstance(s, Box):
-            hx, hy = 0.5 * s.size_m[0] + d, 0.5 * s.size_m[1] + d
-            local = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
-            local = local @ rotation_2d(s.yaw_rad).T + np.asarray(s.center_m[:2])
+            dx, dy = margins.box_inflation_m(s)
+            big = Box(
+                s.center_m,
+                (s.size_m[0] + 2 * dx, s.size_m[1] + 2 * dy, s.size_m[2]),
+                s.yaw_rad,
+                grasp_faces=s.grasp_faces,
+            )
+            local = big.footprint()
             dil = margins.translation_m
-            segs = grasp_segments(s, d)
+            segs = [big.face_segment(f) for f in big.grasp_faces]
         else:
             local = s.vertices_m
             dil = margins.translation_m + d
@@ -833,7 +864,9 @@ def robot_kernels(
                 rasterise_convex_batch(polys[i : i + cell_budget], kgrid, dilate_m=dil)
                 for i in range(0, polys.shape[0], cell_budget)
             ]
-        ).reshape(len(items), th.size, size, size)
+        ).reshape(len(items), th_draw.size, size, size)
+        if mirror:
+            cells = np.concatenate([cells, cells[:, :, ::-1, ::-1]], axis=1)
         for n, (u, n_s, _) in enumerate(items):
             drawn[(u, n_s)] = cells[n]
     for u, s in enumerate(uniq):

@@ -87,6 +87,11 @@ def check_grasp(g, pallet_pose, scene: list[Box], resolution: float = 0.02) -> s
     """The face the grasp enters by; asserts no contact, forks in pockets, heel at the face."""
     parts = truck_world(g.pose, g.spread_m)
     assert not overlaps(parts, scene).any(), "the truck touches the scene at a grasp"
+    return check_forks(g, pallet_pose, resolution)
+
+
+def check_forks(g, pallet_pose, resolution: float = 0.02) -> str:
+    """The face the grasp enters by; asserts forks centred in pockets and heel at the face."""
     x, y, th = relative(pallet_pose, g.pose)
     # truck axis in the pallet frame: along ±x enters a short (800 mm) face, ±y a long face
     c, s = math.cos(th), math.sin(th)
@@ -252,3 +257,83 @@ def test_memory_guard_of_the_collision_test() -> None:
     grid = Grid((0.0, 0.0), 0.001, (100_000, 100_000))
     with pytest.raises(ValueError, match="GB"):
         build_cspace(truck(0.4), [], grid, 256, bands=forklift_bands(truck(0.4)))
+
+
+# --------------------------------------------------------------------------------------------
+# in the pybullet world
+
+BUILT_IN = ("thesis", "aisles", "loading")
+RANDOM = tuple(f"random:{seed}" for seed in range(20))
+
+
+def scene_parts(scene):
+    others = list(scene.obstacle_solids())
+    for p in scene.pallets:
+        if p.movable and p.id != scene.task.pallet:
+            others.extend(p.boxes())
+    return others, scene.task_pallet
+
+
+@pytest.mark.parametrize("name", BUILT_IN + RANDOM)
+def test_grasps_have_no_contact_in_pybullet(name: str) -> None:
+    from forklift_env import World, load_scene
+
+    scene = load_scene(name)
+    others, pallet = scene_parts(scene)
+    res = synthesise_pallet_grasps(
+        truck,
+        pallet.boxes(),
+        pallet.pose,
+        others,
+        floor_bounds_m=scene.bounds,
+        spread_limits_m=LIMITS,
+        n_theta=16,
+    )
+    assert res.grasps, f"{name}: no grasp"
+    with World(scene) as world:
+        for g in res.grasps:
+            world.set_forklift(g.pose, lift_m=LIFT, spread_m=g.spread_m)
+            assert world.forklift_contacts() == [], f"{name}: contact at {g}"
+            check_forks(g, pallet.pose)
+
+
+def _inside(pose, bounds) -> bool:
+    corners = np.vstack([p.footprint() for p in truck_world(pose, 0.4)])
+    return bool(
+        corners[:, 0].min() > bounds[0]
+        and corners[:, 1].min() > bounds[1]
+        and corners[:, 0].max() < bounds[2]
+        and corners[:, 1].max() < bounds[3]
+    )
+
+
+def test_navigation_cspace_is_sound_and_tight_in_pybullet() -> None:
+    from forklift_env import World, load_scene
+
+    scene = load_scene("thesis")
+    others, pallet = scene_parts(scene)
+    parts = truck(0.4)
+    grid = Grid.covering(scene.bounds, scene.resolution_m)
+    cs = build_cspace(parts, others + pallet.boxes(), grid, 256, bands=forklift_bands(parts))
+    rng = np.random.default_rng(11)
+    x0, y0, x1, y1 = scene.bounds
+    poses = np.column_stack(
+        [
+            rng.uniform(x0, x1, 6000),
+            rng.uniform(y0, y1, 6000),
+            rng.uniform(-math.pi, math.pi, 6000),
+        ]
+    )
+    free = cs.are_free(poses)
+    called_free = poses[free][:1000]
+    called_occupied = poses[~free][:1000]
+    assert len(called_free) == 1000 and len(called_occupied) == 1000
+    with World(scene) as world:
+
+        def contact_free(q) -> bool:
+            world.set_forklift(q, lift_m=LIFT, spread_m=0.4)
+            return not world.forklift_contacts()
+
+        assert all(contact_free(q) for q in called_free), "a pose called free is in contact"
+        actually_free = [q for q in called_occupied if _inside(q, scene.bounds) and contact_free(q)]
+    assert len(actually_free) <= 100, f"{len(actually_free)} of 1000 occupied poses are free"
