@@ -33,6 +33,7 @@ Borders (``mode``):
 from __future__ import annotations
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -48,6 +49,10 @@ MODES = ("border", "pad", "valid")
 _EPS = {np.float32: 2.0**-24, np.float64: 2.0**-53}
 #: Default memory limit for the stacks and spectra (bytes).
 MAX_BYTES = 2e9
+
+
+class _Inexact(Exception):
+    """Raised inside the computation when a rounding residual exceeds a quarter."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -249,8 +254,10 @@ def _fft_cspace(
     per_kernel += 3 * L1 * L2 * 8
     scene_bytes = 2 * nb * L1 * L2h * (csize[dt_ce] + csize[dt_a]) + 2 * nb * L1 * L2 * 8
     kept = stack_bytes(kernels, grid, keep_stacks)
+    n_base = M // 2 if M % 2 == 0 and M > 1 else M
     if chunk is None:
-        chunk = int(max(1, min(M, 32, 1.5e8 // max(per_kernel * P, 1))))
+        by_memory = int(1.5e8 // max(per_kernel * P * max(workers, 1), 1))
+        chunk = int(max(1, min(32, by_memory, math.ceil(n_base / (2 * max(workers, 1))))))
     need = kept + scene_bytes + chunk * P * per_kernel
     if need > max_bytes:
         raise ValueError(
@@ -309,8 +316,9 @@ def _fft_cspace(
     ace_stack = np.zeros((P, M, nx, ny), dtype=np.int64) if keep_stacks else None
     parts: list[tuple[NDArray[np.int32], ...]] = []
     values: list[IntArray] = []
-    for start in range(0, len(base), chunk):
-        ms = base[start : start + chunk]
+    fw = 1  # FFT threads inside a chunk (set below)
+
+    def process(ms: list[int]) -> None:
         nm = len(ms)
         # the distinct kernels of this chunk: (p, m, b), p = 0 for shared bands
         todo = [
@@ -321,7 +329,7 @@ def _fft_cspace(
         for n, (p, m, b) in enumerate(todo):
             wts[n] = occ_all[p, m, b]
             wts[n][fa_all[p, m, b]] = kernels.v_grasp
-        spec = _kernel_spectra(wts, fft_shape, workers)
+        spec = _kernel_spectra(wts, fft_shape, fw)
         del wts
         gather = np.array(
             [
@@ -355,13 +363,13 @@ def _fft_cspace(
             targets.append(([m + half for m in ms], "ce2", "ace2"))
         full = wi.start == 0 and wj.start == 0 and wi.stop == nx and wj.stop == ny
         for mt, k_ce, k_ace in targets:
-            ce = sfft.irfft2(outs.pop(k_ce), s=fft_shape, workers=workers, overwrite_x=True)
+            ce = sfft.irfft2(outs.pop(k_ce), s=fft_shape, workers=fw, overwrite_x=True)
             ce = ce[..., wi, wj]
             # the precision rule keeps |error| far below 1/2: the free test needs no rounding
             free_w = ce < 0.5
             mt_arr = np.asarray(mt)
             if with_ace:
-                ace = sfft.irfft2(outs.pop(k_ace), s=fft_shape, workers=workers, overwrite_x=True)
+                ace = sfft.irfft2(outs.pop(k_ace), s=fft_shape, workers=fw, overwrite_x=True)
                 ace = ace[..., wi, wj]
                 bnd = ace > 0.5
                 bnd &= free_w
@@ -370,7 +378,7 @@ def _fft_cspace(
                 vals = ace.reshape(-1)[flat]
                 vals_r = np.rint(vals)
                 if vals.size and np.abs(vals - vals_r).max() > 0.25:
-                    return None
+                    raise _Inexact
                 parts.append(
                     (
                         pp.astype(np.int32),
@@ -390,15 +398,31 @@ def _fft_cspace(
                 assert ce_stack is not None and ace_stack is not None
                 ce_r = np.rint(ce)
                 if np.abs(ce - ce_r).max(initial=0.0) > 0.25:
-                    return None
+                    raise _Inexact
                 if with_ace:
                     ace_r = np.rint(ace)
                     if np.abs(ace - ace_r).max(initial=0.0) > 0.25:
-                        return None
+                        raise _Inexact
                 for n_m, m in enumerate(mt):
                     ce_stack[:, m][..., wi, wj] = ce_r[:, n_m].astype(np.int64)
                     if with_ace:
                         ace_stack[:, m][..., wi, wj] = ace_r[:, n_m].astype(np.int64)
+
+    # Chunks of orientations run in threads (numpy and pocketfft release the GIL); each
+    # writes its own orientations of the stacks.
+    chunks = [base[k : k + chunk] for k in range(0, len(base), chunk)]
+    threads = workers if len(chunks) > 1 else 1
+    fw = 1 if threads > 1 else workers
+    try:
+        if threads > 1:
+            with ThreadPoolExecutor(max_workers=threads) as pool:
+                for f in [pool.submit(process, ms) for ms in chunks]:
+                    f.result()
+        else:
+            for ms in chunks:
+                process(ms)
+    except _Inexact:
+        return None
     if not parts:
         parts.append(tuple(np.zeros(0, dtype=np.int32) for _ in range(4)))
         values.append(np.zeros(0, dtype=np.int64))

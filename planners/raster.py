@@ -27,7 +27,9 @@ Robot bitmaps are always drawn from the transformed polygons, never by rotating 
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -857,18 +859,22 @@ def robot_kernels(
             jobs.setdefault((2, dil + 0.25 * r), []).append((u, n_s, seg))
     drawn: dict[tuple[int, int], BoolArray] = {}
     cell_budget = max(1, int(3e7 // (size * size)))
-    for (_k, dil), items in jobs.items():
-        polys = np.concatenate([np.einsum("kd,med->mke", loc, rots) for _, _, loc in items])
-        cells = np.concatenate(
-            [
-                rasterise_convex_batch(polys[i : i + cell_budget], kgrid, dilate_m=dil)
-                for i in range(0, polys.shape[0], cell_budget)
+    threads = max(1, len(os.sched_getaffinity(0)))
+    with ThreadPoolExecutor(max_workers=threads) as pool:  # numpy releases the GIL
+        for (_k, dil), items in jobs.items():
+            polys = np.concatenate([np.einsum("kd,med->mke", loc, rots) for _, _, loc in items])
+            step = max(1, min(cell_budget, math.ceil(polys.shape[0] / threads)))
+            starts = range(0, polys.shape[0], step)
+            futures = [
+                pool.submit(rasterise_convex_batch, polys[i : i + step], kgrid, dilate_m=dil)
+                for i in starts
             ]
-        ).reshape(len(items), th_draw.size, size, size)
-        if mirror:
-            cells = np.concatenate([cells, cells[:, :, ::-1, ::-1]], axis=1)
-        for n, (u, n_s, _) in enumerate(items):
-            drawn[(u, n_s)] = cells[n]
+            batches = [f.result() for f in futures]
+            cells = np.concatenate(list(batches)).reshape(len(items), th_draw.size, size, size)
+            if mirror:
+                cells = np.concatenate([cells, cells[:, :, ::-1, ::-1]], axis=1)
+            for n, (u, n_s, _) in enumerate(items):
+                drawn[(u, n_s)] = cells[n]
     for u, s in enumerate(uniq):
         if (u, -1) not in drawn:
             continue

@@ -168,3 +168,16 @@ def test_memory_is_checked_before_allocating() -> None:
         robot_kernels([Box((0, 0, 0.5), (0.9, 0.3, 1.0))], 0.001, orientations(256), max_bytes=1e8)
     with pytest.raises(ValueError, match="GB"):
         rasterise_scene([], Grid((0.0, 0.0), 0.001, (200_000, 200_000)))
+
+
+def test_single_precision_failure_falls_back_to_double(monkeypatch) -> None:
+    import planners.cspace as cspace_module
+
+    scene, kern = random_case(6, (32, 32), 1, 4, 1, 3, 2_000_000, True)
+    monkeypatch.setattr(cspace_module, "_choose_dtype", lambda bound: np.float32)
+    res = compute_cspace(scene, kern, mode="pad", keep_stacks=True)
+    assert res.dtypes == ("float64", "float64")
+    assert res.ace is not None
+    for m in range(4):
+        _, ace = direct(scene, kern, 0, m, "pad")
+        np.testing.assert_array_equal(res.ace[0, m], ace)
