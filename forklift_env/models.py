@@ -146,7 +146,7 @@ class ForkliftSpec:
 
     wheelbase_m: float = 1.40
     front_track_m: float = 0.92
-    rear_track_m: float = 0.88
+    rear_track_m: float = 0.62  # steered rear wheels sweep inside the body outline
     front_wheel_radius_m: float = 0.33
     front_wheel_width_m: float = 0.18
     rear_wheel_radius_m: float = 0.27

@@ -276,7 +276,7 @@ def test_async_vector_env_with_four_workers() -> None:
 
 
 def test_record_video_with_rgb_array(tmp_path: Path) -> None:
-    pytest.importorskip("moviepy")
+    # RecordVideo writes through moviepy, a test dependency (pyproject's test extras)
     env = gym.make(
         "ForkliftPallet-v0", scene="thesis", render_mode="rgb_array", max_episode_steps=30
     )

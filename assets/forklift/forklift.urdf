@@ -246,7 +246,7 @@
   <joint name="rear_left_steer" type="revolute">
     <parent link="chassis" />
     <child link="rear_left_knuckle" />
-    <origin xyz="-1.4 0.44 0.27" rpy="0 0 0" />
+    <origin xyz="-1.4 0.31 0.27" rpy="0 0 0" />
     <axis xyz="0 0 1" />
     <limit lower="-0.686047881" upper="0.686047881" effort="2000" velocity="1.5" />
   </joint>
@@ -287,7 +287,7 @@
   <joint name="rear_right_steer" type="revolute">
     <parent link="chassis" />
     <child link="rear_right_knuckle" />
-    <origin xyz="-1.4 -0.44 0.27" rpy="0 0 0" />
+    <origin xyz="-1.4 -0.31 0.27" rpy="0 0 0" />
     <axis xyz="0 0 1" />
     <limit lower="-0.686047881" upper="0.686047881" effort="2000" velocity="1.5" />
   </joint>
