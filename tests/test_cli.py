@@ -65,3 +65,27 @@ def test_console_script_entry_point_runs() -> None:
     assert out.stderr.strip() == (
         "forklift-env: error: scene: random seed must be an integer, got 'x'"
     )
+
+
+def test_grasps_command_on_the_thesis_scene(tmp_path: Path) -> None:
+    import json
+    import math
+
+    out_json, out_png = tmp_path / "g.json", tmp_path / "g.png"
+    assert (
+        main(["grasps", "--scene", "thesis", "--json", str(out_json), "--png", str(out_png)]) == 0
+    )
+    data = json.loads(out_json.read_text())
+    assert set(data) >= {"grasps", "timings_s", "reason"}
+    assert set(data["timings_s"]) == {"cspace", "grasps", "total"}
+    assert data["reason"] is None
+    qualities = [g["quality"] for g in data["grasps"]]
+    assert qualities == sorted(qualities, reverse=True)
+    # the movable pallet M1 stands at (-2.95, 0) with its long side along y; the fixed
+    # pallet B3 just above it leaves no room on that side: grasps from left, right, below
+    headings = sorted(round(math.degrees(g["pose"][2])) % 360 for g in data["grasps"])
+    assert headings == [0, 90, 180]
+    for g in data["grasps"]:
+        x, y, _ = g["pose"]
+        assert math.hypot(x + 2.95, y) < 1.3  # front axle next to the pallet: forks inside
+    assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

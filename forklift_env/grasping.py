@@ -1,0 +1,131 @@
+"""Grasp synthesis on a scene: the ``grasps`` command's computation, JSON and picture.
+
+``synthesise_grasps(scene)`` runs the thesis's grasp synthesis (``planners.pallet_grasps``:
+FFT C-space of the truck at insertion lift against the task pallet and every other solid,
+on a fine local grid in the pallet's frame, height bands, grasp boundary, quality maxima)
+and keeps its timings. The grasps are the truck's front-axle poses at the grasp, best
+first. Units: metres, radians, seconds.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from forklift_env.models import FORKLIFT
+from forklift_env.outputs import write_atomic
+from forklift_env.scene import Scene
+from planners.geometry import Box, Solid
+from planners.grasp_figure import draw_grasp_figure
+from planners.pallet_grasps import PalletGrasps, synthesise_pallet_grasps, wheel_boxes
+
+#: Fine grid (m) of the grasp synthesis around the pallet: 2 cm resolves the 227.5 mm
+#: pockets of the 800 mm sides for 100 mm forks with 2-3 cells of play.
+GRASP_RESOLUTION_M = 0.02
+#: Orientations of the grasp synthesis, in the pallet's frame (θ_m = -π + m 2π/M), so the
+#: four approach axes are orientations of the grid; 16 give the same grasps as 32 on the
+#: built-in scenes in half the time.
+GRASP_N_THETA = 16
+
+
+def truck_parts(lift_m: float, spread_m: float) -> list[Box]:
+    """Every part of the truck (tyres as bounding boxes) at a lift and spread, truck frame."""
+    return FORKLIFT.boxes(lift_m, spread_m) + wheel_boxes(FORKLIFT.wheels())
+
+
+def grasp_obstacles(scene: Scene) -> list[Solid]:
+    """Every solid of the scene but the task pallet: obstacles and the other pallets."""
+    solids: list[Solid] = list(scene.obstacle_solids())
+    for p in scene.pallets:
+        if p.movable and p.id != scene.task.pallet:
+            solids.extend(p.boxes())
+    return solids
+
+
+def scene_grasp_synthesis(scene: Scene, obstacles: list[Solid] | None = None) -> PalletGrasps:
+    """The grasp synthesis of the scene's task pallet (see the module docstring)."""
+    pallet = scene.task_pallet
+    return synthesise_pallet_grasps(
+        lambda s: truck_parts(FORKLIFT.insert_lift_m, s),
+        pallet.boxes(),
+        pallet.pose,
+        grasp_obstacles(scene) if obstacles is None else obstacles,
+        floor_bounds_m=scene.bounds,
+        spread_limits_m=(FORKLIFT.spread_min_m, FORKLIFT.spread_max_m),
+        resolution_m=GRASP_RESOLUTION_M,
+        n_theta=GRASP_N_THETA,
+    )
+
+
+@dataclass(frozen=True)
+class GraspResult:
+    """The grasp synthesis of a scene and its wall-clock time (s)."""
+
+    synthesis: PalletGrasps
+    total_s: float
+
+
+def synthesise_grasps(scene: Scene) -> GraspResult:
+    """Run the grasp synthesis on ``scene`` and time it."""
+    t0 = time.perf_counter()
+    synthesis = scene_grasp_synthesis(scene)
+    return GraspResult(synthesis, time.perf_counter() - t0)
+
+
+def grasps_to_dict(result: GraspResult) -> dict[str, Any]:
+    """The JSON of the ``grasps`` command (DESIGN.md §4)."""
+    s = result.synthesis
+    grasps = [
+        {
+            "pose": [round(float(v), 4) for v in g.pose],
+            "spread": round(float(g.spread_m), 4),
+            "quality": int(g.quality),
+        }
+        for g in s.grasps
+    ]
+    cspace_s = float(s.timings_s.get("raster", 0.0) + s.timings_s.get("cspace", 0.0))
+    return {
+        "grasps": grasps,
+        "threshold": int(s.threshold),
+        "timings_s": {
+            "cspace": round(cspace_s, 4),
+            "grasps": round(float(s.timings_s.get("grasps", 0.0)), 4),
+            "total": round(result.total_s, 4),
+        },
+        "reason": None if grasps else "no_grasp",
+    }
+
+
+def draw_grasps(scene: Scene, result: GraspResult, png_path: str | Path) -> Path:
+    """Picture of the scene around the pallet, the grasps as truck outlines and the grasp
+    boundary of the best grasp's orientation and spread (like thesis figs. 5.12-5.13)."""
+    s = result.synthesis
+    boundary = None
+    if s.grasps:
+        _, _, m, p = s.grasps[0].cell
+        boundary = s.boundary_points(p, m)
+    px, py, _ = scene.task_pallet.pose
+    reach = 5.5
+    xmin, ymin, xmax, ymax = scene.bounds
+    view = (
+        max(xmin, px - reach),
+        max(ymin, py - reach),
+        min(xmax, px + reach),
+        min(ymax, py + reach),
+    )
+
+    def draw(tmp: Path) -> None:
+        draw_grasp_figure(
+            tmp,
+            grasp_obstacles(scene),
+            s.grasps,
+            movable=scene.task_pallet.boxes(),
+            robot_at_spread=lambda spread: truck_parts(FORKLIFT.insert_lift_m, spread),
+            boundary=boundary,
+            bounds_m=view,
+            title=f"{scene.name}: {len(s.grasps)} grasps of pallet {scene.task.pallet}",
+        )
+
+    return write_atomic(png_path, draw)
