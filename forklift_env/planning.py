@@ -140,14 +140,21 @@ class BoxCollisionTest:
     robot : boxes in the robot frame; solids : boxes (exact) and meshes (the convex hull of
     their footprint over their height, conservative) in the world. A pose is free when no
     robot box, grown by ``clearance_m`` on its sides, overlaps a solid with positive
-    volume (separating axes on the footprints, open z-intervals). ``are_free(poses (k, 3))
-    -> (k,) bool``.
+    volume (separating axes on the footprints, open z-intervals) and, given the floor
+    ``bounds`` (xmin, ymin, xmax, ymax), no robot box reaches off the floor.
+    ``are_free(poses (k, 3)) -> (k,) bool``.
     """
 
     def __init__(
-        self, robot: Sequence[Box], solids: Sequence[Solid], clearance_m: float = EXACT_CLEARANCE_M
+        self,
+        robot: Sequence[Box],
+        solids: Sequence[Solid],
+        clearance_m: float = EXACT_CLEARANCE_M,
+        bounds: Sequence[float] | None = None,
     ):
         c = float(clearance_m)
+        self._bounds = None if bounds is None else tuple(float(v) for v in bounds)
+        self._corners = np.vstack([b.footprint() for b in robot])  # (4R, 2), ungrown
         self._local = np.stack(
             [
                 Box(
@@ -168,9 +175,20 @@ class BoxCollisionTest:
     def are_free(self, poses: FloatArray) -> BoolArray:
         q = np.asarray(poses, dtype=float).reshape(-1, 3)
         free = np.ones(q.shape[0], dtype=bool)
-        if not self._shapes or q.shape[0] == 0:
+        if q.shape[0] == 0:
             return free
         c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
+        if self._bounds is not None:
+            xmin, ymin, xmax, ymax = self._bounds
+            px, py = self._corners[:, 0], self._corners[:, 1]
+            wx = c[:, None] * px - s[:, None] * py + q[:, 0, None]
+            wy = s[:, None] * px + c[:, None] * py + q[:, 1, None]
+            free &= (
+                (wx.min(1) >= xmin)
+                & (wx.max(1) <= xmax)
+                & (wy.min(1) >= ymin)
+                & (wy.max(1) <= ymax)
+            )
         for poly, z0, z1, centre, radius in self._shapes:
             near = np.flatnonzero(
                 free & (np.hypot(q[:, 0] - centre[0], q[:, 1] - centre[1]) < self._radius + radius)
@@ -309,12 +327,16 @@ class SceneSpaces:
 
     def insertion(self, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         return BoxCollisionTest(
-            truck_parts(FORKLIFT.insert_lift_m, spread_m), self.others + self.pallet_boxes
+            truck_parts(FORKLIFT.insert_lift_m, spread_m),
+            self.others + self.pallet_boxes,
+            bounds=self.scene.bounds,
         )
 
     def transfer(self, pallet_in_truck: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         cs = self.transfer_cspace(pallet_in_truck, spread_m)
-        exact = BoxCollisionTest(carried_parts(pallet_in_truck, spread_m), self.others)
+        exact = BoxCollisionTest(
+            carried_parts(pallet_in_truck, spread_m), self.others, bounds=self.scene.bounds
+        )
         pallet_pose = self.scene.task_pallet.pose
         grasp = compose(pallet_pose, relative(pallet_in_truck, (0.0, 0.0, 0.0)))
         goal = self.scene.task.goal
@@ -327,10 +349,16 @@ class SceneSpaces:
 
     def placement(self, pallet_pose: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         pallet: list[Solid] = list(boxes_placed(EPAL.boxes(), pallet_pose))
-        return BoxCollisionTest(truck_parts(FORKLIFT.insert_lift_m, spread_m), self.others + pallet)
+        return BoxCollisionTest(
+            truck_parts(FORKLIFT.insert_lift_m, spread_m),
+            self.others + pallet,
+            bounds=self.scene.bounds,
+        )
 
     def lifting(self, pallet_in_truck: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
-        return BoxCollisionTest(lift_sweep_parts(pallet_in_truck, spread_m), self.others)
+        return BoxCollisionTest(
+            lift_sweep_parts(pallet_in_truck, spread_m), self.others, bounds=self.scene.bounds
+        )
 
     def carried_pallet_z_m(self, pallet_in_truck: Pose) -> float:
         return pallet_underside_z_m(pallet_in_truck, FORKLIFT.carry_lift_m)
@@ -406,6 +434,7 @@ def manipulation_task(scene: Scene) -> ManipulationTask:
         bounds=scene.bounds,
         insert_lift_m=FORKLIFT.insert_lift_m,
         carry_lift_m=FORKLIFT.carry_lift_m,
+        goal_tolerance_m=scene.task.tolerance_position_m,
     )
 
 

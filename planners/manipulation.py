@@ -98,8 +98,9 @@ class ManipulationTask:
     ``goal_pallet_pose`` (x, y, yaw; m, rad), the pallet's ``pallet_size_m`` (length along
     its x, width), the x of the fork tips in the truck frame ``fork_tip_x_m``, the minimum
     turning radius ``turn_radius_m`` of the front-axle centre, the floor ``bounds``
-    (xmin, ymin, xmax, ymax) and the fork heights ``insert_lift_m`` (transit, insertion,
-    after placing) and ``carry_lift_m`` (transfer), all in metres."""
+    (xmin, ymin, xmax, ymax), the fork heights ``insert_lift_m`` (transit, insertion,
+    after placing) and ``carry_lift_m`` (transfer), and ``goal_tolerance_m``, how far the
+    pallet may be put down from its goal (the task's position tolerance), all in metres."""
 
     start: Pose
     pallet_pose: Pose
@@ -110,6 +111,7 @@ class ManipulationTask:
     bounds: tuple[float, float, float, float]
     insert_lift_m: float
     carry_lift_m: float
+    goal_tolerance_m: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -120,7 +122,13 @@ class PlannerConfig:
     curve_step_m : sample spacing along curves (at most half a C-space cell).
     straight_step_m : sample spacing of the insertion and the retreat.
     standoff_clearance_m : gap between the fork tips and the pallet face at the pre-grasp
-        pose and at the end of the retreat.
+        pose.
+    retreat_clearance_m : gap between the fork tips and the placed pallet at the end of
+        the reverse-out (the forks have cleared it).
+    placement_offset_step_m, placement_tolerance_fraction : where the exact goal cannot be
+        put down and withdrawn from, the placement may shift along the truck's heading in
+        steps of ``placement_offset_step_m`` up to this fraction of the goal's position
+        tolerance (the smallest shift that works is used).
     search : hybrid A* parameters for the fallback, None to disable it.
     search_budget_s : total time for the fallback searches of one phase.
     max_transfer_attempts : grasps with a transit for which a transfer is tried.
@@ -134,6 +142,9 @@ class PlannerConfig:
     curve_step_m: float = 0.05
     straight_step_m: float = 0.02
     standoff_clearance_m: float = 0.30
+    retreat_clearance_m: float = 0.03
+    placement_offset_step_m: float = 0.02
+    placement_tolerance_fraction: float = 0.8
     search: SearchConfig | None = field(default_factory=SearchConfig)
     search_budget_s: float = 4.5
     max_transfer_attempts: int = 4
@@ -149,8 +160,14 @@ class PlannerConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"PlannerConfig.{name} must be finite and > 0, got {v!r}")
-        if not (math.isfinite(self.standoff_clearance_m) and self.standoff_clearance_m >= 0.0):
-            raise ValueError("PlannerConfig.standoff_clearance_m must be >= 0")
+        for name in ("standoff_clearance_m", "retreat_clearance_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0.0):
+                raise ValueError(f"PlannerConfig.{name} must be finite and >= 0, got {v!r}")
+        if not (math.isfinite(self.placement_offset_step_m) and self.placement_offset_step_m > 0.0):
+            raise ValueError("PlannerConfig.placement_offset_step_m must be > 0")
+        if not 0.0 <= self.placement_tolerance_fraction <= 1.0:
+            raise ValueError("PlannerConfig.placement_tolerance_fraction must be in [0, 1]")
         if self.max_transfer_attempts < 1 or self.trial_pose_stride < 1:
             raise ValueError(
                 "PlannerConfig: max_transfer_attempts and trial_pose_stride must be >= 1"
@@ -273,7 +290,7 @@ class _Run:
     trials: list[Trial] = field(default_factory=list)
     clock: dict[str, float] = field(default_factory=dict)
     search_used_s: dict[str, float] = field(default_factory=dict)
-    retreats: dict[int, dict[int, FloatArray]] = field(default_factory=dict)
+    placements: dict[int, list[_Placement]] = field(default_factory=dict)
 
     @contextmanager
     def timed(self, key: str) -> Iterator[None]:
@@ -477,54 +494,87 @@ def _search(
     return result
 
 
-def _transfer(
-    run: _Run, gi: int, exhaustive: bool, use_curves: bool = True, use_search: bool = False
-) -> tuple[_Leg, Pose, float, FloatArray, Pose] | None:
-    """The transfer from grasp ``gi``: (leg, placement pose, standoff, retreat poses,
-    pallet pose in the truck) or None. The retreats from both placement poses are checked
-    (once per grasp) before any curve; then the curves (``use_curves``) and the fallback
-    search (``use_search``) to the placement poses whose retreat is free."""
+@dataclass(frozen=True)
+class _Placement:
+    """A truck pose that puts the pallet down (within the goal's tolerance) and whose
+    lowering and straight reverse-out are free."""
+
+    pose: Pose
+    offset_m: float
+    retreat: FloatArray
+    retreat_m: float
+
+
+def placement_offsets(tolerance_m: float, step_m: float) -> list[float]:
+    """Shifts (m) of the placement along the truck's heading, tried in order of size:
+    0, then ±step, ±2·step… up to ``tolerance_m``."""
+    out = [0.0]
+    k = 1
+    while k * step_m <= tolerance_m + 1e-12:
+        out += [k * step_m, -k * step_m]
+        k += 1
+    return out
+
+
+def _placements(run: _Run, gi: int) -> list[_Placement]:
+    """The placements of grasp ``gi`` closest to the goal: the exact goal (both yaws) if
+    one of them can be put down and withdrawn from, else the smallest shift along the
+    heading (within the goal tolerance) that can; cached per grasp, every check recorded."""
+    if gi in run.placements:
+        return run.placements[gi]
     t, cfg = run.task, run.cfg
     g = run.grasps[gi]
     pose = _grasp_pose(g)
     spread = float(g.spread_m)
     pit = as_pose(relative(pose, t.pallet_pose))
-    d = standoff_m(pose, t.pallet_pose, t.pallet_size_m, t.fork_tip_x_m, cfg.standoff_clearance_m)
-    places = placement_poses(t.goal_pallet_pose, pit)
-    if gi not in run.retreats:
-        goal_pallets = [
-            (
-                t.goal_pallet_pose[0],
-                t.goal_pallet_pose[1],
-                float(wrap_angle(t.goal_pallet_pose[2] + f)),
-            )
-            for f in (0.0, math.pi)
-        ]
-        free_retreats: dict[int, FloatArray] = {}
-        for k, (place, goal_pallet) in enumerate(zip(places, goal_pallets, strict=True)):
+    d = standoff_m(pose, t.pallet_pose, t.pallet_size_m, t.fork_tip_x_m, cfg.retreat_clearance_m)
+    tolerance = cfg.placement_tolerance_fraction * t.goal_tolerance_m
+    exact = placement_poses(t.goal_pallet_pose, pit)
+    found: list[_Placement] = []
+    offsets = placement_offsets(tolerance, cfg.placement_offset_step_m)
+    for i, offset in enumerate(offsets):
+        for base in exact:
+            place = as_pose(compose(base, (offset, 0.0, 0.0)))
             if not _vertical(run, "lower", gi, place):
                 continue
             poses = straight_poses(place, -d, cfg.straight_step_m)
-            fn_p = run.space(run.spaces.placement, goal_pallet, spread)
+            fn_p = run.space(run.spaces.placement, as_pose(compose(place, pit)), spread)
             hit = first_collision(fn_p, poses)
             run.record("retreat", gi, "S", "straight", place, poses[-1], d, poses, hit)
             if hit is None:
-                free_retreats[k] = poses
-        run.retreats[gi] = free_retreats
-    retreats = run.retreats[gi]
-    valid = sorted(retreats)
-    if not valid:
+                found.append(_Placement(place, offset, poses, d))
+        # a shift and its opposite are one tier; stop at the first tier that has one
+        if found and (i == 0 or i % 2 == 0):
+            break
+    run.placements[gi] = found
+    return found
+
+
+def _transfer(
+    run: _Run, gi: int, exhaustive: bool, use_curves: bool = True, use_search: bool = False
+) -> tuple[_Leg, _Placement, Pose] | None:
+    """The transfer from grasp ``gi``: (leg, placement, pallet pose in the truck) or None.
+    The placements (lowering and reverse-out) are checked first (once per grasp); then the
+    curves (``use_curves``) and the fallback search (``use_search``) to them."""
+    t = run.task
+    g = run.grasps[gi]
+    pose = _grasp_pose(g)
+    spread = float(g.spread_m)
+    pit = as_pose(relative(pose, t.pallet_pose))
+    places = _placements(run, gi)
+    if not places:
         return None
     fn_t = run.space(run.spaces.transfer, pit, spread)
-    goals = [places[k] for k in valid]
-    leg = _curves(run, "transfer", gi, pose, goals, valid, fn_t, exhaustive) if use_curves else None
+    goals = [p.pose for p in places]
+    ids = list(range(len(places)))
+    leg = _curves(run, "transfer", gi, pose, goals, ids, fn_t, exhaustive) if use_curves else None
     if leg is None and use_search:
         result = _search(run, "transfer", gi, pose, goals, fn_t)
         if result is not None and result.found:
-            leg = replace(_leg_from_search(result), goal_index=valid[result.goal_index])
+            leg = _leg_from_search(result)
     if leg is None:
         return None
-    return leg, places[leg.goal_index], d, retreats[leg.goal_index], pit
+    return leg, places[leg.goal_index], pit
 
 
 def _assemble(
@@ -533,38 +583,31 @@ def _assemble(
     transit: _Leg,
     insert_poses: FloatArray,
     standoff: float,
-    transfer: tuple[_Leg, Pose, float, FloatArray, Pose],
+    transfer: tuple[_Leg, _Placement, Pose],
 ) -> Plan:
     t = run.task
     g = run.grasps[gi]
     spread = float(g.spread_m)
     pose = _grasp_pose(g)
-    leg, place, d_out, retreat_poses, pit = transfer
-    n_in, n_out = insert_poses.shape[0], retreat_poses.shape[0]
+    leg, place, pit = transfer
+    n_in, n_out = insert_poses.shape[0], place.retreat.shape[0]
+    lift, carry = t.insert_lift_m, t.carry_lift_m
     segments = (
         Segment(
             "transit",
             transit.poses,
             transit.directions,
-            t.insert_lift_m,
+            lift,
             spread,
             transit.length_m,
             transit.word,
         ),
+        Segment("insert", insert_poses, np.ones(n_in, dtype=np.int8), lift, spread, standoff),
+        Segment("lift", np.asarray([pose]), np.zeros(1, dtype=np.int8), carry, spread, 0.0),
+        Segment("transfer", leg.poses, leg.directions, carry, spread, leg.length_m, leg.word),
+        Segment("lower", np.asarray([place.pose]), np.zeros(1, dtype=np.int8), lift, spread, 0.0),
         Segment(
-            "insert", insert_poses, np.ones(n_in, dtype=np.int8), t.insert_lift_m, spread, standoff
-        ),
-        Segment(
-            "lift", np.asarray([pose]), np.zeros(1, dtype=np.int8), t.carry_lift_m, spread, 0.0
-        ),
-        Segment(
-            "transfer", leg.poses, leg.directions, t.carry_lift_m, spread, leg.length_m, leg.word
-        ),
-        Segment(
-            "lower", np.asarray([place]), np.zeros(1, dtype=np.int8), t.insert_lift_m, spread, 0.0
-        ),
-        Segment(
-            "retreat", retreat_poses, -np.ones(n_out, dtype=np.int8), t.insert_lift_m, spread, d_out
+            "retreat", place.retreat, -np.ones(n_out, dtype=np.int8), lift, spread, place.retreat_m
         ),
     )
     return _finish(run, segments, None, gi, pit)

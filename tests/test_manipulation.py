@@ -21,6 +21,7 @@ from planners.manipulation import (
     ManipulationTask,
     PlannerConfig,
     curve_candidates,
+    placement_offsets,
     placement_poses,
     plan_manipulation,
     standoff_m,
@@ -265,7 +266,11 @@ def check_plan(plan: Plan, task: ManipulationTask, spaces: ExactSpaces) -> None:
         assert steps.sum() <= seg.length_m + 1e-6
     # retreat: fork tips clear of the placed pallet by the standoff clearance
     tips = compose(retreat.end, (TIP_X, 0.0, 0.0))
-    assert Polygon(pallet_footprint(placed_pallet)).distance(Point(tips[:2])) >= 0.3 - 1e-6
+    clear = PlannerConfig().retreat_clearance_m
+    assert Polygon(pallet_footprint(placed_pallet)).distance(Point(tips[:2])) >= clear - 1e-6
+    # the pre-grasp pose: fork tips 0.3 m short of the pallet
+    pre_tips = compose(insert.start, (TIP_X, 0.0, 0.0))
+    assert Polygon(pallet_footprint(task.pallet_pose)).distance(Point(pre_tips[:2])) >= 0.3 - 1e-6
     # every sample free in the test of its phase
     empty = spaces.transit(spread)
     assert empty(transit.poses).all() and empty(insert.poses).all()
@@ -410,6 +415,43 @@ def test_transit_falls_back_to_the_search() -> None:
     assert plan.segments[0].word == "search"
     check_plan(plan, task, spaces)
     assert plan.timings_s["transit"] < 5.0
+
+
+def test_the_placement_may_shift_within_the_goal_tolerance() -> None:
+    # walls across both ends of the goal's reverse-outs, 4 cm too close: a truck holding the
+    # pallet by a long side cannot withdraw its forks from the exact goal, but can once the
+    # placement moves 6 cm along its heading
+    goal = (6.0, 2.5, 0.0)
+    front = 2.5 - EPAL.width_m / 2 - (HEEL_X + GAP_M)  # truck below the goal, facing +y
+    retreat = TIP_X - (HEEL_X + GAP_M) + PlannerConfig().retreat_clearance_m
+    rear = front - retreat - 1.98  # the counterweight's face after the reverse-out
+    wall = [box(6.0, rear + 0.04 - 0.1, 6.0, 0.2), box(6.0, 5.0 - rear - 0.04 + 0.1, 6.0, 0.2)]
+    plain = thesis_like_task(goal=goal)
+    plan = plan_manipulation(
+        plain, hand_grasps(PALLET)[:2], thesis_like_spaces(wall), PlannerConfig(search=None)
+    )
+    assert plan.reason == "no_transfer"
+    tolerant = replace(plain, goal_tolerance_m=0.1)
+    plan = plan_manipulation(
+        tolerant, hand_grasps(PALLET)[:2], thesis_like_spaces(wall), PlannerConfig(search=None)
+    )
+    assert plan.found
+    pit = plan.carried_pallet_pose_in_truck
+    assert pit is not None
+    placed = compose(plan.segments[4].start, pit)
+    shift = math.hypot(placed[0] - goal[0], placed[1] - goal[1])
+    assert math.isclose(shift, 0.06, abs_tol=1e-9)
+    assert placement_offsets(0.08, 0.02) == [
+        0.0,
+        0.02,
+        -0.02,
+        0.04,
+        -0.04,
+        0.06,
+        -0.06,
+        0.08,
+        -0.08,
+    ]
 
 
 def test_geometry_helpers() -> None:

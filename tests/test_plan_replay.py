@@ -33,6 +33,9 @@ from planners.plan import SEGMENT_KINDS, Plan
 
 RANDOM_SEEDS = tuple(range(10))
 LIFT_STEPS = 7
+#: The world's bounding boxes include Bullet's 1 mm collision margin (and a wheel's box
+#: its cylinder's); a truck this much past the floor's edge still counts as on it.
+AABB_SLACK_M = 0.005
 
 
 def replay_contacts(scene: Scene, plan: Plan) -> list[tuple[str, Any]]:
@@ -42,10 +45,18 @@ def replay_contacts(scene: Scene, plan: Plan) -> list[tuple[str, Any]]:
     pit = plan.carried_pallet_pose_in_truck
     assert pit is not None and plan.carried_pallet_z_m is not None
     bad: list[tuple[str, Any]] = []
+    xmin, ymin, xmax, ymax = scene.bounds
     with World(scene) as world:
         forks = {"fork_left", "fork_right"}
 
         def check(kind: str, carried: bool) -> None:
+            bodies = ["forklift"] + ([pallet_name] if carried else [])
+            for body in bodies:
+                lo, hi = world.aabb(body)
+                if lo[0] < xmin - AABB_SLACK_M or lo[1] < ymin - AABB_SLACK_M:
+                    bad.append((kind, f"{body} off the floor"))
+                elif hi[0] > xmax + AABB_SLACK_M or hi[1] > ymax + AABB_SLACK_M:
+                    bad.append((kind, f"{body} off the floor"))
             for c in world.forklift_contacts():
                 if carried and c.body_b == pallet_name and c.link_a in forks:
                     continue  # the carried pallet on its own forks
@@ -87,7 +98,9 @@ def check_delivery(scene: Scene, plan: Plan) -> None:
     assert pit is not None
     placed = compose(plan.segments[3].end, pit)
     goal = scene.task.goal
-    assert math.hypot(placed[0] - goal[0], placed[1] - goal[1]) < 1e-6
+    # on the goal, or shifted along the truck's heading within the position tolerance
+    error = math.hypot(placed[0] - goal[0], placed[1] - goal[1])
+    assert error <= 0.8 * scene.task.tolerance_position_m + 1e-9
     dyaw = abs(float(wrap_angle(placed[2] - goal[2])))
     assert min(dyaw, math.pi - dyaw) < 1e-6
     assert np.allclose(plan.segments[0].poses[0], scene.forklift.pose)
