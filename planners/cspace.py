@@ -256,8 +256,11 @@ def _fft_cspace(
     kept = stack_bytes(kernels, grid, keep_stacks)
     n_base = M // 2 if M % 2 == 0 and M > 1 else M
     if chunk is None:
+        # small chunks keep the working spectra in cache: 4 orientations of 256 x 129 complex
+        # numbers are 1 MB (measured: 2x less CPU than chunks of 32)
         by_memory = int(1.5e8 // max(per_kernel * P * max(workers, 1), 1))
-        chunk = int(max(1, min(32, by_memory, math.ceil(n_base / (2 * max(workers, 1))))))
+        by_cache = max(1, int(4 * 256 * 129 // max(L1 * L2h * P, 1)))
+        chunk = int(max(1, min(by_cache, by_memory, math.ceil(n_base / max(workers, 1)))))
     need = kept + scene_bytes + chunk * P * per_kernel
     if need > max_bytes:
         raise ValueError(

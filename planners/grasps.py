@@ -170,6 +170,8 @@ def synthesise_grasps(
     spreads_m : the openings to try; bands : height bands.
     threshold / relative : the threshold u (see ``select_grasps``).
     """
+    if not any(s.role == "movable" for s in solids):
+        raise ValueError("solids: no movable object to grasp (the scene is empty of objects)")
     th = orientations(n_theta) if thetas_rad is None else np.asarray(thetas_rad, dtype=float)
     scene = rasterise_scene(solids, grid, bands, weights=weights, border=border)
     kernels = robot_kernels(

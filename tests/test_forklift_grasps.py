@@ -337,3 +337,26 @@ def test_navigation_cspace_is_sound_and_tight_in_pybullet() -> None:
         assert all(contact_free(q) for q in called_free), "a pose called free is in contact"
         actually_free = [q for q in called_occupied if _inside(q, scene.bounds) and contact_free(q)]
     assert len(actually_free) <= 100, f"{len(actually_free)} of 1000 occupied poses are free"
+
+
+def test_grasp_figure_is_written(free_floor, tmp_path) -> None:
+    from planners.grasp_figure import draw_grasp_figure
+
+    best = free_floor.grasps[0]
+    xy, ace = free_floor.boundary_points(best.cell[3], best.cell[2])
+    assert len(xy) == len(ace) > 0
+    out = tmp_path / "grasps.png"
+    pallet = boxes_placed(EPAL.boxes(), (0.0, 0.0, 0.0))
+    draw_grasp_figure(
+        out,
+        [Box((0.0, 3.0, 1.0), (4.0, 0.2, 2.0))],
+        free_floor.grasps,
+        movable=pallet,
+        robot_at_spread=truck,
+        boundary=(xy, ace),
+        title="free pallet",
+    )
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    empty = tmp_path / "none.png"
+    draw_grasp_figure(empty, [], [])
+    assert empty.stat().st_size > 0

@@ -157,3 +157,10 @@ def test_weights_follow_the_thesis() -> None:
     assert ring == 6 * 5  # the 4 x 3 bar plus its ring
     assert res.scene.v_grasp == math.ceil(3 * (6 * 5 - 4 * 3))  # V_FM = k len(∂ᵉM)
     assert res.kernels.v_grasp > 1
+
+
+def test_an_empty_scene_is_refused() -> None:
+    with pytest.raises(ValueError, match="solids"):
+        synthesise_grasps(gripper(3), [], GRID)
+    with pytest.raises(ValueError, match="solids"):
+        synthesise_grasps(gripper(3), [SceneSolid(box_xy(2, 4, 2, 4))], GRID)

@@ -179,3 +179,17 @@ def test_grid_rejects_bad_values() -> None:
     with pytest.raises(ValueError, match="bounds_m"):
         Grid.covering((0, 0, 0, 1), 0.1)
     assert Grid.covering((-10, -10, 10, 10), 0.1).shape == (200, 200)
+
+
+def test_planners_import_neither_pybullet_nor_forklift_env() -> None:
+    import subprocess
+    import sys
+
+    code = (
+        "import sys\n"
+        "import planners.raster, planners.cspace, planners.grasps, planners.collision\n"
+        "import planners.pallet_grasps, planners.grasp_figure\n"
+        "bad = [m for m in sys.modules if m.split('.')[0] in ('pybullet', 'forklift_env')]\n"
+        "assert not bad, bad\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True)
