@@ -3,8 +3,9 @@
 ``plan_scene(scene)`` builds the planner's inputs from the scene and runs
 ``planners.manipulation.plan_manipulation`` (algorithm 5.2 made real):
 
-- **grasps**: ``planners.pallet_grasps`` on a fine local grid around the task pallet (the
-  truck at insertion lift, the pallet's blocks and boards, every other solid);
+- **grasps**: the synthesis of the ``grasps`` command (``forklift_env.grasping``:
+  ``planners.pallet_grasps`` on a fine local grid round the task pallet, the truck at
+  insertion lift, every other solid), so both commands give the same grasps;
 - **navigation C-spaces** (``planners.collision.build_cspace``, FFT, height bands, sound
   margins) on the whole floor at the scene's resolution with ``N_THETA`` orientations:
   the empty truck at insertion lift among every solid (transit), and the truck at carrying
@@ -33,12 +34,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from forklift_env.grasping import scene_grasp_synthesis, truck_parts
 from forklift_env.models import EPAL, FORKLIFT
 from forklift_env.scene import Scene, SceneError, solids_overlap
 from planners.collision import CSpace, build_cspace
 from planners.geometry import Box, Mesh, Solid, boxes_placed, compose, relative
 from planners.manipulation import ManipulationTask, PlannerConfig, plan_manipulation
-from planners.pallet_grasps import forklift_bands, synthesise_pallet_grasps, wheel_boxes
+from planners.pallet_grasps import forklift_bands
 from planners.plan import Plan, Segment, Trial
 from planners.raster import Grid
 
@@ -55,19 +57,9 @@ EXACT_CLEARANCE_M = 0.002
 #: Radius (m) around the pick-up and placement poses where the exact test refines the
 #: navigation C-space of the transfer.
 SITE_RADIUS_M = 2.5
-#: Fine grid (m) and orientations of the grasp synthesis around the pallet (in the pallet's
-#: frame, so the four approach axes are orientations of the grid; 16 give the same grasps
-#: as 32 on the built-in scenes in half the time).
-GRASP_RESOLUTION_M = 0.02
-GRASP_N_THETA = 16
 
 
 # --------------------------------------------------------------------------- the bodies
-
-
-def truck_parts(lift_m: float, spread_m: float) -> list[Box]:
-    """Every part of the truck (wheels as their bounding boxes), truck frame, m."""
-    return list(FORKLIFT.boxes(lift_m, spread_m)) + wheel_boxes(FORKLIFT.wheels())
 
 
 def entry_side(pallet_in_truck: Sequence[float]) -> str:
@@ -453,18 +445,8 @@ def plan_scene(
     """
     t0 = time.perf_counter()
     _check_scene(scene)
-    pallet = scene.task_pallet
     spaces = SceneSpaces(scene, n_theta)
-    synthesis = synthesise_pallet_grasps(
-        lambda s: truck_parts(FORKLIFT.insert_lift_m, s),
-        pallet.boxes(),
-        pallet.pose,
-        spaces.others,
-        floor_bounds_m=scene.bounds,
-        spread_limits_m=(FORKLIFT.spread_min_m, FORKLIFT.spread_max_m),
-        resolution_m=GRASP_RESOLUTION_M,
-        n_theta=GRASP_N_THETA,
-    )
+    synthesis = scene_grasp_synthesis(scene, spaces.others)
     t_grasps = time.perf_counter() - t0
     plan = plan_manipulation(
         manipulation_task(scene),
