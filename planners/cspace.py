@@ -317,8 +317,7 @@ def _fft_cspace(
     free_bits = np.zeros((P, M, nx, math.ceil(ny / 8)), dtype=np.uint8)
     ce_stack = np.zeros((P, M, nx, ny), dtype=np.int64) if keep_stacks else None
     ace_stack = np.zeros((P, M, nx, ny), dtype=np.int64) if keep_stacks else None
-    parts: list[tuple[NDArray[np.int32], ...]] = []
-    values: list[IntArray] = []
+    parts: list[tuple[NDArray[Any], ...]] = []
     fw = 1  # FFT threads inside a chunk (set below)
 
     def process(ms: list[int]) -> None:
@@ -382,15 +381,15 @@ def _fft_cspace(
                 vals_r = np.rint(vals)
                 if vals.size and np.abs(vals - vals_r).max() > 0.25:
                     raise _Inexact
-                parts.append(
+                parts.append(  # one append per chunk: atomic across threads
                     (
                         pp.astype(np.int32),
                         mt_arr[mm].astype(np.int32),
                         (ii + wi.start).astype(np.int32),
                         (jj + wj.start).astype(np.int32),
+                        vals_r.astype(np.int64),
                     )
                 )
-                values.append(vals_r.astype(np.int64))
             if full:
                 free_bits[:, mt_arr] = np.packbits(free_w, axis=-1)
             else:
@@ -427,10 +426,13 @@ def _fft_cspace(
     except _Inexact:
         return None
     if not parts:
-        parts.append(tuple(np.zeros(0, dtype=np.int32) for _ in range(4)))
-        values.append(np.zeros(0, dtype=np.int64))
-    cat = [np.concatenate([q[k] for q in parts]) for k in range(4)]
-    boundary = GraspBoundary(cat[0], cat[1], cat[2], cat[3], np.concatenate(values))
+        parts.append(
+            tuple(np.zeros(0, dtype=np.int32) for _ in range(4)) + (np.zeros(0, np.int64),)
+        )
+    cat = [np.concatenate([q[k] for q in parts]) for k in range(5)]
+    order = np.lexsort((cat[3], cat[2], cat[1], cat[0]))  # deterministic: by (p, m, i, j)
+    cat = [a[order] for a in cat]
+    boundary = GraspBoundary(cat[0], cat[1], cat[2], cat[3], cat[4])
     return CSpaceResult(
         grid,
         kernels.thetas_rad,

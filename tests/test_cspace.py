@@ -181,3 +181,13 @@ def test_single_precision_failure_falls_back_to_double(monkeypatch) -> None:
     for m in range(4):
         _, ace = direct(scene, kern, 0, m, "pad")
         np.testing.assert_array_equal(res.ace[0, m], ace)
+
+
+def test_threaded_chunks_give_identical_results() -> None:
+    scene, kern = blocky_scene(border=True)
+    one = compute_cspace(scene, kern, workers=1, chunk=1)
+    for _ in range(3):
+        two = compute_cspace(scene, kern, workers=2, chunk=1)
+        np.testing.assert_array_equal(one.free_bits, two.free_bits)
+        for name in ("p", "m", "i", "j", "ace"):
+            np.testing.assert_array_equal(getattr(one.boundary, name), getattr(two.boundary, name))
