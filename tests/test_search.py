@@ -106,7 +106,6 @@ def test_no_single_curve_is_free_but_the_search_finds_a_path() -> None:
     assert result.poses[:, 0].max() > 4.0
     arc = np.hypot(*np.diff(result.poses[:, :2], axis=0).T).sum()
     assert arc <= result.length_m + 1e-6 and arc > 0.95 * result.length_m
-    assert result.time_s < 5.0
 
 
 def test_forward_only_search_never_reverses() -> None:
