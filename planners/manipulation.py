@@ -3,18 +3,23 @@
 grasp → transit → insert → lift → transfer → place (lower) → retreat:
 
 1. Transit (alg. 5.2, lines 5–18). For each grasp in quality order: the pre-grasp pose on
-   the grasp's approach axis, far enough back that the fork tips clear the pallet face by
-   ``standoff_clearance_m``; the straight fork insertion from it to the grasp, checked in
-   the fine C-space of the grasp synthesis; then the candidate curves from the start to the
-   pre-grasp pose, shortest first (Dubins and Reeds–Shepp merged), each accepted only if
-   every sample is free in the C-space of the synthesis. The first free curve wins.
+   the grasp's approach axis, far enough back that the fork tips are
+   ``standoff_clearance_m`` short of the pallet; the straight fork insertion from it to the
+   grasp and the lifting of the pallet there (``ManipulationSpaces.insertion`` and
+   ``lifting``: the fine test next to the pallet); then the candidate curves from the start
+   to the pre-grasp pose, shortest first (Dubins and Reeds–Shepp merged), each accepted
+   only if every sample is free in the navigation C-space (``ManipulationSpaces.transit``).
+   The first free curve wins.
 2. Transfer (lines 22–36). The composite robot (truck + pallet on its forks at carrying
    height) in the scene without that pallet, its C-space by the same FFT code (built by the
    ``ManipulationSpaces`` given); the truck poses that put the pallet on its goal (the goal
    is the pallet's pose, so yaw θ and θ + π both count); the curves from the grasp to them,
-   shortest first; the first free one wins.
-3. Place and retreat: lower the pallet, reverse straight out until the fork tips clear it
-   by ``standoff_clearance_m``, checked with the pallet standing at its goal.
+   shortest first; the first free one wins. A grasp whose transfer fails gives way to the
+   next grasp in quality order.
+3. Place and retreat: lower the pallet, reverse straight out until the fork tips are
+   ``retreat_clearance_m`` clear of it, checked with the pallet standing at its goal. Where
+   that is impossible on the exact goal, the placement may move along the truck's heading
+   within the goal's position tolerance (the smallest shift that works).
 4. Where no single curve is free, a hybrid A* over the same C-space (``planners.search``)
    to the pre-grasp poses (transit) or the placement poses (transfer), bounded in time.
 
@@ -352,11 +357,6 @@ class _Leg:
     length_m: float
     word: str
     goal_index: int
-
-
-def _leg_from_path(path: Path, step: float, goal_index: int) -> _Leg:
-    poses, dirs = path.sample_with_direction(step)
-    return _Leg(poses, dirs.astype(np.int8), path.length, path.word, goal_index)
 
 
 def _leg_from_search(result: SearchResult) -> _Leg:
