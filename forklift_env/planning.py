@@ -14,9 +14,10 @@
 - **exact box tests** (``BoxCollisionTest``: the truck's and the pallet's boxes against the
   scene's boxes, 3-D) for the straight moves next to a pallet, where the forks run inside
   the pockets: the insertion, the lifting and lowering of the pallet (the vertical sweep of
-  the forks and the pallet) and the reverse-out after placing. Near the pick-up and the
-  placement (``SITE_RADIUS_M``), where a pallet may stand a hand's width from its
-  neighbours, a transfer sample the 0.1 m C-space rejects is decided by the exact test.
+  the forks and the pallet) and the reverse-out after placing, all kept on the floor.
+  Near the pick-up and the placement (``SITE_RADIUS_M``), where a pallet may stand a
+  hand's width from its neighbours, a transfer sample the 0.1 m C-space rejects is decided
+  by the exact test.
 
 ``plan_to_dict`` gives the JSON of the ``plan`` command (DESIGN.md §4) and ``draw_plan`` a
 picture in the style of the thesis's figures 5.23–5.30. Units: metres, radians, seconds.
