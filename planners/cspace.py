@@ -383,6 +383,7 @@ def _fft_cspace(
                     raise _Inexact
                 parts.append(  # one append per chunk: atomic across threads
                     (
+                        np.full(1, mt[0], dtype=np.int32),  # sort key: first orientation
                         pp.astype(np.int32),
                         mt_arr[mm].astype(np.int32),
                         (ii + wi.start).astype(np.int32),
@@ -425,13 +426,12 @@ def _fft_cspace(
                 process(ms)
     except _Inexact:
         return None
-    if not parts:
-        parts.append(
-            tuple(np.zeros(0, dtype=np.int32) for _ in range(4)) + (np.zeros(0, np.int64),)
-        )
-    cat = [np.concatenate([q[k] for q in parts]) for k in range(5)]
-    order = np.lexsort((cat[3], cat[2], cat[1], cat[0]))  # deterministic: by (p, m, i, j)
-    cat = [a[order] for a in cat]
+    # chunks finish in any order: concatenating them by orientation makes the result
+    # independent of the threads
+    parts.sort(key=lambda q: int(q[0][0]))
+    empty = tuple(np.zeros(0, np.int32) for _ in range(5))
+    parts.append(empty[:5] + (np.zeros(0, np.int64),))
+    cat = [np.concatenate([q[k] for q in parts]) for k in range(1, 6)]
     boundary = GraspBoundary(cat[0], cat[1], cat[2], cat[3], cat[4])
     return CSpaceResult(
         grid,

@@ -80,12 +80,18 @@ def scene_solids() -> list[SceneSolid]:
 
 
 def best_of(fn: Callable[[], object], repeat: int) -> float:
-    best = float("inf")
+    return best_of_both(fn, repeat)[0]
+
+
+def best_of_both(fn: Callable[[], object], repeat: int) -> tuple[float, float]:
+    """(best wall-clock seconds, best CPU seconds of the process) over ``repeat`` runs."""
+    wall = cpu = float("inf")
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t)
-    return best
+        wall = min(wall, time.perf_counter() - t)
+        cpu = min(cpu, time.process_time() - c)
+    return wall, cpu
 
 
 def bench_row(n: int, m: int, banded: bool, repeat: int, direct_angles: int) -> dict[str, float]:
@@ -104,7 +110,7 @@ def bench_row(n: int, m: int, banded: bool, repeat: int, direct_angles: int) -> 
         compute_cspace(scene, k)
 
     fft_run()  # warm-up (FFT plans, caches)
-    t_fft = best_of(fft_run, repeat)
+    t_fft, cpu_fft = best_of_both(fft_run, repeat)
     tracemalloc.start()
     fft_run()
     peak = tracemalloc.get_traced_memory()[1]
@@ -127,6 +133,7 @@ def bench_row(n: int, m: int, banded: bool, repeat: int, direct_angles: int) -> 
         "bands": len(bands),
         "k": kern.size,
         "fft": t_fft,
+        "cpu": cpu_fft,
         "direct": t_direct,
         "ratio": t_direct / t_fft,
         "peak_mb": peak / 1e6,
@@ -174,16 +181,21 @@ def main() -> None:
     ms = (64, 256) if args.quick else (64, 128, 256)
     print(
         f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
-        f"Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}"
+        f"Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
+        f"load average at start {os.getloadavg()[0]:.2f}"
     )
-    print("| bands | N | M | kernel | fft (s) | direct, scaled (s) | ratio | peak memory (MB) |")
-    print("|---|---|---|---|---|---|---|---|")
+    print(
+        "| bands | N | M | kernel | fft (s) | fft CPU (s) | direct, scaled (s) | ratio "
+        "| peak memory (MB) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
     for banded in (False, True):
         for n in ns:
             for m in ms:
                 row = bench_row(n, m, banded, args.repeat, args.direct_angles)
                 print(
                     f"| {row['bands']} | {n} | {m} | {row['k']}x{row['k']} | {row['fft']:.3f} "
+                    f"| {row['cpu']:.3f} "
                     f"| {row['direct']:.2f} | {row['ratio']:.0f}x | {row['peak_mb']:.0f} |",
                     flush=True,
                 )
