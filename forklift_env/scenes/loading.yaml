@@ -15,8 +15,8 @@ obstacles:
   - {kind: wall, start: [-2.5, 8.0], end: [2.5, 8.0], thickness: 0.3, height: 5.0}
   - {kind: wall, start: [5.5, 8.0], end: [9.8, 8.0], thickness: 0.3, height: 5.0}
   - {kind: wall, start: [-9.8, -8.8], end: [9.8, -8.8], thickness: 0.2, height: 5.0}
-  - {kind: column, center: [-4.0, 1.0], size: [0.5, 0.5], height: 5.0}
-  - {kind: column, center: [4.0, 1.0], size: [0.5, 0.5], height: 5.0}
+  - {kind: column, center: [-4.0, -0.5], size: [0.5, 0.5], height: 5.0}
+  - {kind: column, center: [4.0, -0.5], size: [0.5, 0.5], height: 5.0}
   - {kind: box, center: [8.0, -2.0], size: [1.2, 1.2, 1.0], yaw: 0.0}
   - {kind: box, center: [-8.5, 3.0], size: [1.0, 2.0, 1.2], yaw: 0.0}
   - {kind: rack, center: [8.8, 3.5], size: [4.0, 1.1, 3.0], yaw: 1.5708, levels: 2}
