@@ -339,65 +339,78 @@ def rasterise_polygons(
 
 
 def rasterise_convex_batch(
-    polygons: NDArray[np.floating], grid: Grid, *, dilate_m: float = 0.0
+    polygons: NDArray[np.floating],
+    grid: Grid,
+    *,
+    dilate_m: float = 0.0,
+    windows: tuple[NDArray[np.int64], tuple[int, int]] | None = None,
 ) -> BoolArray:
     """Conservative rasterisation of many convex polygons at once (column scanlines).
 
     polygons : (B, k, 2) metres, convex, vertices in order (repeat a vertex to pad; k = 2
         gives segments). dilate_m : cells grown by this on every side (as in
         ``rasterise_polygons``, whose result this equals).
-    Returns (B, nx, ny) bool. For each column strip of cells the y-range of the polygon
-    clipped to the strip is the range of its vertices inside the strip and of its edges'
-    crossings of the strip's two sides (exact for convex polygons); a cell is marked when that
-    range overlaps the cell's rows by more than the tolerance and the polygon reaches into the
-    strip. Vectorised over polygons and columns.
+    windows : optional ((B, 2) int first cell (i0, j0) of each polygon's window, (w, h)):
+        only the cells [i0, i0 + w) x [j0, j0 + h) of the grid are evaluated per polygon.
+    Returns (B, nx, ny) bool, or (B, w, h) with ``windows``. For each column strip of cells
+    the y-range of the polygon clipped to the strip is the range of its vertices inside the
+    strip and of its edges' crossings of the strip's two sides (exact for convex polygons); a
+    cell is marked when that range overlaps the cell's rows by more than the tolerance and
+    the polygon reaches into the strip. Vectorised over polygons and columns.
     """
     poly = np.asarray(polygons, dtype=float)
     B, k = poly.shape[:2]
-    nx, ny = grid.shape
     r = grid.resolution_m
     d = float(dilate_m)
     tol = _OVERLAP_TOL * r
     x0, y0 = grid.origin_m
-    xa: FloatArray = np.asarray(x0 + np.arange(nx) * r - d, dtype=float)  # strip left sides
-    xb: FloatArray = np.asarray(xa + r + 2 * d, dtype=float)
+    if windows is None:
+        first = np.zeros((B, 2), dtype=np.int64)
+        nx, ny = grid.shape
+    else:
+        first = np.asarray(windows[0], dtype=np.int64).reshape(B, 2)
+        nx, ny = windows[1]
+    # (B, nx) strip left and right sides, (B, ny) row bottoms and tops
+    xa: FloatArray = np.asarray(x0 + (first[:, :1] + np.arange(nx)) * r - d, dtype=float)
+    xb: FloatArray = xa + (r + 2 * d)
+    ya: FloatArray = np.asarray(y0 + (first[:, 1:] + np.arange(ny)) * r - d, dtype=float)
+    yb: FloatArray = ya + (r + 2 * d)
     px, py = poly[..., 0], poly[..., 1]  # (B, k)
     qx, qy = np.roll(px, -1, axis=1), np.roll(py, -1, axis=1)
     if k == 2:
         qx, qy = qx.copy(), qy.copy()
         qx[:, 1], qy[:, 1] = px[:, 1], py[:, 1]  # one edge, the second degenerate
+    ax, ay, bx, by = (v[..., None] for v in (px, py, qx, qy))  # (B, k, 1)
+    dxe = bx - ax
+    vertical = dxe == 0.0
+    with np.errstate(divide="ignore"):
+        inv = np.where(vertical, 0.0, 1.0 / np.where(vertical, 1.0, dxe))
+    slope = (by - ay) * inv
 
     def crossing(lines: FloatArray) -> tuple[FloatArray, FloatArray]:
-        X = lines[None, None, :]  # (1, 1, L)
-        ax, ay, bx, by = (v[..., None] for v in (px, py, qx, qy))
-        dx = bx - ax
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (X - ax) / dx
-            yi = ay + t * (by - ay)
-        ok = (t >= 0.0) & (t <= 1.0) & (dx != 0.0)
+        X = lines[:, None, :]  # (B, 1, L)
+        t = (X - ax) * inv
+        yi = ay + (X - ax) * slope
+        ok = (t >= 0.0) & (t <= 1.0) & ~vertical
         lo = np.where(ok, yi, np.inf).min(axis=1)
         hi = np.where(ok, yi, -np.inf).max(axis=1)
-        vert = (dx == 0.0) & (np.abs(X - ax) <= 1e-12)
+        vert = vertical & (np.abs(X - ax) <= 1e-12)
         lo = np.minimum(lo, np.where(vert, np.minimum(ay, by), np.inf).min(axis=1))
         hi = np.maximum(hi, np.where(vert, np.maximum(ay, by), -np.inf).max(axis=1))
         return lo, hi  # (B, L)
 
     lo_a, hi_a = crossing(xa)
     lo_b, hi_b = crossing(xb)
-    inside = (px[:, :, None] >= xa[None, None, :]) & (px[:, :, None] <= xb[None, None, :])
+    inside = (px[:, :, None] >= xa[:, None, :]) & (px[:, :, None] <= xb[:, None, :])
     lo_v = np.where(inside, py[:, :, None], np.inf).min(axis=1)
     hi_v = np.where(inside, py[:, :, None], -np.inf).max(axis=1)
     lo = np.minimum(np.minimum(lo_a, lo_b), lo_v)  # (B, nx)
     hi = np.maximum(np.maximum(hi_a, hi_b), hi_v)
-    reach = (px.max(axis=1)[:, None] > xa[None, :] + tol) & (
-        px.min(axis=1)[:, None] < xb[None, :] - tol
-    )
-    ya = y0 + np.arange(ny) * r - d
-    yb = ya + r + 2 * d
+    reach = (px.max(axis=1)[:, None] > xa + tol) & (px.min(axis=1)[:, None] < xb - tol)
     return (
         reach[:, :, None]
-        & (hi[:, :, None] > ya[None, None, :] + tol)
-        & (lo[:, :, None] < yb[None, None, :] - tol)
+        & (hi[:, :, None] > ya[:, None, :] + tol)
+        & (lo[:, :, None] < yb[:, None, :] - tol)
     )
 
 
@@ -858,23 +871,31 @@ def robot_kernels(
         for n_s, seg in enumerate(segs):
             jobs.setdefault((2, dil + 0.25 * r), []).append((u, n_s, seg))
     drawn: dict[tuple[int, int], BoolArray] = {}
-    cell_budget = max(1, int(3e7 // (size * size)))
     threads = max(1, len(os.sched_getaffinity(0)))
+    items = [(u, n_s, loc, dil) for (_k, dil), group in jobs.items() for u, n_s, loc in group]
+    mdraw = th_draw.size
+
+    def draw(loc: FloatArray, dil: float) -> BoolArray:
+        """(M, K, K) cells of one polygon at every orientation, each drawn in its window."""
+        polys = np.einsum("kd,med->mke", loc, rots)  # (M', k, 2)
+        lo = np.floor((polys.min(axis=1) - dil - kgrid.origin_m[0]) / r).astype(np.int64) - 1
+        hi = np.ceil((polys.max(axis=1) + dil - kgrid.origin_m[0]) / r).astype(np.int64) + 1
+        w = int(min(size, (hi - lo).max() + 1))
+        first = np.clip(lo, 0, size - w)
+        win = rasterise_convex_batch(polys, kgrid, dilate_m=dil, windows=(first, (w, w)))
+        full = np.zeros((mdraw, size, size), dtype=bool)
+        rows = first[:, :1] + np.arange(w)  # (M', w)
+        cols = first[:, 1:] + np.arange(w)
+        full[np.arange(mdraw)[:, None, None], rows[:, :, None], cols[:, None, :]] = win
+        return full
+
     with ThreadPoolExecutor(max_workers=threads) as pool:  # numpy releases the GIL
-        for (_k, dil), items in jobs.items():
-            polys = np.concatenate([np.einsum("kd,med->mke", loc, rots) for _, _, loc in items])
-            step = max(1, min(cell_budget, math.ceil(polys.shape[0] / threads)))
-            starts = range(0, polys.shape[0], step)
-            futures = [
-                pool.submit(rasterise_convex_batch, polys[i : i + step], kgrid, dilate_m=dil)
-                for i in starts
-            ]
-            batches = [f.result() for f in futures]
-            cells = np.concatenate(list(batches)).reshape(len(items), th_draw.size, size, size)
+        futures = [pool.submit(draw, loc, dil) for _, _, loc, dil in items]
+        for (u, n_s, _, _), f in zip(items, futures, strict=True):
+            cells = f.result()
             if mirror:
-                cells = np.concatenate([cells, cells[:, :, ::-1, ::-1]], axis=1)
-            for n, (u, n_s, _) in enumerate(items):
-                drawn[(u, n_s)] = cells[n]
+                cells = np.concatenate([cells, cells[:, ::-1, ::-1]], axis=0)
+            drawn[(u, n_s)] = cells
     for u, s in enumerate(uniq):
         if (u, -1) not in drawn:
             continue

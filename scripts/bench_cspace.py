@@ -16,7 +16,9 @@ whole grasp synthesis on the thesis scene (``synthesise_pallet_grasps``: rasteri
 local 2 cm C-space, grasp selection) and the navigation collision test (``build_cspace``,
 N = 256 at 0.1 m, M = 256, three bands).
 
-Usage: ``python scripts/bench_cspace.py [--quick] [--repeat R]``.
+Usage: ``python scripts/bench_cspace.py [--quick] [--repeat R] [--only N,M]``. Times are the
+best of R runs (wall clock and CPU seconds of the process: on a machine shared with other
+work the wall time of the threaded FFT approaches its CPU time).
 """
 
 from __future__ import annotations
@@ -176,9 +178,13 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="N = 128, 256 and M = 64, 256 only")
     ap.add_argument("--repeat", type=int, default=3, help="best of R runs (default 3)")
     ap.add_argument("--direct-angles", type=int, default=3, help="orientations timed directly")
+    ap.add_argument("--only", help="one row, e.g. 256,256 (N,M); both band set-ups")
     args = ap.parse_args()
     ns = (128, 256) if args.quick else (128, 256, 512)
     ms = (64, 256) if args.quick else (64, 128, 256)
+    if args.only:
+        n_only, m_only = (int(v) for v in args.only.split(","))
+        ns, ms = (n_only,), (m_only,)
     print(
         f"# {platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
         f"Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}, "
