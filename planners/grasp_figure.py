@@ -101,9 +101,9 @@ def draw_grasp_figure(
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     best = grasps[0] if grasps else None
+    bx, by, bt = (round(float(v), 2) + 0.0 for v in best.pose) if best else (0.0, 0.0, 0.0)
     subtitle = (
-        f"{len(grasps)} grasps; best ({best.pose[0]:.2f}, {best.pose[1]:.2f}, "
-        f"{best.pose[2]:.2f}) spread {best.spread_m:.3f} m"
+        f"{len(grasps)} grasps; best ({bx:.2f}, {by:.2f}, {bt:.2f}) spread {best.spread_m:.3f} m"
         if best
         else "no grasp"
     )

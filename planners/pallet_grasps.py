@@ -30,9 +30,11 @@ keeps the component with the most cells (the largest play: the best aligned orie
 the spread that centres the forks), then the highest ACE.
 
 **Resolution.** The default 0.02 m cells resolve the 227.5 mm pockets of the 800 mm sides for
-100 mm forks: a conservatively rasterised blade covers at most 7 cells, a pocket leaves at
-least 10 free, so 2-3 cells of play remain; the heel then stands 0.005-0.045 m from the face
-(clearance plus under two cells). The grid is a local window in the pallet's frame (the
+100 mm forks: a conservatively rasterised blade (with its 5 mm clearance) covers at most 7
+cells, a pocket leaves at least 10 free, so at least 3 cells of play remain; the heel then
+stands 0.005-0.045 m from the face (clearance plus under two cells). Coarser cells lose the
+play (at 0.03 m a blade covers up to 5 cells of the 6 free) and the heel tolerance; finer ones
+cost N² log N more for the same window. The grid is a local window in the pallet's frame (the
 pallet's faces on the grid axes, θ_m = -π + m 2π/M relative to the pallet) just large enough
 for every pose whose heel can touch the pallet, evaluated in the ``"valid"`` mode.
 """

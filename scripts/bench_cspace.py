@@ -180,8 +180,8 @@ def main() -> None:
     ap.add_argument("--direct-angles", type=int, default=3, help="orientations timed directly")
     ap.add_argument("--only", help="one row, e.g. 256,256 (N,M); both band set-ups")
     args = ap.parse_args()
-    ns = (128, 256) if args.quick else (128, 256, 512)
-    ms = (64, 256) if args.quick else (64, 128, 256)
+    ns: tuple[int, ...] = (128, 256) if args.quick else (128, 256, 512)
+    ms: tuple[int, ...] = (64, 256) if args.quick else (64, 128, 256)
     if args.only:
         n_only, m_only = (int(v) for v in args.only.split(","))
         ns, ms = (n_only,), (m_only,)

@@ -165,8 +165,12 @@ def test_thin_forks_are_drawn_anew_at_every_orientation() -> None:
     area_cells = 1.15 * 0.1 / 0.04**2
     assert counts.min() >= area_cells and counts.max() <= 3.5 * area_cells
     assert k.fa[0].any(axis=(2, 3)).all()  # the inner face is there at every angle
-    # θ and θ + π are point reflections of each other about the origin cell
+    # θ and θ + π are point reflections of each other about the origin cell: the half drawn
+    # by reflection equals the same orientations drawn from the polygons
     np.testing.assert_array_equal(k.occupancy[0, 32:], k.occupancy[0, :32, :, ::-1, ::-1])
+    anew = robot_kernels([blade], 0.04, orientations(64)[32:])  # not a symmetric set
+    np.testing.assert_array_equal(anew.occupancy[0], k.occupancy[0, 32:])
+    np.testing.assert_array_equal(anew.fa[0], k.fa[0, 32:])
 
 
 def test_grid_rejects_bad_values() -> None:
