@@ -473,16 +473,20 @@ class SceneWeights:
     """Weights of the augmented environment AE (thesis eq. 3.18).
 
     v_movable : V_M, on movable objects and their exterior boundary (thesis: 2).
-    v_grasp : V_FM on the preferred grasp cells FM; None = ``ceil(k * len(∂ᵉM*))`` with
-        ``k`` below and ∂ᵉM* the exterior boundary of the movable objects (thesis eq. 3.18
-        and §3.3: ``V_FM = k2 · length(∂ᵉM)``), which keeps the values (and so the FFT
-        rounding) small compared with the contour of the whole scene.
+    v_grasp : V_FM on the preferred grasp cells FM; None = ``ceil(k * length)`` with ``k``
+        below and the length given by ``grasp_length``.
+    grasp_length : ``"movable"`` (default): the exterior boundary ∂ᵉM* of the movable objects
+        (thesis eq. 3.18 and §3.3: ``V_FM = k2 · length(∂ᵉM)``), which keeps the values (and
+        so the FFT round-off) small; ``"augmented"``: the contour of the whole augmented
+        environment AE* (algorithms 4.2-4.4, line 8: ``V_FM = length(∂AE*) · k``).
     k : the grasp factor (> 1).
+    Lengths are numbers of cells, summed over the bands.
     """
 
     v_movable: int = 2
     v_grasp: int | None = None
     k: float = 2.0
+    grasp_length: str = "movable"
 
     def __post_init__(self) -> None:
         if self.v_movable < 1:
@@ -491,6 +495,10 @@ class SceneWeights:
             raise ValueError(f"v_grasp must be >= 1, got {self.v_grasp}")
         if not self.k > 1.0:
             raise ValueError(f"k must be > 1, got {self.k}")
+        if self.grasp_length not in ("movable", "augmented"):
+            raise ValueError(
+                f"grasp_length must be 'movable' or 'augmented', got {self.grasp_length!r}"
+            )
 
 
 #: The thesis's default weights (immutable, shared).
@@ -588,6 +596,9 @@ def rasterise_scene(
     fm = fm_near & ring_m & ~obst
     if weights.v_grasp is not None:
         v_fm = int(weights.v_grasp)
+    elif weights.grasp_length == "augmented":
+        length = sum(contour_length(ae[b] > 0) for b in range(nb))
+        v_fm = max(1, math.ceil(weights.k * length))
     else:
         v_fm = max(1, math.ceil(weights.k * int(np.count_nonzero(ring_m))))
     ae[fm] = v_fm

@@ -157,6 +157,11 @@ def test_weights_follow_the_thesis() -> None:
     assert ring == 6 * 5  # the 4 x 3 bar plus its ring
     assert res.scene.v_grasp == math.ceil(3 * (6 * 5 - 4 * 3))  # V_FM = k len(∂ᵉM)
     assert res.kernels.v_grasp > 1
+    aug = synthesise_grasps(
+        gripper(3), [bar], GRID, thetas_rad=[0.0], weights=SceneWeights(grasp_length="augmented")
+    )
+    assert aug.scene.v_grasp > res.scene.v_grasp  # the border's contour counts too
+    assert aug.grasps[0].cell == res.grasps[0].cell
 
 
 def test_an_empty_scene_is_refused() -> None:
