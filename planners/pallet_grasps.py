@@ -171,6 +171,34 @@ def pocket_spreads(pallet_local: Sequence[Box]) -> tuple[float, ...]:
     return tuple(sorted(out))
 
 
+def _check_pockets_resolved(
+    pallet_local: Sequence[Box], robot: Sequence[Shape], r: float, clearance_m: float
+) -> None:
+    """ValueError when a blade cannot fit the narrowest pocket at cells of ``r`` metres.
+
+    A conservatively rasterised blade of width w covers at most ceil(w / r) + 1 cells; a
+    pocket of width g leaves at least floor(g / r) - 1 cells free; one cell of play at least
+    is asked for (EPAL and 100 mm forks: cells up to 0.03 m).
+    """
+    blades = [b for b in robot if isinstance(b, Box) and "blade" in b.name]
+    width = max(b.size_m[1] for b in blades) + 2 * clearance_m if blades else 0.0
+    gaps = [
+        spans[k + 1][0] - spans[k][1]
+        for _axis, _value, spans in _faces(pallet_local)
+        for k in range(len(spans) - 1)
+    ]
+    gaps = [g for g in gaps if g > width]
+    if not gaps:
+        return
+    narrowest = min(gaps)
+    if math.floor(narrowest / r) - 1 < math.ceil(width / r) + 2:  # at least a cell of play
+        raise ValueError(
+            f"resolution_m={r} does not resolve the pallet's pockets: a {narrowest:.4f} m "
+            f"pocket and a {width:.3f} m blade need cells of at most about "
+            f"{(narrowest - width) / 4:.3f} m"
+        )
+
+
 @dataclass(frozen=True, eq=False)
 class PalletGrasps:
     """Result of ``synthesise_pallet_grasps``.
@@ -260,6 +288,9 @@ def synthesise_pallet_grasps(
     fm_bands = ("body",)
 
     r = float(resolution_m)
+    if not (math.isfinite(r) and r > 0):
+        raise ValueError(f"resolution_m must be a positive finite number, got {resolution_m!r}")
+    _check_pockets_resolved(pallet_boxes, probe, r, clearance_m)
     th = orientations(n_theta)
     margins = RobotMargins(clearance_m=clearance_m)
     kernels = robot_kernels(robot_at_spread, r, th, sp, bands, margins=margins, k=k)

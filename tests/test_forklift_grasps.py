@@ -188,6 +188,10 @@ def test_bad_input() -> None:
         synthesise_pallet_grasps(lambda s: WHEELS, pal, (0.0, 0.0, 0.0))
     with pytest.raises(ValueError, match="spreads_m"):
         synthesise_pallet_grasps(truck, pal, (0.0, 0.0, 0.0), spreads_m=[])
+    with pytest.raises(ValueError, match="resolution_m=0.05 does not resolve the pallet"):
+        synthesise_pallet_grasps(truck, pal, (0.0, 0.0, 0.0), resolution_m=0.05)
+    with pytest.raises(ValueError, match="n_theta"):
+        synthesise_pallet_grasps(truck, pal, (0.0, 0.0, 0.0), n_theta=0)
 
 
 # --------------------------------------------------------------------------------------------
