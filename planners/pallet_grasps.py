@@ -194,8 +194,7 @@ def _check_pockets_resolved(
     if math.floor(narrowest / r) - 1 < math.ceil(width / r) + 2:  # at least a cell of play
         raise ValueError(
             f"resolution_m={r} does not resolve the pallet's pockets: a {narrowest:.4f} m "
-            f"pocket and a {width:.3f} m blade need cells of at most about "
-            f"{(narrowest - width) / 4:.3f} m"
+            f"pocket leaves no cell of play to a {width:.3f} m blade; use finer cells"
         )
 
 
