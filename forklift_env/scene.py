@@ -186,7 +186,9 @@ class Scene:
     def with_task_pallet_at(self, pose: Pose) -> Scene:
         """The same scene with the task pallet moved to ``pose``."""
         pallets = tuple(
-            replace(p, pose=(float(pose[0]), float(pose[1]), float(pose[2]))) if p.id == self.task.pallet else p
+            replace(p, pose=(float(pose[0]), float(pose[1]), float(pose[2])))
+            if p.id == self.task.pallet
+            else p
             for p in self.pallets
         )
         return replace(self, pallets=pallets)

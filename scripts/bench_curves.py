@@ -15,6 +15,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path as FsPath
+from typing import Any
 
 import numpy as np
 
@@ -47,7 +48,7 @@ def _ompl_rows(
     """Per-query distance through OMPL's Python bindings, when installed (reference only;
     states are allocated outside the timed loop)."""
     try:
-        from ompl import base as ob  # type: ignore[import-not-found]
+        from ompl import base as ob
     except ImportError:
         return []
     rows = []
@@ -63,10 +64,11 @@ def _ompl_rows(
             s.setYaw(q[2])
             states.append(s)
         a, b = states[: len(lq0)], states[len(lq0) :]
-        t = _best_time(
-            lambda sp=space, a=a, b=b: [sp.distance(u, v) for u, v in zip(a, b, strict=True)],
-            repeat,
-        )
+
+        def distances(sp: Any = space, a: list[Any] = a, b: list[Any] = b) -> list[float]:
+            return [sp.distance(u, v) for u, v in zip(a, b, strict=True)]
+
+        t = _best_time(distances, repeat)
         per = t / len(lq0)
         rows.append((f"{name} per-query loop (C++), {len(lq0)} queries", 1 / per, per * 1e6, "-"))
     return rows
@@ -88,11 +90,15 @@ def main(argv: list[str] | None = None) -> int:
 
     rows: list[tuple[str, float, float, str]] = []
     for name, module in (("Dubins", dubins), ("Reeds-Shepp", reeds_shepp)):
-        batch = _best_time(lambda m=module: m.batch_shortest_length(q0s, q1s, r), args.repeat)
-        loop = _best_time(
-            lambda m=module: [m.shortest_length(a, b, r) for a, b in zip(lq0, lq1, strict=True)],
-            max(1, args.repeat // 2),
-        )
+
+        def batch_run(m: Any = module) -> Any:
+            return m.batch_shortest_length(q0s, q1s, r)
+
+        def loop_run(m: Any = module) -> list[float]:
+            return [m.shortest_length(a, b, r) for a, b in zip(lq0, lq1, strict=True)]
+
+        batch = _best_time(batch_run, args.repeat)
+        loop = _best_time(loop_run, max(1, args.repeat // 2))
         per_batch = batch / args.n
         per_loop = loop / args.loop_n
         rows.append(

@@ -249,7 +249,7 @@ def test_short_range_queries_match_numeric_search() -> None:
     q1s = np.column_stack(
         [rng.uniform(-3, 3, n), rng.uniform(-3, 3, n), rng.uniform(-math.pi, math.pi, n)]
     )
-    words: Counter[str] = Counter()
+    words: Counter[int] = Counter()
     for q0, q1 in zip(q0s, q1s, strict=True):
         brute, _ = brute_reeds_shepp(q0, q1, 1.0)
         path = reeds_shepp.shortest_path(q0, q1, 1.0)
