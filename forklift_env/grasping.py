@@ -19,7 +19,7 @@ from forklift_env.outputs import write_atomic
 from forklift_env.scene import Scene
 from planners.geometry import Box, Solid
 from planners.grasp_figure import draw_grasp_figure
-from planners.pallet_grasps import PalletGrasps, synthesise_pallet_grasps, wheel_boxes
+from planners.pallet_grasps import PalletGrasps, synthesise_pallet_grasps
 
 #: Fine grid (m) of the grasp synthesis around the pallet: 2 cm resolves the 227.5 mm
 #: pockets of the 800 mm sides for 100 mm forks with 2-3 cells of play.
@@ -32,7 +32,7 @@ GRASP_N_THETA = 16
 
 def truck_parts(lift_m: float, spread_m: float) -> list[Box]:
     """Every part of the truck (tyres as bounding boxes) at a lift and spread, truck frame."""
-    return FORKLIFT.boxes(lift_m, spread_m) + wheel_boxes(FORKLIFT.wheels())
+    return FORKLIFT.parts(lift_m, spread_m)
 
 
 def grasp_obstacles(scene: Scene) -> list[Solid]:

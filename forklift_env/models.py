@@ -326,6 +326,13 @@ class ForkliftSpec:
                 )
         return parts
 
+    def parts(self, lift_m: float, spread_m: float) -> list[Box]:
+        """``boxes`` plus the boxes bounding the four tyres: the whole truck as the
+        rasteriser and the layout checks see it (truck frame, m)."""
+        from planners.pallet_grasps import wheel_boxes
+
+        return self.boxes(lift_m, spread_m) + wheel_boxes(self.wheels())
+
     def wheels(self) -> list[tuple[str, float, float, float, float]]:
         """(name, x, y, radius, width) of the four wheels (front drive, rear steered)."""
         fr, rr = self.front_wheel_radius_m, self.rear_wheel_radius_m

@@ -459,7 +459,7 @@ def check_layout(scene: Scene) -> None:
                 )
         pallet_parts.append((f"pallets[{i}]", solids))
     truck = boxes_placed(
-        FORKLIFT.boxes(FORKLIFT.insert_lift_m, FORKLIFT.spread_min_m), scene.forklift.pose
+        FORKLIFT.parts(FORKLIFT.insert_lift_m, FORKLIFT.spread_min_m), scene.forklift.pose
     )
     truck_solids: list[Solid] = list(truck)
     _inside_bounds(scene, truck_solids, "forklift.pose")
