@@ -49,8 +49,10 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 Pose = tuple[float, float, float]
 
-#: Orientations of the navigation C-spaces (θ_m = -π + m 2π/M).
-N_THETA = 128
+#: Orientations of the navigation C-spaces (θ_m = -π + m 2π/M), the thesis's M = 256: with
+#: 128 the sound margins make about 11 % of the poses called occupied actually free, with
+#: 256 under 10 %.
+N_THETA = 256
 #: Safety distance (m) by which the truck is grown in the navigation C-spaces.
 CSPACE_CLEARANCE_M = 0.01
 #: Safety distance (m) of the exact box tests (a penetration of 0.1 mm is a contact).
