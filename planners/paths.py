@@ -72,26 +72,25 @@ def as_poses(q: ArrayLike, name: str) -> NDArray[np.float64]:
     return arr
 
 
+def positive_metres(value: float, name: str) -> float:
+    """Return ``value`` (m) as a float; ``ValueError`` naming ``name`` unless finite and > 0."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a positive number of metres, got {value!r}") from exc
+    if not (math.isfinite(v) and v > 0.0):
+        raise ValueError(f"{name} must be finite and > 0, got {value!r}")
+    return v
+
+
 def check_radius(radius: float) -> float:
     """Return the turning radius (m) as a float; ``ValueError`` unless finite and > 0."""
-    try:
-        r = float(radius)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"radius must be a positive number of metres, got {radius!r}") from exc
-    if not (math.isfinite(r) and r > 0.0):
-        raise ValueError(f"radius must be finite and > 0, got {radius!r}")
-    return r
+    return positive_metres(radius, "radius")
 
 
 def check_step(step: float) -> float:
     """Return the sampling step (m) as a float; ``ValueError`` unless finite and > 0."""
-    try:
-        s = float(step)
-    except (TypeError, ValueError) as exc:
-        raise ValueError(f"step must be a positive number of metres, got {step!r}") from exc
-    if not (math.isfinite(s) and s > 0.0):
-        raise ValueError(f"step must be finite and > 0, got {step!r}")
-    return s
+    return positive_metres(step, "step")
 
 
 # --------------------------------------------------------------------------- angles
