@@ -1,0 +1,66 @@
+"""The exact box test agrees with shapely's polygon geometry on random boxes."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from shapely.geometry import Polygon
+
+from planners.box_collision import BoxCollisionTest, convex_hull
+from planners.geometry import Box, Mesh, boxes_placed
+
+
+def _overlap_by_shapely(robot: list[Box], pose: np.ndarray, obstacle: Box, grow_m: float) -> bool:
+    for b in boxes_placed(robot, pose):
+        grown = Box(
+            b.center_m, (b.size_m[0] + 2 * grow_m, b.size_m[1] + 2 * grow_m, b.size_m[2]), b.yaw_rad
+        )
+        if min(b.z_max_m, obstacle.z_max_m) - max(b.z_min_m, obstacle.z_min_m) <= 1e-9:
+            continue
+        if Polygon(grown.footprint()).intersection(Polygon(obstacle.footprint())).area > 1e-12:
+            return True
+    return False
+
+
+def test_agrees_with_shapely_on_random_boxes() -> None:
+    rng = np.random.default_rng(3)
+    robot = [
+        Box((0.0, 0.0, 0.5), (2.0, 1.0, 1.0)),
+        Box((1.5, 0.3, 0.05), (1.0, 0.1, 0.04)),  # a thin low fork
+    ]
+    obstacles = [
+        Box(
+            (rng.uniform(-3, 3), rng.uniform(-3, 3), h / 2),
+            (rng.uniform(0.1, 1.5), rng.uniform(0.1, 1.5), h),
+            rng.uniform(-math.pi, math.pi),
+        )
+        for h in rng.uniform(0.02, 2.0, 6)
+    ]
+    poses = np.column_stack(
+        [rng.uniform(-3, 3, 400), rng.uniform(-3, 3, 400), rng.uniform(-math.pi, math.pi, 400)]
+    )
+    test = BoxCollisionTest(robot, obstacles, clearance_m=0.01)
+    free = test.are_free(poses)
+    expected = np.array(
+        [not any(_overlap_by_shapely(robot, q, o, 0.01) for o in obstacles) for q in poses]
+    )
+    assert 50 < free.sum() < 350  # both outcomes occur
+    np.testing.assert_array_equal(free, expected)
+
+
+def test_floor_bounds_and_height_intervals() -> None:
+    robot = [Box((0.0, 0.0, 0.05), (1.0, 0.2, 0.1))]
+    above = [Box((0.0, 0.0, 0.5), (2.0, 2.0, 0.2))]  # a shelf over the robot's height
+    test = BoxCollisionTest(robot, above, bounds=(-5.0, -5.0, 5.0, 5.0))
+    assert test.are_free(np.array([[0.0, 0.0, 0.3]])).tolist() == [True]
+    assert test.are_free(np.array([[4.6, 0.0, 0.0], [4.4, 0.0, 0.0]])).tolist() == [False, True]
+
+
+def test_mesh_obstacles_are_their_convex_footprint() -> None:
+    square = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0.5, 1.0]], dtype=float)
+    faces = np.array([[0, 1, 4], [1, 2, 4], [2, 3, 4], [3, 0, 4], [0, 2, 1], [0, 3, 2]])
+    test = BoxCollisionTest([Box((0.0, 0.0, 0.5), (0.2, 0.2, 1.0))], [Mesh(square, faces)])
+    assert test.are_free(np.array([[0.5, 0.5, 0.0], [1.5, 0.5, 0.0]])).tolist() == [False, True]
+    hull = convex_hull(np.array([[0, 0], [2, 0], [1, 1], [1, 0.2], [0, 2], [2, 2]], dtype=float))
+    assert len(hull) == 4
