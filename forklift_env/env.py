@@ -6,10 +6,10 @@ checks, lidar rays and pictures. The pieces, each usable alone:
 
 - ``commands_from_action`` / ``action_from_commands``: the normalised action <-> physical
   commands;
-- ``PocketGeometry``: where the fork blades are relative to a pallet (inside its pockets,
-  clear of it), pure geometry;
-- ``ContactMonitor``: the swept contact check of one step (broad phase on axis-aligned
-  boxes, conservative advancement between the poses of the step);
+- ``forklift_env.pockets.PocketGeometry``: where the fork blades are relative to a pallet
+  (inside its pockets, clear of it), pure geometry;
+- ``forklift_env.contacts.ContactMonitor``: the swept contact check of one step (broad
+  phase on axis-aligned boxes, conservative advancement between the poses of the step);
 - ``ForkliftPalletEnv``: the environment composing them (see its docstring).
 """
 
@@ -20,7 +20,6 @@ import os
 import sys
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, SupportsFloat
 
@@ -30,10 +29,13 @@ from gymnasium import spaces
 from gymnasium.utils import EzPickle
 from numpy.typing import NDArray
 
-from forklift_env.kinematics import Truck, TruckLimits, arc_end, wrap_angle
-from forklift_env.models import EPAL, FORKLIFT
+from forklift_env.contacts import ContactMonitor, MovingState
+from forklift_env.frames import compose, relative, world_aabb
+from forklift_env.kinematics import Truck, TruckLimits, wrap_angle
+from forklift_env.models import FORKLIFT
+from forklift_env.pockets import VERTICAL_TOLERANCE_M, PocketGeometry
 from forklift_env.scene import Scene, load_scene
-from forklift_env.world import CONTACT_DISTANCE_M, FORKLIFT_NAME, PALLET_PREFIX, Contact, World
+from forklift_env.world import FORKLIFT_NAME, Contact, World
 
 Pose = tuple[float, float, float]
 FloatArray = NDArray[np.float64]
@@ -46,13 +48,6 @@ DEFAULT_MAX_EPISODE_STEPS = 3000
 LIDAR_HEIGHT_M = 0.13
 #: Lidar range (m), measured from the truck's bounding rectangle.
 LIDAR_RANGE_M = 10.0
-#: The forks count as inside a pallet's pockets when each blade overlaps the pallet's
-#: depth (along the entry direction) by at least this fraction of it.
-POCKET_DEPTH_FRACTION = 0.5
-#: Slack (m) on the vertical fit of the blades in the pockets.
-VERTICAL_TOLERANCE_M = 1e-3
-#: The forks are withdrawn when no blade comes closer than this to the pallet's footprint (m).
-CLEAR_MARGIN_M = 0.02
 #: The pallet rests on the floor when its underside is lower than this (m).
 RESTING_TOLERANCE_M = 1e-6
 #: Dense reward: metres of penalty per radian of yaw error (half a pallet length).
@@ -61,13 +56,8 @@ YAW_WEIGHT_M_PER_RAD = 0.6
 PLACED_WEIGHT_M = 1.0
 #: Reward added on the step of a collision, both reward types (``collision_reward``).
 DEFAULT_COLLISION_REWARD = -100.0
-#: Conservative advancement never moves less than this (m) between two contact queries;
-#: thinner than any part in the warehouse (the thinnest, a pallet board, is 22 mm).
-MIN_ADVANCE_M = 0.005
 #: Position bound (m) of the observation when every reset draws a random scene.
 RANDOM_SCENE_POSITION_LIMIT_M = 50.0
-#: Links of the truck that may touch the pallet they are engaged in.
-FORK_LINKS = frozenset({"fork_left", "fork_right"})
 #: Pseudo-body named in ``info["collision"]`` when the truck or its load leaves the floor.
 BOUNDS_NAME = "bounds"
 
@@ -135,415 +125,6 @@ def action_from_commands(
         spread_rate_mps / limits.spread_rate_mps,
     )
     return np.clip(np.array(raw, dtype=np.float32), -1.0, 1.0)
-
-
-# --------------------------------------------------------------------------- truck outline
-
-
-def _truck_rectangle() -> tuple[float, float, float, float]:
-    """(xmin, xmax, ymin, ymax) in the truck frame (m) covering every part of the truck at
-    any lift and spread, wheels included."""
-    xs: list[float] = []
-    ys: list[float] = []
-    for spread in (FORKLIFT.spread_min_m, FORKLIFT.spread_max_m):
-        for box in FORKLIFT.boxes(FORKLIFT.lift_min_m, spread):
-            corners = box.footprint()
-            xs.extend(corners[:, 0].tolist())
-            ys.extend(corners[:, 1].tolist())
-    for _, x, y, radius, width in FORKLIFT.wheels():
-        xs += [x - radius, x + radius]
-        ys += [y - 0.5 * width, y + 0.5 * width]
-    return (min(xs), max(xs), min(ys), max(ys))
-
-
-TRUCK_RECTANGLE_M = _truck_rectangle()
-
-
-def _rectangle_union(
-    a: tuple[float, float, float, float], points: Sequence[tuple[float, float]]
-) -> tuple[float, float, float, float]:
-    xs = [a[0], a[1]] + [p[0] for p in points]
-    ys = [a[2], a[3]] + [p[1] for p in points]
-    return (min(xs), max(xs), min(ys), max(ys))
-
-
-def _compose(pose: Pose, local: Pose) -> Pose:
-    x, y, yaw = pose
-    c, s = math.cos(yaw), math.sin(yaw)
-    return (
-        x + c * local[0] - s * local[1],
-        y + s * local[0] + c * local[1],
-        wrap_angle(yaw + local[2]),
-    )
-
-
-def _relative(pose: Pose, other: Pose) -> Pose:
-    x, y, yaw = pose
-    c, s = math.cos(yaw), math.sin(yaw)
-    dx, dy = other[0] - x, other[1] - y
-    return (c * dx + s * dy, -s * dx + c * dy, wrap_angle(other[2] - yaw))
-
-
-def _world_aabb(
-    pose: Pose, rect: tuple[float, float, float, float]
-) -> tuple[float, float, float, float]:
-    """World (xmin, ymin, xmax, ymax) of a rectangle given in the frame of ``pose``."""
-    x, y, yaw = pose
-    c, s = math.cos(yaw), math.sin(yaw)
-    cx, cy = 0.5 * (rect[0] + rect[1]), 0.5 * (rect[2] + rect[3])
-    hx, hy = 0.5 * (rect[1] - rect[0]), 0.5 * (rect[3] - rect[2])
-    wx, wy = x + c * cx - s * cy, y + s * cx + c * cy
-    ex, ey = abs(c) * hx + abs(s) * hy, abs(s) * hx + abs(c) * hy
-    return (wx - ex, wy - ey, wx + ex, wy + ey)
-
-
-# --------------------------------------------------------------------------- forks and pockets
-
-
-@dataclass(frozen=True)
-class _Entry:
-    """One way into an EPAL: blades along the pallet's x (``short`` side, 800 mm face) or
-    y (``long`` side). ``channels`` are the lateral (lo, hi) extents of the two pockets."""
-
-    side: str
-    half_depth_m: float
-    half_lateral_m: float
-    channels: tuple[tuple[float, float], tuple[float, float]]
-    bottom_m: float
-    top_m: float
-
-
-def _entry(side: str) -> _Entry:
-    centres = EPAL.pocket_centres_m(side)
-    half = 0.5 * EPAL.pocket_width_m(side)
-    bottom, top = EPAL.pocket_height_m(side)
-    along_x = side == "short"
-    return _Entry(
-        side=side,
-        half_depth_m=0.5 * (EPAL.length_m if along_x else EPAL.width_m),
-        half_lateral_m=0.5 * (EPAL.width_m if along_x else EPAL.length_m),
-        channels=((centres[0] - half, centres[0] + half), (centres[1] - half, centres[1] + half)),
-        bottom_m=bottom,
-        top_m=top,
-    )
-
-
-def _clip_segment(
-    p0: tuple[float, float], p1: tuple[float, float], half_u: float, half_v: float
-) -> tuple[float, float] | None:
-    """Parameters (t0, t1) of the part of segment p0-p1 inside |u| <= half_u, |v| <= half_v
-    (Liang-Barsky), or None."""
-    t0, t1 = 0.0, 1.0
-    for start, delta, half in ((p0[0], p1[0] - p0[0], half_u), (p0[1], p1[1] - p0[1], half_v)):
-        if delta == 0.0:
-            if abs(start) > half:
-                return None
-            continue
-        ta, tb = (-half - start) / delta, (half - start) / delta
-        if ta > tb:
-            ta, tb = tb, ta
-        t0, t1 = max(t0, ta), min(t1, tb)
-        if t0 > t1:
-            return None
-    return (t0, t1)
-
-
-class PocketGeometry:
-    """Where the fork blades are relative to an EPAL pallet (truck frame as in ``models``).
-
-    Each blade is the rectangle from the heel (``FORKLIFT.heel_x_m``) to the tip, 100 mm
-    wide, centred at +-spread/2. The blades are *in the pockets* of a pallet when, seen
-    from above, both lie between the block rows (or columns) of the side they entered by,
-    one per pocket, each overlapping the pallet's depth by ``POCKET_DEPTH_FRACTION``, and
-    their undersides are not below the pocket floor. They are *clear* of it when neither
-    comes within ``CLEAR_MARGIN_M`` of its footprint.
-    """
-
-    def __init__(self) -> None:
-        self.entries = {"short": _entry("short"), "long": _entry("long")}
-        self.heel_x_m = FORKLIFT.heel_x_m
-        self.tip_x_m = FORKLIFT.fork_tip_x_m
-        self.half_width_m = 0.5 * FORKLIFT.fork_width_m
-        self.thickness_m = FORKLIFT.fork_thickness_m
-
-    def entry_for(self, truck_pose: Pose, pallet_pose: Pose) -> _Entry:
-        """The side the forks point into: ``short`` if they run along the pallet's x."""
-        d = truck_pose[2] - pallet_pose[2]
-        return self.entries["short" if abs(math.cos(d)) >= abs(math.sin(d)) else "long"]
-
-    def _blade_edges(
-        self, truck_pose: Pose, spread_m: float, pallet_pose: Pose, along_x: bool
-    ) -> list[list[tuple[tuple[float, float], tuple[float, float]]]]:
-        """Per blade, its two long edges in pallet coordinates (depth, lateral)."""
-        blades = []
-        for sign in (1.0, -1.0):
-            edges = []
-            for dy in (-self.half_width_m, self.half_width_m):
-                y = sign * 0.5 * spread_m + dy
-                ends = []
-                for x in (self.heel_x_m, self.tip_x_m):
-                    wx, wy, _ = _compose(truck_pose, (x, y, 0.0))
-                    px, py, _ = _relative(pallet_pose, (wx, wy, 0.0))
-                    ends.append((px, py) if along_x else (py, px))
-                edges.append((ends[0], ends[1]))
-            blades.append(edges)
-        return blades
-
-    def in_pockets(
-        self, truck_pose: Pose, lift_m: float, spread_m: float, pallet_pose: Pose
-    ) -> bool:
-        """Both blades inside the two pockets of the pallet (see the class docstring)."""
-        entry = self.entry_for(truck_pose, pallet_pose)
-        if lift_m < entry.bottom_m - VERTICAL_TOLERANCE_M:
-            return False
-        along_x = entry.side == "short"
-        used: set[int] = set()
-        min_depth = POCKET_DEPTH_FRACTION * 2.0 * entry.half_depth_m
-        for edges in self._blade_edges(truck_pose, spread_m, pallet_pose, along_x):
-            channel: int | None = None
-            for p0, p1 in edges:
-                clip = _clip_segment(p0, p1, entry.half_depth_m, math.inf)
-                if clip is None:
-                    return False
-                t0, t1 = clip
-                if abs((p1[0] - p0[0]) * (t1 - t0)) < min_depth:
-                    return False
-                for t in (t0, t1):
-                    lateral = p0[1] + t * (p1[1] - p0[1])
-                    inside = [i for i, (lo, hi) in enumerate(entry.channels) if lo <= lateral <= hi]
-                    if not inside or (channel is not None and inside[0] != channel):
-                        return False
-                    channel = inside[0]
-            if channel is None or channel in used:
-                return False
-            used.add(channel)
-        return True
-
-    def clear_of(self, truck_pose: Pose, spread_m: float, pallet_pose: Pose) -> bool:
-        """No blade within ``CLEAR_MARGIN_M`` of the pallet's footprint (seen from above)."""
-        hx, hy = 0.5 * EPAL.length_m + CLEAR_MARGIN_M, 0.5 * EPAL.width_m + CLEAR_MARGIN_M
-        for edges in self._blade_edges(truck_pose, spread_m, pallet_pose, along_x=True):
-            for p0, p1 in edges:
-                if _clip_segment(p0, p1, hx, hy) is not None:
-                    return False
-        # a blade lying across the pallet without an edge inside is impossible: the
-        # blades are narrower than the pallet in both directions
-        return True
-
-
-# --------------------------------------------------------------------------- contacts
-
-
-@dataclass(frozen=True)
-class MovingState:
-    """The bodies that move in one step: truck pose and joints, the carried pallet (its
-    pose relative to the truck and the height of its underside), and what may touch."""
-
-    pose: Pose
-    lift_m: float
-    spread_m: float
-    steer_rad: float
-    wheel_angle_rad: float
-    carried: Pose | None
-    carried_z_m: float
-    forks_engaged: bool
-
-
-class ContactMonitor:
-    """The contact check of a step, swept over the motion between its two states.
-
-    Broad phase: each static body's axis-aligned box (from the world, once; the task
-    pallet's from its pose when it is not carried) against the box of the truck's
-    bounding rectangle (and the carried pallet's) grown by ``margin_m``. Bodies outside
-    are farther than ``margin_m`` and are not queried at all. Narrow phase: pybullet
-    closest points closer than ``margin_m`` between the truck (every link) and the
-    carried pallet and the candidate bodies. Any pair closer than the world's
-    ``CONTACT_DISTANCE_M`` is a contact, except the fork links with the task pallet while
-    the blades are in its pockets (or carry it).
-
-    Swept motion: every point of the moving bodies travels at most ``bound`` metres in a
-    step (``|ds| + r_max |dyaw| + |dlift| + |dspread| / 2``). With clearance ``d0`` at the
-    start and ``d1`` at the end nothing can be touched in between when ``d0 + d1 >= bound``;
-    otherwise the monitor advances from the start by the current clearance (never less
-    than ``MIN_ADVANCE_M``) and queries again (conservative advancement), so a thin wall
-    cannot be tunnelled through at any speed.
-    """
-
-    def __init__(self, world: World, scene: Scene, margin_m: float) -> None:
-        self.world = world
-        self.margin_m = margin_m
-        self.task_body = PALLET_PREFIX + scene.task.pallet
-        self.static: list[tuple[str, float, float, float, float]] = []
-        for name in world.body_names:
-            if name in (FORKLIFT_NAME, "floor", self.task_body):
-                continue
-            lo, hi = world.aabb(name)
-            self.static.append((name, float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])))
-        self.all_bodies = tuple(world.body_names)
-        self.task_aabb: tuple[float, float, float, float] | None = None
-        self.clearance_m = 0.0
-        self._ignore_cache: dict[tuple[bool, tuple[str, ...]], tuple[tuple[str, str], ...]] = {}
-        self._synced: MovingState | None = None
-
-    # ------------------------------------------------------------------ geometry
-
-    def place_task_pallet(self, pose: Pose) -> None:
-        """The task pallet rests on the floor at ``pose``: a static body again."""
-        self.world.set_pallet(self.task_body[len(PALLET_PREFIX) :], pose, 0.0)
-        hx, hy = 0.5 * EPAL.length_m, 0.5 * EPAL.width_m
-        self.task_aabb = _world_aabb(pose, (-hx, hx, -hy, hy))
-
-    def carry_task_pallet(self) -> None:
-        """The task pallet is carried: it moves with the truck from now on."""
-        self.task_aabb = None
-
-    @staticmethod
-    def rectangle(state: MovingState) -> tuple[float, float, float, float]:
-        """Truck-frame rectangle covering the truck and its load."""
-        if state.carried is None:
-            return TRUCK_RECTANGLE_M
-        hx, hy = 0.5 * EPAL.length_m, 0.5 * EPAL.width_m
-        corners = [
-            _compose(state.carried, (sx * hx, sy * hy, 0.0))[:2]
-            for sx in (-1.0, 1.0)
-            for sy in (-1.0, 1.0)
-        ]
-        return _rectangle_union(TRUCK_RECTANGLE_M, corners)
-
-    def candidates(self, boxes: Sequence[tuple[float, float, float, float]]) -> tuple[str, ...]:
-        """Bodies whose boxes come within ``margin_m`` of any of ``boxes``."""
-        m = self.margin_m
-        x0 = min(b[0] for b in boxes) - m
-        y0 = min(b[1] for b in boxes) - m
-        x1 = max(b[2] for b in boxes) + m
-        y1 = max(b[3] for b in boxes) + m
-        out = [
-            name
-            for name, a0, b0, a1, b1 in self.static
-            if a0 <= x1 and a1 >= x0 and b0 <= y1 and b1 >= y0
-        ]
-        t = self.task_aabb
-        if t is not None and t[0] <= x1 and t[2] >= x0 and t[1] <= y1 and t[3] >= y0:
-            out.append(self.task_body)
-        return tuple(out)
-
-    # ------------------------------------------------------------------ queries
-
-    def sync(self, state: MovingState) -> None:
-        """Put the pybullet bodies where ``state`` says (only if they moved)."""
-        if state == self._synced:
-            return
-        self.world.set_forklift(
-            state.pose,
-            state.lift_m,
-            state.spread_m,
-            min(max(state.steer_rad, -self.world.max_steer_rad), self.world.max_steer_rad),
-            state.wheel_angle_rad,
-        )
-        if state.carried is not None:
-            x, y, yaw = _compose(state.pose, state.carried)
-            self.world.set_pallet(
-                self.task_body[len(PALLET_PREFIX) :], (x, y, yaw), state.carried_z_m
-            )
-        self._synced = state
-
-    def invalidate(self) -> None:
-        """Forget what pybullet holds (after bodies were moved by someone else)."""
-        self._synced = None
-
-    def query(self, state: MovingState, names: tuple[str, ...]) -> tuple[float, Contact | None]:
-        """(clearance in m, capped at ``margin_m``; the deepest contact or None) at ``state``."""
-        self.sync(state)
-        carrying = state.carried is not None
-        key = (carrying, names)
-        ignore = self._ignore_cache.get(key)
-        if ignore is None:
-            moving = (FORKLIFT_NAME, self.task_body) if carrying else (FORKLIFT_NAME,)
-            pairs = [
-                (a, b)
-                for a in moving
-                for b in self.all_bodies
-                if b not in names and b not in moving
-            ]
-            if carrying:
-                pairs.append((FORKLIFT_NAME, self.task_body))
-            ignore = tuple(pairs)
-            self._ignore_cache[key] = ignore
-        bodies = [FORKLIFT_NAME, self.task_body] if carrying else [FORKLIFT_NAME]
-        clearance = self.margin_m
-        worst: Contact | None = None
-        for c in self.world.contacts(bodies, ignore_pairs=ignore, distance_m=self.margin_m):
-            if (
-                state.forks_engaged
-                and c.body_a == FORKLIFT_NAME
-                and c.body_b == self.task_body
-                and c.link_a in FORK_LINKS
-            ):
-                continue
-            clearance = min(clearance, max(c.distance_m, 0.0))
-            if c.distance_m < CONTACT_DISTANCE_M and (
-                worst is None or c.distance_m < worst.distance_m
-            ):
-                worst = c
-        return clearance, worst
-
-    def check_step(
-        self,
-        before: MovingState,
-        after: MovingState,
-        distance_m: float,
-        curvature_per_m: float,
-        restart: bool,
-    ) -> Contact | None:
-        """The first contact on the way from ``before`` to ``after`` (the truck drove
-        ``distance_m`` on an arc of ``curvature_per_m``), or None. ``restart`` discards the
-        clearance remembered from the previous step (what may touch has changed)."""
-        rect_b, rect_a = self.rectangle(before), self.rectangle(after)
-        names = self.candidates((_world_aabb(before.pose, rect_b), _world_aabb(after.pose, rect_a)))
-        if not names:
-            self.clearance_m = self.margin_m
-            return None
-        reach = max(math.hypot(rect_a[i], rect_a[j]) for i in (0, 1) for j in (2, 3))
-        dyaw = abs(wrap_angle(after.pose[2] - before.pose[2]))
-        dz = abs(after.lift_m - before.lift_m)
-        bound = abs(distance_m) + reach * dyaw + dz + 0.5 * abs(after.spread_m - before.spread_m)
-        d_end, contact = self.query(after, names)
-        if contact is not None:
-            self.clearance_m = 0.0
-            return contact
-        d_start = 0.0 if restart else self.clearance_m
-        self.clearance_m = d_end
-        if bound <= 0.0 or d_start + d_end >= bound:
-            return None
-        tau = d_start / bound
-        stop = 1.0 - d_end / bound
-        try:
-            while tau < stop:
-                state = self._between(before, after, distance_m, curvature_per_m, tau)
-                d, contact = self.query(state, names)
-                if contact is not None:
-                    self.clearance_m = 0.0
-                    return contact
-                tau += max(d, MIN_ADVANCE_M) / bound
-        finally:
-            self.sync(after)
-        return None
-
-    @staticmethod
-    def _between(
-        a: MovingState, b: MovingState, distance_m: float, curvature_per_m: float, tau: float
-    ) -> MovingState:
-        x, y, yaw = arc_end(*a.pose, tau * distance_m, curvature_per_m)
-        # a pallet picked up in this step rides along from its start; one set down in this
-        # step already rests where it was released
-        return replace(
-            b,
-            pose=(x, y, yaw),
-            lift_m=a.lift_m + tau * (b.lift_m - a.lift_m),
-            spread_m=a.spread_m + tau * (b.spread_m - a.spread_m),
-            carried_z_m=a.carried_z_m + tau * (b.carried_z_m - a.carried_z_m),
-            forks_engaged=a.forks_engaged or b.forks_engaged,
-        )
 
 
 # --------------------------------------------------------------------------- the env
@@ -988,9 +569,9 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         pose = (t.x_m, t.y_m, t.yaw_rad)
         thickness = FORKLIFT.fork_thickness_m
         if self.carried is not None:
-            entry = self.pockets.entry_for(pose, _compose(pose, self.carried))
+            entry = self.pockets.entry_for(pose, compose(pose, self.carried))
             z = t.lift_m + thickness - entry.top_m
-            self.pallet_pose = _compose(pose, self.carried)
+            self.pallet_pose = compose(pose, self.carried)
             if z <= RESTING_TOLERANCE_M:
                 self.pallet_z_m = 0.0
                 self.carried = None
@@ -1005,13 +586,13 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         entry = self.pockets.entry_for(pose, self.pallet_pose)
         rise = t.lift_m > lift_before_m
         if rise and t.lift_m + thickness >= entry.top_m - VERTICAL_TOLERANCE_M:
-            self.carried = _relative(pose, self.pallet_pose)
+            self.carried = relative(pose, self.pallet_pose)
             self.pallet_z_m = max(0.0, t.lift_m + thickness - entry.top_m)
             self._monitor.carry_task_pallet()
 
     def _outside_bounds(self, state: MovingState) -> bool:
         assert self.scene is not None
-        x0, y0, x1, y1 = _world_aabb(state.pose, ContactMonitor.rectangle(state))
+        x0, y0, x1, y1 = world_aabb(state.pose, ContactMonitor.rectangle(state))
         bx0, by0, bx1, by1 = self.scene.bounds
         return x0 < bx0 or y0 < by0 or x1 > bx1 or y1 > by1
 
@@ -1028,7 +609,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
     def _observation(self) -> dict[str, NDArray[np.float32]]:
         t = self.truck
         px, py, pyaw = self.pallet_pose
-        rel = _relative((t.x_m, t.y_m, t.yaw_rad), self.pallet_pose)
+        rel = relative((t.x_m, t.y_m, t.yaw_rad), self.pallet_pose)
         values = [
             t.x_m,
             t.y_m,

@@ -18,19 +18,18 @@ from gymnasium.utils.env_checker import check_env
 from gymnasium.utils.passive_env_checker import env_render_passive_checker
 
 import forklift_env
+from forklift_env.contacts import ContactMonitor, MovingState
 from forklift_env.env import (
     DEFAULT_MAX_EPISODE_STEPS,
     DT_S,
     OBS,
-    ContactMonitor,
     ForkliftPalletEnv,
-    MovingState,
-    PocketGeometry,
     action_from_commands,
     commands_from_action,
 )
 from forklift_env.kinematics import TruckLimits
 from forklift_env.models import EPAL, FORKLIFT
+from forklift_env.pockets import PocketGeometry
 from forklift_env.scene import SceneError
 
 ROOT = Path(__file__).resolve().parent.parent

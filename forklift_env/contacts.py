@@ -1,0 +1,236 @@
+"""The swept contact check of one env step, through the pybullet world.
+
+``ContactMonitor`` does a broad phase on axis-aligned boxes of the truck (and the carried
+pallet) against every body, then conservative advancement between the poses of the step,
+asking ``World`` for closest points only where something is near.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+from forklift_env.frames import TRUCK_RECTANGLE_M, Pose, compose, rectangle_union, world_aabb
+from forklift_env.kinematics import arc_end, wrap_angle
+from forklift_env.models import EPAL
+from forklift_env.scene import Scene
+from forklift_env.world import CONTACT_DISTANCE_M, FORKLIFT_NAME, PALLET_PREFIX, Contact, World
+
+#: Conservative advancement never moves less than this (m) between two contact queries;
+#: thinner than any part in the warehouse (the thinnest, a pallet board, is 22 mm).
+MIN_ADVANCE_M = 0.005
+#: Links of the truck that may touch the pallet they are engaged in.
+FORK_LINKS = frozenset({"fork_left", "fork_right"})
+
+
+@dataclass(frozen=True)
+class MovingState:
+    """The bodies that move in one step: truck pose and joints, the carried pallet (its
+    pose relative to the truck and the height of its underside), and what may touch."""
+
+    pose: Pose
+    lift_m: float
+    spread_m: float
+    steer_rad: float
+    wheel_angle_rad: float
+    carried: Pose | None
+    carried_z_m: float
+    forks_engaged: bool
+
+
+class ContactMonitor:
+    """The contact check of a step, swept over the motion between its two states.
+
+    Broad phase: each static body's axis-aligned box (from the world, once; the task
+    pallet's from its pose when it is not carried) against the box of the truck's
+    bounding rectangle (and the carried pallet's) grown by ``margin_m``. Bodies outside
+    are farther than ``margin_m`` and are not queried at all. Narrow phase: pybullet
+    closest points closer than ``margin_m`` between the truck (every link) and the
+    carried pallet and the candidate bodies. Any pair closer than the world's
+    ``CONTACT_DISTANCE_M`` is a contact, except the fork links with the task pallet while
+    the blades are in its pockets (or carry it).
+
+    Swept motion: every point of the moving bodies travels at most ``bound`` metres in a
+    step (``|ds| + r_max |dyaw| + |dlift| + |dspread| / 2``). With clearance ``d0`` at the
+    start and ``d1`` at the end nothing can be touched in between when ``d0 + d1 >= bound``;
+    otherwise the monitor advances from the start by the current clearance (never less
+    than ``MIN_ADVANCE_M``) and queries again (conservative advancement), so a thin wall
+    cannot be tunnelled through at any speed.
+    """
+
+    def __init__(self, world: World, scene: Scene, margin_m: float) -> None:
+        self.world = world
+        self.margin_m = margin_m
+        self.task_body = PALLET_PREFIX + scene.task.pallet
+        self.static: list[tuple[str, float, float, float, float]] = []
+        for name in world.body_names:
+            if name in (FORKLIFT_NAME, "floor", self.task_body):
+                continue
+            lo, hi = world.aabb(name)
+            self.static.append((name, float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])))
+        self.all_bodies = tuple(world.body_names)
+        self.task_aabb: tuple[float, float, float, float] | None = None
+        self.clearance_m = 0.0
+        self._ignore_cache: dict[tuple[bool, tuple[str, ...]], tuple[tuple[str, str], ...]] = {}
+        self._synced: MovingState | None = None
+
+    # ------------------------------------------------------------------ geometry
+
+    def place_task_pallet(self, pose: Pose) -> None:
+        """The task pallet rests on the floor at ``pose``: a static body again."""
+        self.world.set_pallet(self.task_body[len(PALLET_PREFIX) :], pose, 0.0)
+        hx, hy = 0.5 * EPAL.length_m, 0.5 * EPAL.width_m
+        self.task_aabb = world_aabb(pose, (-hx, hx, -hy, hy))
+
+    def carry_task_pallet(self) -> None:
+        """The task pallet is carried: it moves with the truck from now on."""
+        self.task_aabb = None
+
+    @staticmethod
+    def rectangle(state: MovingState) -> tuple[float, float, float, float]:
+        """Truck-frame rectangle covering the truck and its load."""
+        if state.carried is None:
+            return TRUCK_RECTANGLE_M
+        hx, hy = 0.5 * EPAL.length_m, 0.5 * EPAL.width_m
+        corners = [
+            compose(state.carried, (sx * hx, sy * hy, 0.0))[:2]
+            for sx in (-1.0, 1.0)
+            for sy in (-1.0, 1.0)
+        ]
+        return rectangle_union(TRUCK_RECTANGLE_M, corners)
+
+    def candidates(self, boxes: Sequence[tuple[float, float, float, float]]) -> tuple[str, ...]:
+        """Bodies whose boxes come within ``margin_m`` of any of ``boxes``."""
+        m = self.margin_m
+        x0 = min(b[0] for b in boxes) - m
+        y0 = min(b[1] for b in boxes) - m
+        x1 = max(b[2] for b in boxes) + m
+        y1 = max(b[3] for b in boxes) + m
+        out = [
+            name
+            for name, a0, b0, a1, b1 in self.static
+            if a0 <= x1 and a1 >= x0 and b0 <= y1 and b1 >= y0
+        ]
+        t = self.task_aabb
+        if t is not None and t[0] <= x1 and t[2] >= x0 and t[1] <= y1 and t[3] >= y0:
+            out.append(self.task_body)
+        return tuple(out)
+
+    # ------------------------------------------------------------------ queries
+
+    def sync(self, state: MovingState) -> None:
+        """Put the pybullet bodies where ``state`` says (only if they moved)."""
+        if state == self._synced:
+            return
+        self.world.set_forklift(
+            state.pose,
+            state.lift_m,
+            state.spread_m,
+            min(max(state.steer_rad, -self.world.max_steer_rad), self.world.max_steer_rad),
+            state.wheel_angle_rad,
+        )
+        if state.carried is not None:
+            x, y, yaw = compose(state.pose, state.carried)
+            self.world.set_pallet(
+                self.task_body[len(PALLET_PREFIX) :], (x, y, yaw), state.carried_z_m
+            )
+        self._synced = state
+
+    def invalidate(self) -> None:
+        """Forget what pybullet holds (after bodies were moved by someone else)."""
+        self._synced = None
+
+    def query(self, state: MovingState, names: tuple[str, ...]) -> tuple[float, Contact | None]:
+        """(clearance in m, capped at ``margin_m``; the deepest contact or None) at ``state``."""
+        self.sync(state)
+        carrying = state.carried is not None
+        key = (carrying, names)
+        ignore = self._ignore_cache.get(key)
+        if ignore is None:
+            moving = (FORKLIFT_NAME, self.task_body) if carrying else (FORKLIFT_NAME,)
+            pairs = [
+                (a, b)
+                for a in moving
+                for b in self.all_bodies
+                if b not in names and b not in moving
+            ]
+            if carrying:
+                pairs.append((FORKLIFT_NAME, self.task_body))
+            ignore = tuple(pairs)
+            self._ignore_cache[key] = ignore
+        bodies = [FORKLIFT_NAME, self.task_body] if carrying else [FORKLIFT_NAME]
+        clearance = self.margin_m
+        worst: Contact | None = None
+        for c in self.world.contacts(bodies, ignore_pairs=ignore, distance_m=self.margin_m):
+            if (
+                state.forks_engaged
+                and c.body_a == FORKLIFT_NAME
+                and c.body_b == self.task_body
+                and c.link_a in FORK_LINKS
+            ):
+                continue
+            clearance = min(clearance, max(c.distance_m, 0.0))
+            if c.distance_m < CONTACT_DISTANCE_M and (
+                worst is None or c.distance_m < worst.distance_m
+            ):
+                worst = c
+        return clearance, worst
+
+    def check_step(
+        self,
+        before: MovingState,
+        after: MovingState,
+        distance_m: float,
+        curvature_per_m: float,
+        restart: bool,
+    ) -> Contact | None:
+        """The first contact on the way from ``before`` to ``after`` (the truck drove
+        ``distance_m`` on an arc of ``curvature_per_m``), or None. ``restart`` discards the
+        clearance remembered from the previous step (what may touch has changed)."""
+        rect_b, rect_a = self.rectangle(before), self.rectangle(after)
+        names = self.candidates((world_aabb(before.pose, rect_b), world_aabb(after.pose, rect_a)))
+        if not names:
+            self.clearance_m = self.margin_m
+            return None
+        reach = max(math.hypot(rect_a[i], rect_a[j]) for i in (0, 1) for j in (2, 3))
+        dyaw = abs(wrap_angle(after.pose[2] - before.pose[2]))
+        dz = abs(after.lift_m - before.lift_m)
+        bound = abs(distance_m) + reach * dyaw + dz + 0.5 * abs(after.spread_m - before.spread_m)
+        d_end, contact = self.query(after, names)
+        if contact is not None:
+            self.clearance_m = 0.0
+            return contact
+        d_start = 0.0 if restart else self.clearance_m
+        self.clearance_m = d_end
+        if bound <= 0.0 or d_start + d_end >= bound:
+            return None
+        tau = d_start / bound
+        stop = 1.0 - d_end / bound
+        try:
+            while tau < stop:
+                state = self._between(before, after, distance_m, curvature_per_m, tau)
+                d, contact = self.query(state, names)
+                if contact is not None:
+                    self.clearance_m = 0.0
+                    return contact
+                tau += max(d, MIN_ADVANCE_M) / bound
+        finally:
+            self.sync(after)
+        return None
+
+    @staticmethod
+    def _between(
+        a: MovingState, b: MovingState, distance_m: float, curvature_per_m: float, tau: float
+    ) -> MovingState:
+        x, y, yaw = arc_end(*a.pose, tau * distance_m, curvature_per_m)
+        # a pallet picked up in this step rides along from its start; one set down in this
+        # step already rests where it was released
+        return replace(
+            b,
+            pose=(x, y, yaw),
+            lift_m=a.lift_m + tau * (b.lift_m - a.lift_m),
+            spread_m=a.spread_m + tau * (b.spread_m - a.spread_m),
+            carried_z_m=a.carried_z_m + tau * (b.carried_z_m - a.carried_z_m),
+            forks_engaged=a.forks_engaged or b.forks_engaged,
+        )

@@ -1,0 +1,72 @@
+"""Fast plain-float pose algebra and the truck's bounding rectangle (truck frame, m).
+
+The env's inner loop works on Python floats (a few µs per step); these are the float
+counterparts of ``planners.geometry.compose`` / ``relative``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+from forklift_env.kinematics import wrap_angle
+from forklift_env.models import FORKLIFT
+
+Pose = tuple[float, float, float]
+
+
+def truck_rectangle() -> tuple[float, float, float, float]:
+    """(xmin, xmax, ymin, ymax) in the truck frame (m) covering every part of the truck at
+    any lift and spread, wheels included."""
+    xs: list[float] = []
+    ys: list[float] = []
+    for spread in (FORKLIFT.spread_min_m, FORKLIFT.spread_max_m):
+        for box in FORKLIFT.boxes(FORKLIFT.lift_min_m, spread):
+            corners = box.footprint()
+            xs.extend(corners[:, 0].tolist())
+            ys.extend(corners[:, 1].tolist())
+    for _, x, y, radius, width in FORKLIFT.wheels():
+        xs += [x - radius, x + radius]
+        ys += [y - 0.5 * width, y + 0.5 * width]
+    return (min(xs), max(xs), min(ys), max(ys))
+
+
+TRUCK_RECTANGLE_M = truck_rectangle()
+
+
+def rectangle_union(
+    a: tuple[float, float, float, float], points: Sequence[tuple[float, float]]
+) -> tuple[float, float, float, float]:
+    xs = [a[0], a[1]] + [p[0] for p in points]
+    ys = [a[2], a[3]] + [p[1] for p in points]
+    return (min(xs), max(xs), min(ys), max(ys))
+
+
+def compose(pose: Pose, local: Pose) -> Pose:
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    return (
+        x + c * local[0] - s * local[1],
+        y + s * local[0] + c * local[1],
+        wrap_angle(yaw + local[2]),
+    )
+
+
+def relative(pose: Pose, other: Pose) -> Pose:
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    dx, dy = other[0] - x, other[1] - y
+    return (c * dx + s * dy, -s * dx + c * dy, wrap_angle(other[2] - yaw))
+
+
+def world_aabb(
+    pose: Pose, rect: tuple[float, float, float, float]
+) -> tuple[float, float, float, float]:
+    """World (xmin, ymin, xmax, ymax) of a rectangle given in the frame of ``pose``."""
+    x, y, yaw = pose
+    c, s = math.cos(yaw), math.sin(yaw)
+    cx, cy = 0.5 * (rect[0] + rect[1]), 0.5 * (rect[2] + rect[3])
+    hx, hy = 0.5 * (rect[1] - rect[0]), 0.5 * (rect[3] - rect[2])
+    wx, wy = x + c * cx - s * cy, y + s * cx + c * cy
+    ex, ey = abs(c) * hx + abs(s) * hy, abs(s) * hx + abs(c) * hy
+    return (wx - ex, wy - ey, wx + ex, wy + ey)

@@ -1,0 +1,152 @@
+"""Where the fork blades are relative to a pallet: inside its pockets, clear of it.
+
+Pure geometry on the truck's and the pallet's poses (m, rad); used by the env to attach
+and release the pallet.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from forklift_env.frames import Pose, compose, relative
+from forklift_env.models import EPAL, FORKLIFT
+
+#: The forks count as inside a pallet's pockets when each blade overlaps the pallet's
+#: depth (along the entry direction) by at least this fraction of it.
+POCKET_DEPTH_FRACTION = 0.5
+#: Slack (m) on the vertical fit of the blades in the pockets.
+VERTICAL_TOLERANCE_M = 1e-3
+#: The forks are withdrawn when no blade comes closer than this to the pallet's footprint (m).
+CLEAR_MARGIN_M = 0.02
+
+
+@dataclass(frozen=True)
+class _Entry:
+    """One way into an EPAL: blades along the pallet's x (``short`` side, 800 mm face) or
+    y (``long`` side). ``channels`` are the lateral (lo, hi) extents of the two pockets."""
+
+    side: str
+    half_depth_m: float
+    half_lateral_m: float
+    channels: tuple[tuple[float, float], tuple[float, float]]
+    bottom_m: float
+    top_m: float
+
+
+def _entry(side: str) -> _Entry:
+    centres = EPAL.pocket_centres_m(side)
+    half = 0.5 * EPAL.pocket_width_m(side)
+    bottom, top = EPAL.pocket_height_m(side)
+    along_x = side == "short"
+    return _Entry(
+        side=side,
+        half_depth_m=0.5 * (EPAL.length_m if along_x else EPAL.width_m),
+        half_lateral_m=0.5 * (EPAL.width_m if along_x else EPAL.length_m),
+        channels=((centres[0] - half, centres[0] + half), (centres[1] - half, centres[1] + half)),
+        bottom_m=bottom,
+        top_m=top,
+    )
+
+
+def _clip_segment(
+    p0: tuple[float, float], p1: tuple[float, float], half_u: float, half_v: float
+) -> tuple[float, float] | None:
+    """Parameters (t0, t1) of the part of segment p0-p1 inside |u| <= half_u, |v| <= half_v
+    (Liang-Barsky), or None."""
+    t0, t1 = 0.0, 1.0
+    for start, delta, half in ((p0[0], p1[0] - p0[0], half_u), (p0[1], p1[1] - p0[1], half_v)):
+        if delta == 0.0:
+            if abs(start) > half:
+                return None
+            continue
+        ta, tb = (-half - start) / delta, (half - start) / delta
+        if ta > tb:
+            ta, tb = tb, ta
+        t0, t1 = max(t0, ta), min(t1, tb)
+        if t0 > t1:
+            return None
+    return (t0, t1)
+
+
+class PocketGeometry:
+    """Where the fork blades are relative to an EPAL pallet (truck frame as in ``models``).
+
+    Each blade is the rectangle from the heel (``FORKLIFT.heel_x_m``) to the tip, 100 mm
+    wide, centred at +-spread/2. The blades are *in the pockets* of a pallet when, seen
+    from above, both lie between the block rows (or columns) of the side they entered by,
+    one per pocket, each overlapping the pallet's depth by ``POCKET_DEPTH_FRACTION``, and
+    their undersides are not below the pocket floor. They are *clear* of it when neither
+    comes within ``CLEAR_MARGIN_M`` of its footprint.
+    """
+
+    def __init__(self) -> None:
+        self.entries = {"short": _entry("short"), "long": _entry("long")}
+        self.heel_x_m = FORKLIFT.heel_x_m
+        self.tip_x_m = FORKLIFT.fork_tip_x_m
+        self.half_width_m = 0.5 * FORKLIFT.fork_width_m
+        self.thickness_m = FORKLIFT.fork_thickness_m
+
+    def entry_for(self, truck_pose: Pose, pallet_pose: Pose) -> _Entry:
+        """The side the forks point into: ``short`` if they run along the pallet's x."""
+        d = truck_pose[2] - pallet_pose[2]
+        return self.entries["short" if abs(math.cos(d)) >= abs(math.sin(d)) else "long"]
+
+    def _blade_edges(
+        self, truck_pose: Pose, spread_m: float, pallet_pose: Pose, along_x: bool
+    ) -> list[list[tuple[tuple[float, float], tuple[float, float]]]]:
+        """Per blade, its two long edges in pallet coordinates (depth, lateral)."""
+        blades = []
+        for sign in (1.0, -1.0):
+            edges = []
+            for dy in (-self.half_width_m, self.half_width_m):
+                y = sign * 0.5 * spread_m + dy
+                ends = []
+                for x in (self.heel_x_m, self.tip_x_m):
+                    wx, wy, _ = compose(truck_pose, (x, y, 0.0))
+                    px, py, _ = relative(pallet_pose, (wx, wy, 0.0))
+                    ends.append((px, py) if along_x else (py, px))
+                edges.append((ends[0], ends[1]))
+            blades.append(edges)
+        return blades
+
+    def in_pockets(
+        self, truck_pose: Pose, lift_m: float, spread_m: float, pallet_pose: Pose
+    ) -> bool:
+        """Both blades inside the two pockets of the pallet (see the class docstring)."""
+        entry = self.entry_for(truck_pose, pallet_pose)
+        if lift_m < entry.bottom_m - VERTICAL_TOLERANCE_M:
+            return False
+        along_x = entry.side == "short"
+        used: set[int] = set()
+        min_depth = POCKET_DEPTH_FRACTION * 2.0 * entry.half_depth_m
+        for edges in self._blade_edges(truck_pose, spread_m, pallet_pose, along_x):
+            channel: int | None = None
+            for p0, p1 in edges:
+                clip = _clip_segment(p0, p1, entry.half_depth_m, math.inf)
+                if clip is None:
+                    return False
+                t0, t1 = clip
+                if abs((p1[0] - p0[0]) * (t1 - t0)) < min_depth:
+                    return False
+                for t in (t0, t1):
+                    lateral = p0[1] + t * (p1[1] - p0[1])
+                    inside = [i for i, (lo, hi) in enumerate(entry.channels) if lo <= lateral <= hi]
+                    if not inside or (channel is not None and inside[0] != channel):
+                        return False
+                    channel = inside[0]
+            if channel is None or channel in used:
+                return False
+            used.add(channel)
+        return True
+
+    def clear_of(self, truck_pose: Pose, spread_m: float, pallet_pose: Pose) -> bool:
+        """No blade within ``CLEAR_MARGIN_M`` of the pallet's footprint (seen from above)."""
+        hx, hy = 0.5 * EPAL.length_m + CLEAR_MARGIN_M, 0.5 * EPAL.width_m + CLEAR_MARGIN_M
+        for edges in self._blade_edges(truck_pose, spread_m, pallet_pose, along_x=True):
+            for p0, p1 in edges:
+                if _clip_segment(p0, p1, hx, hy) is not None:
+                    return False
+        # a blade lying across the pallet without an edge inside is impossible: the
+        # blades are narrower than the pallet in both directions
+        return True
