@@ -17,6 +17,7 @@ between link frames and inertial frames; callers only ever see link frames.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from collections.abc import Iterable, Sequence
@@ -343,10 +344,8 @@ class World:
         if getattr(self, "_closed", True):
             return
         self._closed = True
-        try:
+        with contextlib.suppress(pybullet.error):  # the server may already be gone
             self._bc.disconnect()
-        except pybullet.error:
-            pass
 
     @property
     def closed(self) -> bool:
@@ -359,10 +358,9 @@ class World:
         self.close()
 
     def __del__(self) -> None:
-        try:
+        # at interpreter exit pybullet may be torn down before this object
+        with contextlib.suppress(Exception):
             self.close()
-        except Exception:
-            pass
 
     def _check_open(self) -> None:
         if self._closed:
