@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from forklift_env.outputs import OutputError, check_writable
@@ -76,17 +76,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         if getattr(args, "seed", 0) < 0:
             raise OutputError(f"--seed: must be >= 0, got {args.seed}")
         scene = load_scene(args.scene)
+        if args.command == "render":
+            return _render(scene, outputs["png"], args.camera)
+        if args.command == "grasps":
+            return _grasps(scene, outputs["json"], outputs["png"])
+        if args.command == "plan":
+            return _plan(scene, outputs["json"], outputs["png"])
+        return _run(args.scene, args.seed, outputs["json"], outputs["png"], outputs["gif"])
     except (SceneError, OutputError) as exc:
         print(f"forklift-env: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-
-    if args.command == "render":
-        return _render(scene, outputs["png"], args.camera)
-    if args.command == "grasps":
-        return _grasps(scene, outputs["json"], outputs["png"])
-    if args.command == "plan":
-        return _plan(scene, outputs["json"], outputs["png"])
-    return _run(args.scene, args.seed, outputs["json"], outputs["png"], outputs["gif"])
 
 
 def _print(result: dict[str, Any]) -> None:
@@ -104,16 +103,24 @@ def _render(scene: Any, png: Any, camera: str) -> int:
     return EXIT_OK
 
 
-def _grasps(scene: Any, json_path: Any, png_path: Any) -> int:
-    from forklift_env.grasping import draw_grasps, grasps_to_dict, synthesise_grasps
+def _write(
+    data: dict[str, Any], json_path: Any, png_path: Any, draw: Callable[[Any], object]
+) -> None:
+    """Write the JSON and the picture that were asked for."""
     from forklift_env.outputs import write_json
 
-    result = synthesise_grasps(scene)
-    data = grasps_to_dict(result)
     if json_path is not None:
         write_json(json_path, data)
     if png_path is not None:
-        draw_grasps(scene, result, png_path)
+        draw(png_path)
+
+
+def _grasps(scene: Any, json_path: Any, png_path: Any) -> int:
+    from forklift_env.grasping import draw_grasps, grasps_to_dict, synthesise_grasps
+
+    result = synthesise_grasps(scene)
+    data = grasps_to_dict(result)
+    _write(data, json_path, png_path, lambda path: draw_grasps(scene, result, path))
     _print(
         {
             "grasps": len(data["grasps"]),
@@ -126,20 +133,16 @@ def _grasps(scene: Any, json_path: Any, png_path: Any) -> int:
 
 
 def _plan(scene: Any, json_path: Any, png_path: Any) -> int:
-    from forklift_env.outputs import write_json
     from forklift_env.planning import draw_plan, plan_scene, plan_to_dict
 
     plan = plan_scene(scene)
     data = plan_to_dict(plan)
-    if json_path is not None:
-        write_json(json_path, data)
-    if png_path is not None:
-        draw_plan(scene, plan, png_path)
+    _write(data, json_path, png_path, lambda path: draw_plan(scene, plan, path))
     _print({k: data[k] for k in ("transit", "transfer", "timings_s", "reason")})
     return EXIT_OK if plan.found else EXIT_NOT_ACHIEVED
 
 
-def _run(scene_source: str, seed: int, json_path: Any, png_path: Any, gif_path: Any) -> int:
+def _run(scene_source: Any, seed: int, json_path: Any, png_path: Any, gif_path: Any) -> int:
     from forklift_env.episode import run_episode
 
     result = run_episode(scene_source, seed, json_path, png_path, gif_path)
