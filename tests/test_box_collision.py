@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from shapely.geometry import Polygon
@@ -11,7 +12,9 @@ from planners.box_collision import BoxCollisionTest, convex_hull
 from planners.geometry import Box, Mesh, boxes_placed
 
 
-def _overlap_by_shapely(robot: list[Box], pose: np.ndarray, obstacle: Box, grow_m: float) -> bool:
+def _overlap_by_shapely(
+    robot: list[Box], pose: Sequence[float], obstacle: Box, grow_m: float
+) -> bool:
     for b in boxes_placed(robot, pose):
         grown = Box(
             b.center_m, (b.size_m[0] + 2 * grow_m, b.size_m[1] + 2 * grow_m, b.size_m[2]), b.yaw_rad
@@ -43,7 +46,7 @@ def test_agrees_with_shapely_on_random_boxes() -> None:
     test = BoxCollisionTest(robot, obstacles, clearance_m=0.01)
     free = test.are_free(poses)
     expected = np.array(
-        [not any(_overlap_by_shapely(robot, q, o, 0.01) for o in obstacles) for q in poses]
+        [not any(_overlap_by_shapely(robot, q, o, 0.01) for o in obstacles) for q in poses.tolist()]
     )
     assert 50 < free.sum() < 350  # both outcomes occur
     np.testing.assert_array_equal(free, expected)
