@@ -57,13 +57,26 @@ def build_parser() -> argparse.ArgumentParser:
     render.add_argument("--png", required=True, help="write the picture here")
     render.add_argument("--camera", choices=["top", "chase"], default="top")
 
+    batch = sub.add_parser(
+        "batch",
+        help="many planner-agent episodes with a progress bar and the success rate "
+        "(forklift-env batch --help)",
+        add_help=False,
+    )
+    del batch  # its arguments are batch_main's (forklift_env.episode)
+
     sub.add_parser("scenes", help="list the built-in scenes")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    words = list(sys.argv[1:] if argv is None else argv)
+    if words[:1] == ["batch"]:
+        from forklift_env.episode import batch_main
+
+        return batch_main(words[1:], prog="forklift-env batch")
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(words)
     try:
         if args.command == "scenes":
             for name in builtin_scene_names():

@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 from forklift_env.env import DEFAULT_MAX_EPISODE_STEPS, DT_S, ForkliftPalletEnv
 from forklift_env.kinematics import TruckLimits
 from forklift_env.models import FORKLIFT
+from forklift_env.outputs import OutputError, check_writable
 from forklift_env.scene import Scene, SceneError, load_scene
 
 #: Simulated seconds between two GIF frames, and the GIF's frame rate (2x real time).
@@ -251,12 +252,12 @@ def summary_line(results: Sequence[dict[str, Any]]) -> str:
     )
 
 
-def batch_main(argv: Sequence[str] | None = None) -> int:
+def batch_main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     """Command line of a batch: ``--scenes`` names and/or ``--random N [--first K]``
     (``random:K`` .. ``random:K+N-1``), ``--workers``, ``--json OUT``. Exit 0 iff every
     episode delivered."""
     parser = argparse.ArgumentParser(
-        description="Run planner-agent episodes and print the success rate."
+        prog=prog, description="Run planner-agent episodes and print the success rate."
     )
     parser.add_argument("--scenes", nargs="*", default=[], help="scene files or built-in names")
     parser.add_argument("--random", type=int, default=0, help="number of random scenes")
@@ -270,10 +271,11 @@ def batch_main(argv: Sequence[str] | None = None) -> int:
     if not sources:
         parser.error("give --scenes and/or --random N")
     try:
+        check_writable(args.json, "--json")
         for source in sources:
             load_scene(source)  # bad input fails before any episode runs
-    except SceneError as exc:
-        print(f"run_batch: error: {exc}", file=sys.stderr)
+    except (SceneError, OutputError) as exc:
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return 2
     results = run_batch(sources, workers=args.workers)
     for r in results:

@@ -89,3 +89,15 @@ def test_grasps_command_on_the_thesis_scene(tmp_path: Path) -> None:
         x, y, _ = g["pose"]
         assert math.hypot(x + 2.95, y) < 1.3  # front axle next to the pallet: forks inside
     assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_batch_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    assert main(["batch", "--scenes", "thesis", "nope"]) == 2
+    assert "'nope' is neither a file nor a built-in scene" in capsys.readouterr().err
+    out = tmp_path / "batch.json"
+    assert main(["batch", "--scenes", "thesis", "--json", str(out)]) == 0
+    assert "delivered 1/1 (100.0 %), collisions 0" in capsys.readouterr().out
+    (result,) = json.loads(out.read_text())
+    assert result["delivered"] is True and result["scene"] == "thesis"
