@@ -327,6 +327,11 @@ def synthesise_pallet_grasps(
     cs = compute_cspace(scene, kernels, mode="valid")
     t2 = time.perf_counter()
     candidates, grasps, u = _group_grasps(cs, frame, relative_threshold)
+    # a maximum of the grasp boundary is a grasp only if the forks are in the pallet: in a
+    # boxed-in pallet's window the best contacts are with the neighbours, not with FM
+    engaged = _forks_engage(robot_at_spread, pallet_boxes, frame)
+    candidates = [g for g in candidates if engaged(g)]
+    grasps = [g for g in grasps if engaged(g)]
     t3 = time.perf_counter()
     return PalletGrasps(
         grasps,
@@ -338,6 +343,30 @@ def synthesise_pallet_grasps(
         u,
         {"raster": t1 - t0, "cspace": t2 - t1, "grasps": t3 - t2},
     )
+
+
+def _forks_engage(
+    robot_at_spread: RobotAtSpread, pallet_local: Sequence[Box], frame: Sequence[float]
+) -> Callable[[Grasp], bool]:
+    """``grasp -> bool``: the centre of every fork blade (parts named ``*blade*``) at the
+    grasp lies inside the pallet's footprint (pallet frame, its bounding rectangle)."""
+    corners = np.vstack([b.footprint() for b in pallet_local])
+    (x0, y0), (x1, y1) = corners.min(axis=0), corners.max(axis=0)
+
+    def engaged(g: Grasp) -> bool:
+        local = relative(frame, g.pose)
+        blades = [
+            b for b in robot_at_spread(g.spread_m) if isinstance(b, Box) and "blade" in b.name
+        ]
+        if not blades:
+            return True  # a robot without forks: nothing to check
+        for b in blades:
+            x, y, _ = compose(local, (b.center_m[0], b.center_m[1], 0.0))
+            if not (x0 < x < x1 and y0 < y < y1):
+                return False
+        return True
+
+    return engaged
 
 
 def _group_grasps(
