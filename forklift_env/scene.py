@@ -28,6 +28,12 @@ MAX_RASTER_CELLS = 16384 * 16384
 #: Overlap area (m^2) below which two footprints are considered touching, not overlapping.
 OVERLAP_TOLERANCE_M2 = 1e-6
 DEFAULT_RESOLUTION_M = 0.1
+#: Coarsest raster accepted (m per cell): a coarser grid does not resolve the truck (its
+#: 0.1 m forks, a 1.1 m body) well enough to plan with.
+MAX_RESOLUTION_M = 0.25
+#: Range of the minimum turning radius of the front-axle centre (m) the truck can follow:
+#: below it the rear wheels would steer past 80 degrees, above it a curve is a straight line.
+TURN_RADIUS_RANGE_M = (0.5, 20.0)
 DEFAULT_TOLERANCE_POSITION_M = 0.10
 DEFAULT_TOLERANCE_YAW_RAD = math.radians(5.0)
 
@@ -280,6 +286,11 @@ def parse_scene(raw: Mapping[str, Any], base_dir: Path, source: str = "") -> Sce
             f"bounds: expected [xmin, ymin, xmax, ymax] with xmin < xmax and ymin < ymax, got {list(bounds)}"
         )
     resolution = _positive(raw.get("resolution", DEFAULT_RESOLUTION_M), "resolution")
+    if resolution > MAX_RESOLUTION_M:
+        raise SceneError(
+            f"resolution: {resolution:g} m per cell does not resolve the forklift; "
+            f"use at most {MAX_RESOLUTION_M:g} m"
+        )
     cells = math.ceil((bounds[2] - bounds[0]) / resolution) * math.ceil(
         (bounds[3] - bounds[1]) / resolution
     )
@@ -292,12 +303,15 @@ def parse_scene(raw: Mapping[str, Any], base_dir: Path, source: str = "") -> Sce
 
     fk_raw = raw["forklift"]
     _check_keys(fk_raw, "forklift", required={"pose"}, optional={"pose", "min_turn_radius"})
-    forklift = ForkliftStart(
-        pose=_pose(fk_raw["pose"], "forklift.pose"),
-        min_turn_radius_m=_positive(
-            fk_raw.get("min_turn_radius", FORKLIFT.min_turn_radius_m), "forklift.min_turn_radius"
-        ),
+    radius = _positive(
+        fk_raw.get("min_turn_radius", FORKLIFT.min_turn_radius_m), "forklift.min_turn_radius"
     )
+    if not TURN_RADIUS_RANGE_M[0] <= radius <= TURN_RADIUS_RANGE_M[1]:
+        raise SceneError(
+            f"forklift.min_turn_radius: {radius:g} m is outside the range the truck can "
+            f"follow, {TURN_RADIUS_RANGE_M[0]:g} to {TURN_RADIUS_RANGE_M[1]:g} m"
+        )
+    forklift = ForkliftStart(pose=_pose(fk_raw["pose"], "forklift.pose"), min_turn_radius_m=radius)
 
     pallets_raw = raw["pallets"]
     if not isinstance(pallets_raw, list) or not pallets_raw:
@@ -383,7 +397,7 @@ def _obstacle(o: Any, where: str, base_dir: Path) -> Obstacle:
         c = _numbers(o["center"], f"{where}.center", 2)
         s = _sizes(o["size"], f"{where}.size", 3)
         return BoxObstacle(
-            (c[0], c[1]), (s[0], s[1], s[2]), _number(o.get("yaw", 0.0), f"{where}.yaw")
+            (c[0], c[1]), (s[0], s[1], s[2]), _yaw(_number(o.get("yaw", 0.0), f"{where}.yaw"))
         )
     if kind == "rack":
         c = _numbers(o["center"], f"{where}.center", 2)
@@ -396,7 +410,10 @@ def _obstacle(o: Any, where: str, base_dir: Path) -> Obstacle:
                 f"{where}.size: a rack must be at least {2 * RACK.upright_m:g} m long and deep"
             )
         return Rack(
-            (c[0], c[1]), (s[0], s[1], s[2]), _number(o.get("yaw", 0.0), f"{where}.yaw"), levels
+            (c[0], c[1]),
+            (s[0], s[1], s[2]),
+            _yaw(_number(o.get("yaw", 0.0), f"{where}.yaw")),
+            levels,
         )
     # mesh
     file = o["file"]
@@ -588,4 +605,12 @@ def _pose(value: Any, where: str) -> Pose:
         got = f"{len(value)} numbers" if isinstance(value, (list, tuple)) else repr(value)
         raise SceneError(f"{where}: expected [x, y, yaw], got {got}")
     x, y, yaw = _numbers(value, where, 3)
-    return (x, y, yaw)
+    return (x, y, _yaw(yaw))
+
+
+def _yaw(yaw: float) -> float:
+    """An angle (rad) wrapped to (-pi, pi]; values within 1e-12 of the range are kept."""
+    if -math.pi < yaw <= math.pi:
+        return yaw
+    wrapped = math.remainder(yaw, 2.0 * math.pi)
+    return math.pi if wrapped <= -math.pi else wrapped

@@ -96,6 +96,9 @@ def test_scene_file_round_trip(tmp_path: Path) -> None:
         ({"forklift__pose": [float("nan"), 0.0, 0.0]}, "forklift.pose[0]", "finite"),
         ({"forklift__pose": [0.0, float("inf"), 0.0]}, "forklift.pose[1]", "finite"),
         ({"forklift__min_turn_radius": 0}, "forklift.min_turn_radius", "> 0"),
+        ({"forklift__min_turn_radius": 0.01}, "forklift.min_turn_radius", "0.5 to 20 m"),
+        ({"forklift__min_turn_radius": 1e6}, "forklift.min_turn_radius", "0.5 to 20 m"),
+        ({"resolution": 1.0}, "resolution", "does not resolve the forklift"),
         ({"pallets": []}, "pallets", "non-empty"),
         ({"pallets__0__pose": [0, 0, "north"]}, "pallets[0].pose[2]", "number"),
         ({"pallets__0__movable": "yes"}, "pallets[0].movable", "true or false"),
@@ -240,3 +243,13 @@ def test_random_scene_is_the_same_in_another_process() -> None:
     code = "import json; from forklift_env.random_scene import random_scene; print(json.dumps(random_scene(7)))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert json.loads(out.stdout) == json.loads(json.dumps(random_scene(7)))
+
+
+def test_yaws_are_wrapped() -> None:
+    raw = scene_with(forklift__pose=[-8.0, -8.0, 1e10], task__goal=[6.0, 2.5, 1.5708 + 4 * math.pi])
+    raw["obstacles"][2]["yaw"] = -7.0
+    scene = load_scene(raw)
+    assert scene.forklift.pose[2] == pytest.approx(math.remainder(1e10, 2 * math.pi))
+    assert scene.task.goal[2] == pytest.approx(1.5708)
+    assert -math.pi < scene.obstacles[2].yaw <= math.pi  # type: ignore[union-attr]
+    assert load_scene(scene_with(forklift__pose=[-8.0, -8.0, -math.pi])).forklift.pose[2] == math.pi
