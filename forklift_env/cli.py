@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -63,18 +64,18 @@ def build_parser() -> argparse.ArgumentParser:
         "(forklift-env batch --help)",
         add_help=False,
     )
-    del batch  # its arguments are batch_main's (forklift_env.episode)
+    del batch  # its arguments are parsed by _batch
 
     sub.add_parser("scenes", help="list the built-in scenes")
     return parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    # a terminated run unwinds like an interrupted one: half-written outputs are removed
+    signal.signal(signal.SIGTERM, _terminate)
     words = list(sys.argv[1:] if argv is None else argv)
     if words[:1] == ["batch"]:
-        from forklift_env.episode import batch_main
-
-        return batch_main(words[1:], prog="forklift-env batch")
+        return _batch(words[1:])
     parser = build_parser()
     args = parser.parse_args(words)
     try:
@@ -99,6 +100,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (SceneError, OutputError) as exc:
         print(f"forklift-env: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise SystemExit(128 + signum)
 
 
 def _print(result: dict[str, Any]) -> None:
@@ -161,6 +166,46 @@ def _run(scene_source: Any, seed: int, json_path: Any, png_path: Any, gif_path: 
     result = run_episode(scene_source, seed, json_path, png_path, gif_path)
     _print(result)
     return EXIT_OK if result["delivered"] else EXIT_NOT_ACHIEVED
+
+
+def _batch(argv: Sequence[str]) -> int:
+    """``forklift-env batch``: ``--scenes`` and/or ``--random N [--first K]`` (the scenes
+    ``random:K`` .. ``random:K+N-1``), ``--workers``, ``--json OUT``; a progress bar, then
+    the success rate. Exit 0 iff every episode delivered."""
+    parser = argparse.ArgumentParser(
+        prog="forklift-env batch",
+        description="Run planner-agent episodes and print the success rate.",
+    )
+    parser.add_argument("--scenes", nargs="*", default=[], help="scene files or built-in names")
+    parser.add_argument("--random", type=int, default=0, help="number of random scenes")
+    parser.add_argument("--first", type=int, default=0, help="seed of the first random scene")
+    parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    parser.add_argument("--json", help="write every result as a JSON list here")
+    args = parser.parse_args(argv)
+    if args.random < 0 or args.first < 0 or args.workers < 1:
+        parser.error("--random and --first must be >= 0, --workers >= 1")
+    sources = list(args.scenes) + [f"random:{args.first + i}" for i in range(args.random)]
+    if not sources:
+        parser.error("give --scenes and/or --random N")
+    try:
+        check_writable(args.json, "--json")
+        for source in sources:
+            load_scene(source)  # bad input fails before any episode runs
+    except (SceneError, OutputError) as exc:
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    from forklift_env.episode import run_batch, summary_line
+    from forklift_env.outputs import write_json
+
+    results = run_batch(sources, workers=args.workers)
+    for r in results:
+        if not r["delivered"]:
+            bodies = r["collision_bodies"] or ""
+            print(f"not delivered: {r['scene']}: {r['reason']} {bodies}".rstrip())
+    print(summary_line(results))
+    if args.json:
+        write_json(args.json, results)
+    return EXIT_OK if all(r["delivered"] for r in results) else EXIT_NOT_ACHIEVED
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -10,14 +10,12 @@ write that dict as JSON, a PNG of the final state seen from above with the path 
 and a GIF of the episode (top view with the trail beside the chase view).
 
 ``run_batch(sources)`` runs many episodes with a progress bar and prints the success rate;
-``batch_main`` is its command line (``scripts/run_batch.py``).
+``forklift-env batch`` (``forklift_env.cli``) is its command line.
 """
 
 from __future__ import annotations
 
-import argparse
 import multiprocessing
-import sys
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
@@ -30,8 +28,7 @@ from numpy.typing import NDArray
 from forklift_env.env import DEFAULT_MAX_EPISODE_STEPS, DT_S, ForkliftPalletEnv
 from forklift_env.kinematics import TruckLimits
 from forklift_env.models import FORKLIFT
-from forklift_env.outputs import OutputError, check_writable
-from forklift_env.scene import Scene, SceneError, load_scene
+from forklift_env.scene import Scene, load_scene
 
 #: Simulated seconds between two GIF frames, and the GIF's frame rate (2x real time).
 GIF_FRAME_INTERVAL_S = 0.2
@@ -104,6 +101,8 @@ def run_episode(
         if not isinstance(scene_source, Scene):
             result["scene"] = str(scene_source)
         result["wall_time_s"] = round(time.perf_counter() - t_start, 4)
+        if json_path is not None:  # the verdict first: pictures take longer to draw
+            write_json(json_path, result)
         if png_path is not None:
             _write_picture(png_path, _top_with_trail(env, trail, PNG_SIZE))
         if gif_path is not None:
@@ -112,8 +111,6 @@ def run_episode(
             write_gif(gif_path, frames, GIF_FPS)
     finally:
         env.close()
-    if json_path is not None:
-        write_json(json_path, result)
     return result
 
 
@@ -250,42 +247,3 @@ def summary_line(results: Sequence[dict[str, Any]]) -> str:
         f"delivered {ok}/{n} ({100.0 * ok / n:.1f} %), collisions {collisions}, "
         f"mean plan {plan:.2f} s, mean sim {sim:.1f} s"
     )
-
-
-def batch_main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
-    """Command line of a batch: ``--scenes`` names and/or ``--random N [--first K]``
-    (``random:K`` .. ``random:K+N-1``), ``--workers``, ``--json OUT``. Exit 0 iff every
-    episode delivered."""
-    parser = argparse.ArgumentParser(
-        prog=prog, description="Run planner-agent episodes and print the success rate."
-    )
-    parser.add_argument("--scenes", nargs="*", default=[], help="scene files or built-in names")
-    parser.add_argument("--random", type=int, default=0, help="number of random scenes")
-    parser.add_argument("--first", type=int, default=0, help="seed of the first random scene")
-    parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
-    parser.add_argument("--json", help="write every result as a JSON list here")
-    args = parser.parse_args(argv)
-    if args.random < 0 or args.first < 0 or args.workers < 1:
-        parser.error("--random and --first must be >= 0, --workers >= 1")
-    sources = list(args.scenes) + [f"random:{args.first + i}" for i in range(args.random)]
-    if not sources:
-        parser.error("give --scenes and/or --random N")
-    try:
-        check_writable(args.json, "--json")
-        for source in sources:
-            load_scene(source)  # bad input fails before any episode runs
-    except (SceneError, OutputError) as exc:
-        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
-        return 2
-    results = run_batch(sources, workers=args.workers)
-    for r in results:
-        if not r["delivered"]:
-            print(
-                f"not delivered: {r['scene']}: {r['reason']} {r['collision_bodies'] or ''}".rstrip()
-            )
-    print(summary_line(results))
-    if args.json:
-        from forklift_env.outputs import write_json
-
-        write_json(args.json, results)
-    return 0 if all(r["delivered"] for r in results) else 1

@@ -14,7 +14,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from forklift_env.episode import batch_main  # noqa: E402
+from forklift_env.cli import main  # noqa: E402
 
 if __name__ == "__main__":
-    raise SystemExit(batch_main())
+    raise SystemExit(main(["batch", *sys.argv[1:]]))
