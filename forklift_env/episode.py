@@ -1,7 +1,7 @@
 """Headless episodes driven by the planner agent, and batches of them.
 
 ``run_episode(scene_source, seed, json_path, png_path, gif_path)`` plans the scene's task,
-executes the plan in ``ForkliftPalletEnv`` and returns the result dict of DESIGN.md §4
+executes the plan in ``ForkliftPalletEnv`` and returns the result dict of the ``run`` command
 (``forklift-env run``): ``delivered``, ``collisions``, ``steps``, ``sim_time_s``,
 ``plan_time_s``, ``pallet_final_pose``, ``goal``, ``position_error_m``, ``yaw_error_rad``,
 ``reason`` (null, ``no_grasp``, ``no_transit``, ``no_transfer``, ``collision`` or

@@ -75,7 +75,7 @@ def synthesise_grasps(scene: Scene) -> GraspResult:
 
 
 def grasps_to_dict(result: GraspResult) -> dict[str, Any]:
-    """The JSON of the ``grasps`` command (DESIGN.md §4)."""
+    """The JSON of the ``grasps`` command (keys ``grasps``, ``timings_s``, ``reason``)."""
     s = result.synthesis
     grasps = [
         {

@@ -19,7 +19,7 @@
   hand's width from its neighbours, a transfer sample the 0.1 m C-space rejects is decided
   by the exact test.
 
-``plan_to_dict`` gives the JSON of the ``plan`` command (DESIGN.md §4) and ``draw_plan`` a
+``plan_to_dict`` gives the JSON of the ``plan`` command and ``draw_plan`` a
 picture in the style of the thesis's figures 5.23–5.30. Units: metres, radians, seconds.
 """
 
@@ -375,7 +375,7 @@ def _trial_dict(t: Trial) -> dict[str, Any]:
 
 
 def plan_to_dict(plan: Plan) -> dict[str, Any]:
-    """The JSON of ``forklift-env plan`` (DESIGN.md §4).
+    """The JSON of ``forklift-env plan``.
 
     Keys: ``grasps`` ({pose, spread, quality}, best first), ``transit`` and ``transfer``
     ({word, length, grasp} or null), ``tried`` (every candidate in the order evaluated:

@@ -1,4 +1,4 @@
-"""Rasterisation of solids into the bitmaps of the thesis's grasp method (ch. 4, DESIGN.md §1).
+"""Rasterisation of solids into the bitmaps of the thesis's grasp method (thesis ch. 3-4).
 
 A floor region is a ``Grid``: ``shape = (nx, ny)`` square cells of side ``resolution_m``;
 array index ``[i, j]`` is the cell ``[x0 + i r, x0 + (i + 1) r] x [y0 + j r, y0 + (j + 1) r]``

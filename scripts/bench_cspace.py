@@ -5,7 +5,7 @@ run and side by side:
 
 * ``fft``: the full C-space of the forklift (CE and ACE, every orientation, drawing the robot
   bitmaps included) as ``compute_cspace`` keeps it (the packed free stack and the grasp
-  boundary), on the thesis scene of DESIGN.md §1 (a wall, two columns, three fixed pallets and
+  boundary), on the thesis scene (fig. 5.23) (a wall, two columns, three fixed pallets and
   the movable EPAL at (-2.95, 0, 0) on the 20 m floor [-10, 10]², the grid centred on it);
 * ``direct``: ``scipy.ndimage.correlate`` with the same kernels (CE and ACE, every band),
   timed on a few orientations and scaled to M;

@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     rows += _ompl_rows(lq0, lq1, r, max(1, args.repeat // 2))
 
-    # why the CCC words matter (issue 4)
+    # why the CCC words matter
     words = dubins.batch_word_lengths(q0s, q1s, r)
     best = words.min(axis=1)
     csc = words[:, :4].min(axis=1)

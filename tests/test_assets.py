@@ -1,6 +1,6 @@
 """The URDFs and meshes in assets/: they load cleanly, match EPAL and the truck, and are current.
 
-The EPAL figures below are written out from the standard (DESIGN.md section 5), not read
+The EPAL figures below are written out from the EPAL standard, not read
 from ``forklift_env.models``, so that a wrong model fails here.
 """
 
