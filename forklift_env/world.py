@@ -22,6 +22,7 @@ import math
 import os
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,7 +32,7 @@ from pybullet_utils.bullet_client import BulletClient
 
 from forklift_env.asset_paths import asset_path
 from forklift_env.models import FORKLIFT
-from forklift_env.scene import MeshObstacle, Obstacle, Scene
+from forklift_env.scene import MeshObstacle, Obstacle, Scene, load_scene
 from planners.geometry import Box, wrap_angle
 
 Pose = tuple[float, float, float]
@@ -48,6 +49,8 @@ FLOOR_THICKNESS_M = 0.10
 FLOOR_MARGIN_M = 2.0
 #: Largest number of rays per pybullet ``rayTestBatch`` call.
 RAY_BATCH_SIZE = 8192
+#: Largest side of a rendered picture (pixels); the tiny renderer allocates w x h buffers.
+MAX_IMAGE_SIDE_PX = 8192
 #: Slack (m) accepted on the lift and spread limits of ``set_forklift``.
 JOINT_LIMIT_SLACK_M = 1e-9
 
@@ -190,8 +193,14 @@ class World:
             hits = world.forklift_contacts()
     """
 
-    def __init__(self, scene: Scene, gui: bool = False) -> None:
+    def __init__(self, scene: Scene | str | Path, gui: bool = False) -> None:
         self._closed = True
+        if not isinstance(scene, Scene):
+            if not isinstance(scene, (str, Path)):
+                raise TypeError(
+                    f"scene must be a Scene, a scene file or a built-in name, got {type(scene).__name__}"
+                )
+            scene = load_scene(scene)
         self._scene = scene
         self._bc = _Client(pybullet.GUI if gui else pybullet.DIRECT)
         self._closed = False
@@ -641,6 +650,10 @@ class World:
         if not isinstance(width, int) or not isinstance(height, int) or width < 1 or height < 1:
             raise ValueError(
                 f"width and height must be positive integers, got {width!r}, {height!r}"
+            )
+        if width > MAX_IMAGE_SIDE_PX or height > MAX_IMAGE_SIDE_PX:
+            raise ValueError(
+                f"width and height must be at most {MAX_IMAGE_SIDE_PX} pixels, got {width}, {height}"
             )
         if camera == "top":
             view, projection = self._top_camera(width, height)

@@ -384,3 +384,12 @@ def test_dropping_an_open_world_is_safe(thesis: Any) -> None:
     gc.collect()
     with World(thesis) as again:
         assert again.contacts() == []
+
+
+def test_world_takes_a_scene_name_and_refuses_other_types() -> None:
+    with World("thesis") as w:
+        assert "pallet:M1" in w.body_names
+        with pytest.raises(ValueError, match="at most 8192 pixels"):
+            w.render(width=100_000, height=100_000)
+    with pytest.raises(TypeError, match="scene must be a Scene"):
+        World(3)  # type: ignore[arg-type]
