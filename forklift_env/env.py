@@ -709,6 +709,12 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         """
         a = np.asarray(achieved_goal, dtype=np.float64)
         d = np.asarray(desired_goal, dtype=np.float64)
+        n = len(GOAL_FIELDS)
+        if a.ndim == 0 or a.shape[-1] != n or d.ndim == 0 or d.shape[-1] != n:
+            raise ValueError(
+                f"achieved_goal and desired_goal must have shape (..., {n}), "
+                f"got {a.shape} and {d.shape}"
+            )
         position = np.hypot(a[..., 0] - d[..., 0], a[..., 1] - d[..., 1])
         dot = a[..., 2] * d[..., 2] + a[..., 3] * d[..., 3]
         cross = a[..., 2] * d[..., 3] - a[..., 3] * d[..., 2]

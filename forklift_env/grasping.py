@@ -79,7 +79,7 @@ def grasps_to_dict(result: GraspResult) -> dict[str, Any]:
     s = result.synthesis
     grasps = [
         {
-            "pose": [round(float(v), 4) for v in g.pose],
+            "pose": [round(float(v), 4) + 0.0 for v in g.pose],  # no -0.0
             "spread": round(float(g.spread_m), 4),
             "quality": int(g.quality),
         }

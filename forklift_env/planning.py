@@ -338,13 +338,14 @@ def plan_scene(
 
 
 def _num(v: float, digits: int = 4) -> float | None:
-    return round(float(v), digits) if math.isfinite(v) else None
+    """``v`` rounded (``+ 0.0`` turns a rounded -0.0 into 0.0), None if not finite."""
+    return round(float(v), digits) + 0.0 if math.isfinite(v) else None
 
 
 def _pose_list(q: Sequence[float] | None, digits: int = 4) -> list[float] | None:
     if q is None:
         return None
-    return [round(float(v), digits) for v in q]
+    return [round(float(v), digits) + 0.0 for v in q]
 
 
 def _segment_dict(s: Segment) -> dict[str, Any]:

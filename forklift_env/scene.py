@@ -213,6 +213,8 @@ def load_scene(source: str | Path | Mapping[str, Any]) -> Scene:
     if isinstance(source, Mapping):
         return parse_scene(source, base_dir=Path.cwd(), source="<mapping>")
     text = str(source)
+    if not text.strip():
+        raise SceneError("scene: empty scene name; give a file, a built-in name or random:<seed>")
     if text.startswith("random:"):
         from forklift_env.random_scene import random_scene
 
@@ -422,6 +424,8 @@ def _obstacle(o: Any, where: str, base_dir: Path) -> Obstacle:
     path = Path(file)
     if not path.is_absolute():
         path = (base_dir / path).resolve()
+    if path.is_dir():
+        raise SceneError(f"{where}.file: {str(path)!r} is a folder, not a mesh file")
     if not path.is_file():
         raise SceneError(f"{where}.file: mesh file {str(path)!r} does not exist")
     obstacle = MeshObstacle(
@@ -441,8 +445,10 @@ def _load_mesh(path: Path, pose: Pose, scale: float) -> Mesh:
 
     try:
         loaded = trimesh.load(str(path), force="mesh", process=True)
-    except Exception as exc:  # trimesh raises many types for bad files
-        raise SceneError(f"cannot read mesh {str(path)!r}: {exc}") from None
+    except Exception:  # trimesh raises many types (IndexError, KeyError, ...) for bad files
+        raise SceneError(
+            f"cannot read mesh {str(path)!r}: not a valid {path.suffix or 'mesh'} file"
+        ) from None
     if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
         raise SceneError(f"mesh {str(path)!r} holds no triangles")
     v = np.asarray(loaded.vertices, dtype=float) * scale

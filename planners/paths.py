@@ -74,6 +74,8 @@ def as_poses(q: ArrayLike, name: str) -> NDArray[np.float64]:
 
 def positive_metres(value: float, name: str) -> float:
     """Return ``value`` (m) as a float; ``ValueError`` naming ``name`` unless finite and > 0."""
+    if isinstance(value, bool):
+        raise ValueError(f"{name} must be a positive number of metres, got {value!r}")
     try:
         v = float(value)
     except (TypeError, ValueError) as exc:
@@ -83,9 +85,17 @@ def positive_metres(value: float, name: str) -> float:
     return v
 
 
+#: Smallest turning radius accepted (m): below it lengths normalised by the radius overflow.
+MIN_RADIUS_M = 1e-6
+
+
 def check_radius(radius: float) -> float:
-    """Return the turning radius (m) as a float; ``ValueError`` unless finite and > 0."""
-    return positive_metres(radius, "radius")
+    """Return the turning radius (m) as a float; ``ValueError`` unless finite and
+    >= ``MIN_RADIUS_M``."""
+    r = positive_metres(radius, "radius")
+    if r < MIN_RADIUS_M:
+        raise ValueError(f"radius must be at least {MIN_RADIUS_M:g} m, got {radius!r}")
+    return r
 
 
 def check_step(step: float) -> float:

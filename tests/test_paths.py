@@ -177,3 +177,14 @@ def test_planners_curves_import_without_simulator() -> None:
     root = pathlib.Path(__file__).resolve().parents[1]
     done = subprocess.run([sys.executable, "-c", code], cwd=root, check=False)
     assert done.returncode == 0
+
+
+def test_radius_must_be_a_usable_number_of_metres() -> None:
+    import pytest
+
+    from planners import dubins, reeds_shepp
+
+    for module in (dubins, reeds_shepp):
+        for bad in (True, 1e-300, 0.0, float("nan")):
+            with pytest.raises(ValueError, match="radius"):
+                module.shortest_length((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), bad)

@@ -253,3 +253,19 @@ def test_yaws_are_wrapped() -> None:
     assert scene.task.goal[2] == pytest.approx(1.5708)
     assert -math.pi < scene.obstacles[2].yaw <= math.pi  # type: ignore[union-attr]
     assert load_scene(scene_with(forklift__pose=[-8.0, -8.0, -math.pi])).forklift.pose[2] == math.pi
+
+
+def test_mesh_path_that_is_a_folder_or_garbage(tmp_path: Path) -> None:
+    raw = scene_with()
+    raw["obstacles"].append({"kind": "mesh", "file": str(tmp_path)})
+    with pytest.raises(SceneError, match=r"^obstacles\[4\]\.file: .* is a folder, not a mesh file"):
+        load_scene(raw)
+    (tmp_path / "garbage.obj").write_text("v 1 2\nf 9 9 9\n")
+    raw["obstacles"][-1]["file"] = str(tmp_path / "garbage.obj")
+    with pytest.raises(SceneError, match=r"^obstacles\[4\]\.file: .*not a valid \.obj file"):
+        load_scene(raw)
+
+
+def test_empty_scene_name() -> None:
+    with pytest.raises(SceneError, match=r"^scene: empty scene name"):
+        load_scene("")
