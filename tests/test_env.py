@@ -593,7 +593,7 @@ def test_thousand_random_steps_stay_in_the_observation_space() -> None:
 
 
 def test_compute_reward_refuses_goals_of_the_wrong_shape() -> None:
-    env = gym.make("ForkliftPallet-v0", scene="thesis")
+    env = ForkliftPalletEnv(scene="thesis")
     with pytest.raises(ValueError, match=r"shape \(\.\.\., 5\)"):
-        env.unwrapped.compute_reward(np.zeros(3), np.zeros(5), {})
+        env.compute_reward(np.zeros(3), np.zeros(5), {})
     env.close()
