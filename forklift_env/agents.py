@@ -34,7 +34,6 @@ from numpy.typing import NDArray
 
 from forklift_env.env import DT_S, OBS, action_from_commands
 from forklift_env.kinematics import TruckLimits, steer_from_curvature, wrap_angle
-from forklift_env.models import FORKLIFT
 from forklift_env.scene import Scene
 from planners.plan import Plan, Segment
 
@@ -312,7 +311,7 @@ class PlannerAgent:
         from forklift_env.planning import plan_scene
 
         plan = plan_scene(scene)
-        limits = TruckLimits.from_spec(FORKLIFT, scene.forklift.min_turn_radius_m)
+        limits = TruckLimits.from_spec(scene.forklift.model, scene.forklift.min_turn_radius_m)
         return cls(plan, limits, DT_S, gains)
 
     def _add_segment(self, segment: Segment) -> None:

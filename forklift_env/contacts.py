@@ -11,9 +11,8 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
-from forklift_env.frames import TRUCK_RECTANGLE_M, Pose, compose, rectangle_union, world_aabb
+from forklift_env.frames import Pose, compose, rectangle_union, truck_rectangle, world_aabb
 from forklift_env.kinematics import arc_end, wrap_angle
-from forklift_env.models import EPAL
 from forklift_env.scene import Scene
 from forklift_env.world import CONTACT_DISTANCE_M, FORKLIFT_NAME, PALLET_PREFIX, Contact, World
 
@@ -63,6 +62,9 @@ class ContactMonitor:
         self.world = world
         self.margin_m = margin_m
         self.task_body = PALLET_PREFIX + scene.task.pallet
+        self.truck_rect_m = truck_rectangle(scene.forklift.model)
+        pallet = scene.task_pallet.model
+        self.pallet_half_m = (0.5 * pallet.length_m, 0.5 * pallet.width_m)
         self.static: list[tuple[str, float, float, float, float]] = []
         for name in world.body_names:
             if name in (FORKLIFT_NAME, "floor", self.task_body):
@@ -80,25 +82,24 @@ class ContactMonitor:
     def place_task_pallet(self, pose: Pose) -> None:
         """The task pallet rests on the floor at ``pose``: a static body again."""
         self.world.set_pallet(self.task_body[len(PALLET_PREFIX) :], pose, 0.0)
-        hx, hy = 0.5 * EPAL.length_m, 0.5 * EPAL.width_m
+        hx, hy = self.pallet_half_m
         self.task_aabb = world_aabb(pose, (-hx, hx, -hy, hy))
 
     def carry_task_pallet(self) -> None:
         """The task pallet is carried: it moves with the truck from now on."""
         self.task_aabb = None
 
-    @staticmethod
-    def rectangle(state: MovingState) -> tuple[float, float, float, float]:
+    def rectangle(self, state: MovingState) -> tuple[float, float, float, float]:
         """Truck-frame rectangle covering the truck and its load."""
         if state.carried is None:
-            return TRUCK_RECTANGLE_M
-        hx, hy = 0.5 * EPAL.length_m, 0.5 * EPAL.width_m
+            return self.truck_rect_m
+        hx, hy = self.pallet_half_m
         corners = [
             compose(state.carried, (sx * hx, sy * hy, 0.0))[:2]
             for sx in (-1.0, 1.0)
             for sy in (-1.0, 1.0)
         ]
-        return rectangle_union(TRUCK_RECTANGLE_M, corners)
+        return rectangle_union(self.truck_rect_m, corners)
 
     def candidates(self, boxes: Sequence[tuple[float, float, float, float]]) -> tuple[str, ...]:
         """Bodies whose boxes come within ``margin_m`` of any of ``boxes``."""

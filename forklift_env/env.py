@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from forklift_env.contacts import ContactMonitor, MovingState
 from forklift_env.frames import compose, relative, world_aabb
 from forklift_env.kinematics import Truck, TruckLimits, wrap_angle
-from forklift_env.models import FORKLIFT
+from forklift_env.models import TRUCKS, ForkliftSpec
 from forklift_env.pockets import VERTICAL_TOLERANCE_M, PocketGeometry
 from forklift_env.scene import Scene, load_scene
 from forklift_env.world import FORKLIFT_NAME, Contact, World
@@ -167,7 +167,8 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
     | 2 | lift rate of the forks | -0.40 | +0.40 | m/s |
     | 3 | spread rate of the fork positioner | -0.20 | +0.20 | m/s |
 
-    The numbers are those of ``FORKLIFT`` (``forklift_env.models``): ``max_speed_mps``,
+    The numbers are those of the scene's truck model (``scene.forklift.model``, the
+    default ``cb2500`` of ``forklift_env.models`` quoted here): ``max_speed_mps``,
     ``max_reverse_speed_mps``, ``lift_rate_mps``, ``spread_rate_mps``,
     ``steer_rate_radps``; the steering limit is ``atan(wheelbase / min_turn_radius)`` with
     the scene's minimum turning radius (1.71 m by default: the planner's radius). The lift
@@ -365,8 +366,15 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         else:
             limit = RANDOM_SCENE_POSITION_LIMIT_M
         self.position_limit_m = float(limit)
-        self.pockets = PocketGeometry()
-        self.limits = TruckLimits.from_spec(FORKLIFT)
+        models = (
+            [self._fixed_scene.forklift.model]
+            if self._fixed_scene is not None
+            else list(TRUCKS.values())
+        )
+        self.model: ForkliftSpec = models[0]
+        """The truck model of the current (or, before ``reset``, the first) scene."""
+        self.pockets: PocketGeometry | None = None
+        self.limits = TruckLimits.from_spec(self.model)
         self.truck = Truck(self.limits)
         self.scene: Scene | None = None
         self._monitor: ContactMonitor | None = None
@@ -375,28 +383,24 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self._collision: Contact | None = None
         self._out_of_bounds = False
         self._last_render_s = 0.0
-        self._define_spaces()
+        self._define_spaces(models)
         self._reset_episode_state()
 
     # ------------------------------------------------------------------ spaces
 
-    def _define_spaces(self) -> None:
+    def _define_spaces(self, models: list[ForkliftSpec]) -> None:
+        """Spaces wide enough for every truck in ``models`` (the scene's, or every
+        registered truck for random scenes)."""
         L = self.position_limit_m
-        f = FORKLIFT
-        low = [
-            -L,
-            -L,
-            -1,
-            -1,
-            -f.max_reverse_speed_mps,
-            -0.5 * math.pi,
-            f.lift_min_m,
-            f.spread_min_m,
-            0,
-        ]
-        high = [L, L, 1, 1, f.max_speed_mps, 0.5 * math.pi, f.lift_max_m, f.spread_max_m, 1]
+        reverse = max(f.max_reverse_speed_mps for f in models)
+        speed = max(f.max_speed_mps for f in models)
+        lift_lo, lift_hi = min(f.lift_min_m for f in models), max(f.lift_max_m for f in models)
+        spread_lo = min(f.spread_min_m for f in models)
+        spread_hi = max(f.spread_max_m for f in models)
+        low = [-L, -L, -1, -1, -reverse, -0.5 * math.pi, lift_lo, spread_lo, 0]
+        high = [L, L, 1, 1, speed, 0.5 * math.pi, lift_hi, spread_hi, 1]
         low += [-3 * L, -3 * L, -1, -1, 0.0] + [0.0] * self.lidar_rays
-        high += [3 * L, 3 * L, 1, 1, f.lift_max_m] + [LIDAR_RANGE_M] * self.lidar_rays
+        high += [3 * L, 3 * L, 1, 1, lift_hi] + [LIDAR_RANGE_M] * self.lidar_rays
         goal_low = np.array([-L, -L, -1, -1, 0], dtype=np.float32)
         goal_high = np.array([L, L, 1, 1, 1], dtype=np.float32)
         self.observation_space = spaces.Dict(
@@ -444,9 +448,10 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             tol_p if tol_p is not None else scene.task.tolerance_position_m
         )
         self.tolerance_yaw_rad = float(tol_y if tol_y is not None else scene.task.tolerance_yaw_rad)
-        self.limits = TruckLimits.from_spec(FORKLIFT, scene.forklift.min_turn_radius_m)
+        model = self.model = scene.forklift.model
+        self.limits = TruckLimits.from_spec(model, scene.forklift.min_turn_radius_m)
         self.truck = Truck(
-            self.limits, scene.forklift.pose, FORKLIFT.insert_lift_m, FORKLIFT.spread_min_m
+            self.limits, scene.forklift.pose, model.insert_lift_m, model.spread_min_m
         )
         self.pallet_pose = scene.task_pallet.pose
         self._monitor.invalidate()
@@ -470,13 +475,16 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             self._world = None
         self._world = World(scene, gui=self.render_mode == "human")
         self.scene = scene
-        margin = 1.1 * self._max_step_motion_m(scene) + 0.05
-        self._monitor = ContactMonitor(self._world, scene, margin)
+        self.pockets = PocketGeometry(scene.forklift.model, scene.task_pallet.model)
+        self._monitor = ContactMonitor(self._world, scene, 1.0)
+        self._monitor.margin_m = 1.1 * self._max_step_motion_m(scene, self._monitor) + 0.05
 
-    def _max_step_motion_m(self, scene: Scene) -> float:
-        lim = TruckLimits.from_spec(FORKLIFT, scene.forklift.min_turn_radius_m)
-        rect = ContactMonitor.rectangle(
-            MovingState((0, 0, 0), 0, 0, 0, 0, (FORKLIFT.heel_x_m + 0.6, 0.0, 0.0), 0, False)
+    @staticmethod
+    def _max_step_motion_m(scene: Scene, monitor: ContactMonitor) -> float:
+        model = scene.forklift.model
+        lim = TruckLimits.from_spec(model, scene.forklift.min_turn_radius_m)
+        rect = monitor.rectangle(
+            MovingState((0, 0, 0), 0, 0, 0, 0, (model.heel_x_m + 0.6, 0.0, 0.0), 0, False)
         )
         reach = max(math.hypot(rect[i], rect[j]) for i in (0, 1) for j in (2, 3))
         speed = max(lim.max_speed_mps, lim.max_reverse_speed_mps)
@@ -558,6 +566,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
 
     def _in_pockets(self) -> bool:
         t = self.truck
+        assert self.pockets is not None
         return self.pockets.in_pockets(
             (t.x_m, t.y_m, t.yaw_rad), t.lift_m, t.spread_m, self.pallet_pose
         )
@@ -567,7 +576,8 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         assert self._monitor is not None
         t = self.truck
         pose = (t.x_m, t.y_m, t.yaw_rad)
-        thickness = FORKLIFT.fork_thickness_m
+        assert self.pockets is not None
+        thickness = self.model.fork_thickness_m
         if self.carried is not None:
             entry = self.pockets.entry_for(pose, compose(pose, self.carried))
             z = t.lift_m + thickness - entry.top_m
@@ -592,7 +602,8 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
 
     def _outside_bounds(self, state: MovingState) -> bool:
         assert self.scene is not None
-        x0, y0, x1, y1 = world_aabb(state.pose, ContactMonitor.rectangle(state))
+        assert self._monitor is not None
+        x0, y0, x1, y1 = world_aabb(state.pose, self._monitor.rectangle(state))
         bx0, by0, bx1, by1 = self.scene.bounds
         return x0 < bx0 or y0 < by0 or x1 > bx1 or y1 > by1
 
@@ -600,6 +611,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
 
     def _placed(self) -> bool:
         t = self.truck
+        assert self.pockets is not None
         return (
             self.carried is None
             and self.pallet_z_m <= RESTING_TOLERANCE_M
@@ -640,7 +652,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         assert self._world is not None and self._monitor is not None
         state = self._moving_state()
         self._monitor.sync(state)
-        rect = ContactMonitor.rectangle(state)
+        rect = self._monitor.rectangle(state)
         if self._lidar_local is None or self._lidar_rect != rect:
             angles = 2.0 * np.pi * np.arange(self.lidar_rays) / self.lidar_rays
             d = np.column_stack([np.cos(angles), np.sin(angles)])

@@ -27,7 +27,6 @@ from numpy.typing import NDArray
 
 from forklift_env.env import DEFAULT_MAX_EPISODE_STEPS, DT_S, ForkliftPalletEnv
 from forklift_env.kinematics import TruckLimits
-from forklift_env.models import FORKLIFT
 from forklift_env.scene import Scene, load_scene
 
 #: Simulated seconds between two GIF frames, and the GIF's frame rate (2x real time).
@@ -83,7 +82,7 @@ def run_episode(
             frames.append(_frame(env, trail))
         steps, terminated, truncated = 0, False, False
         if plan.found:
-            limits = TruckLimits.from_spec(FORKLIFT, scene.forklift.min_turn_radius_m)
+            limits = TruckLimits.from_spec(scene.forklift.model, scene.forklift.min_turn_radius_m)
             agent = PlannerAgent(plan, limits, DT_S)
             while not (terminated or truncated or agent.done):
                 obs, _, terminated, truncated, info = env.step(agent.act(obs))

@@ -8,30 +8,29 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from functools import lru_cache
 
 from forklift_env.kinematics import wrap_angle
-from forklift_env.models import FORKLIFT
+from forklift_env.models import ForkliftSpec
 
 Pose = tuple[float, float, float]
 
 
-def truck_rectangle() -> tuple[float, float, float, float]:
-    """(xmin, xmax, ymin, ymax) in the truck frame (m) covering every part of the truck at
+@lru_cache(maxsize=16)
+def truck_rectangle(truck: ForkliftSpec) -> tuple[float, float, float, float]:
+    """(xmin, xmax, ymin, ymax) in the truck frame (m) covering every part of ``truck`` at
     any lift and spread, wheels included."""
     xs: list[float] = []
     ys: list[float] = []
-    for spread in (FORKLIFT.spread_min_m, FORKLIFT.spread_max_m):
-        for box in FORKLIFT.boxes(FORKLIFT.lift_min_m, spread):
+    for spread in (truck.spread_min_m, truck.spread_max_m):
+        for box in truck.boxes(truck.lift_min_m, spread):
             corners = box.footprint()
             xs.extend(corners[:, 0].tolist())
             ys.extend(corners[:, 1].tolist())
-    for _, x, y, radius, width in FORKLIFT.wheels():
+    for _, x, y, radius, width in truck.wheels():
         xs += [x - radius, x + radius]
         ys += [y - 0.5 * width, y + 0.5 * width]
     return (min(xs), max(xs), min(ys), max(ys))
-
-
-TRUCK_RECTANGLE_M = truck_rectangle()
 
 
 def rectangle_union(

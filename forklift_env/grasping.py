@@ -14,10 +14,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from forklift_env.models import FORKLIFT
 from forklift_env.outputs import write_atomic
 from forklift_env.scene import Scene
-from planners.geometry import Box, Solid
+from planners.geometry import Solid
 from planners.grasp_figure import draw_grasp_figure
 from planners.pallet_grasps import PalletGrasps, synthesise_pallet_grasps
 
@@ -28,11 +27,6 @@ GRASP_RESOLUTION_M = 0.02
 #: four approach axes are orientations of the grid; 16 give the same grasps as 32 on the
 #: built-in scenes in half the time.
 GRASP_N_THETA = 16
-
-
-def truck_parts(lift_m: float, spread_m: float) -> list[Box]:
-    """Every part of the truck (tyres as bounding boxes) at a lift and spread, truck frame."""
-    return FORKLIFT.parts(lift_m, spread_m)
 
 
 def grasp_obstacles(scene: Scene) -> list[Solid]:
@@ -47,13 +41,14 @@ def grasp_obstacles(scene: Scene) -> list[Solid]:
 def scene_grasp_synthesis(scene: Scene, obstacles: list[Solid] | None = None) -> PalletGrasps:
     """The grasp synthesis of the scene's task pallet (see the module docstring)."""
     pallet = scene.task_pallet
+    truck = scene.forklift.model
     return synthesise_pallet_grasps(
-        lambda s: truck_parts(FORKLIFT.insert_lift_m, s),
+        lambda s: truck.parts(truck.insert_lift_m, s),
         pallet.boxes(),
         pallet.pose,
         grasp_obstacles(scene) if obstacles is None else obstacles,
         floor_bounds_m=scene.bounds,
-        spread_limits_m=(FORKLIFT.spread_min_m, FORKLIFT.spread_max_m),
+        spread_limits_m=(truck.spread_min_m, truck.spread_max_m),
         resolution_m=GRASP_RESOLUTION_M,
         n_theta=GRASP_N_THETA,
     )
@@ -107,6 +102,7 @@ def draw_grasps(scene: Scene, result: GraspResult, png_path: str | Path) -> Path
         _, _, m, p = s.grasps[0].cell
         boundary = s.boundary_points(p, m)
     px, py, _ = scene.task_pallet.pose
+    truck = scene.forklift.model
     reach = 5.5
     xmin, ymin, xmax, ymax = scene.bounds
     view = (
@@ -122,7 +118,7 @@ def draw_grasps(scene: Scene, result: GraspResult, png_path: str | Path) -> Path
             grasp_obstacles(scene),
             s.grasps,
             movable=scene.task_pallet.boxes(),
-            robot_at_spread=lambda spread: truck_parts(FORKLIFT.insert_lift_m, spread),
+            robot_at_spread=lambda spread: truck.parts(truck.insert_lift_m, spread),
             boundary=boundary,
             bounds_m=view,
             title=f"{scene.name}: {len(s.grasps)} grasps of pallet {scene.task.pallet}",

@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from forklift_env.models import FORKLIFT, ForkliftSpec
+from forklift_env.models import ForkliftSpec
 
 #: Below this |curvature * distance| (rad) an arc is integrated with a series expansion.
 SMALL_TURN_RAD = 1e-6
@@ -99,9 +99,7 @@ class TruckLimits:
     front_wheel_radius_m: float
 
     @classmethod
-    def from_spec(
-        cls, spec: ForkliftSpec = FORKLIFT, min_turn_radius_m: float | None = None
-    ) -> TruckLimits:
+    def from_spec(cls, spec: ForkliftSpec, min_turn_radius_m: float | None = None) -> TruckLimits:
         """Limits of ``spec``; ``min_turn_radius_m`` (m, > 0) overrides the spec's radius."""
         radius = spec.min_turn_radius_m if min_turn_radius_m is None else float(min_turn_radius_m)
         if not (math.isfinite(radius) and radius > 0.0):

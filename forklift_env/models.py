@@ -1,8 +1,12 @@
-"""Dimensions of the bodies in the warehouse, as unions of boxes in each body's frame.
+"""Truck and pallet models: the bodies of the warehouse as frozen values made of boxes.
 
 Every body is described once here and used everywhere: the asset builder turns these boxes
 into meshes and URDFs, the pybullet world loads those, and the rasteriser reads the same
-boxes. Units: metres, radians, kilograms. Sources of the numbers are given per class.
+boxes. A scene names its truck (``forklift.model``) and the type of each pallet
+(``pallets[].type``); ``truck_model`` and ``pallet_model`` turn those names into the model
+values that the world, the env, the planner and the agent are given. The registries
+``TRUCKS`` and ``PALLETS`` are the only place the default models are chosen. Units: metres,
+radians, kilograms. Sources of the numbers are given per class.
 """
 
 from __future__ import annotations
@@ -21,6 +25,9 @@ class PalletSpec:
     z up. Deck boards run along x; the three cross boards run along y under the deck.
     """
 
+    name: str = "epal1"
+    title: str = "EPAL Euro-pallet (EUR 1) 1200 x 800 x 144 mm"
+    urdf: str = "pallet/epal.urdf"  # relative to the assets folder
     length_m: float = 1.200
     width_m: float = 0.800
     board_thickness_m: float = 0.022
@@ -31,6 +38,11 @@ class PalletSpec:
     wide_deck_board_m: float = 0.145  # outer two and middle top boards
     narrow_deck_board_m: float = 0.100  # the two between them
     mass_kg: float = 25.0
+    #: The faces the forks may enter by: ``"short"`` (the two faces across x, forks along
+    #: x) and ``"long"`` (the two faces across y, forks along y).
+    entry_sides: tuple[str, ...] = ("short", "long")
+    #: The body is the same after a half turn about z (its pose yaw and yaw + pi are equal).
+    half_turn_symmetric: bool = True
 
     @property
     def height_m(self) -> float:
@@ -144,6 +156,9 @@ class ForkliftSpec:
     centre is the thesis's 1.71 m.
     """
 
+    name: str = "cb2500"
+    title: str = "2.5 t class counterbalance forklift with fork positioner"
+    urdf: str = "forklift/forklift.urdf"  # relative to the assets folder
     wheelbase_m: float = 1.40
     front_track_m: float = 0.92
     rear_track_m: float = 0.62  # steered rear wheels sweep inside the body outline
@@ -352,6 +367,29 @@ class ForkliftSpec:
 
 EPAL = PalletSpec()
 FORKLIFT = ForkliftSpec()
+
+#: The truck models by name; the first is the default of a scene's ``forklift.model``.
+TRUCKS: dict[str, ForkliftSpec] = {FORKLIFT.name: FORKLIFT}
+#: The pallet models by type name; the first is the default of ``pallets[].type``.
+PALLETS: dict[str, PalletSpec] = {EPAL.name: EPAL}
+DEFAULT_TRUCK = FORKLIFT.name
+DEFAULT_PALLET = EPAL.name
+
+
+def truck_model(name: str = DEFAULT_TRUCK) -> ForkliftSpec:
+    """The truck model called ``name``; ``KeyError`` naming the known ones otherwise."""
+    try:
+        return TRUCKS[name]
+    except (KeyError, TypeError):
+        raise KeyError(f"unknown truck model {name!r}; known: {', '.join(TRUCKS)}") from None
+
+
+def pallet_model(name: str = DEFAULT_PALLET) -> PalletSpec:
+    """The pallet model of type ``name``; ``KeyError`` naming the known ones otherwise."""
+    try:
+        return PALLETS[name]
+    except (KeyError, TypeError):
+        raise KeyError(f"unknown pallet type {name!r}; known: {', '.join(PALLETS)}") from None
 
 
 @dataclass(frozen=True)

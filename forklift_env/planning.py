@@ -35,8 +35,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from forklift_env.grasping import scene_grasp_synthesis, truck_parts
-from forklift_env.models import EPAL, FORKLIFT
+from forklift_env.grasping import scene_grasp_synthesis
+from forklift_env.models import ForkliftSpec, PalletSpec
 from forklift_env.scene import Scene, SceneError, solids_overlap
 from planners.box_collision import BoxCollisionTest, convex_hull
 from planners.collision import CSpace, build_cspace
@@ -65,8 +65,8 @@ SITE_RADIUS_M = 2.5
 
 
 def entry_side(pallet_in_truck: Sequence[float]) -> str:
-    """``"short"`` when the forks run along the pallet's 1200 mm axis (they enter by an
-    800 mm side), else ``"long"``."""
+    """``"short"`` when the forks run along the pallet's length (x) axis (for an EPAL they
+    enter by an 800 mm side), else ``"long"``."""
     return (
         "short"
         if abs(math.cos(pallet_in_truck[2])) >= abs(math.sin(pallet_in_truck[2]))
@@ -74,11 +74,13 @@ def entry_side(pallet_in_truck: Sequence[float]) -> str:
     )
 
 
-def pallet_underside_z_m(pallet_in_truck: Sequence[float], lift_m: float) -> float:
-    """Height (m) of the pallet's underside when the forks at ``lift_m`` carry it: it rests
-    on the blades' top faces by the top of its pockets, or on the floor."""
-    top = EPAL.pocket_height_m(entry_side(pallet_in_truck))[1]
-    return max(0.0, lift_m + FORKLIFT.fork_thickness_m - top)
+def pallet_underside_z_m(
+    truck: ForkliftSpec, pallet: PalletSpec, pallet_in_truck: Sequence[float], lift_m: float
+) -> float:
+    """Height (m) of the underside of ``pallet`` when the forks of ``truck`` at ``lift_m``
+    carry it: it rests on the blades' top faces by the top of its pockets, or on the floor."""
+    top = pallet.pocket_height_m(entry_side(pallet_in_truck))[1]
+    return max(0.0, lift_m + truck.fork_thickness_m - top)
 
 
 def canonical_pallet_pose(pallet_in_truck: Sequence[float]) -> Pose:
@@ -88,23 +90,27 @@ def canonical_pallet_pose(pallet_in_truck: Sequence[float]) -> Pose:
     return (round(float(pallet_in_truck[0]), 9), round(float(pallet_in_truck[1]), 9), round(yaw, 9))
 
 
-def carried_parts(pallet_in_truck: Sequence[float], spread_m: float) -> list[Box]:
+def carried_parts(
+    truck: ForkliftSpec, pallet: PalletSpec, pallet_in_truck: Sequence[float], spread_m: float
+) -> list[Box]:
     """The composite robot of the transfer: the truck at carrying lift and the pallet on
     its forks (pallet boxes placed at ``pallet_in_truck``), truck frame, m."""
-    z = pallet_underside_z_m(pallet_in_truck, FORKLIFT.carry_lift_m)
-    pallet = boxes_placed(EPAL.boxes(), pallet_in_truck, z_offset_m=z)
-    return truck_parts(FORKLIFT.carry_lift_m, spread_m) + pallet
+    z = pallet_underside_z_m(truck, pallet, pallet_in_truck, truck.carry_lift_m)
+    load = boxes_placed(pallet.boxes(), pallet_in_truck, z_offset_m=z)
+    return truck.parts(truck.carry_lift_m, spread_m) + load
 
 
-def lift_sweep_parts(pallet_in_truck: Sequence[float], spread_m: float) -> list[Box]:
+def lift_sweep_parts(
+    truck: ForkliftSpec, pallet: PalletSpec, pallet_in_truck: Sequence[float], spread_m: float
+) -> list[Box]:
     """The truck and the pallet while the forks rise from insertion to carrying lift: every
     part that moves (forks, carriage, backrest; the pallet) as the box spanning its whole
     vertical travel, truck frame, m."""
-    low = truck_parts(FORKLIFT.insert_lift_m, spread_m)
-    high = truck_parts(FORKLIFT.carry_lift_m, spread_m)
+    low = truck.parts(truck.insert_lift_m, spread_m)
+    high = truck.parts(truck.carry_lift_m, spread_m)
     out = [_vertical_union(a, b) for a, b in zip(low, high, strict=True)]
-    z = pallet_underside_z_m(pallet_in_truck, FORKLIFT.carry_lift_m)
-    for b in boxes_placed(EPAL.boxes(), pallet_in_truck):
+    z = pallet_underside_z_m(truck, pallet, pallet_in_truck, truck.carry_lift_m)
+    for b in boxes_placed(pallet.boxes(), pallet_in_truck):
         out.append(
             _vertical_union(
                 b,
@@ -142,6 +148,8 @@ class SceneSpaces:
 
     def __init__(self, scene: Scene, n_theta: int = N_THETA):
         self.scene = scene
+        self.truck = scene.forklift.model
+        self.pallet = scene.task_pallet.model
         self.n_theta = int(n_theta)
         self.grid = Grid.covering(scene.bounds, scene.resolution_m)
         task_id = scene.task.pallet
@@ -177,7 +185,7 @@ class SceneSpaces:
         key = round(float(spread_m), 9)
         if key not in self._transit:
             self._transit[key] = self._build(
-                lambda s: truck_parts(FORKLIFT.insert_lift_m, s),
+                lambda s: self.truck.parts(self.truck.insert_lift_m, s),
                 self.others + self.pallet_boxes,
                 key,
             )
@@ -187,7 +195,9 @@ class SceneSpaces:
         key = (canonical_pallet_pose(pallet_in_truck), round(float(spread_m), 9))
         if key not in self._transfer:
             pit = key[0]
-            self._transfer[key] = self._build(lambda s: carried_parts(pit, s), self.others, key[1])
+            self._transfer[key] = self._build(
+                lambda s: carried_parts(self.truck, self.pallet, pit, s), self.others, key[1]
+            )
         return self._transfer[key]
 
     def transit(self, spread_m: float) -> Callable[[FloatArray], BoolArray]:
@@ -195,7 +205,7 @@ class SceneSpaces:
 
     def insertion(self, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         return BoxCollisionTest(
-            truck_parts(FORKLIFT.insert_lift_m, spread_m),
+            self.truck.parts(self.truck.insert_lift_m, spread_m),
             self.others + self.pallet_boxes,
             bounds=self.scene.bounds,
         )
@@ -203,7 +213,9 @@ class SceneSpaces:
     def transfer(self, pallet_in_truck: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         cs = self.transfer_cspace(pallet_in_truck, spread_m)
         exact = BoxCollisionTest(
-            carried_parts(pallet_in_truck, spread_m), self.others, bounds=self.scene.bounds
+            carried_parts(self.truck, self.pallet, pallet_in_truck, spread_m),
+            self.others,
+            bounds=self.scene.bounds,
         )
         pallet_pose = self.scene.task_pallet.pose
         grasp = compose(pallet_pose, relative(pallet_in_truck, (0.0, 0.0, 0.0)))
@@ -216,20 +228,24 @@ class SceneSpaces:
         return _Refined(cs.are_free, exact.are_free, sites)
 
     def placement(self, pallet_pose: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
-        pallet: list[Solid] = list(boxes_placed(EPAL.boxes(), pallet_pose))
+        pallet: list[Solid] = list(boxes_placed(self.pallet.boxes(), pallet_pose))
         return BoxCollisionTest(
-            truck_parts(FORKLIFT.insert_lift_m, spread_m),
+            self.truck.parts(self.truck.insert_lift_m, spread_m),
             self.others + pallet,
             bounds=self.scene.bounds,
         )
 
     def lifting(self, pallet_in_truck: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         return BoxCollisionTest(
-            lift_sweep_parts(pallet_in_truck, spread_m), self.others, bounds=self.scene.bounds
+            lift_sweep_parts(self.truck, self.pallet, pallet_in_truck, spread_m),
+            self.others,
+            bounds=self.scene.bounds,
         )
 
     def carried_pallet_z_m(self, pallet_in_truck: Pose) -> float:
-        return pallet_underside_z_m(pallet_in_truck, FORKLIFT.carry_lift_m)
+        return pallet_underside_z_m(
+            self.truck, self.pallet, pallet_in_truck, self.truck.carry_lift_m
+        )
 
 
 @dataclass(frozen=True)
@@ -267,7 +283,9 @@ def _check_scene(scene: Scene) -> None:
     if not pallet.movable:
         raise SceneError(f"task.pallet: pallet {pallet.id!r} is not movable")
     xmin, ymin, xmax, ymax = scene.bounds
-    corners = np.vstack([b.footprint() for b in boxes_placed(EPAL.boxes(), scene.task.goal)])
+    corners = np.vstack(
+        [b.footprint() for b in boxes_placed(pallet.model.boxes(), scene.task.goal)]
+    )
     if (
         corners[:, 0].min() < xmin
         or corners[:, 1].min() < ymin
@@ -277,9 +295,8 @@ def _check_scene(scene: Scene) -> None:
         raise SceneError(
             f"task.goal: the pallet at {list(scene.task.goal)} reaches outside the floor {list(scene.bounds)}"
         )
-    truck = boxes_placed(
-        truck_parts(FORKLIFT.insert_lift_m, FORKLIFT.spread_min_m), scene.forklift.pose
-    )
+    model = scene.forklift.model
+    truck = boxes_placed(model.parts(model.insert_lift_m, model.spread_min_m), scene.forklift.pose)
     solids: list[Solid] = list(scene.obstacle_solids())
     for p in scene.pallets:
         if p.movable:
@@ -291,17 +308,18 @@ def _check_scene(scene: Scene) -> None:
 
 
 def manipulation_task(scene: Scene) -> ManipulationTask:
-    """The planner's task of a scene."""
+    """The planner's task of a scene (its truck and task pallet models)."""
+    truck, pallet = scene.forklift.model, scene.task_pallet.model
     return ManipulationTask(
         start=scene.forklift.pose,
         pallet_pose=scene.task_pallet.pose,
         goal_pallet_pose=scene.task.goal,
-        pallet_size_m=(EPAL.length_m, EPAL.width_m),
-        fork_tip_x_m=FORKLIFT.fork_tip_x_m,
+        pallet_size_m=(pallet.length_m, pallet.width_m),
+        fork_tip_x_m=truck.fork_tip_x_m,
         turn_radius_m=scene.forklift.min_turn_radius_m,
         bounds=scene.bounds,
-        insert_lift_m=FORKLIFT.insert_lift_m,
-        carry_lift_m=FORKLIFT.carry_lift_m,
+        insert_lift_m=truck.insert_lift_m,
+        carry_lift_m=truck.carry_lift_m,
         goal_tolerance_m=scene.task.tolerance_position_m,
     )
 
@@ -419,10 +437,10 @@ def _solid_outline(s: Solid) -> FloatArray:
     return convex_hull(s.vertices_m[:, :2])
 
 
-def _truck_outline(pose: Sequence[float], spread_m: float) -> list[FloatArray]:
+def _truck_outline(truck: ForkliftSpec, pose: Sequence[float], spread_m: float) -> list[FloatArray]:
     parts = [
         b
-        for b in truck_parts(FORKLIFT.insert_lift_m, spread_m)
+        for b in truck.parts(truck.insert_lift_m, spread_m)
         if "blade" in b.name or b.name in ("deck", "counterweight")
     ]
     return [b.footprint() for b in boxes_placed(parts, pose)]
@@ -457,9 +475,9 @@ def draw_plan(scene: Scene, plan: Plan, png_path: str | Path) -> Path:
                     ax.add_patch(
                         MplPolygon(b.footprint(), closed=True, fc=color, ec="#2e7d32", lw=0.3)
                     )
-    goal = boxes_placed([Box((0, 0, 0.07), (EPAL.length_m, EPAL.width_m, 0.144))], scene.task.goal)[
-        0
-    ]
+    pallet, truck = scene.task_pallet.model, scene.forklift.model
+    size = (pallet.length_m, pallet.width_m, pallet.height_m)
+    goal = boxes_placed([Box((0, 0, 0.5 * size[2]), size)], scene.task.goal)[0]
     ax.add_patch(
         MplPolygon(goal.footprint(), closed=True, fill=False, ec="#2e7d32", lw=1.5, ls="--")
     )
@@ -468,9 +486,9 @@ def draw_plan(scene: Scene, plan: Plan, png_path: str | Path) -> Path:
     chosen_spread = (
         plan.grasps[plan.grasp_index].spread_m
         if plan.grasp_index is not None
-        else FORKLIFT.spread_min_m
+        else truck.spread_min_m
     )
-    for outline in _truck_outline(scene.forklift.pose, chosen_spread):
+    for outline in _truck_outline(truck, scene.forklift.pose, chosen_spread):
         ax.add_patch(MplPolygon(outline, closed=True, fill=False, ec="#444444", lw=0.8))
     ax.plot(*scene.forklift.pose[:2], "o", color="#444444", ms=4)
 
@@ -504,10 +522,10 @@ def draw_plan(scene: Scene, plan: Plan, png_path: str | Path) -> Path:
             ax.plot(seg.poses[:, 0], seg.poses[:, 1], "-", color="#6a1b9a", lw=2.0)
     if plan.found:
         place = plan.segments[3].end
-        for outline in _truck_outline(place, chosen_spread):
+        for outline in _truck_outline(truck, place, chosen_spread):
             ax.add_patch(MplPolygon(outline, closed=True, fill=False, ec="#9b111e", lw=0.8))
         g = plan.grasps[plan.grasp_index or 0]
-        for outline in _truck_outline(g.pose, chosen_spread):
+        for outline in _truck_outline(truck, g.pose, chosen_spread):
             ax.add_patch(MplPolygon(outline, closed=True, fill=False, ec="#0b3d91", lw=0.8))
     if plan.grasps:
         gxy = np.array([g.pose[:2] for g in plan.grasps])

@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass
 
 from forklift_env.frames import Pose, compose, relative
-from forklift_env.models import EPAL, FORKLIFT
+from forklift_env.models import ForkliftSpec, PalletSpec
 
 #: The forks count as inside a pallet's pockets when each blade overlaps the pallet's
 #: depth (along the entry direction) by at least this fraction of it.
@@ -23,8 +23,8 @@ CLEAR_MARGIN_M = 0.02
 
 @dataclass(frozen=True)
 class _Entry:
-    """One way into an EPAL: blades along the pallet's x (``short`` side, 800 mm face) or
-    y (``long`` side). ``channels`` are the lateral (lo, hi) extents of the two pockets."""
+    """One way into a pallet: blades along the pallet's x (``short`` side, for an EPAL the
+    800 mm face) or y (``long`` side). ``channels`` are the lateral (lo, hi) extents of the two pockets."""
 
     side: str
     half_depth_m: float
@@ -34,15 +34,15 @@ class _Entry:
     top_m: float
 
 
-def _entry(side: str) -> _Entry:
-    centres = EPAL.pocket_centres_m(side)
-    half = 0.5 * EPAL.pocket_width_m(side)
-    bottom, top = EPAL.pocket_height_m(side)
+def _entry(pallet: PalletSpec, side: str) -> _Entry:
+    centres = pallet.pocket_centres_m(side)
+    half = 0.5 * pallet.pocket_width_m(side)
+    bottom, top = pallet.pocket_height_m(side)
     along_x = side == "short"
     return _Entry(
         side=side,
-        half_depth_m=0.5 * (EPAL.length_m if along_x else EPAL.width_m),
-        half_lateral_m=0.5 * (EPAL.width_m if along_x else EPAL.length_m),
+        half_depth_m=0.5 * (pallet.length_m if along_x else pallet.width_m),
+        half_lateral_m=0.5 * (pallet.width_m if along_x else pallet.length_m),
         channels=((centres[0] - half, centres[0] + half), (centres[1] - half, centres[1] + half)),
         bottom_m=bottom,
         top_m=top,
@@ -70,22 +70,24 @@ def _clip_segment(
 
 
 class PocketGeometry:
-    """Where the fork blades are relative to an EPAL pallet (truck frame as in ``models``).
+    """Where the fork blades of ``truck`` are relative to a ``pallet`` (truck frame as in
+    ``models``).
 
-    Each blade is the rectangle from the heel (``FORKLIFT.heel_x_m``) to the tip, 100 mm
-    wide, centred at +-spread/2. The blades are *in the pockets* of a pallet when, seen
+    Each blade is the rectangle from the heel (``truck.heel_x_m``) to the tip, as wide as a
+    fork, centred at +-spread/2. The blades are *in the pockets* of a pallet when, seen
     from above, both lie between the block rows (or columns) of the side they entered by,
     one per pocket, each overlapping the pallet's depth by ``POCKET_DEPTH_FRACTION``, and
     their undersides are not below the pocket floor. They are *clear* of it when neither
     comes within ``CLEAR_MARGIN_M`` of its footprint.
     """
 
-    def __init__(self) -> None:
-        self.entries = {"short": _entry("short"), "long": _entry("long")}
-        self.heel_x_m = FORKLIFT.heel_x_m
-        self.tip_x_m = FORKLIFT.fork_tip_x_m
-        self.half_width_m = 0.5 * FORKLIFT.fork_width_m
-        self.thickness_m = FORKLIFT.fork_thickness_m
+    def __init__(self, truck: ForkliftSpec, pallet: PalletSpec) -> None:
+        self.entries = {"short": _entry(pallet, "short"), "long": _entry(pallet, "long")}
+        self.pallet_half_m = (0.5 * pallet.length_m, 0.5 * pallet.width_m)
+        self.heel_x_m = truck.heel_x_m
+        self.tip_x_m = truck.fork_tip_x_m
+        self.half_width_m = 0.5 * truck.fork_width_m
+        self.thickness_m = truck.fork_thickness_m
 
     def entry_for(self, truck_pose: Pose, pallet_pose: Pose) -> _Entry:
         """The side the forks point into: ``short`` if they run along the pallet's x."""
@@ -142,7 +144,7 @@ class PocketGeometry:
 
     def clear_of(self, truck_pose: Pose, spread_m: float, pallet_pose: Pose) -> bool:
         """No blade within ``CLEAR_MARGIN_M`` of the pallet's footprint (seen from above)."""
-        hx, hy = 0.5 * EPAL.length_m + CLEAR_MARGIN_M, 0.5 * EPAL.width_m + CLEAR_MARGIN_M
+        hx, hy = self.pallet_half_m[0] + CLEAR_MARGIN_M, self.pallet_half_m[1] + CLEAR_MARGIN_M
         for edges in self._blade_edges(truck_pose, spread_m, pallet_pose, along_x=True):
             for p0, p1 in edges:
                 if _clip_segment(p0, p1, hx, hy) is not None:

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from forklift_env.models import EPAL
+from forklift_env.models import pallet_model
 
 #: Radius (m) around the task pallet, the goal and the start kept free of clutter.
 KEEP_CLEAR_M = 5.5
@@ -104,7 +104,8 @@ def _draw(rng: np.random.Generator, seed: int) -> dict[str, Any]:
         face = int(rng.integers(0, 4))
         along = face in (0, 2)  # faces 0 / 2: the 800 mm ends (+x / -x of the pallet)
         sign = 1.0 if face in (0, 1) else -1.0
-        offset = (EPAL.length_m if along else EPAL.width_m) + BLOCKER_GAP_M
+        task_model = pallet_model()
+        offset = (task_model.length_m if along else task_model.width_m) + BLOCKER_GAP_M
         c, s = math.cos(pallet[2]), math.sin(pallet[2])
         dx, dy = (offset * sign, 0.0) if along else (0.0, offset * sign)
         blocker = (

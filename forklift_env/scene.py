@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 import yaml
 
-from forklift_env.models import EPAL, FORKLIFT, RACK
+from forklift_env.models import EPAL, FORKLIFT, RACK, ForkliftSpec, PalletSpec
 from planners.geometry import Box, Mesh, Solid, boxes_placed
 
 Pose = tuple[float, float, float]
@@ -47,22 +47,26 @@ class SceneError(ValueError):
 
 @dataclass(frozen=True)
 class ForkliftStart:
-    """Where the truck starts: ``pose`` of the front-axle centre, forks along yaw."""
+    """Where the truck starts: ``pose`` of the front-axle centre, forks along yaw;
+    ``model`` is the truck (``forklift_env.models``)."""
 
     pose: Pose
     min_turn_radius_m: float = FORKLIFT.min_turn_radius_m
+    model: ForkliftSpec = FORKLIFT
 
 
 @dataclass(frozen=True)
 class Pallet:
-    """An EPAL pallet: ``pose`` of the footprint centre, yaw along the 1200 mm side."""
+    """A pallet of type ``model``: ``pose`` of the footprint centre, yaw along its length
+    (for an EPAL the 1200 mm side)."""
 
     id: str
     pose: Pose
     movable: bool = True
+    model: PalletSpec = EPAL
 
     def boxes(self) -> list[Box]:
-        return boxes_placed(EPAL.boxes(), self.pose)
+        return boxes_placed(self.model.boxes(), self.pose)
 
 
 @dataclass(frozen=True)
@@ -481,15 +485,14 @@ def check_layout(scene: Scene) -> None:
                     f"pallets[{i}].pose: pallet {p.id!r} overlaps {_describe(scene, name)}"
                 )
         pallet_parts.append((f"pallets[{i}]", solids))
-    truck = boxes_placed(
-        FORKLIFT.parts(FORKLIFT.insert_lift_m, FORKLIFT.spread_min_m), scene.forklift.pose
-    )
+    model = scene.forklift.model
+    truck = boxes_placed(model.parts(model.insert_lift_m, model.spread_min_m), scene.forklift.pose)
     truck_solids: list[Solid] = list(truck)
     _inside_bounds(scene, truck_solids, "forklift.pose")
     for name, other in obstacle_parts + pallet_parts:
         if solids_overlap(truck_solids, other):
             raise SceneError(f"forklift.pose: the forklift overlaps {_describe(scene, name)}")
-    goal_pallet = boxes_placed(EPAL.boxes(), scene.task.goal)
+    goal_pallet = boxes_placed(scene.task_pallet.model.boxes(), scene.task.goal)
     goal_solids: list[Solid] = list(goal_pallet)
     _inside_bounds(scene, goal_solids, "task.goal")
     for name, other in obstacle_parts + pallet_parts:

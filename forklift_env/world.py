@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from pybullet_utils.bullet_client import BulletClient
 
 from forklift_env.asset_paths import asset_path
-from forklift_env.models import FORKLIFT
+from forklift_env.models import ForkliftSpec
 from forklift_env.scene import MeshObstacle, Obstacle, Scene, load_scene
 from planners.geometry import Box, wrap_angle
 
@@ -182,8 +182,9 @@ def _joint_info(client: Any, body: int, index: int) -> JointInfo:
 class World:
     """The pybullet world of ``scene``: a context manager owning one pybullet client.
 
-    Built at the scene's initial state: the truck at ``scene.forklift.pose`` with lift
-    ``FORKLIFT.insert_lift_m`` and spread ``FORKLIFT.spread_min_m``, the pallets at their
+    Built at the scene's initial state: the truck ``scene.forklift.model`` (its URDF) at
+    ``scene.forklift.pose`` with lift ``model.insert_lift_m`` and spread
+    ``model.spread_min_m``, each pallet (the URDF of its model) at its
     poses on the floor. ``gui=True`` opens the pybullet window instead of running headless.
 
     Example::
@@ -209,7 +210,9 @@ class World:
         self._link_names: dict[int, dict[int, str]] = {}
         self._inertial: dict[int, tuple[Transform, Transform]] = {}
         self._pallet_movable: dict[str, bool] = {}
-        self.max_steer_rad = math.atan(FORKLIFT.wheelbase_m / scene.forklift.min_turn_radius_m)
+        self.truck: ForkliftSpec = scene.forklift.model
+        """The truck model: its limits bound ``set_forklift``."""
+        self.max_steer_rad = math.atan(self.truck.wheelbase_m / scene.forklift.min_turn_radius_m)
         """Largest ``steer_rad`` accepted: the steering angle of the scene's turning radius."""
         try:
             if gui:
@@ -232,16 +235,15 @@ class World:
             body = self._obstacle(obstacle)
             self._add_body(f"{OBSTACLE_PREFIX}{i}:{obstacle.kind}", body, {-1: obstacle.kind})
 
-        pallet_urdf = str(asset_path("pallet/epal.urdf"))
         for pallet in self._scene.pallets:
-            body = self._load_urdf(pallet_urdf, fixed=not pallet.movable)
+            body = self._load_urdf(str(asset_path(pallet.model.urdf)), fixed=not pallet.movable)
             if not pallet.movable:
                 bc.changeVisualShape(body, -1, rgbaColor=COLORS["fixed_pallet"])
             self._add_body(PALLET_PREFIX + pallet.id, body, self._links(body))
             self._pallet_movable[pallet.id] = pallet.movable
             self._place(body, pallet.pose, 0.0)
 
-        truck = self._load_urdf(str(asset_path("forklift/forklift.urdf")), fixed=False)
+        truck = self._load_urdf(str(asset_path(self.truck.urdf)), fixed=False)
         links = self._links(truck)
         self._add_body(FORKLIFT_NAME, truck, links)
         self._forklift = truck
@@ -252,12 +254,14 @@ class World:
         missing = [n for n in FORKLIFT_JOINTS if n not in self.joint_index]
         if missing:
             raise RuntimeError(
-                f"forklift.urdf lacks the joints {missing}; run scripts/build_assets.py"
+                f"{self.truck.urdf} lacks the joints {missing}; run scripts/build_assets.py"
             )
         self.link_index: dict[str, int] = {name: i for i, name in links.items()}
         """Forklift link name -> pybullet link index (``"chassis"`` is the base, -1)."""
         self._joint_order = [self.joint_index[n] for n in FORKLIFT_JOINTS]
-        self.set_forklift(self._scene.forklift.pose, FORKLIFT.insert_lift_m, FORKLIFT.spread_min_m)
+        self.set_forklift(
+            self._scene.forklift.pose, self.truck.insert_lift_m, self.truck.spread_min_m
+        )
 
     def _add_body(self, name: str, body: int, links: dict[int, str]) -> None:
         self._names[name] = body
@@ -430,7 +434,7 @@ class World:
         its joint limits) and the rolling angle of the front wheels (rad).
 
         Raises ``ValueError`` naming the argument if a value is not finite or outside the
-        truck's limits (lift and spread from ``FORKLIFT``, steering ``max_steer_rad``).
+        truck's limits (lift and spread from ``self.truck``, steering ``max_steer_rad``).
         """
         self._check_open()
         x, y, yaw = _pose3(pose, "pose")
@@ -438,12 +442,12 @@ class World:
         spread = _finite(spread_m, "spread_m")
         steer = _finite(steer_rad, "steer_rad")
         wheel = _finite(wheel_angle_rad, "wheel_angle_rad")
-        f = FORKLIFT
+        f = self.truck
         _within(lift, f.lift_min_m, f.lift_max_m, "lift_m")
         _within(spread, f.spread_min_m, f.spread_max_m, "spread_m")
         _within(steer, -self.max_steer_rad, self.max_steer_rad, "steer_rad")
         self._place(self._forklift, (x, y, yaw), 0.0)
-        left_steer, right_steer = _ackermann(steer)
+        left_steer, right_steer = _ackermann(f, steer)
         rear_wheel = wheel * f.front_wheel_radius_m / f.rear_wheel_radius_m
         positions = {
             "front_left_wheel": wheel,
@@ -776,13 +780,12 @@ def _within(value: float, lower: float, upper: float, where: str) -> None:
         raise ValueError(f"{where}: {value:g} is outside the limits [{lower:g}, {upper:g}]")
 
 
-def _ackermann(steer_rad: float) -> tuple[float, float]:
-    """(left, right) rear wheel angles (rad) for the centre-wheel steering angle ``steer_rad``:
-    both wheel axles pass through the turning centre on the front axle line, each angle
-    clipped to the steering joint limits."""
+def _ackermann(f: ForkliftSpec, steer_rad: float) -> tuple[float, float]:
+    """(left, right) rear wheel angles (rad) of truck ``f`` for the centre-wheel steering
+    angle ``steer_rad``: both wheel axles pass through the turning centre on the front axle
+    line, each angle clipped to the steering joint limits."""
     if abs(steer_rad) < 1e-12:
         return (0.0, 0.0)
-    f = FORKLIFT
     centre_y = -f.wheelbase_m / math.tan(steer_rad)  # turning centre on the front axle line
     limit = f.max_steer_rad
     angles = []

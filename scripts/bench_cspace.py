@@ -36,7 +36,7 @@ import scipy
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from forklift_env.models import EPAL, FORKLIFT  # noqa: E402
+from forklift_env.models import pallet_model, truck_model  # noqa: E402
 from planners.collision import build_cspace  # noqa: E402
 from planners.cspace import compute_cspace, correlate_direct  # noqa: E402
 from planners.geometry import Box, boxes_placed  # noqa: E402
@@ -55,6 +55,9 @@ from planners.raster import (  # noqa: E402
     robot_kernels,
 )
 
+#: The models of the benchmark: the default truck and pallet.
+TRUCK = truck_model()
+PALLET = pallet_model()
 FLOOR = (-10.0, -10.0, 10.0, 10.0)
 MOVABLE_POSE = (-2.95, 0.0, 0.0)
 SPREAD = 0.3725
@@ -68,16 +71,16 @@ def thesis_obstacles() -> list[Box]:
         Box((2.0, -5.0, 2.0), (0.6, 0.6, 4.0), name="column_1"),
     ]
     for pose in ((-2.95, 1.25, 0.0), (0.5, 3.8, 0.0), (6.0, -3.0, 1.5708)):
-        obs += boxes_placed(EPAL.boxes(), pose)
+        obs += boxes_placed(PALLET.boxes(), pose)
     return obs
 
 
 def truck(spread: float) -> list[Box]:
-    return FORKLIFT.boxes(FORKLIFT.insert_lift_m, spread) + wheel_boxes(FORKLIFT.wheels())
+    return TRUCK.boxes(TRUCK.insert_lift_m, spread) + wheel_boxes(TRUCK.wheels())
 
 
 def scene_solids() -> list[SceneSolid]:
-    pallet = boxes_placed(EPAL.boxes(), MOVABLE_POSE)
+    pallet = boxes_placed(PALLET.boxes(), MOVABLE_POSE)
     return [SceneSolid(b) for b in thesis_obstacles()] + [SceneSolid(b, "movable") for b in pallet]
 
 
@@ -143,8 +146,8 @@ def bench_row(n: int, m: int, banded: bool, repeat: int, direct_angles: int) -> 
 
 
 def bench_grasps(repeat: int) -> tuple[float, int, dict[str, float]]:
-    pallet = boxes_placed(EPAL.boxes(), MOVABLE_POSE)
-    limits = (FORKLIFT.spread_min_m, FORKLIFT.spread_max_m)
+    pallet = boxes_placed(PALLET.boxes(), MOVABLE_POSE)
+    limits = (TRUCK.spread_min_m, TRUCK.spread_max_m)
 
     def run() -> PalletGrasps:
         return synthesise_pallet_grasps(
@@ -164,7 +167,7 @@ def bench_grasps(repeat: int) -> tuple[float, int, dict[str, float]]:
 def bench_navigation(repeat: int) -> float:
     parts = truck(SPREAD)
     grid = Grid.covering(FLOOR, 20.0 / 256)
-    solids = thesis_obstacles() + boxes_placed(EPAL.boxes(), MOVABLE_POSE)
+    solids = thesis_obstacles() + boxes_placed(PALLET.boxes(), MOVABLE_POSE)
 
     def run() -> None:
         build_cspace(parts, solids, grid, 256, bands=forklift_bands(parts))

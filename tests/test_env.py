@@ -422,7 +422,7 @@ def test_forks_barely_in_the_pockets_lift_into_the_deck_and_collide() -> None:
 
 
 def test_pocket_geometry() -> None:
-    pockets = PocketGeometry()
+    pockets = PocketGeometry(FORKLIFT, EPAL)
     pallet = (2.0, 1.0, 0.7)
     c, s = math.cos(0.7), math.sin(0.7)
     # forks fully in from the short side, and from the long side

@@ -19,7 +19,7 @@ import pytest
 
 from forklift_env import World, load_scene
 from forklift_env.cli import main as cli_main
-from forklift_env.models import FORKLIFT
+from forklift_env.models import EPAL, FORKLIFT
 from forklift_env.planning import (
     draw_plan,
     pallet_underside_z_m,
@@ -76,7 +76,9 @@ def replay_contacts(scene: Scene, plan: Plan) -> list[tuple[str, Any]]:
                 lifts = np.linspace(FORKLIFT.insert_lift_m, FORKLIFT.carry_lift_m, LIFT_STEPS)
                 for lift in lifts if seg.kind == "lift" else lifts[::-1]:
                     world.set_forklift(q, float(lift), seg.spread_m)
-                    world.set_pallet(pallet_id, compose(q, pit), pallet_underside_z_m(pit, lift))
+                    world.set_pallet(
+                        pallet_id, compose(q, pit), pallet_underside_z_m(FORKLIFT, EPAL, pit, lift)
+                    )
                     check(seg.kind, True)
             elif seg.kind == "transfer":
                 for q in seg.poses:
