@@ -25,6 +25,9 @@ Pose = tuple[float, float, float]
 
 #: Largest floor raster accepted, in cells, at the scene's resolution (a 16384 x 16384 grid).
 MAX_RASTER_CELLS = 16384 * 16384
+#: Most boxes one obstacle may have (a rack has two uprights per bay end, two beams per
+#: level and a deck between levels): what one static body of the simulator holds.
+MAX_OBSTACLE_BOXES = 2048
 #: Overlap area (m^2) below which two footprints are considered touching, not overlapping.
 OVERLAP_TOLERANCE_M2 = 1e-6
 DEFAULT_RESOLUTION_M = 0.1
@@ -414,6 +417,14 @@ def _obstacle(o: Any, where: str, base_dir: Path) -> Obstacle:
         if s[0] < 2 * RACK.upright_m or s[1] < 2 * RACK.upright_m:
             raise SceneError(
                 f"{where}.size: a rack must be at least {2 * RACK.upright_m:g} m long and deep"
+            )
+        bays = max(1, math.ceil((s[0] - RACK.upright_m) / RACK.max_bay_m))
+        parts = 2 * (bays + 1) + 3 * levels - 1
+        if parts > MAX_OBSTACLE_BOXES:
+            raise SceneError(
+                f"{where}.size: a {s[0]:g} m rack with {levels} levels has {parts} parts, "
+                f"more than the {MAX_OBSTACLE_BOXES} one obstacle may have; split it into "
+                "several racks"
             )
         return Rack(
             (c[0], c[1]),

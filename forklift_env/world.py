@@ -53,6 +53,14 @@ RAY_BATCH_SIZE = 8192
 MAX_IMAGE_SIDE_PX = 8192
 #: Slack (m) accepted on the lift and spread limits of ``set_forklift``.
 JOINT_LIMIT_SLACK_M = 1e-9
+#: Most children pybullet keeps in one compound collision or visual shape
+#: (``MAX_COMPOUND_COLLISION_SHAPES`` in its ``SharedMemoryPublic.h``): it silently drops the
+#: rest, so an obstacle's boxes go into links of at most this many boxes each.
+COMPOUND_SHAPE_LIMIT = 16
+#: Most links pybullet gives one ``createMultiBody`` (it silently drops the rest).
+MULTIBODY_LINK_LIMIT = 127
+#: Most boxes one obstacle body holds: the base and every link full.
+MAX_BODY_BOXES = (MULTIBODY_LINK_LIMIT + 1) * COMPOUND_SHAPE_LIMIT
 
 #: How URDFs are loaded: with the inertia written in the file (not one pybullet derives from
 #: the collision shapes) and with true cylinders for the wheels (by default pybullet turns
@@ -113,6 +121,34 @@ class Contact:
     link_b: str
     distance_m: float
     position: tuple[float, float, float]
+
+
+#: pybullet geometry type -> name, as ``CollisionShape.geometry`` reports it.
+GEOMETRY_NAMES = {
+    pybullet.GEOM_SPHERE: "sphere",
+    pybullet.GEOM_BOX: "box",
+    pybullet.GEOM_CYLINDER: "cylinder",
+    pybullet.GEOM_MESH: "mesh",
+    pybullet.GEOM_PLANE: "plane",
+    pybullet.GEOM_CAPSULE: "capsule",
+}
+
+
+@dataclass(frozen=True)
+class CollisionShape:
+    """One collision shape of a body as pybullet holds it, in world coordinates.
+
+    ``link`` is the link name, ``geometry`` ``"box"``, ``"mesh"``, ``"cylinder"``, ...;
+    ``center_m`` (3,) the shape frame's origin and ``orientation`` its unit quaternion
+    (x, y, z, w); ``size_m`` (3,) the full box sides for a box (m), pybullet's dimensions
+    (radius, length, mesh scale) for the other geometries.
+    """
+
+    link: str
+    geometry: str
+    center_m: tuple[float, float, float]
+    size_m: tuple[float, float, float]
+    orientation: tuple[float, float, float, float]
 
 
 @dataclass(frozen=True)
@@ -232,8 +268,8 @@ class World:
         bc = self._bc
         self._add_body(FLOOR_NAME, self._floor(), {-1: FLOOR_NAME})
         for i, obstacle in enumerate(self._scene.obstacles):
-            body = self._obstacle(obstacle)
-            self._add_body(f"{OBSTACLE_PREFIX}{i}:{obstacle.kind}", body, {-1: obstacle.kind})
+            body, links = self._obstacle(obstacle)
+            self._add_body(f"{OBSTACLE_PREFIX}{i}:{obstacle.kind}", body, links)
 
         for pallet in self._scene.pallets:
             body = self._load_urdf(str(asset_path(pallet.model.urdf)), fixed=not pallet.movable)
@@ -301,7 +337,10 @@ class World:
         )
         return int(bc.createMultiBody(0.0, shape, visual, centre))
 
-    def _obstacle(self, obstacle: Obstacle) -> int:
+    def _obstacle(self, obstacle: Obstacle) -> tuple[int, dict[int, str]]:
+        """The static body of ``obstacle`` and its link names (every link is named by the
+        obstacle's kind). A box obstacle is one body whose base and links each hold at most
+        ``COMPOUND_SHAPE_LIMIT`` of its boxes, so pybullet keeps every box."""
         bc = self._bc
         color = COLORS.get(obstacle.kind, COLORS["mesh"])
         if isinstance(obstacle, MeshObstacle):
@@ -317,22 +356,54 @@ class World:
             visual = bc.createVisualShape(
                 pybullet.GEOM_MESH, vertices=vertices, indices=indices, rgbaColor=color
             )
-        else:
-            shape, visual = self._box_shapes(obstacle.boxes())
-        if shape < 0 or visual < 0:
-            raise RuntimeError(f"pybullet could not create the shape of a {obstacle.kind} obstacle")
-        body = int(bc.createMultiBody(0.0, shape, visual))
-        bc.changeVisualShape(body, -1, rgbaColor=color)
-        if isinstance(obstacle, MeshObstacle):
+            if shape < 0 or visual < 0:
+                raise RuntimeError("pybullet could not create the shape of a mesh obstacle")
+            body = int(bc.createMultiBody(0.0, shape, visual))
+            bc.changeVisualShape(body, -1, rgbaColor=color)
             # a triangle mesh is padded by its margin on both sides; without it distances
             # to the mesh are exact like those to boxes
             bc.changeDynamics(body, -1, collisionMargin=0.0)
-        return body
+            return body, {-1: obstacle.kind}
+        boxes = obstacle.boxes()
+        if not boxes or len(boxes) > MAX_BODY_BOXES:
+            raise RuntimeError(
+                f"a {obstacle.kind} obstacle of {len(boxes)} boxes does not fit one pybullet "
+                f"body (1 to {MAX_BODY_BOXES} boxes)"
+            )
+        step = COMPOUND_SHAPE_LIMIT
+        shapes = [self._box_shapes(boxes[i : i + step]) for i in range(0, len(boxes), step)]
+        (base_shape, base_visual), links = shapes[0], shapes[1:]
+        k = len(links)
+        body = int(
+            bc.createMultiBody(
+                0.0,
+                base_shape,
+                base_visual,
+                linkMasses=[0.0] * k,
+                linkCollisionShapeIndices=[s for s, _ in links],
+                linkVisualShapeIndices=[v for _, v in links],
+                linkPositions=[(0.0, 0.0, 0.0)] * k,
+                linkOrientations=[(0.0, 0.0, 0.0, 1.0)] * k,
+                linkInertialFramePositions=[(0.0, 0.0, 0.0)] * k,
+                linkInertialFrameOrientations=[(0.0, 0.0, 0.0, 1.0)] * k,
+                linkParentIndices=[0] * k,
+                linkJointTypes=[pybullet.JOINT_FIXED] * k,
+                linkJointAxis=[(0.0, 0.0, 1.0)] * k,
+            )
+        )
+        if bc.getNumJoints(body) != k:
+            raise RuntimeError(f"pybullet kept {bc.getNumJoints(body)} of the {k} links asked for")
+        for link in range(-1, k):
+            bc.changeVisualShape(body, link, rgbaColor=color)
+        return body, {link: obstacle.kind for link in range(-1, k)}
 
     def _box_shapes(self, boxes: Sequence[Box]) -> tuple[int, int]:
-        """A compound collision shape and visual shape of world-frame ``boxes``."""
+        """A compound collision shape and visual shape of at most ``COMPOUND_SHAPE_LIMIT``
+        world-frame ``boxes``."""
         bc = self._bc
         n = len(boxes)
+        if not 1 <= n <= COMPOUND_SHAPE_LIMIT:
+            raise ValueError(f"a compound shape holds 1 to {COMPOUND_SHAPE_LIMIT} boxes, got {n}")
         half = [[0.5 * s for s in b.size_m] for b in boxes]
         centres = [list(b.center_m) for b in boxes]
         orns = [bc.getQuaternionFromEuler((0.0, 0.0, b.yaw_rad)) for b in boxes]
@@ -348,6 +419,8 @@ class World:
             visualFramePositions=centres,
             visualFrameOrientations=orns,
         )
+        if shape < 0 or visual < 0:
+            raise RuntimeError("pybullet could not create the shape of a box obstacle")
         return int(shape), int(visual)
 
     # ----------------------------------------------------------------- lifetime
@@ -374,6 +447,20 @@ class World:
         # at interpreter exit pybullet may be torn down before this object
         with contextlib.suppress(Exception):
             self.close()
+
+    def __copy__(self) -> World:
+        raise TypeError(
+            "a World owns its pybullet client and cannot be copied; build another World(scene)"
+        )
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> World:
+        return self.__copy__()
+
+    def __reduce_ex__(self, protocol: Any) -> Any:
+        raise TypeError(
+            "a World owns its pybullet client and cannot be pickled; pickle its scene and "
+            "build World(scene) where it is needed"
+        )
 
     def _check_open(self) -> None:
         if self._closed:
@@ -514,6 +601,42 @@ class World:
         lo = np.min([b[0] for b in boxes], axis=0)
         hi = np.max([b[1] for b in boxes], axis=0)
         return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+
+    def collision_shapes(self, name: str) -> list[CollisionShape]:
+        """Every collision shape pybullet holds for body ``name``, all links, in world
+        coordinates: what contacts and rays see (a box obstacle gives one ``"box"`` per box
+        of its scene obstacle, a mesh obstacle one ``"mesh"``)."""
+        self._check_open()
+        body = self.body_id(name)
+        bc = self._bc
+        shapes: list[CollisionShape] = []
+        for link, link_name in sorted(self._link_names[body].items()):
+            if link == -1:
+                frame_pos, frame_orn = bc.getBasePositionAndOrientation(body)
+            else:
+                frame_pos, frame_orn = bc.getLinkState(body, link, computeForwardKinematics=True)[
+                    :2
+                ]
+            frame: Transform = (tuple(frame_pos), tuple(frame_orn))
+            for data in bc.getCollisionShapeData(body, link):
+                geometry = GEOMETRY_NAMES.get(data[2], str(data[2]))
+                pos, orn = _compose(frame, (tuple(data[5]), tuple(data[6])))
+                dims = tuple(float(d) for d in data[3])
+                shapes.append(
+                    CollisionShape(
+                        link=link_name,
+                        geometry=geometry,
+                        center_m=(float(pos[0]), float(pos[1]), float(pos[2])),
+                        size_m=(dims[0], dims[1], dims[2]),
+                        orientation=(
+                            float(orn[0]),
+                            float(orn[1]),
+                            float(orn[2]),
+                            float(orn[3]),
+                        ),
+                    )
+                )
+        return shapes
 
     def link_position(self, body: str, link: str) -> tuple[float, float, float]:
         """World position (m) of the frame of link ``link`` of body ``body`` (both names;
