@@ -21,7 +21,8 @@ grasp → transit → insert → lift → transfer → place (lower) → retreat
    that is impossible on the exact goal, the placement may move along the truck's heading
    within the goal's position tolerance (the smallest shift that works).
 4. Where no single curve is free, a hybrid A* over the same C-space (``planners.search``)
-   to the pre-grasp poses (transit) or the placement poses (transfer), bounded in time.
+   to the pre-grasp poses (transit) or the placement poses (transfer), bounded in work
+   (expansions), so the plan is a function of the scene and the configuration alone.
 
 Everything checked is recorded as a ``Trial`` (the thesis's tables 5.2 and 5.3). The
 planner knows no robot geometry: collision tests come from a ``ManipulationSpaces``; the
@@ -135,7 +136,8 @@ class PlannerConfig:
         steps of ``placement_offset_step_m`` up to this fraction of the goal's position
         tolerance (the smallest shift that works is used).
     search : hybrid A* parameters for the fallback, None to disable it.
-    search_budget_s : total time for the fallback searches of one phase.
+    search_budget_expansions : total expansions of the fallback searches of one phase
+        (a work budget: the plan never depends on the machine's speed or load).
     max_transfer_attempts : grasps with a transit for which a transfer is tried.
     tabulate_all : also check every remaining curve of every grasp (and the transfers of
         one grasp per grasp group) after the plan is found, as in tables 5.2/5.3; the plan
@@ -151,7 +153,7 @@ class PlannerConfig:
     placement_offset_step_m: float = 0.02
     placement_tolerance_fraction: float = 0.8
     search: SearchConfig | None = field(default_factory=SearchConfig)
-    search_budget_s: float = 4.5
+    search_budget_expansions: int = 6_000
     max_transfer_attempts: int = 4
     tabulate_all: bool = False
     trial_pose_stride: int = 4
@@ -161,7 +163,12 @@ class PlannerConfig:
             raise ValueError(
                 f"PlannerConfig.families must be a subset of {FAMILIES}, got {self.families!r}"
             )
-        for name in ("curve_step_m", "straight_step_m", "search_budget_s"):
+        if self.search_budget_expansions < 1:
+            raise ValueError(
+                "PlannerConfig.search_budget_expansions must be >= 1, "
+                f"got {self.search_budget_expansions!r}"
+            )
+        for name in ("curve_step_m", "straight_step_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"PlannerConfig.{name} must be finite and > 0, got {v!r}")
@@ -294,7 +301,7 @@ class _Run:
     cfg: PlannerConfig
     trials: list[Trial] = field(default_factory=list)
     clock: dict[str, float] = field(default_factory=dict)
-    search_used_s: dict[str, float] = field(default_factory=dict)
+    search_used: dict[str, int] = field(default_factory=dict)
     placements: dict[int, list[_Placement]] = field(default_factory=dict)
 
     @contextmanager
@@ -446,23 +453,20 @@ def _search(
     cfg = run.cfg
     if cfg.search is None or not goals:
         return None
-    left = cfg.search_budget_s - run.search_used_s.get(phase, 0.0)
-    if left <= 0.05:
+    left = cfg.search_budget_expansions - run.search_used.get(phase, 0)
+    if left < 1:
         return None
     scfg = replace(
         cfg.search,
         reverse="reeds_shepp" in cfg.families,
-        max_time_s=min(cfg.search.max_time_s, left),
+        max_expansions=min(cfg.search.max_expansions, left),
     )
     result = hybrid_astar(
         start, np.asarray(goals), run.task.turn_radius_m, run.task.bounds, fn, scfg
     )
-    run.search_used_s[phase] = run.search_used_s.get(phase, 0.0) + result.time_s
+    run.search_used[phase] = run.search_used.get(phase, 0) + result.nodes_expanded
     goal = goals[result.goal_index] if result.found else goals[0]
-    note = (
-        f"{result.reason}: {result.nodes_expanded} expansions, {result.nodes_stored} nodes, "
-        f"{result.time_s:.2f} s"
-    )
+    note = f"{result.reason}: {result.nodes_expanded} expansions, {result.nodes_stored} nodes"
     if result.found:
         run.record(
             f"{phase}_search",

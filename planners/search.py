@@ -15,7 +15,10 @@ the curves are checked in, and returns a sampled path or a clear failure.
 - Analytic expansion: every ``analytic_every`` expansions the shortest curves from the
   node to the goals are sampled and checked; the first free one closes the path exactly on
   the goal pose.
-- Closed set on (x, y, yaw) cells; caps on stored nodes (memory) and wall-clock time.
+- Closed set on (x, y, yaw) cells; work budgets on expansions and stored nodes (memory),
+  so the result is a function of the inputs alone — the same on any machine under any
+  load. A wall-clock limit remains only as an outer safety net (reason ``timeout``) that
+  the default budgets never reach.
 
 Several goals may be given (e.g. the pallet's two placement yaws); the search ends on
 whichever it reaches at least cost. Units: metres and radians; poses ``(x, y, yaw)``.
@@ -48,7 +51,8 @@ REASON_START = "start_in_collision"
 REASON_GOAL = "goal_in_collision"
 REASON_EXHAUSTED = "exhausted"
 REASON_NODES = "node_limit"
-REASON_TIME = "time_limit"
+REASON_EXPANSIONS = "expansion_limit"
+REASON_TIMEOUT = "timeout"
 
 _SQRT2 = math.sqrt(2.0)
 
@@ -60,8 +64,10 @@ class SearchConfig:
     ``cell_m`` and ``heading_bins`` size the closed set; ``step_m`` is the arc length of a
     motion primitive (longer than a cell diagonal, so every primitive leaves its cell);
     ``sample_step_m`` is the spacing of the collision samples along primitives and
-    analytic curves (at most half a C-space cell). ``max_nodes`` bounds memory (stored
-    nodes), ``max_time_s`` wall-clock time.
+    analytic curves (at most half a C-space cell). The work budgets ``max_expansions``
+    (nodes expanded) and ``max_nodes`` (nodes stored, memory) decide where a search
+    gives up; ``safety_time_s`` is only an outer safety net against a runaway (wall
+    clock, reason ``timeout``), far above what the budgets take.
     """
 
     cell_m: float = 0.3
@@ -79,7 +85,8 @@ class SearchConfig:
     heuristic_cell_m: float = 0.2
     heuristic_headings: int = 16
     max_nodes: int = 200_000
-    max_time_s: float = 4.0
+    max_expansions: int = 4_000
+    safety_time_s: float = 600.0
     improve_expansions: int = 200
 
     def __post_init__(self) -> None:
@@ -90,7 +97,7 @@ class SearchConfig:
             "heuristic_weight": self.heuristic_weight,
             "sample_step_m": self.sample_step_m,
             "heuristic_cell_m": self.heuristic_cell_m,
-            "max_time_s": self.max_time_s,
+            "safety_time_s": self.safety_time_s,
         }
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0.0):
@@ -103,8 +110,15 @@ class SearchConfig:
         for name in ("heading_bins", "analytic_every", "analytic_goals", "heuristic_headings"):
             if getattr(self, name) < 1:
                 raise ValueError(f"SearchConfig.{name} must be >= 1, got {getattr(self, name)}")
-        if self.analytic_candidates < 1 or self.max_nodes < 1 or self.improve_expansions < 0:
-            raise ValueError("SearchConfig: analytic_candidates and max_nodes must be >= 1")
+        if (
+            self.analytic_candidates < 1
+            or self.max_nodes < 1
+            or self.max_expansions < 1
+            or self.improve_expansions < 0
+        ):
+            raise ValueError(
+                "SearchConfig: analytic_candidates, max_nodes and max_expansions must be >= 1"
+            )
         if self.switch_cost_m < 0.0 or self.steer_cost < 0.0:
             raise ValueError("SearchConfig: switch_cost_m and steer_cost must be >= 0")
 
@@ -328,7 +342,8 @@ def hybrid_astar(
     the holonomic heuristic (computed from ``collision_fn`` when omitted; the C-space can
     give it cheaply by projecting over all its orientations). Returns the cheapest path
     found within the caps, or ``found=False`` with the reason (``start_in_collision``,
-    ``goal_in_collision``, ``exhausted``, ``node_limit`` or ``time_limit``).
+    ``goal_in_collision``, ``exhausted``, ``node_limit``, ``expansion_limit`` or, past
+    the safety net, ``timeout``).
     """
     cfg = config or SearchConfig()
     t0 = time.perf_counter()
@@ -432,8 +447,11 @@ def hybrid_astar(
                     break
 
     while open_heap:
-        if time.perf_counter() - t0 > cfg.max_time_s:
-            reason = REASON_TIME
+        if expanded >= cfg.max_expansions:
+            reason = REASON_EXPANSIONS
+            break
+        if time.perf_counter() - t0 > cfg.safety_time_s:
+            reason = REASON_TIMEOUT
             break
         f, node = heapq.heappop(open_heap)
         if best is not None and (f >= best_cost or since_found >= cfg.improve_expansions):

@@ -31,9 +31,8 @@ from planners.plan import SEGMENT_KINDS, Plan
 from planners.search import SearchConfig
 
 #: The exact rectangle tests are slow on a whole floor; a coarse heuristic grid keeps the
-#: searches in these tests quick (the C-space gives a fine one cheaply). The time cap is
-#: far above what they take, so a slow machine cannot change their outcome.
-FAST_SEARCH = SearchConfig(heuristic_cell_m=0.4, heuristic_headings=8, max_time_s=60.0)
+#: searches in these tests quick (the C-space gives a fine one cheaply).
+FAST_SEARCH = SearchConfig(heuristic_cell_m=0.4, heuristic_headings=8)
 
 RADIUS_M = FORKLIFT.min_turn_radius_m
 HEEL_X = FORKLIFT.heel_x_m
@@ -372,7 +371,7 @@ def test_a_boxed_in_pallet_has_no_transit() -> None:
         thesis_like_task(),
         hand_grasps(PALLET),
         thesis_like_spaces(ring),
-        PlannerConfig(search=replace(FAST_SEARCH, max_time_s=1.0)),
+        PlannerConfig(search=replace(FAST_SEARCH, max_expansions=200)),
     )
     assert plan.reason == "no_transit"
     assert all(not t.feasible for t in plan.trials("insert"))
@@ -391,8 +390,8 @@ def test_a_goal_nobody_can_reach_has_no_transfer() -> None:
         hand_grasps(PALLET),
         thesis_like_spaces(room),
         PlannerConfig(
-            search=replace(FAST_SEARCH, max_time_s=1.5),
-            search_budget_s=2.0,
+            search=replace(FAST_SEARCH, max_expansions=200),
+            search_budget_expansions=300,
             max_transfer_attempts=2,
         ),
     )
@@ -409,9 +408,7 @@ def test_transit_falls_back_to_the_search() -> None:
     wall = [box(-1.0, -2.5, 21.0, 0.2)]
     task = thesis_like_task(start=start)
     spaces = thesis_like_spaces(wall)
-    plan = plan_manipulation(
-        task, hand_grasps(PALLET), spaces, PlannerConfig(search=FAST_SEARCH, search_budget_s=60.0)
-    )
+    plan = plan_manipulation(task, hand_grasps(PALLET), spaces, PlannerConfig(search=FAST_SEARCH))
     assert plan.found, [t.note for t in plan.tried if t.phase.endswith("search")]
     assert not any(t.feasible for t in plan.trials("transit"))
     assert plan.trials("transit_search") and plan.trials("transit_search")[0].feasible

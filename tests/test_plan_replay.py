@@ -244,4 +244,3 @@ def test_a_goal_nobody_can_reach_has_no_transfer() -> None:
     assert any(t.feasible for t in plan.trials("transit"))
     assert not any(t.feasible for t in plan.trials("transfer"))
     assert plan.trials("transfer_search")
-    assert plan.timings_s["total"] < 10.0

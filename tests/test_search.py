@@ -11,11 +11,12 @@ import pytest
 from planners import reeds_shepp
 from planners.search import (
     REASON_EXHAUSTED,
+    REASON_EXPANSIONS,
     REASON_FOUND,
     REASON_GOAL,
     REASON_NODES,
     REASON_START,
-    REASON_TIME,
+    REASON_TIMEOUT,
     FreeGrid,
     SearchConfig,
     holonomic_distance,
@@ -171,20 +172,34 @@ def test_a_goal_nobody_can_reach_fails_cleanly() -> None:
     assert result.poses.shape == (0, 3) and math.isinf(result.length_m)
 
 
-def test_time_and_node_caps() -> None:
+def test_work_budgets_and_the_safety_net() -> None:
     fn = rectangle_collision_fn(TRUCK_RECT, WALL)
     grid = FreeGrid.from_collision_fn(fn, BOUNDS, 0.2, 16)
+    runs = [
+        hybrid_astar(
+            START,
+            [GOAL],
+            RADIUS_M,
+            BOUNDS,
+            fn,
+            SearchConfig(max_expansions=7, analytic_every=1000),
+            free_grid=grid,
+        )
+        for _ in range(2)
+    ]
+    # a work budget: exactly that many expansions, the same nodes every time
+    assert all(r.reason == REASON_EXPANSIONS and r.nodes_expanded == 7 for r in runs)
+    assert runs[0].nodes_stored == runs[1].nodes_stored
     r = hybrid_astar(
         START,
         [GOAL],
         RADIUS_M,
         BOUNDS,
         fn,
-        SearchConfig(max_time_s=0.02, analytic_every=1000),
+        SearchConfig(safety_time_s=1e-12, analytic_every=1000),
         free_grid=grid,
     )
-    assert r.reason in (REASON_TIME, REASON_FOUND)
-    assert r.reason == REASON_TIME and r.time_s < 0.5
+    assert r.reason == REASON_TIMEOUT and r.nodes_expanded == 0
     r = hybrid_astar(
         START,
         [GOAL],
@@ -218,5 +233,7 @@ def test_config_is_validated() -> None:
         SearchConfig(cell_m=1.0, step_m=1.0)
     with pytest.raises(ValueError, match="heading_bins"):
         SearchConfig(heading_bins=0)
-    with pytest.raises(ValueError, match="max_time_s"):
-        SearchConfig(max_time_s=0.0)
+    with pytest.raises(ValueError, match="safety_time_s"):
+        SearchConfig(safety_time_s=0.0)
+    with pytest.raises(ValueError, match="max_expansions"):
+        SearchConfig(max_expansions=0)
