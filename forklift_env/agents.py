@@ -1,7 +1,7 @@
 """The planner agent: executes a manipulation ``Plan`` in ``ForkliftPallet-v0``.
 
 ``PlannerAgent.for_scene(scene)`` plans with the manipulation planner
-(``forklift_env.planning.plan_scene``); ``act(observation)`` then returns the action of
+(``forklift_env.scene_planning.plan_scene``); ``act(observation)`` then returns the action of
 each step. Path segments (transit, insert, transfer, retreat) are split at every change of
 direction into pieces driven by ``PathTracker``; lift and lower stand still and move the
 forks to the segment's height.
@@ -33,9 +33,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from forklift_env.env import DT_S, OBS, action_from_commands
-from forklift_env.kinematics import TruckLimits, steer_from_curvature, wrap_angle
+from forklift_env.kinematics import TruckLimits, steer_from_curvature
 from forklift_env.scene import Scene
-from planners.plan import Plan, Segment
+from planners.plan_records import Plan, Segment
+from planners.poses import wrap_angle
 
 #: A path piece is finished when less than this remains (m).
 ARRIVAL_TOLERANCE_M = 1e-4
@@ -308,7 +309,7 @@ class PlannerAgent:
     @classmethod
     def for_scene(cls, scene: Scene, gains: TrackingGains | None = None) -> PlannerAgent:
         """Plan the scene's task; ``ValueError`` if there is no plan (see ``plan_scene``)."""
-        from forklift_env.planning import plan_scene
+        from forklift_env.scene_planning import plan_scene
 
         plan = plan_scene(scene)
         limits = TruckLimits.from_spec(scene.forklift.model, scene.forklift.min_turn_radius_m)

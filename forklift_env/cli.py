@@ -134,9 +134,9 @@ def _write(
 
 
 def _grasps(scene: Any, json_path: Any, png_path: Any) -> int:
-    from forklift_env.grasping import draw_grasps, grasps_to_dict, synthesise_grasps
+    from forklift_env.grasping import draw_grasps, grasps_to_dict, timed_grasp_synthesis
 
-    result = synthesise_grasps(scene)
+    result = timed_grasp_synthesis(scene)
     data = grasps_to_dict(result)
     _write(data, json_path, png_path, lambda path: draw_grasps(scene, result, path))
     _print(
@@ -151,7 +151,7 @@ def _grasps(scene: Any, json_path: Any, png_path: Any) -> int:
 
 
 def _plan(scene: Any, json_path: Any, png_path: Any) -> int:
-    from forklift_env.planning import draw_plan, plan_scene, plan_to_dict
+    from forklift_env.scene_planning import draw_plan, plan_scene, plan_to_dict
 
     plan = plan_scene(scene)
     data = plan_to_dict(plan)

@@ -11,10 +11,11 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 
-from forklift_env.frames import Pose, compose, rectangle_union, truck_rectangle, world_aabb
-from forklift_env.kinematics import arc_end, wrap_angle
+from forklift_env.frames import rectangle_union, truck_rectangle, world_aabb
+from forklift_env.kinematics import arc_end
 from forklift_env.scene import Scene
 from forklift_env.world import CONTACT_DISTANCE_M, FORKLIFT_NAME, PALLET_PREFIX, Contact, World
+from planners.poses import Pose, compose, wrap_angle
 
 #: Conservative advancement never moves less than this (m) between two contact queries;
 #: thinner than any part in the warehouse (the thinnest, a pallet board, is 22 mm).

@@ -30,15 +30,13 @@ from gymnasium.utils import EzPickle
 from numpy.typing import NDArray
 
 from forklift_env.contacts import ContactMonitor, MovingState
-from forklift_env.frames import compose, relative, world_aabb
-from forklift_env.kinematics import Truck, TruckLimits, wrap_angle
+from forklift_env.frames import world_aabb
+from forklift_env.kinematics import Truck, TruckLimits
 from forklift_env.models import TRUCKS, ForkliftSpec
 from forklift_env.pockets import VERTICAL_TOLERANCE_M, PocketGeometry
 from forklift_env.scene import Scene, load_scene
 from forklift_env.world import FORKLIFT_NAME, Contact, World
-
-Pose = tuple[float, float, float]
-FloatArray = NDArray[np.float64]
+from planners.poses import FloatArray, Pose, compose, relative, wrap_angle
 
 #: Duration of one ``step`` (s); ``render_fps`` is its inverse.
 DT_S = 0.05

@@ -61,7 +61,7 @@ def run_episode(
     """
     from forklift_env.agents import PlannerAgent
     from forklift_env.outputs import write_json
-    from forklift_env.planning import plan_scene
+    from forklift_env.scene_planning import plan_scene
 
     t_start = time.perf_counter()
     scene = scene_source if isinstance(scene_source, Scene) else load_scene(scene_source)

@@ -1,7 +1,6 @@
-"""Fast plain-float pose algebra and the truck's bounding rectangle (truck frame, m).
+"""The truck's bounding rectangle (truck frame, m) and world boxes of rectangles.
 
-The env's inner loop works on Python floats (a few µs per step); these are the float
-counterparts of ``planners.geometry.compose`` / ``relative``.
+The pose algebra (``Pose``, ``compose``, ``relative``) is ``planners.poses``.
 """
 
 from __future__ import annotations
@@ -10,10 +9,8 @@ import math
 from collections.abc import Sequence
 from functools import lru_cache
 
-from forklift_env.kinematics import wrap_angle
 from forklift_env.models import ForkliftSpec
-
-Pose = tuple[float, float, float]
+from planners.poses import Pose
 
 
 @lru_cache(maxsize=16)
@@ -39,23 +36,6 @@ def rectangle_union(
     xs = [a[0], a[1]] + [p[0] for p in points]
     ys = [a[2], a[3]] + [p[1] for p in points]
     return (min(xs), max(xs), min(ys), max(ys))
-
-
-def compose(pose: Pose, local: Pose) -> Pose:
-    x, y, yaw = pose
-    c, s = math.cos(yaw), math.sin(yaw)
-    return (
-        x + c * local[0] - s * local[1],
-        y + s * local[0] + c * local[1],
-        wrap_angle(yaw + local[2]),
-    )
-
-
-def relative(pose: Pose, other: Pose) -> Pose:
-    x, y, yaw = pose
-    c, s = math.cos(yaw), math.sin(yaw)
-    dx, dy = other[0] - x, other[1] - y
-    return (c * dx + s * dy, -s * dx + c * dy, wrap_angle(other[2] - yaw))
 
 
 def world_aabb(

@@ -1,10 +1,12 @@
 """Grasp synthesis on a scene: the ``grasps`` command's computation, JSON and picture.
 
-``synthesise_grasps(scene)`` runs the thesis's grasp synthesis (``planners.pallet_grasps``:
+``scene_grasp_synthesis(scene)`` runs the thesis's grasp synthesis (``planners.pallet_grasps``:
 FFT C-space of the truck at insertion lift against the task pallet and every other solid,
 on a fine local grid in the pallet's frame, height bands, grasp boundary, quality maxima)
-and keeps its timings. The grasps are the truck's front-axle poses at the grasp, best
-first. Units: metres, radians, seconds.
+and ``timed_grasp_synthesis(scene)`` times it for the ``grasps`` command. (The method on
+any robot and object is ``planners.grasps.synthesise_grasps``; on a forklift and a pallet
+``planners.pallet_grasps.synthesise_pallet_grasps``.) The grasps are the truck's
+front-axle poses at the grasp, best first. Units: metres, radians, seconds.
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ class GraspResult:
     total_s: float
 
 
-def synthesise_grasps(scene: Scene) -> GraspResult:
+def timed_grasp_synthesis(scene: Scene) -> GraspResult:
     """Run the grasp synthesis on ``scene`` and time it."""
     t0 = time.perf_counter()
     synthesis = scene_grasp_synthesis(scene)

@@ -30,17 +30,10 @@ import math
 from dataclasses import dataclass
 
 from forklift_env.models import ForkliftSpec
+from planners.poses import wrap_angle
 
 #: Below this |curvature * distance| (rad) an arc is integrated with a series expansion.
 SMALL_TURN_RAD = 1e-6
-
-
-def wrap_angle(angle_rad: float) -> float:
-    """Wrap an angle (rad) to the interval (-pi, pi]."""
-    wrapped = math.fmod(angle_rad + math.pi, 2.0 * math.pi)
-    if wrapped <= 0.0:
-        wrapped += 2.0 * math.pi
-    return wrapped - math.pi
 
 
 def curvature_from_steer(steer_rad: float, wheelbase_m: float) -> float:

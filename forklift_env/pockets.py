@@ -9,8 +9,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from forklift_env.frames import Pose, compose, relative
 from forklift_env.models import ForkliftSpec, PalletSpec
+from planners.poses import Pose, compose, relative
 
 #: The forks count as inside a pallet's pockets when each blade overlaps the pallet's
 #: depth (along the entry direction) by at least this fraction of it.

@@ -20,8 +20,7 @@ import yaml
 
 from forklift_env.models import EPAL, FORKLIFT, RACK, ForkliftSpec, PalletSpec
 from planners.geometry import Box, Mesh, Solid, boxes_placed
-
-Pose = tuple[float, float, float]
+from planners.poses import Pose
 
 #: Largest floor raster accepted, in cells, at the scene's resolution (a 16384 x 16384 grid).
 MAX_RASTER_CELLS = 16384 * 16384

@@ -33,9 +33,8 @@ from pybullet_utils.bullet_client import BulletClient
 from forklift_env.asset_paths import asset_path
 from forklift_env.models import ForkliftSpec
 from forklift_env.scene import MeshObstacle, Obstacle, Scene, load_scene
-from planners.geometry import Box, wrap_angle
-
-Pose = tuple[float, float, float]
+from planners.geometry import Box
+from planners.poses import Pose, wrap_angle
 
 #: Two bodies are in contact when the signed distance of their closest points is below this
 #: (m): a penetration deeper than 0.1 mm. Touching (distance 0, e.g. a pallet flush against

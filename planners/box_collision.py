@@ -11,11 +11,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from numpy.typing import NDArray
 
 from planners.geometry import Box, FloatArray, Solid
-
-BoolArray = NDArray[np.bool_]
+from planners.poses import BoolArray
 
 #: Safety distance (m) by which the robot's boxes are grown on their sides (a penetration
 #: of 0.1 mm is a contact in the simulator).

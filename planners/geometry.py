@@ -2,7 +2,9 @@
 
 Everything that stands in the warehouse is a union of oriented boxes (``Box``) or a
 triangle mesh (``Mesh``), expressed in a frame with x, y on the floor and z up. Poses on
-the floor are ``(x, y, yaw)`` in metres and radians, yaw counter-clockwise from +x.
+the floor are ``(x, y, yaw)`` in metres and radians, yaw counter-clockwise from +x; their
+algebra (``compose``, ``relative``, ``wrap_angle``) lives in ``planners.poses`` and is
+re-exported here.
 """
 
 from __future__ import annotations
@@ -13,38 +15,26 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-FloatArray = NDArray[np.float64]
+from planners.poses import FloatArray, compose, relative, wrap_angle
 
-
-def wrap_angle(angle: float | FloatArray) -> float | FloatArray:
-    """Wrap angles (rad) to the interval (-pi, pi]."""
-    wrapped = np.pi - np.mod(np.pi - np.asarray(angle, dtype=float), 2.0 * np.pi)
-    if np.ndim(wrapped) == 0:
-        return float(wrapped)
-    return wrapped
+__all__ = [
+    "Box",
+    "FloatArray",
+    "Mesh",
+    "Solid",
+    "bounds_xy",
+    "boxes_placed",
+    "compose",
+    "relative",
+    "rotation_2d",
+    "wrap_angle",
+]
 
 
 def rotation_2d(yaw_rad: float) -> FloatArray:
     """(2, 2) rotation matrix for a counter-clockwise angle ``yaw_rad``."""
     c, s = np.cos(yaw_rad), np.sin(yaw_rad)
     return np.array([[c, -s], [s, c]])
-
-
-def compose(pose_a: Sequence[float], pose_b: Sequence[float]) -> tuple[float, float, float]:
-    """Pose ``b`` given in frame ``a``, expressed in the parent frame of ``a``."""
-    xa, ya, ta = pose_a
-    xb, yb, tb = pose_b
-    c, s = np.cos(ta), np.sin(ta)
-    return (xa + c * xb - s * yb, ya + s * xb + c * yb, float(wrap_angle(ta + tb)))
-
-
-def relative(pose_a: Sequence[float], pose_b: Sequence[float]) -> tuple[float, float, float]:
-    """Pose ``b`` (parent frame) expressed in the frame of pose ``a``."""
-    xa, ya, ta = pose_a
-    xb, yb, tb = pose_b
-    c, s = np.cos(ta), np.sin(ta)
-    dx, dy = xb - xa, yb - ya
-    return (c * dx + s * dy, -s * dx + c * dy, float(wrap_angle(tb - ta)))
 
 
 @dataclass(frozen=True)

@@ -22,7 +22,7 @@ import numpy as np
 from scipy import ndimage
 
 from planners.cspace import CSpaceResult, compute_cspace
-from planners.geometry import compose
+from planners.poses import compose
 from planners.raster import (
     ALL_HEIGHTS,
     DEFAULT_WEIGHTS,

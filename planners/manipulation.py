@@ -26,7 +26,7 @@ grasp → transit → insert → lift → transfer → place (lower) → retreat
 
 Everything checked is recorded as a ``Trial`` (the thesis's tables 5.2 and 5.3). The
 planner knows no robot geometry: collision tests come from a ``ManipulationSpaces``; the
-forklift adapter builds one from the scene (``forklift_env.planning``). Units: metres,
+forklift adapter builds one from the scene (``forklift_env.scene_planning``). Units: metres,
 radians, seconds; poses are truck front-axle poses ``(x, y, yaw)``, yaw along the forks.
 """
 
@@ -43,15 +43,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planners import dubins, reeds_shepp
-from planners.geometry import compose, relative, wrap_angle
 from planners.paths import Path
-from planners.plan import Plan, Segment, Trial
+from planners.plan_records import Plan, Segment, Trial
+from planners.poses import BoolArray, FloatArray, Pose, compose, relative, wrap_angle
 from planners.search import SearchConfig, SearchResult, hybrid_astar
 
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 CollisionFn = Callable[[FloatArray], BoolArray]
-Pose = tuple[float, float, float]
 
 FAMILIES = ("dubins", "reeds_shepp")
 _FAMILY_MODULES = {"dubins": dubins, "reeds_shepp": reeds_shepp}

@@ -49,8 +49,9 @@ import numpy as np
 from scipy import ndimage
 
 from planners.cspace import CSpaceResult, compute_cspace
-from planners.geometry import Box, FloatArray, Mesh, compose, relative
+from planners.geometry import Box, Mesh
 from planners.grasps import Grasp
+from planners.poses import FloatArray, compose, relative
 from planners.raster import (
     EIGHT,
     Band,

@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-Pose = tuple[float, float, float]
+from planners.poses import Pose, wrap_angle, wrap_angles
+
 Segment = tuple[str, float]
 
 PI = math.pi
@@ -104,22 +105,6 @@ def check_step(step: float) -> float:
 
 
 # --------------------------------------------------------------------------- angles
-
-
-def wrap_angle(a: float) -> float:
-    """Wrap an angle (rad) to ``(-pi, pi]``."""
-    w = PI - math.fmod(PI - a, TWO_PI)
-    if w > PI:
-        w -= TWO_PI
-    elif w <= -PI:
-        w += TWO_PI
-    return w
-
-
-def wrap_angles(a: ArrayLike) -> NDArray[np.float64]:
-    """Wrap angles (rad, any shape) to ``(-pi, pi]``."""
-    w = PI - np.mod(PI - np.asarray(a, dtype=np.float64), TWO_PI)
-    return np.where(w <= -PI, w + TWO_PI, w)
 
 
 # --------------------------------------------------------------------------- maths back-ends

@@ -66,8 +66,10 @@ class Query(NamedTuple):
     cphi: Any
 
 
-def mod2pi(v: Any, ops: Ops = ScalarOps) -> Any:
-    """Angle(s) wrapped to ``(-pi, pi]``."""
+def wrap_pi(v: Any, ops: Ops = ScalarOps) -> Any:
+    """Angle(s) wrapped to ``(-pi, pi]``, with either maths back-end (scalar or batch);
+    ``planners.poses.wrap_angle`` for one float. (``planners.dubins.mod2pi`` is the other
+    reduction: to ``[0, 2*pi)``.)"""
     return v + TWO_PI * ops.floor((PI - v) / TWO_PI)
 
 
@@ -87,8 +89,8 @@ def tau_omega(
     b = cu - cd - 1.0
     t1 = ops.atan2(eta * a - xi * b, xi * a + eta * b)
     t2 = 2.0 * (cd - cv - cu) + 3.0
-    tau = mod2pi(ops.where(t2 < 0.0, t1 + PI, t1), ops)
-    omega = mod2pi(tau - u + v - phi, ops)
+    tau = wrap_pi(ops.where(t2 < 0.0, t1 + PI, t1), ops)
+    omega = wrap_pi(tau - u + v - phi, ops)
     return tau, omega
 
 
@@ -121,8 +123,8 @@ def _lrl(q: Query, ops: Ops) -> tuple[Any, Any, Any, Any]:
     eta = q.y - 1.0 + q.cphi
     rho, theta = polar(xi, eta, ops)
     u = -2.0 * ops.asin(0.25 * rho)
-    t = mod2pi(theta + 0.5 * u + PI, ops)
-    v = mod2pi(q.phi - t + u, ops)
+    t = wrap_pi(theta + 0.5 * u + PI, ops)
+    v = wrap_pi(q.phi - t + u, ops)
     return t, u, v, (rho <= 4.0 + EPS) & (t >= -EPS) & (u <= EPS)
 
 
@@ -133,8 +135,8 @@ def _lrsl(q: Query, ops: Ops) -> tuple[Any, Any, Any, Any]:
     rho, theta = polar(xi, eta, ops)
     r = ops.sqrt(rho * rho - 4.0)
     u = 2.0 - r
-    t = mod2pi(theta + ops.atan2(r, -2.0), ops)
-    v = mod2pi(q.phi - HALF_PI - t, ops)
+    t = wrap_pi(theta + ops.atan2(r, -2.0), ops)
+    v = wrap_pi(q.phi - HALF_PI - t, ops)
     return t, u, v, (rho >= 2.0 - EPS) & (t >= -EPS) & (u <= EPS) & (v <= EPS)
 
 
@@ -145,7 +147,7 @@ def _lrsr(q: Query, ops: Ops) -> tuple[Any, Any, Any, Any]:
     rho, theta = polar(-eta, xi, ops)
     t = theta
     u = 2.0 - rho
-    v = mod2pi(t + HALF_PI - q.phi, ops)
+    v = wrap_pi(t + HALF_PI - q.phi, ops)
     return t, u, v, (rho >= 2.0 - EPS) & (t >= -EPS) & (u <= EPS) & (v <= EPS)
 
 
@@ -159,7 +161,7 @@ Lengths = tuple[Any, ...]
 def left_straight_left(q: Query, ops: Ops) -> tuple[Lengths, Any]:
     """L+ S+ L+ (CSC, eq. 8.1)."""
     u, t = polar(q.x - q.sphi, q.y - 1.0 + q.cphi, ops)
-    v = mod2pi(q.phi - t, ops)
+    v = wrap_pi(q.phi - t, ops)
     return (t, u, v), (t >= -EPS) & (v >= -EPS)
 
 
@@ -167,8 +169,8 @@ def left_straight_right(q: Query, ops: Ops) -> tuple[Lengths, Any]:
     """L+ S+ R+ (CSC, eq. 8.2)."""
     rho, theta = polar(q.x + q.sphi, q.y - 1.0 - q.cphi, ops)
     u = ops.sqrt(rho * rho - 4.0)
-    t = mod2pi(theta + ops.atan2(2.0, u), ops)
-    v = mod2pi(t - q.phi, ops)
+    t = wrap_pi(theta + ops.atan2(2.0, u), ops)
+    v = wrap_pi(t - q.phi, ops)
     return (t, u, v), (rho >= 2.0 - EPS) & (t >= -EPS) & (v >= -EPS)
 
 
@@ -243,8 +245,8 @@ def left_x_right90_straight_left90_x_right(q: Query, ops: Ops) -> tuple[Lengths,
     eta = q.y - 1.0 - q.cphi
     rho, theta = polar(xi, eta, ops)
     u = 4.0 - ops.sqrt(rho * rho - 4.0)
-    t = mod2pi(ops.atan2((4.0 - u) * xi - 2.0 * eta, -2.0 * xi + (u - 4.0) * eta), ops)
-    v = mod2pi(t - q.phi, ops)
+    t = wrap_pi(ops.atan2((4.0 - u) * xi - 2.0 * eta, -2.0 * xi + (u - 4.0) * eta), ops)
+    v = wrap_pi(t - q.phi, ops)
     exists = (rho >= 2.0 - EPS) & (u <= EPS)
     return (t, -HALF_PI, u, -HALF_PI, v), exists & (t >= -EPS) & (v >= -EPS)
 
@@ -410,7 +412,7 @@ def _block_shortest(
     c, s = np.cos(a[:, 2]), np.sin(a[:, 2])
     x = (c * dx + s * dy) / r
     y = (-s * dx + c * dy) / r
-    phi = mod2pi(b[:, 2] - a[:, 2], ArrayOps)
+    phi = wrap_pi(b[:, 2] - a[:, 2], ArrayOps)
     sphi, cphi = np.sin(phi), np.cos(phi)
     # identity, time-flip, reflect, both — stacked so each base word runs once
     stacked = Query(

@@ -38,12 +38,10 @@ from scipy import sparse
 from scipy.ndimage import binary_dilation
 from scipy.sparse.csgraph import dijkstra
 
-from planners.paths import Path, wrap_angles
+from planners.paths import Path
+from planners.poses import BoolArray, FloatArray, Pose, wrap_angles
 
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
 CollisionFn = Callable[[FloatArray], BoolArray]
-Pose = tuple[float, float, float]
 
 #: Search outcomes (``SearchResult.reason``).
 REASON_FOUND = "found"

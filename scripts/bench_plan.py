@@ -30,20 +30,20 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from forklift_env import load_scene  # noqa: E402
-from forklift_env.planning import (  # noqa: E402
+from forklift_env.scene import Scene  # noqa: E402
+from forklift_env.scene_planning import (  # noqa: E402
     SceneSpaces,
     draw_plan,
     manipulation_task,
     plan_scene,
 )
-from forklift_env.scene import Scene  # noqa: E402
-from planners.geometry import compose, relative  # noqa: E402
 from planners.manipulation import (  # noqa: E402
     PlannerConfig,
     placement_poses,
     standoff_m,
 )
-from planners.plan import Plan  # noqa: E402
+from planners.plan_records import Plan  # noqa: E402
+from planners.poses import compose, relative  # noqa: E402
 from planners.search import SearchConfig, hybrid_astar  # noqa: E402
 
 BUILTIN = ("thesis", "aisles", "loading")

@@ -6,8 +6,8 @@ from __future__ import annotations
 from typing import Any
 
 from forklift_env import load_scene
-from forklift_env.grasping import grasps_to_dict, synthesise_grasps
-from forklift_env.planning import plan_scene
+from forklift_env.grasping import grasps_to_dict, timed_grasp_synthesis
+from forklift_env.scene_planning import plan_scene
 
 BOXED: dict[str, Any] = {
     "bounds": [-10, -10, 10, 10],
@@ -25,7 +25,7 @@ BOXED: dict[str, Any] = {
 
 def test_boxed_in_pallet_has_no_grasp() -> None:
     scene = load_scene(BOXED)
-    result = grasps_to_dict(synthesise_grasps(scene))
+    result = grasps_to_dict(timed_grasp_synthesis(scene))
     assert result["grasps"] == [] and result["reason"] == "no_grasp"
     plan = plan_scene(scene)
     assert plan.reason == "no_grasp" and not plan.found and not plan.segments
@@ -33,7 +33,7 @@ def test_boxed_in_pallet_has_no_grasp() -> None:
 
 def test_opening_one_side_gives_grasps_from_that_side_only() -> None:
     open_left = {**BOXED, "obstacles": BOXED["obstacles"][:2] + BOXED["obstacles"][3:]}
-    grasps = grasps_to_dict(synthesise_grasps(load_scene(open_left)))["grasps"]
+    grasps = grasps_to_dict(timed_grasp_synthesis(load_scene(open_left)))["grasps"]
     assert grasps
     for g in grasps:
         x, y, yaw = g["pose"]

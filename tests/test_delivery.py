@@ -20,7 +20,7 @@ from forklift_env.kinematics import Truck, TruckLimits, wrap_angle
 from forklift_env.models import FORKLIFT
 from forklift_env.scene import builtin_scene_names, load_scene
 from planners import dubins, reeds_shepp
-from planners.plan import Segment
+from planners.plan_records import Segment
 
 LIMITS = TruckLimits.from_spec(FORKLIFT)
 SOURCES = builtin_scene_names() + [f"random:{seed}" for seed in range(20)]

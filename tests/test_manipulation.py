@@ -27,7 +27,7 @@ from planners.manipulation import (
     standoff_m,
     straight_poses,
 )
-from planners.plan import SEGMENT_KINDS, Plan
+from planners.plan_records import SEGMENT_KINDS, Plan
 from planners.search import SearchConfig
 
 #: The exact rectangle tests are slow on a whole floor; a coarse heuristic grid keeps the

@@ -46,7 +46,7 @@ def test_mesh_obstacle_is_in_the_world_and_the_delivery_avoids_it(tmp_path: Path
 
 
 def test_mesh_obstacle_blocks_the_navigation_cspace(tmp_path: Path) -> None:
-    from forklift_env.planning import SceneSpaces
+    from forklift_env.scene_planning import SceneSpaces
 
     with_tank = SceneSpaces(load_scene(_scene_with_tank(tmp_path, (3.0, -1.5))), n_theta=32)
     without = SceneSpaces(load_scene(THESIS), n_theta=32)

@@ -20,16 +20,16 @@ import pytest
 from forklift_env import World, load_scene
 from forklift_env.cli import main as cli_main
 from forklift_env.models import EPAL, FORKLIFT
-from forklift_env.planning import (
+from forklift_env.scene import Scene, SceneError, Task
+from forklift_env.scene_planning import (
     draw_plan,
     pallet_underside_z_m,
     plan_scene,
     plan_to_dict,
 )
-from forklift_env.scene import Scene, SceneError, Task
 from forklift_env.world import FORKLIFT_NAME, PALLET_PREFIX
 from planners.geometry import compose, relative, wrap_angle
-from planners.plan import SEGMENT_KINDS, Plan
+from planners.plan_records import SEGMENT_KINDS, Plan
 
 RANDOM_SEEDS = tuple(range(10))
 LIFT_STEPS = 7

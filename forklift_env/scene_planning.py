@@ -1,4 +1,7 @@
-"""The manipulation planner on a scene: ``plan_scene``, its JSON and its picture.
+"""The manipulation planner run on a scene: ``plan_scene``, its JSON and its picture.
+
+The planner itself is ``planners.manipulation`` (``plan_manipulation``); what it returns is
+``planners.plan_records.Plan``. This module builds its inputs from a scene.
 
 ``plan_scene(scene)`` builds the planner's inputs from the scene and runs
 ``planners.manipulation.plan_manipulation`` (algorithm 5.2 made real):
@@ -33,22 +36,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from forklift_env.grasping import scene_grasp_synthesis
 from forklift_env.models import ForkliftSpec, PalletSpec
 from forklift_env.scene import Scene, SceneError, solids_overlap
 from planners.box_collision import BoxCollisionTest, convex_hull
 from planners.collision import CSpace, build_cspace
-from planners.geometry import Box, Mesh, Solid, boxes_placed, compose, relative
+from planners.geometry import Box, Mesh, Solid, boxes_placed
 from planners.manipulation import ManipulationTask, PlannerConfig, plan_manipulation
 from planners.pallet_grasps import forklift_bands
-from planners.plan import Plan, Segment, Trial
+from planners.plan_records import Plan, Segment, Trial
+from planners.poses import BoolArray, FloatArray, Pose, compose, relative
 from planners.raster import Grid
-
-FloatArray = NDArray[np.float64]
-BoolArray = NDArray[np.bool_]
-Pose = tuple[float, float, float]
 
 #: Orientations of the navigation C-spaces (θ_m = -π + m 2π/M), the thesis's M = 256: with
 #: 128 the sound margins make about 11 % of the poses called occupied actually free, with

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-Pose = tuple[float, float, float]
+from planners.poses import Pose
 
 SEGMENT_KINDS = ("transit", "insert", "lift", "transfer", "lower", "retreat")
 #: Why no plan exists (``Plan.reason``).

@@ -1,0 +1,267 @@
+"""Conservative rasterisation of solids (boxes, prisms, meshes) on a ``Grid``, per band.
+
+Rasterisation is conservative for every role: a cell is marked as soon as the solid
+overlaps it with positive area (touching an edge does not count). For the robot, the cell
+squares can additionally be grown by ``dilate_m`` and the boxes inflated by ``inflate_m``:
+that is how the collision test accounts for the discretisation (``planners.collision``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+from planners.geometry import Box, Mesh, rotation_2d
+from planners.grid import Band, Grid
+from planners.poses import BoolArray, FloatArray
+
+#: Fraction of a cell by which two shapes must overlap to count (positive area, not touching).
+_OVERLAP_TOL = 1e-9
+
+
+@dataclass(frozen=True, eq=False)
+class Prism:
+    """A vertical prism: a convex polygon ``vertices_m`` (k, 2) extruded over a z-range.
+
+    ``grasp_edges`` lists edge indices e (from vertex e to e + 1) that belong to a grasp zone.
+    """
+
+    vertices_m: FloatArray
+    z_min_m: float = 0.0
+    z_max_m: float = 1.0
+    name: str = ""
+    grasp_edges: tuple[int, ...] = field(default=())
+
+    def __post_init__(self) -> None:
+        v = np.asarray(self.vertices_m, dtype=float)
+        if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 3 or not np.all(np.isfinite(v)):
+            raise ValueError(f"vertices_m must be a finite (k >= 3, 2) array, got {v.shape}")
+        object.__setattr__(self, "vertices_m", v)
+
+
+Shape = Box | Mesh | Prism
+
+
+# ---------------------------------------------------------------------------------------------
+# Polygons of a solid
+
+
+def z_range(shape: Shape) -> tuple[float, float]:
+    """(z_min, z_max) of a solid in metres."""
+    return (float(shape.z_min_m), float(shape.z_max_m))
+
+
+def shape_polygons(shape: Shape, band: Band, inflate_m: float = 0.0) -> list[FloatArray]:
+    """Convex polygons (each (k, 2) m) covering the part of ``shape`` inside ``band``.
+
+    A ``Box`` or ``Prism`` gives its footprint when its z-range overlaps the band (a box is
+    first inflated by ``inflate_m`` on every side of its footprint). A ``Mesh`` gives its
+    triangles that overlap the band, projected on the floor (vertical faces become
+    segments); ``rasterise_shape`` fills the enclosed cells, so a closed mesh gives its full
+    section (conservatively: holes enclosed in the projection are filled too).
+    """
+    if not band.overlaps(*z_range(shape)):
+        return []
+    if isinstance(shape, Box):
+        if inflate_m > 0.0:
+            hx = 0.5 * shape.size_m[0] + inflate_m
+            hy = 0.5 * shape.size_m[1] + inflate_m
+            local = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
+            return [local @ rotation_2d(shape.yaw_rad).T + np.asarray(shape.center_m[:2])]
+        return [shape.footprint()]
+    if isinstance(shape, Prism):
+        return [shape.vertices_m]
+    tri = shape.vertices_m[shape.faces]  # (t, 3, 3)
+    zlo, zhi = tri[:, :, 2].min(axis=1), tri[:, :, 2].max(axis=1)
+    keep = (zlo < band.z_max_m) & (zhi > band.z_min_m)
+    # Triangles lying exactly in a band limit (flat caps) still bound the section.
+    keep |= (zlo == zhi) & (zlo >= band.z_min_m) & (zlo <= band.z_max_m)
+    return [t[:, :2] for t in tri[keep]]
+
+
+def grasp_segments(shape: Shape, inflate_m: float = 0.0) -> list[FloatArray]:
+    """(2, 2) segments (m) of the grasp faces of a ``Box`` or the grasp edges of a ``Prism``.
+
+    With ``inflate_m`` the segments of a box are those of the inflated box.
+    """
+    if isinstance(shape, Box):
+        if not shape.grasp_faces:
+            return []
+        big = Box(
+            shape.center_m,
+            (shape.size_m[0] + 2 * inflate_m, shape.size_m[1] + 2 * inflate_m, shape.size_m[2]),
+            shape.yaw_rad,
+        )
+        return [big.face_segment(f) for f in shape.grasp_faces]
+    if isinstance(shape, Prism):
+        v = shape.vertices_m
+        return [np.stack([v[e % len(v)], v[(e + 1) % len(v)]]) for e in shape.grasp_edges]
+    return []
+
+
+# ---------------------------------------------------------------------------------------------
+# Conservative polygon rasterisation
+
+
+def rasterise_polygons(
+    polygons: Iterable[FloatArray],
+    grid: Grid,
+    *,
+    dilate_m: float = 0.0,
+    out: BoolArray | None = None,
+) -> BoolArray:
+    """Conservative rasterisation of convex polygons (or segments) on ``grid``.
+
+    polygons : convex polygons, each (k, 2) metres, k >= 2 (k = 2 is a segment).
+    dilate_m : each cell square is grown by this much on every side before the test, which
+        rasterises ``polygon ⊕ square(dilate_m)`` (the Minkowski sum with an axis-aligned
+        square of half-side dilate_m).
+    Returns (nx, ny) bool: True where a polygon overlaps the (grown) cell with positive area
+    (for segments: where the segment crosses the open grown cell). Separating-axis test on
+    the cell's axes and every edge normal, vectorised over the cells of each bounding box.
+    """
+    mask = np.zeros(grid.shape, dtype=bool) if out is None else out
+    r = grid.resolution_m
+    h = 0.5 * r + float(dilate_m)
+    tol = _OVERLAP_TOL * r
+    x0, y0 = grid.origin_m
+    nx, ny = grid.shape
+    for poly in polygons:
+        p = np.asarray(poly, dtype=float)
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        # cells whose grown square overlaps the bounding box by more than tol
+        i0 = max(0, math.floor((lo[0] - h - x0) / r - 0.5) + 1)
+        i1 = min(nx - 1, math.ceil((hi[0] + h - x0) / r - 0.5) - 1)
+        j0 = max(0, math.floor((lo[1] - h - y0) / r - 0.5) + 1)
+        j1 = min(ny - 1, math.ceil((hi[1] + h - y0) / r - 0.5) - 1)
+        if i1 < i0 or j1 < j0:
+            continue
+        cx = x0 + (np.arange(i0, i1 + 1) + 0.5) * r
+        cy = y0 + (np.arange(j0, j1 + 1) + 0.5) * r
+        sel = ((cx[:, None] + h - lo[0]) > tol) & ((hi[0] - (cx[:, None] - h)) > tol)
+        sel = sel & ((cy[None, :] + h - lo[1]) > tol) & ((hi[1] - (cy[None, :] - h)) > tol)
+        edges = np.roll(p, -1, axis=0) - p
+        if len(p) == 2:
+            edges = edges[:1]
+        for e in edges:
+            n = np.array([-e[1], e[0]])
+            norm = math.hypot(n[0], n[1])
+            if norm <= 1e-15:
+                continue
+            n = n / norm
+            proj = p @ n
+            pmin, pmax = proj.min(), proj.max()
+            c = cx[:, None] * n[0] + cy[None, :] * n[1]
+            ext = h * (abs(n[0]) + abs(n[1]))
+            sel &= ((c + ext - pmin) > tol) & ((pmax - (c - ext)) > tol)
+        mask[i0 : i1 + 1, j0 : j1 + 1] |= sel
+    return mask
+
+
+def rasterise_convex_batch(
+    polygons: NDArray[np.floating],
+    grid: Grid,
+    *,
+    dilate_m: float = 0.0,
+    windows: tuple[NDArray[np.int64], tuple[int, int]] | None = None,
+) -> BoolArray:
+    """Conservative rasterisation of many convex polygons at once (column scanlines).
+
+    polygons : (B, k, 2) metres, convex, vertices in order (repeat a vertex to pad; k = 2
+        gives segments). dilate_m : cells grown by this on every side (as in
+        ``rasterise_polygons``, whose result this equals).
+    windows : optional ((B, 2) int first cell (i0, j0) of each polygon's window, (w, h)):
+        only the cells [i0, i0 + w) x [j0, j0 + h) of the grid are evaluated per polygon.
+    Returns (B, nx, ny) bool, or (B, w, h) with ``windows``. For each column strip of cells
+    the y-range of the polygon clipped to the strip is the range of its vertices inside the
+    strip and of its edges' crossings of the strip's two sides (exact for convex polygons); a
+    cell is marked when that range overlaps the cell's rows by more than the tolerance and
+    the polygon reaches into the strip. Vectorised over polygons and columns.
+    """
+    poly = np.asarray(polygons, dtype=float)
+    B, k = poly.shape[:2]
+    r = grid.resolution_m
+    d = float(dilate_m)
+    tol = _OVERLAP_TOL * r
+    x0, y0 = grid.origin_m
+    if windows is None:
+        first = np.zeros((B, 2), dtype=np.int64)
+        nx, ny = grid.shape
+    else:
+        first = np.asarray(windows[0], dtype=np.int64).reshape(B, 2)
+        nx, ny = windows[1]
+    # (B, nx) strip left and right sides, (B, ny) row bottoms and tops
+    xa: FloatArray = np.asarray(x0 + (first[:, :1] + np.arange(nx)) * r - d, dtype=float)
+    xb: FloatArray = xa + (r + 2 * d)
+    ya: FloatArray = np.asarray(y0 + (first[:, 1:] + np.arange(ny)) * r - d, dtype=float)
+    yb: FloatArray = ya + (r + 2 * d)
+    px, py = poly[..., 0], poly[..., 1]  # (B, k)
+    qx, qy = np.roll(px, -1, axis=1), np.roll(py, -1, axis=1)
+    if k == 2:
+        qx, qy = qx.copy(), qy.copy()
+        qx[:, 1], qy[:, 1] = px[:, 1], py[:, 1]  # one edge, the second degenerate
+    ax, ay, bx, by = (v[..., None] for v in (px, py, qx, qy))  # (B, k, 1)
+    dxe = bx - ax
+    vertical = dxe == 0.0
+    with np.errstate(divide="ignore"):
+        inv = np.where(vertical, 0.0, 1.0 / np.where(vertical, 1.0, dxe))
+    slope = (by - ay) * inv
+
+    def crossing(lines: FloatArray) -> tuple[FloatArray, FloatArray]:
+        X = lines[:, None, :]  # (B, 1, L)
+        t = (X - ax) * inv
+        yi = ay + (X - ax) * slope
+        ok = (t >= 0.0) & (t <= 1.0) & ~vertical
+        lo = np.where(ok, yi, np.inf).min(axis=1)
+        hi = np.where(ok, yi, -np.inf).max(axis=1)
+        vert = vertical & (np.abs(X - ax) <= 1e-12)
+        lo = np.minimum(lo, np.where(vert, np.minimum(ay, by), np.inf).min(axis=1))
+        hi = np.maximum(hi, np.where(vert, np.maximum(ay, by), -np.inf).max(axis=1))
+        return lo, hi  # (B, L)
+
+    lo_a, hi_a = crossing(xa)
+    lo_b, hi_b = crossing(xb)
+    inside = (px[:, :, None] >= xa[:, None, :]) & (px[:, :, None] <= xb[:, None, :])
+    lo_v = np.where(inside, py[:, :, None], np.inf).min(axis=1)
+    hi_v = np.where(inside, py[:, :, None], -np.inf).max(axis=1)
+    lo = np.minimum(np.minimum(lo_a, lo_b), lo_v)  # (B, nx)
+    hi = np.maximum(np.maximum(hi_a, hi_b), hi_v)
+    reach = (px.max(axis=1)[:, None] > xa + tol) & (px.min(axis=1)[:, None] < xb - tol)
+    return (
+        reach[:, :, None]
+        & (hi[:, :, None] > ya[:, None, :] + tol)
+        & (lo[:, :, None] < yb[:, None, :] - tol)
+    )
+
+
+def rasterise_shape(
+    shape: Shape, grid: Grid, band: Band, *, dilate_m: float = 0.0, inflate_m: float = 0.0
+) -> BoolArray:
+    """(nx, ny) bool cells of ``shape`` inside ``band`` (conservative; meshes hole-filled)."""
+    polys = shape_polygons(shape, band, inflate_m)
+    mask = rasterise_polygons(polys, grid, dilate_m=dilate_m)
+    if isinstance(shape, Mesh) and mask.any():
+        mask = ndimage.binary_fill_holes(mask)
+    return mask
+
+
+def outside_polygon(polygon: FloatArray, grid: Grid) -> BoolArray:
+    """(nx, ny) bool: cells not entirely inside the convex ``polygon`` (k, 2) m, CCW or CW."""
+    p = np.asarray(polygon, dtype=float)
+    r = grid.resolution_m
+    xs = grid.origin_m[0] + np.arange(grid.shape[0] + 1) * r
+    ys = grid.origin_m[1] + np.arange(grid.shape[1] + 1) * r
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    area = 0.5 * float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
+    sign = 1.0 if area >= 0 else -1.0
+    inside = np.ones(X.shape, dtype=bool)
+    for a, b in zip(p, np.roll(p, -1, axis=0), strict=False):
+        cross = (b[0] - a[0]) * (Y - a[1]) - (b[1] - a[1]) * (X - a[0])
+        inside &= sign * cross >= -1e-12
+    corners = inside[:-1, :-1] & inside[1:, :-1] & inside[:-1, 1:] & inside[1:, 1:]
+    return ~corners

@@ -1,0 +1,450 @@
+"""Robot bitmaps A* (thesis ch. 3-4): the robot drawn anew at every orientation and opening.
+
+Robot bitmaps are always drawn from the transformed polygons, never by rotating a bitmap;
+the grasp zone FA (the ``grasp_faces`` of boxes, ``grasp_edges`` of prisms) gets ``V_A``.
+``RobotMargins`` grow the drawing for the soundness of the collision test.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import ndimage
+
+from planners.geometry import Box, Mesh, rotation_2d
+from planners.grid import ALL_HEIGHTS, EIGHT, Band, Grid, contour_length
+from planners.poses import BoolArray, FloatArray, IntArray
+from planners.rasterise import (
+    Prism,
+    Shape,
+    grasp_segments,
+    rasterise_convex_batch,
+    rasterise_polygons,
+    rasterise_shape,
+    z_range,
+)
+
+RobotParts = Sequence[Shape]
+
+
+def orientations(n_theta: int) -> FloatArray:
+    """(M,) the thesis's orientations θ_m = -π + m·2π/M, m = 0..M-1 (rad)."""
+    if isinstance(n_theta, bool) or not isinstance(n_theta, (int, np.integer)):
+        raise ValueError(f"n_theta must be an integer, got {n_theta!r}")
+    if not 1 <= int(n_theta) <= 4096:
+        raise ValueError(f"n_theta must be in [1, 4096], got {n_theta}")
+    return np.asarray(
+        -math.pi + np.arange(int(n_theta)) * (2.0 * math.pi / int(n_theta)), dtype=float
+    )
+
+
+def _rotated(shape: Shape, theta: float) -> Shape:
+    if isinstance(shape, Box):
+        return shape.placed((0.0, 0.0, theta))
+    rot = rotation_2d(theta)
+    if isinstance(shape, Prism):
+        return Prism(
+            shape.vertices_m @ rot.T, shape.z_min_m, shape.z_max_m, shape.name, shape.grasp_edges
+        )
+    v = shape.vertices_m.copy()
+    v[:, :2] = v[:, :2] @ rot.T
+    return Mesh(v, shape.faces, shape.name)
+
+
+def _footprint_points(shape: Shape) -> FloatArray:
+    if isinstance(shape, Box):
+        return shape.footprint()
+    if isinstance(shape, Prism):
+        return shape.vertices_m
+    return shape.vertices_m[:, :2]
+
+
+def shape_radius(shape: Shape) -> float:
+    """Largest distance (m) from the body origin of a point of the solid's footprint."""
+    pts = _footprint_points(shape)
+    return float(np.max(np.hypot(pts[:, 0], pts[:, 1])))
+
+
+@dataclass(frozen=True)
+class RobotMargins:
+    """How the robot's bitmaps are grown for soundness (metres, radians).
+
+    translation_m : cell squares grown by this (axis-aligned, per side): covers a pose up to
+        this far from the cell centre in x and in y (half a cell for the nearest cell).
+    rotation_rad : every part inflated by the sweep of its farthest point over this angle,
+        ``2 ρ sin(rotation_rad / 2)`` (half an orientation step for the nearest orientation).
+    clearance_m : extra inflation of every part (a safety distance).
+    """
+
+    translation_m: float = 0.0
+    rotation_rad: float = 0.0
+    clearance_m: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("translation_m", "rotation_rad", "clearance_m"):
+            v = float(getattr(self, name))
+            if not math.isfinite(v) or v < 0.0:
+                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+
+    def inflation_m(self, radius_m: float) -> float:
+        """Inflation (m) of a part whose farthest point is ``radius_m`` from the origin."""
+        return 2.0 * radius_m * math.sin(0.5 * self.rotation_rad) + self.clearance_m
+
+    def box_inflation_m(self, box: Box) -> tuple[float, float]:
+        """Inflation (m) of a box along its own x and y axes covering its rotation by up to
+        ``rotation_rad`` about the robot's origin, plus the clearance.
+
+        A point q (in the box's axes, from the robot's origin) rotated by φ moves by
+        ((cos φ - 1) qx - sin φ qy, sin φ qx + (cos φ - 1) qy) in those axes (rotations
+        commute), so |Δx| <= (1 - cos Φ) max|qx| + sin Φ max|qy| and likewise for y, Φ the
+        largest angle: tighter than the isotropic ``inflation_m`` for long parts.
+        """
+        phi = self.rotation_rad
+        c1 = 1.0 - math.cos(min(phi, math.pi))
+        s1 = math.sin(min(phi, 0.5 * math.pi))
+        q = box.footprint() @ rotation_2d(box.yaw_rad)  # corners in the box's axes
+        qx, qy = float(np.abs(q[:, 0]).max()), float(np.abs(q[:, 1]).max())
+        return (
+            c1 * qx + s1 * qy + self.clearance_m,
+            s1 * qx + c1 * qy + self.clearance_m,
+        )
+
+
+#: No growth: bitmaps exact for poses on the grid (immutable, shared).
+NO_MARGINS = RobotMargins()
+
+
+@dataclass(frozen=True, eq=False)
+class RobotKernels:
+    """Robot bitmaps A* for every spread, orientation and band, drawn anew from polygons.
+
+    resolution_m : cell side (m).
+    thetas_rad : (M,) orientations; spreads_m : (P,) gripper openings (fork spreads).
+    bands : the height bands (nb).
+    occupancy : (P, M, nb, K, K) bool, robot cells; fa : same shape, grasp-zone cells FA.
+    centre : c, the kernel cell (c, c) holds the robot origin; K = 2c + 1.
+    v_grasp : V_A, the weight of FA cells (A* = 1 on the robot, V_A on FA).
+    margins : the growth applied; radius_m : the robot's largest radius (m).
+    """
+
+    resolution_m: float
+    thetas_rad: FloatArray
+    spreads_m: FloatArray
+    bands: tuple[Band, ...]
+    occupancy: BoolArray
+    fa: BoolArray
+    centre: int
+    v_grasp: int
+    margins: RobotMargins
+    radius_m: float
+
+    @property
+    def size(self) -> int:
+        return 2 * self.centre + 1
+
+    def weights(self, p: int, m: int) -> IntArray:
+        """(nb, K, K) int64 A* for spread index p and orientation index m."""
+        a = self.occupancy[p, m].astype(np.int64)
+        a[self.fa[p, m]] = self.v_grasp
+        return a
+
+    def union_connected(self) -> bool:
+        """True when, for every spread and orientation, the union over bands is 8-connected."""
+        for p in range(self.occupancy.shape[0]):
+            for m in range(self.occupancy.shape[1]):
+                u = self.occupancy[p, m].any(axis=0)
+                if u.any() and ndimage.label(u, structure=EIGHT)[1] != 1:
+                    return False
+        return True
+
+
+def _draw_part(
+    shape: Shape, theta: float, kgrid: Grid, bands: Sequence[Band], margins: RobotMargins
+) -> tuple[BoolArray, BoolArray | None, list[int]]:
+    """Cells (and FA cells) of one robot part rotated by theta; per band only for meshes."""
+    d = margins.inflation_m(shape_radius(shape))
+    rs = _rotated(shape, theta)
+    is_box = isinstance(rs, Box)
+    dil = margins.translation_m + (0.0 if is_box else d)
+    segs = grasp_segments(rs, d if is_box else 0.0)
+    in_bands = [b for b, band in enumerate(bands) if band.overlaps(*z_range(rs))]
+    if not in_bands:
+        return np.zeros(kgrid.shape, dtype=bool), None, []
+    seg_cells = (
+        rasterise_polygons(segs, kgrid, dilate_m=dil + 0.25 * kgrid.resolution_m) if segs else None
+    )
+    if isinstance(rs, Mesh):
+        stack = np.zeros((len(bands), *kgrid.shape), dtype=bool)
+        for b in in_bands:
+            stack[b] = rasterise_shape(rs, kgrid, bands[b], dilate_m=dil)
+        return stack, None, in_bands
+    cells = rasterise_shape(
+        rs, kgrid, bands[in_bands[0]], dilate_m=dil, inflate_m=d if is_box else 0.0
+    )
+    return cells, (cells & seg_cells) if seg_cells is not None else None, in_bands
+
+
+def robot_kernels(
+    parts: RobotParts | Callable[[float], RobotParts],
+    resolution_m: float,
+    thetas_rad: Sequence[float] | FloatArray,
+    spreads_m: Sequence[float] = (0.0,),
+    bands: Sequence[Band] = ALL_HEIGHTS,
+    *,
+    margins: RobotMargins = NO_MARGINS,
+    v_grasp: int | None = None,
+    k: float = 2.0,
+    max_bytes: float = 2e9,
+) -> RobotKernels:
+    """Draw A* for every (spread, orientation, band).
+
+    parts : the robot's solids in its own frame (``Box``, ``Prism`` or ``Mesh``); or a
+        callable ``spread_m -> solids`` for a gripper with a variable opening (thesis 4.4).
+        Grasp zones FA: the ``grasp_faces`` of boxes and ``grasp_edges`` of prisms.
+    resolution_m : cell side (m); thetas_rad : orientations (rad); spreads_m : openings (m).
+    v_grasp : V_A; None = ``ceil(k * len(∂A*))`` with ∂A* the contour of the robot's union
+        over bands at the first spread and orientation (thesis algorithm 4.2, line 3).
+    A robot smaller than one cell in every band is refused: the resolution does not resolve it.
+
+    The steps: check the inputs; list the parts at every spread; size the kernel window;
+    find the distinct parts (a part common to every spread is drawn once); draw every
+    part's polygon and grasp segments at every orientation (half of them when the
+    orientations are symmetric under a half turn); OR them into the occupancy and FA
+    stacks; check the resolution resolves the robot; weigh FA.
+    """
+    r, th, sp = _checked_inputs(resolution_m, thetas_rad, spreads_m, bands)
+    part_lists = _parts_at_spreads(parts, sp)
+    radius = max(shape_radius(s) for pl in part_lists for s in pl)
+    kgrid, c = _kernel_grid(radius, margins, r, sp.size * th.size * len(bands), max_bytes)
+    size = kgrid.shape[0]
+    occ = np.zeros((sp.size, th.size, len(bands), size, size), dtype=bool)
+    fa = np.zeros_like(occ)
+    uniq, users = _distinct_parts(part_lists)
+    mirror = _half_turn_symmetric(th)
+    th_draw = th[: th.size // 2] if mirror else th
+    items = _polygon_jobs(uniq, users, th, kgrid, bands, margins, occ)
+    drawn = _draw_polygons(items, th_draw, kgrid, mirror)
+    _accumulate(uniq, users, drawn, bands, occ, fa)
+    if not occ.any(axis=(2, 3, 4)).all():
+        raise ValueError("parts: the robot has no cell in any band at some orientation")
+    _check_resolved(part_lists[0], r)
+    if v_grasp is None:
+        v_a = max(1, math.ceil(k * contour_length(occ[0, 0].any(axis=0))))
+    else:
+        v_a = int(v_grasp)
+        if v_a < 1:
+            raise ValueError(f"v_grasp must be >= 1, got {v_grasp}")
+    return RobotKernels(r, th, sp, tuple(bands), occ, fa, c, v_a, margins, radius)
+
+
+def _checked_inputs(
+    resolution_m: float,
+    thetas_rad: Sequence[float] | FloatArray,
+    spreads_m: Sequence[float],
+    bands: Sequence[Band],
+) -> tuple[float, FloatArray, FloatArray]:
+    """(resolution, (M,) orientations, (P,) spreads) as floats; ``ValueError`` if unusable."""
+    r = float(resolution_m)
+    if not math.isfinite(r) or r <= 0.0:
+        raise ValueError(f"resolution_m must be a positive finite number, got {resolution_m!r}")
+    th = np.asarray(thetas_rad, dtype=float).reshape(-1)
+    if th.size == 0 or not np.all(np.isfinite(th)):
+        raise ValueError("thetas_rad must be a non-empty finite sequence")
+    sp = np.asarray(spreads_m, dtype=float).reshape(-1)
+    if sp.size == 0 or not np.all(np.isfinite(sp)):
+        raise ValueError("spreads_m must be a non-empty finite sequence")
+    if not bands:
+        raise ValueError("bands is empty")
+    return r, th, sp
+
+
+def _parts_at_spreads(
+    parts: RobotParts | Callable[[float], RobotParts], spreads: FloatArray
+) -> list[list[Shape]]:
+    """The robot's solids at every spread (a fixed robot: the same list for each)."""
+    fixed = parts
+    at_spread: Callable[[float], Sequence[Shape]] = (
+        parts if callable(parts) else (lambda _s: fixed)  # type: ignore[assignment,return-value]
+    )
+    part_lists = [list(at_spread(float(s))) for s in spreads]
+    if any(not pl for pl in part_lists):
+        raise ValueError("parts is empty: the robot has no solid")
+    for pl in part_lists:
+        for s in pl:
+            if not isinstance(s, (Box, Prism, Mesh)):
+                raise ValueError(f"parts must be Box, Prism or Mesh, got {type(s).__name__}")
+    return part_lists
+
+
+def _kernel_grid(
+    radius_m: float, margins: RobotMargins, r: float, n_kernels: int, max_bytes: float
+) -> tuple[Grid, int]:
+    """The (K, K) kernel grid centred on the robot origin, and its centre cell c (K = 2c + 1);
+    ``ValueError`` when the ``n_kernels`` bitmaps (occupancy and FA) exceed ``max_bytes``."""
+    grow = margins.inflation_m(radius_m) + margins.translation_m + r
+    c = int(math.ceil((radius_m + grow) / r + 0.5)) + 1
+    size = 2 * c + 1
+    nbytes = 2.0 * n_kernels * size * size
+    if nbytes > max_bytes:
+        raise ValueError(
+            f"resolution_m={r}: robot bitmaps need {nbytes / 1e9:.2f} GB "
+            f"(> max_bytes={max_bytes / 1e9:.2f} GB); use a coarser resolution or fewer angles"
+        )
+    return Grid((-(c + 0.5) * r, -(c + 0.5) * r), r, (size, size)), c
+
+
+def _distinct_parts(part_lists: list[list[Shape]]) -> tuple[list[Shape], list[list[int]]]:
+    """The distinct parts over all spreads (boxes compare by value) and, per part, the
+    spread indices that use it."""
+    uniq: list[Shape] = []
+    users: list[list[int]] = []
+    for p, pl in enumerate(part_lists):
+        for s in pl:
+            for u, known in enumerate(uniq):
+                if known is s or (isinstance(s, Box) and s == known):
+                    if p not in users[u]:
+                        users[u].append(p)
+                    break
+            else:
+                uniq.append(s)
+                users.append([p])
+    return uniq, users
+
+
+def _half_turn_symmetric(th: FloatArray) -> bool:
+    """True when the second half of the orientations is the first half plus π: θ + π is the
+    point reflection of θ about the origin (the growth is symmetric too), so only the first
+    half needs drawing (the thesis's orientations are)."""
+    half = th.size // 2
+    return th.size % 2 == 0 and bool(
+        np.allclose(np.angle(np.exp(1j * (th[half:] - th[:half] - math.pi))), 0.0, atol=1e-12)
+    )
+
+
+#: A polygon to draw: (part index, grasp-segment index or -1 for the part itself, (k, 2)
+#: polygon in the robot frame, dilation m).
+_Job = tuple[int, int, FloatArray, float]
+
+
+def _polygon_jobs(
+    uniq: list[Shape],
+    users: list[list[int]],
+    th: FloatArray,
+    kgrid: Grid,
+    bands: Sequence[Band],
+    margins: RobotMargins,
+    occ: BoolArray,
+) -> list[_Job]:
+    """The polygons of every box and prism part (grown by the margins) and of their grasp
+    segments, grouped by vertex count and dilation; mesh parts are drawn into ``occ`` here,
+    at every orientation and band."""
+    r = kgrid.resolution_m
+    jobs: dict[tuple[int, float], list[tuple[int, int, FloatArray]]] = {}
+    for u, s in enumerate(uniq):
+        in_bands = [b for b, band in enumerate(bands) if band.overlaps(*z_range(s))]
+        if not in_bands:
+            continue
+        d = margins.inflation_m(shape_radius(s))
+        if isinstance(s, Mesh):
+            for m, theta in enumerate(th):
+                cells3, _, _ = _draw_part(s, float(theta), kgrid, bands, margins)
+                for p in users[u]:
+                    occ[p, m] |= cells3
+            continue
+        if isinstance(s, Box):
+            dx, dy = margins.box_inflation_m(s)
+            big = Box(
+                s.center_m,
+                (s.size_m[0] + 2 * dx, s.size_m[1] + 2 * dy, s.size_m[2]),
+                s.yaw_rad,
+                grasp_faces=s.grasp_faces,
+            )
+            local = big.footprint()
+            dil = margins.translation_m
+            segs = [big.face_segment(f) for f in big.grasp_faces]
+        else:
+            local = s.vertices_m
+            dil = margins.translation_m + d
+            segs = grasp_segments(s)
+        jobs.setdefault((local.shape[0], dil), []).append((u, -1, local))
+        # grasp faces often lie on cell edges: a quarter cell more catches the cells on
+        # both sides, and the part's own cells among them are its FA cells
+        for n_s, seg in enumerate(segs):
+            jobs.setdefault((2, dil + 0.25 * r), []).append((u, n_s, seg))
+    return [(u, n_s, loc, dil) for (_k, dil), group in jobs.items() for u, n_s, loc in group]
+
+
+def _draw_polygons(
+    items: list[_Job], th_draw: FloatArray, kgrid: Grid, mirror: bool
+) -> dict[tuple[int, int], BoolArray]:
+    """(M, K, K) cells of every job's polygon at every orientation, each drawn in its
+    window, in threads (numpy releases the GIL); with ``mirror`` the second half of the
+    orientations is the point reflection of the first."""
+    r = kgrid.resolution_m
+    size = kgrid.shape[0]
+    rots = np.stack([rotation_2d(float(t)) for t in th_draw])  # (M', 2, 2)
+    mdraw = th_draw.size
+
+    def draw(loc: FloatArray, dil: float) -> BoolArray:
+        polys = np.einsum("kd,med->mke", loc, rots)  # (M', k, 2)
+        lo = np.floor((polys.min(axis=1) - dil - kgrid.origin_m[0]) / r).astype(np.int64) - 1
+        hi = np.ceil((polys.max(axis=1) + dil - kgrid.origin_m[0]) / r).astype(np.int64) + 1
+        w = int(min(size, (hi - lo).max() + 1))
+        first = np.clip(lo, 0, size - w)
+        win = rasterise_convex_batch(polys, kgrid, dilate_m=dil, windows=(first, (w, w)))
+        full = np.zeros((mdraw, size, size), dtype=bool)
+        rows = first[:, :1] + np.arange(w)  # (M', w)
+        cols = first[:, 1:] + np.arange(w)
+        full[np.arange(mdraw)[:, None, None], rows[:, :, None], cols[:, None, :]] = win
+        return full
+
+    drawn: dict[tuple[int, int], BoolArray] = {}
+    threads = max(1, len(os.sched_getaffinity(0)))
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        futures = [pool.submit(draw, loc, dil) for _, _, loc, dil in items]
+        for (u, n_s, _, _), f in zip(items, futures, strict=True):
+            cells = f.result()
+            if mirror:
+                cells = np.concatenate([cells, cells[:, ::-1, ::-1]], axis=0)
+            drawn[(u, n_s)] = cells
+    return drawn
+
+
+def _accumulate(
+    uniq: list[Shape],
+    users: list[list[int]],
+    drawn: dict[tuple[int, int], BoolArray],
+    bands: Sequence[Band],
+    occ: BoolArray,
+    fa: BoolArray,
+) -> None:
+    """OR every drawn part into the occupancy of its bands and spreads; its cells under its
+    grasp segments into FA."""
+    for u, s in enumerate(uniq):
+        if (u, -1) not in drawn:
+            continue
+        cells = drawn[(u, -1)]
+        hits = [drawn[key] for key in drawn if key[0] == u and key[1] >= 0]
+        fa_cells = cells & np.logical_or.reduce(hits) if hits else None
+        in_bands = [b for b, band in enumerate(bands) if band.overlaps(*z_range(s))]
+        for p in users[u]:
+            for b in in_bands:
+                occ[p, :, b] |= cells
+                if fa_cells is not None:
+                    fa[p, :, b] |= fa_cells
+
+
+def _check_resolved(parts: Sequence[Shape], r: float) -> None:
+    """``ValueError`` unless the robot's footprint is at least two cells across."""
+    pts = np.vstack([_footprint_points(s) for s in parts])
+    span = float(min(np.ptp(pts[:, 0]), np.ptp(pts[:, 1])))
+    if r > 0.5 * span:
+        raise ValueError(
+            f"resolution_m={r} does not resolve the robot: its footprint is {span:.3g} m "
+            "across, at least two cells are needed"
+        )
