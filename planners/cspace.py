@@ -33,6 +33,7 @@ Borders (``mode``):
 from __future__ import annotations
 
 import math
+import os
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -144,6 +145,9 @@ def resolve_mode(scene: SceneBitmaps, kernels: RobotKernels, mode: str | None) -
     return "border" if has_border and kernels.union_connected() else "pad"
 
 
+METHODS = ("auto", "fft", "sets")
+
+
 def compute_cspace(
     scene: SceneBitmaps,
     kernels: RobotKernels,
@@ -154,20 +158,28 @@ def compute_cspace(
     workers: int | None = None,
     max_bytes: float = MAX_BYTES,
     chunk: int | None = None,
+    method: str = "auto",
+    runs: tuple[NDArray[np.int32], NDArray[np.int64]] | None = None,
 ) -> CSpaceResult:
-    """CE and ACE for every spread and orientation of ``kernels`` on ``scene`` by FFT.
+    """CE and ACE for every spread and orientation of ``kernels`` on ``scene``.
 
     scene : E*, AE* per band (``rasterise_scene``); kernels : A* per (p, m, band), same
         bands and resolution as the scene.
     keep_stacks : also return the full CE and ACE stacks (P, M, nx, ny) int64.
     with_ace : compute ACE and the grasp boundary (False: only the free stack, for a pure
         collision test).
-    workers : threads for scipy.fft (default: every core).
+    workers : threads (default: every core).
     max_bytes : refuse (ValueError) before allocating if the kept stacks and the working
         spectra would exceed this many bytes.
+    method : "fft" (the thesis's correlation by FFT), "sets" (the free stack by exact bit
+        sets, ``planners.bitset_cspace``: only without ACE and stacks), or "auto" ("sets"
+        where it applies, else "fft"). Both give the same free stack, bit for bit.
+    runs : ``bitset_cspace.kernel_runs`` of the kernels' occupancy, if already known.
     Returns a ``CSpaceResult`` with the packed free stack and the grasp boundary.
     """
     grid = scene.grid
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if len(scene.bands) != len(kernels.bands):
         raise ValueError("scene and kernels have different bands")
     if abs(grid.resolution_m - kernels.resolution_m) > 1e-12 * grid.resolution_m:
@@ -175,9 +187,34 @@ def compute_cspace(
             f"resolution mismatch: scene {grid.resolution_m} m, kernels {kernels.resolution_m} m"
         )
     mode = resolve_mode(scene, kernels, mode)
+    _check_fits(scene, kernels, mode)
+    workers = workers or (len(os.sched_getaffinity(0)) or 1)
+    sets_apply = not with_ace and not keep_stacks
+    if method == "sets" and not sets_apply:
+        raise ValueError(
+            "method='sets' computes the free stack only: with_ace and keep_stacks False"
+        )
+    if method == "sets" or (method == "auto" and sets_apply):
+        return _sets_cspace(scene, kernels, mode, workers, max_bytes, runs)
+    fft_shape = _fft_shape(scene, kernels, mode)
+    dts = _precisions(scene, kernels, with_ace)
+    for attempt in (0, 1):
+        dt_ce, dt_ace = dts if attempt == 0 else (np.float64, np.float64 if with_ace else None)
+        out = _fft_cspace(
+            scene, kernels, mode, fft_shape, dt_ce, dt_ace, keep_stacks, workers, max_bytes, chunk
+        )
+        if out is not None:
+            return out
+        if dt_ce is np.float64 and dt_ace in (np.float64, None):
+            break
+    raise RuntimeError("FFT round-off exceeded a quarter even in double precision")
+
+
+def _check_fits(scene: SceneBitmaps, kernels: RobotKernels, mode: str) -> None:
+    """ValueError when no pose of the robot can be free on this grid, or the grid is too
+    small for mode "valid"."""
     nb, nx, ny = scene.e.shape
-    c, K = kernels.centre, kernels.size
-    P, M = kernels.occupancy.shape[:2]
+    K = kernels.size
     union: BoolArray = np.asarray(kernels.occupancy.any(axis=2), dtype=bool)  # (P, M, K, K)
     rows, cols = union.any(axis=3), union.any(axis=2)  # (P, M, K)
     idx = np.arange(K)
@@ -191,33 +228,81 @@ def compute_cspace(
         )
     if mode == "valid" and (nx < K or ny < K):
         raise ValueError(f"mode='valid' needs a grid of at least {K} x {K} cells")
-    if mode == "pad":
-        fft_shape = (_fft_len(max(nx + c, K)), _fft_len(max(ny + c, K)))
-    else:
-        fft_shape = (_fft_len(max(nx, K)), _fft_len(max(ny, K)))
-    workers = workers or (len(__import__("os").sched_getaffinity(0)) or 1)
-    L1, L2 = fft_shape
-    L2 // 2 + 1
 
-    # Precision: |result| <= ||A||_1 max|S| bounds every value; FFT round-off stays near
-    # 4 ε max|result| (measured), so single precision is used while 8 ε ||A||_1 max|S| < 1/2,
-    # and every result is checked after rounding (residual < 1/4, else double precision).
+
+def _sets_cspace(
+    scene: SceneBitmaps,
+    kernels: RobotKernels,
+    mode: str,
+    workers: int,
+    max_bytes: float,
+    runs: tuple[NDArray[np.int32], NDArray[np.int64]] | None,
+) -> CSpaceResult:
+    """The free stack by exact bit sets (``planners.bitset_cspace``), no ACE."""
+    from planners.bitset_cspace import free_bits_by_sets, work_bytes
+
+    nb, nx, ny = scene.e.shape
+    c = kernels.centre
+    P, M = kernels.occupancy.shape[:2]
+    need = stack_bytes(kernels, scene.grid, False) + work_bytes(nb, nx, ny, c, P * M)
+    if need > max_bytes:
+        raise ValueError(
+            f"the C-space needs {need / 1e9:.2f} GB (> max_bytes={max_bytes / 1e9:.2f} GB) for "
+            f"{P} spreads x {M} orientations on {nx} x {ny} cells; use a coarser grid or fewer "
+            "orientations"
+        )
+    # CE = 0 iff no robot cell (weight 1 or V_A) lies on an obstacle cell: a 0/1 question
+    robot = kernels.occupancy | kernels.fa
+    free_bits = free_bits_by_sets(
+        scene.e != 0,
+        robot,
+        c,
+        outside=1 if mode == "pad" else 0,
+        runs=runs,
+        workers=workers,
+    )
+    if mode == "valid":  # poses whose kernel leaves the grid are not evaluated: not free
+        inside = np.zeros((nx, ny), dtype=bool)
+        inside[c : nx - c, c : ny - c] = True
+        free_bits &= np.packbits(inside, axis=-1)
+    none = np.zeros(0, np.int32)
+    empty = GraspBoundary(none, none, none, none, np.zeros(0, np.int64))
+    return CSpaceResult(
+        scene.grid,
+        kernels.thetas_rad,
+        kernels.spreads_m,
+        mode,
+        free_bits,
+        empty,
+        None,
+        None,
+        ("sets", "none"),
+    )
+
+
+def _fft_shape(scene: SceneBitmaps, kernels: RobotKernels, mode: str) -> tuple[int, int]:
+    """The transform size: the grid (circular modes) or the grid plus the kernel's
+    half-width (mode "pad"), at least the kernel, rounded up to a fast length."""
+    nx, ny = scene.e.shape[1:]
+    c, K = kernels.centre, kernels.size
+    if mode == "pad":
+        return (_fft_len(max(nx + c, K)), _fft_len(max(ny + c, K)))
+    return (_fft_len(max(nx, K)), _fft_len(max(ny, K)))
+
+
+def _precisions(scene: SceneBitmaps, kernels: RobotKernels, with_ace: bool) -> tuple[Any, Any]:
+    """The floating types of CE and ACE (None without ACE).
+
+    |result| <= ||A||_1 max|S| bounds every value; FFT round-off stays near 4 ε max|result|
+    (measured), so single precision is used while 8 ε ||A||_1 max|S| < 1/2, and every
+    result is checked after rounding (residual < 1/4, else double precision).
+    """
     occ_n = kernels.occupancy.sum(axis=(3, 4), dtype=np.float64)  # (P, M, nb)
     fa_n = kernels.fa.sum(axis=(3, 4), dtype=np.float64)
     a_l1 = float((occ_n + (float(kernels.v_grasp) - 1.0) * fa_n).sum(axis=2).max())
     e_max = 1.0
     ae_max = float(max(1, int(scene.ae.max()) if scene.ae.size else 1))
-    dts = (_choose_dtype(a_l1 * e_max), _choose_dtype(a_l1 * ae_max) if with_ace else None)
-    for attempt in (0, 1):
-        dt_ce, dt_ace = dts if attempt == 0 else (np.float64, np.float64 if with_ace else None)
-        out = _fft_cspace(
-            scene, kernels, mode, fft_shape, dt_ce, dt_ace, keep_stacks, workers, max_bytes, chunk
-        )
-        if out is not None:
-            return out
-        if dt_ce is np.float64 and dt_ace in (np.float64, None):
-            break
-    raise RuntimeError("FFT round-off exceeded a quarter even in double precision")
+    return (_choose_dtype(a_l1 * e_max), _choose_dtype(a_l1 * ae_max) if with_ace else None)
 
 
 def _choose_dtype(bound: float) -> Any:
@@ -225,35 +310,53 @@ def _choose_dtype(bound: float) -> Any:
     return np.float32 if 8.0 * _EPS[np.float32] * bound < 0.5 else np.float64
 
 
-def _fft_cspace(
+_COMPLEX: dict[Any, Any] = {np.float32: np.complex64, np.float64: np.complex128}
+
+
+@dataclass(frozen=True)
+class _FFTSetup:
+    """What every chunk of orientations of one FFT C-space shares.
+
+    fft_shape : (L1, L2) transform size; dt_ce, dt_ace : precisions (dt_ace None: no ACE);
+    dt_k : precision of the kernels' spectra; hats, ph_hats : the scene spectra per key
+    ("ce", "ace"), and the same times the phase of the half-turn (``ph_hats`` empty when
+    the orientations are not symmetric); shared : (M, nb) bands whose bitmap is the same
+    for every spread; sym : the second half of the orientations is the point reflection of
+    the first; window : the poses evaluated (slices in x and y).
+    """
+
+    fft_shape: tuple[int, int]
+    dt_ce: Any
+    dt_ace: Any
+    dt_k: Any
+    hats: dict[str, NDArray[Any]]
+    ph_hats: dict[str, NDArray[Any]]
+    shared: BoolArray
+    sym: bool
+    window: tuple[slice, slice]
+
+
+def _chunk_size(
     scene: SceneBitmaps,
     kernels: RobotKernels,
-    mode: str,
     fft_shape: tuple[int, int],
-    dt_ce: Any,
-    dt_ace: Any,
+    dts: tuple[Any, Any, Any],
     keep_stacks: bool,
     workers: int,
     max_bytes: float,
     chunk: int | None,
-) -> CSpaceResult | None:
-    """The C-space in the given precisions; None when the rounding check fails."""
-    grid = scene.grid
+) -> int:
+    """Orientations per chunk, and the ValueError when the memory needed exceeds max_bytes."""
+    dt_ce, dt_a, dt_k = dts
     nb, nx, ny = scene.e.shape
-    c = kernels.centre
     P, M = kernels.occupancy.shape[:2]
     L1, L2 = fft_shape
     L2h = L2 // 2 + 1
-    with_ace = dt_ace is not None
-    dt_a = dt_ace if dt_ace is not None else dt_ce
-    dt_k = np.float64 if np.float64 in (dt_ce, dt_a) else np.float32
-    cdt: dict[Any, Any] = {np.float32: np.complex64, np.float64: np.complex128}
-    csize: dict[Any, int] = {t: np.dtype(cdt[t]).itemsize for t in cdt}
-
+    csize = {t: np.dtype(_COMPLEX[t]).itemsize for t in _COMPLEX}
     per_kernel = nb * L1 * L2h * csize[dt_k] + 2 * L1 * L2h * (csize[dt_ce] + csize[dt_a])
     per_kernel += 3 * L1 * L2 * 8
     scene_bytes = 2 * nb * L1 * L2h * (csize[dt_ce] + csize[dt_a]) + 2 * nb * L1 * L2 * 8
-    kept = stack_bytes(kernels, grid, keep_stacks)
+    kept = stack_bytes(kernels, scene.grid, keep_stacks)
     n_base = M // 2 if M % 2 == 0 and M > 1 else M
     if chunk is None:
         # small chunks keep the working spectra in cache: 4 orientations of 256 x 129 complex
@@ -268,154 +371,282 @@ def _fft_cspace(
             f"{P} spreads x {M} orientations on {nx} x {ny} cells; use a coarser grid, fewer "
             "orientations or keep_stacks=False"
         )
+    return chunk
 
-    # Scene spectra, once per band. The scene is rolled by c so that the kernels' spectra
-    # can be taken with the origin cell at index c (no wrap of the kernel needed).
+
+def _scene_spectra(
+    scene: SceneBitmaps,
+    mode: str,
+    centre: int,
+    fft_shape: tuple[int, int],
+    dt_ce: Any,
+    dt_ace: Any,
+    workers: int,
+) -> dict[str, NDArray[Any]]:
+    """The scene's spectra per band ("ce" of E*, "ace" of AE* when dt_ace is given).
+
+    The scene is rolled by the kernel centre c so that the kernels' spectra can be taken
+    with the origin cell at index c (no wrap of the kernel needed); mode "pad" pads with 1.
+    """
+    nb, nx, ny = scene.e.shape
+    L1, L2 = fft_shape
     pad_value = 1.0 if mode == "pad" else 0.0
 
     def spectrum(img: NDArray[Any], dt: Any) -> NDArray[Any]:
         big: NDArray[Any] = np.full((nb, L1, L2), pad_value, dtype=dt)
         big[:, :nx, :ny] = img
-        big = np.roll(big, (c, c), axis=(1, 2))
+        big = np.roll(big, (centre, centre), axis=(1, 2))
         return sfft.rfft2(big, axes=(1, 2), workers=workers)
 
     hats = {"ce": spectrum(scene.e, dt_ce)}
-    if with_ace:
-        hats["ace"] = spectrum(scene.ae, dt_a)
+    if dt_ace is not None:
+        hats["ace"] = spectrum(scene.ae, dt_ace)
+    return hats
 
-    # The poses evaluated: all, or (mode "valid") those whose kernel lies inside the grid.
-    wi, wj = (
-        (slice(c, nx - c), slice(c, ny - c)) if mode == "valid" else (slice(0, nx), slice(0, ny))
-    )
 
-    occ_all, fa_all = kernels.occupancy, kernels.fa
-    # Bands whose bitmap does not depend on the spread: one spectrum serves every spread.
+def _shared_bands(kernels: RobotKernels) -> BoolArray:
+    """(M, nb) bool: bands whose bitmap does not depend on the spread (one spectrum
+    serves every spread)."""
+    occ, fa = kernels.occupancy, kernels.fa
+    P, M, nb = occ.shape[:3]
     shared = np.ones((M, nb), dtype=bool)
     for p in range(1, P):
-        shared &= np.all(occ_all[p] == occ_all[0], axis=(2, 3))
-        shared &= np.all(fa_all[p] == fa_all[0], axis=(2, 3))
-    # θ + π is the point reflection of θ about the origin cell: its spectrum is
-    # exp(-2πi k·2c/L) · conj(spectrum of θ), no transform needed.
-    half = M // 2
-    sym = M % 2 == 0 and M > 1
-    if sym:
-        dth = kernels.thetas_rad[half:] - kernels.thetas_rad[:half] - math.pi
-        sym = bool(np.allclose(np.angle(np.exp(1j * dth)), 0.0, atol=1e-9))
-    if sym:
-        sym = bool(
-            np.array_equal(occ_all[:, half:], occ_all[:, :half, :, ::-1, ::-1])
-            and np.array_equal(fa_all[:, half:], fa_all[:, :half, :, ::-1, ::-1])
-        )
-    ph_hats: dict[str, NDArray[Any]] = {}
-    if sym:
-        k1 = sfft.fftfreq(L1, d=1.0 / L1)[:, None]
-        k2 = np.arange(L2h)[None, :]
-        phase = np.exp(2j * np.pi * (k1 * (2 * c) / L1 + k2 * (2 * c) / L2))  # conj(phase)
-        ph_hats = {key: (hat * phase).astype(hat.dtype) for key, hat in hats.items()}
-    base = list(range(half)) if sym else list(range(M))
+        shared &= np.all(occ[p] == occ[0], axis=(2, 3))
+        shared &= np.all(fa[p] == fa[0], axis=(2, 3))
+    return shared
 
-    free_bits = np.zeros((P, M, nx, math.ceil(ny / 8)), dtype=np.uint8)
-    ce_stack = np.zeros((P, M, nx, ny), dtype=np.int64) if keep_stacks else None
-    ace_stack = np.zeros((P, M, nx, ny), dtype=np.int64) if keep_stacks else None
-    parts: list[tuple[NDArray[Any], ...]] = []
-    fw = 1  # FFT threads inside a chunk (set below)
+
+def _half_turn_symmetric(kernels: RobotKernels) -> bool:
+    """True when orientation m + M/2 is θ_m + π and its bitmaps are the point reflection of
+    those of m about the origin cell (then its spectrum is a phase times the conjugate)."""
+    M = kernels.occupancy.shape[1]
+    half = M // 2
+    if not (M % 2 == 0 and M > 1):
+        return False
+    dth = kernels.thetas_rad[half:] - kernels.thetas_rad[:half] - math.pi
+    if not np.allclose(np.angle(np.exp(1j * dth)), 0.0, atol=1e-9):
+        return False
+    occ, fa = kernels.occupancy, kernels.fa
+    return bool(
+        np.array_equal(occ[:, half:], occ[:, :half, :, ::-1, ::-1])
+        and np.array_equal(fa[:, half:], fa[:, :half, :, ::-1, ::-1])
+    )
+
+
+def _half_turn_spectra(
+    hats: dict[str, NDArray[Any]], centre: int, fft_shape: tuple[int, int]
+) -> dict[str, NDArray[Any]]:
+    """The scene spectra times conj(phase) of the half-turn: θ + π is the point reflection
+    of θ about the origin cell, its spectrum exp(-2πi k·2c/L) · conj(spectrum of θ)."""
+    L1, L2 = fft_shape
+    k1 = sfft.fftfreq(L1, d=1.0 / L1)[:, None]
+    k2 = np.arange(L2 // 2 + 1)[None, :]
+    c2 = 2 * centre
+    phase = np.exp(2j * np.pi * (k1 * c2 / L1 + k2 * c2 / L2))  # conj(phase)
+    return {key: (hat * phase).astype(hat.dtype) for key, hat in hats.items()}
+
+
+def _fft_setup(
+    scene: SceneBitmaps,
+    kernels: RobotKernels,
+    mode: str,
+    fft_shape: tuple[int, int],
+    dt_ce: Any,
+    dt_ace: Any,
+    workers: int,
+) -> _FFTSetup:
+    """Scene spectra, shared bands, symmetry and window of one FFT C-space."""
+    nx, ny = scene.e.shape[1:]
+    c = kernels.centre
+    dt_a = dt_ace if dt_ace is not None else dt_ce
+    dt_k = np.float64 if np.float64 in (dt_ce, dt_a) else np.float32
+    hats = _scene_spectra(scene, mode, c, fft_shape, dt_ce, dt_ace, workers)
+    sym = _half_turn_symmetric(kernels)
+    ph_hats = _half_turn_spectra(hats, c, fft_shape) if sym else {}
+    window = (
+        (slice(c, nx - c), slice(c, ny - c)) if mode == "valid" else (slice(0, nx), slice(0, ny))
+    )
+    return _FFTSetup(
+        fft_shape, dt_ce, dt_ace, dt_k, hats, ph_hats, _shared_bands(kernels), sym, window
+    )
+
+
+def _chunk_products(
+    kernels: RobotKernels, setup: _FFTSetup, ms: list[int], fw: int
+) -> dict[str, NDArray[Any]]:
+    """The band-summed products of the chunk's kernel spectra with the scene spectra.
+
+    X(m) = Σ_b conj(K_b) · S_b (keys "ce", "ace") and, with the half-turn symmetry,
+    X(m + M/2) = Σ_b K_b · (conj(phase) · S_b) (keys "ce2", "ace2"); each (P, nm, L1, L2h).
+    """
+    occ_all, fa_all = kernels.occupancy, kernels.fa
+    P, _, nb = occ_all.shape[:3]
+    nm = len(ms)
+    shared = setup.shared
+    # the distinct kernels of this chunk: (p, m, b), p = 0 for shared bands
+    todo = [(p, m, b) for m in ms for b in range(nb) for p in ((0,) if shared[m, b] else range(P))]
+    where = {key: n for n, key in enumerate(todo)}
+    wts = np.zeros((len(todo), kernels.size, kernels.size), dtype=setup.dt_k)
+    for n, (p, m, b) in enumerate(todo):
+        wts[n] = occ_all[p, m, b]
+        wts[n][fa_all[p, m, b]] = kernels.v_grasp
+    spec = _kernel_spectra(wts, setup.fft_shape, fw)
+    del wts
+    gather = np.array(
+        [
+            [[where[(0 if shared[m, b] else p, m, b)] for b in range(nb)] for m in ms]
+            for p in range(P)
+        ]
+    )  # (P, nm, nb) indices into spec
+    outs: dict[str, NDArray[Any]] = {}
+    simple = P == 1 and len(todo) == nm * nb  # spec rows are (m, b) in order
+    for b in range(nb):
+        kb = spec[b::nb][None] if simple else spec[gather[:, :, b]]
+        kc = np.conj(kb)
+        for key in setup.hats:
+            cd = _COMPLEX[setup.dt_ce if key == "ce" else setup.dt_ace]
+            for name, factor, scene_hat in (
+                (key, kc, setup.hats[key]),
+                (key + "2", kb, setup.ph_hats.get(key)),
+            ):
+                if scene_hat is None:
+                    continue
+                f = factor.astype(cd, copy=False)
+                if b == 0:
+                    outs[name] = f * scene_hat[b]
+                else:
+                    outs[name] += f * scene_hat[b]
+        del kb, kc
+    return outs
+
+
+@dataclass
+class _Collected:
+    """What the chunks write: the packed free stack, the boundary parts, the full stacks."""
+
+    free_bits: NDArray[np.uint8]
+    parts: list[tuple[NDArray[Any], ...]]
+    ce: IntArray | None
+    ace: IntArray | None
+
+
+def _rounded(values: NDArray[Any]) -> NDArray[Any]:
+    """``np.rint(values)``; raises _Inexact when a residual exceeds a quarter."""
+    r = np.rint(values)
+    if np.abs(values - r).max(initial=0.0) > 0.25:
+        raise _Inexact
+    return r
+
+
+def _collect_orientations(
+    setup: _FFTSetup,
+    products: dict[str, NDArray[Any]],
+    mt: list[int],
+    keys: tuple[str, str],
+    shape: tuple[int, int],
+    fw: int,
+    into: _Collected,
+) -> None:
+    """Inverse transforms of one chunk's products for orientations ``mt``: free bits, the
+    grasp boundary cells (``CE = 0 ∧ ACE > 0``) and, if kept, the rounded stacks."""
+    nx, ny = shape
+    wi, wj = setup.window
+    with_ace = setup.dt_ace is not None
+    ce = sfft.irfft2(products.pop(keys[0]), s=setup.fft_shape, workers=fw, overwrite_x=True)
+    ce = ce[..., wi, wj]
+    # the precision rule keeps |error| far below 1/2: the free test needs no rounding
+    free_w = ce < 0.5
+    mt_arr = np.asarray(mt)
+    ace = None
+    if with_ace:
+        ace = sfft.irfft2(products.pop(keys[1]), s=setup.fft_shape, workers=fw, overwrite_x=True)
+        ace = ace[..., wi, wj]
+        bnd = ace > 0.5
+        bnd &= free_w
+        flat = np.flatnonzero(bnd)
+        pp, mm, ii, jj = np.unravel_index(flat, bnd.shape)
+        vals_r = _rounded(ace.reshape(-1)[flat])
+        into.parts.append(  # one append per chunk: atomic across threads
+            (
+                np.full(1, mt[0], dtype=np.int32),  # sort key: first orientation
+                pp.astype(np.int32),
+                mt_arr[mm].astype(np.int32),
+                (ii + wi.start).astype(np.int32),
+                (jj + wj.start).astype(np.int32),
+                vals_r.astype(np.int64),
+            )
+        )
+    if wi.start == 0 and wj.start == 0 and wi.stop == nx and wj.stop == ny:
+        into.free_bits[:, mt_arr] = np.packbits(free_w, axis=-1)
+    else:
+        free = np.zeros((*free_w.shape[:2], nx, ny), dtype=bool)
+        free[..., wi, wj] = free_w
+        into.free_bits[:, mt_arr] = np.packbits(free, axis=-1)
+    if into.ce is not None:
+        ce_r = _rounded(ce)
+        ace_r = _rounded(ace) if ace is not None else None
+        for n_m, m in enumerate(mt):
+            into.ce[:, m][..., wi, wj] = ce_r[:, n_m].astype(np.int64)
+            if ace_r is not None and into.ace is not None:
+                into.ace[:, m][..., wi, wj] = ace_r[:, n_m].astype(np.int64)
+
+
+def _boundary_of(parts: list[tuple[NDArray[Any], ...]]) -> GraspBoundary:
+    """The grasp boundary from the chunks' parts, in orientation order (chunks finish in
+    any order: sorting makes the result independent of the threads)."""
+    parts = sorted(parts, key=lambda q: int(q[0][0]))
+    empty = tuple(np.zeros(0, np.int32) for _ in range(4)) + (np.zeros(0, np.int64),)
+    cat = [np.concatenate([q[k] for q in parts] + [empty[k - 1]]) for k in range(1, 6)]
+    return GraspBoundary(cat[0], cat[1], cat[2], cat[3], cat[4])
+
+
+def _fft_cspace(
+    scene: SceneBitmaps,
+    kernels: RobotKernels,
+    mode: str,
+    fft_shape: tuple[int, int],
+    dt_ce: Any,
+    dt_ace: Any,
+    keep_stacks: bool,
+    workers: int,
+    max_bytes: float,
+    chunk: int | None,
+) -> CSpaceResult | None:
+    """The C-space in the given precisions; None when the rounding check fails.
+
+    Steps: chunk size and memory check, scene spectra (``_fft_setup``), then per chunk of
+    orientations the kernel spectra and band-summed products (``_chunk_products``) and the
+    inverse transforms (``_collect_orientations``); the chunks run in threads.
+    """
+    nb, nx, ny = scene.e.shape
+    P, M = kernels.occupancy.shape[:2]
+    dt_a = dt_ace if dt_ace is not None else dt_ce
+    dt_k = np.float64 if np.float64 in (dt_ce, dt_a) else np.float32
+    chunk = _chunk_size(
+        scene, kernels, fft_shape, (dt_ce, dt_a, dt_k), keep_stacks, workers, max_bytes, chunk
+    )
+    setup = _fft_setup(scene, kernels, mode, fft_shape, dt_ce, dt_ace, workers)
+    into = _Collected(
+        np.zeros((P, M, nx, math.ceil(ny / 8)), dtype=np.uint8),
+        [],
+        np.zeros((P, M, nx, ny), dtype=np.int64) if keep_stacks else None,
+        np.zeros((P, M, nx, ny), dtype=np.int64) if keep_stacks else None,
+    )
+    half = M // 2
+    base = list(range(half)) if setup.sym else list(range(M))
+    chunks = [base[k : k + chunk] for k in range(0, len(base), chunk)]
+    threads = workers if len(chunks) > 1 else 1
+    fw = 1 if threads > 1 else workers  # FFT threads inside a chunk
 
     def process(ms: list[int]) -> None:
-        nm = len(ms)
-        # the distinct kernels of this chunk: (p, m, b), p = 0 for shared bands
-        todo = [
-            (p, m, b) for m in ms for b in range(nb) for p in ((0,) if shared[m, b] else range(P))
-        ]
-        where = {key: n for n, key in enumerate(todo)}
-        wts = np.zeros((len(todo), kernels.size, kernels.size), dtype=dt_k)
-        for n, (p, m, b) in enumerate(todo):
-            wts[n] = occ_all[p, m, b]
-            wts[n][fa_all[p, m, b]] = kernels.v_grasp
-        spec = _kernel_spectra(wts, fft_shape, fw)
-        del wts
-        gather = np.array(
-            [
-                [[where[(0 if shared[m, b] else p, m, b)] for b in range(nb)] for m in ms]
-                for p in range(P)
-            ]
-        )  # (P, nm, nb) indices into spec
-        # X(m) = Σ_b conj(K_b) · S_b;  X(m + M/2) = Σ_b K_b · (conj(phase) · S_b)
-        outs: dict[str, NDArray[Any]] = {}
-        simple = P == 1 and len(todo) == nm * nb  # spec rows are (m, b) in order
-        for b in range(nb):
-            kb = spec[b::nb][None] if simple else spec[gather[:, :, b]]
-            kc = np.conj(kb)
-            for key in hats:
-                cd = cdt[dt_ce if key == "ce" else dt_a]
-                for name, factor, scene_hat in (
-                    (key, kc, hats[key]),
-                    (key + "2", kb, ph_hats.get(key)),
-                ):
-                    if scene_hat is None:
-                        continue
-                    f = factor.astype(cd, copy=False)
-                    if b == 0:
-                        outs[name] = f * scene_hat[b]
-                    else:
-                        outs[name] += f * scene_hat[b]
-            del kb, kc
-        del spec
-        targets = [(ms, "ce", "ace")]
-        if sym:
-            targets.append(([m + half for m in ms], "ce2", "ace2"))
-        full = wi.start == 0 and wj.start == 0 and wi.stop == nx and wj.stop == ny
-        for mt, k_ce, k_ace in targets:
-            ce = sfft.irfft2(outs.pop(k_ce), s=fft_shape, workers=fw, overwrite_x=True)
-            ce = ce[..., wi, wj]
-            # the precision rule keeps |error| far below 1/2: the free test needs no rounding
-            free_w = ce < 0.5
-            mt_arr = np.asarray(mt)
-            if with_ace:
-                ace = sfft.irfft2(outs.pop(k_ace), s=fft_shape, workers=fw, overwrite_x=True)
-                ace = ace[..., wi, wj]
-                bnd = ace > 0.5
-                bnd &= free_w
-                flat = np.flatnonzero(bnd)
-                pp, mm, ii, jj = np.unravel_index(flat, bnd.shape)
-                vals = ace.reshape(-1)[flat]
-                vals_r = np.rint(vals)
-                if vals.size and np.abs(vals - vals_r).max() > 0.25:
-                    raise _Inexact
-                parts.append(  # one append per chunk: atomic across threads
-                    (
-                        np.full(1, mt[0], dtype=np.int32),  # sort key: first orientation
-                        pp.astype(np.int32),
-                        mt_arr[mm].astype(np.int32),
-                        (ii + wi.start).astype(np.int32),
-                        (jj + wj.start).astype(np.int32),
-                        vals_r.astype(np.int64),
-                    )
-                )
-            if full:
-                free_bits[:, mt_arr] = np.packbits(free_w, axis=-1)
-            else:
-                free = np.zeros((P, nm, nx, ny), dtype=bool)
-                free[..., wi, wj] = free_w
-                free_bits[:, mt_arr] = np.packbits(free, axis=-1)
-            if keep_stacks:
-                assert ce_stack is not None and ace_stack is not None
-                ce_r = np.rint(ce)
-                if np.abs(ce - ce_r).max(initial=0.0) > 0.25:
-                    raise _Inexact
-                if with_ace:
-                    ace_r = np.rint(ace)
-                    if np.abs(ace - ace_r).max(initial=0.0) > 0.25:
-                        raise _Inexact
-                for n_m, m in enumerate(mt):
-                    ce_stack[:, m][..., wi, wj] = ce_r[:, n_m].astype(np.int64)
-                    if with_ace:
-                        ace_stack[:, m][..., wi, wj] = ace_r[:, n_m].astype(np.int64)
+        products = _chunk_products(kernels, setup, ms, fw)
+        _collect_orientations(setup, products, ms, ("ce", "ace"), (nx, ny), fw, into)
+        if setup.sym:
+            mirrored = [m + half for m in ms]
+            _collect_orientations(setup, products, mirrored, ("ce2", "ace2"), (nx, ny), fw, into)
 
     # Chunks of orientations run in threads (numpy and pocketfft release the GIL); each
     # writes its own orientations of the stacks.
-    chunks = [base[k : k + chunk] for k in range(0, len(base), chunk)]
-    threads = workers if len(chunks) > 1 else 1
-    fw = 1 if threads > 1 else workers
     try:
         if threads > 1:
             with ThreadPoolExecutor(max_workers=threads) as pool:
@@ -426,23 +657,16 @@ def _fft_cspace(
                 process(ms)
     except _Inexact:
         return None
-    # chunks finish in any order: concatenating them by orientation makes the result
-    # independent of the threads
-    parts.sort(key=lambda q: int(q[0][0]))
-    empty = tuple(np.zeros(0, np.int32) for _ in range(5))
-    parts.append(empty[:5] + (np.zeros(0, np.int64),))
-    cat = [np.concatenate([q[k] for q in parts]) for k in range(1, 6)]
-    boundary = GraspBoundary(cat[0], cat[1], cat[2], cat[3], cat[4])
     return CSpaceResult(
-        grid,
+        scene.grid,
         kernels.thetas_rad,
         kernels.spreads_m,
         mode,
-        free_bits,
-        boundary,
-        ce_stack,
-        ace_stack,
-        (np.dtype(dt_ce).name, np.dtype(dt_a).name if with_ace else "none"),
+        into.free_bits,
+        _boundary_of(into.parts),
+        into.ce,
+        into.ace,
+        (np.dtype(dt_ce).name, np.dtype(dt_a).name if dt_ace is not None else "none"),
     )
 
 
