@@ -7,8 +7,6 @@ import numpy as np
 import pytest
 
 from forklift_env import load_scene
-from forklift_env.grasping import truck_parts
-from forklift_env.models import FORKLIFT
 from forklift_env.planning import CSPACE_CLEARANCE_M, SceneSpaces, carried_parts
 from planners.bitset_cspace import free_bits_by_sets, kernel_runs
 from planners.collision import soundness_margins
@@ -74,11 +72,12 @@ def test_outside_of_the_grid_is_an_obstacle_or_free() -> None:
 def test_navigation_cspaces_identical_to_fft(name: str) -> None:
     scene = load_scene(name)
     spaces = SceneSpaces(scene)
-    spread = FORKLIFT.spread_min_m
+    truck = spaces.truck
+    spread = truck.spread_min_m
     pit = (1.2, 0.0, 0.0)
     for robot, solids in (
-        (truck_parts(FORKLIFT.insert_lift_m, spread), spaces.others + spaces.pallet_boxes),
-        (carried_parts(pit, spread), spaces.others),
+        (truck.parts(truck.insert_lift_m, spread), spaces.others + spaces.pallet_boxes),
+        (carried_parts(truck, spaces.pallet, pit, spread), spaces.others),
     ):
         bands = forklift_bands(robot)
         n = 64  # a quarter of the planner's orientations keeps the FFT reference quick
