@@ -10,16 +10,39 @@ from forklift_env import load_scene
 from forklift_env.planning import CSPACE_CLEARANCE_M, SceneSpaces, carried_parts
 from planners.bitset_cspace import free_bits_by_sets, kernel_runs
 from planners.collision import soundness_margins
-from planners.cspace import compute_cspace
+from planners.cspace import compute_cspace, correlate_direct
 from planners.pallet_grasps import forklift_bands
 from planners.raster import (
+    Band,
+    Grid,
+    RobotKernels,
+    RobotMargins,
+    SceneBitmaps,
     SceneSolid,
     SceneWeights,
     orientations,
     rasterise_scene,
     robot_kernels,
 )
-from tests.test_cspace import direct, random_case
+
+
+def blobs(
+    seed: int, n: tuple[int, int], P: int, M: int, nb: int, k: int
+) -> tuple[SceneBitmaps, RobotKernels]:
+    """Random 0/1 scene bands and robot kernels (one cell in five an obstacle; kernels of
+    side 2k + 1 with cells in runs, FA on a third of them)."""
+    rng = np.random.default_rng(seed)
+    e = (rng.random((nb, *n)) < 0.2).astype(np.uint8)
+    zero = np.zeros(e.shape, bool)
+    bands = tuple(Band(float(b), float(b + 1)) for b in range(nb))
+    scene = SceneBitmaps(Grid((0.0, 0.0), 1.0, n), bands, e, e.astype(np.int64), zero, zero, 1)
+    size = 2 * k + 1
+    occ = np.cumsum(rng.random((P, M, nb, size, size)) < 0.3, axis=-1) % 2 == 1
+    fa = occ & (rng.random(occ.shape) < 0.3)
+    kern = RobotKernels(
+        1.0, orientations(M), np.arange(P, dtype=float), bands, occ, fa, k, 3, RobotMargins(), k
+    )
+    return scene, kern
 
 
 @pytest.mark.parametrize("mode", ["pad", "valid"])  # "border": the real scenes below
@@ -28,7 +51,7 @@ from tests.test_cspace import direct, random_case
     [(0, (40, 40), 1, 4, 1, 3), (1, (37, 70), 2, 6, 2, 4), (3, (50, 131), 1, 8, 3, 9)],
 )
 def test_sets_equal_fft_on_random_kernels(seed, n, P, M, nb, k, mode) -> None:
-    scene, kern = random_case(seed, n, P, M, nb, k, 5, True)
+    scene, kern = blobs(seed, n, P, M, nb, k)
     fft = compute_cspace(scene, kern, mode=mode, with_ace=False, method="fft")
     sets = compute_cspace(scene, kern, mode=mode, with_ace=False, method="sets")
     assert sets.dtypes == ("sets", "none") and fft.dtypes[0] != "sets"
@@ -36,7 +59,8 @@ def test_sets_equal_fft_on_random_kernels(seed, n, P, M, nb, k, mode) -> None:
     if mode == "pad":  # and both are CE == 0 of the direct correlation
         for p in range(P):
             for m in range(M):
-                ce, _ = direct(scene, kern, p, m, mode)
+                w = kern.weights(p, m)
+                ce = sum(correlate_direct(scene.e[b], w[b], mode) for b in range(nb))
                 np.testing.assert_array_equal(sets.free(p, m), ce == 0)
 
 
@@ -100,7 +124,7 @@ def test_navigation_cspaces_identical_to_fft(name: str) -> None:
 
 
 def test_method_sets_refuses_ace() -> None:
-    scene, kern = random_case(0, (20, 20), 1, 2, 1, 2, 5, False)
+    scene, kern = blobs(0, (20, 20), 1, 2, 1, 2)
     with pytest.raises(ValueError, match="free stack only"):
         compute_cspace(scene, kern, method="sets")
     with pytest.raises(ValueError, match="method"):
