@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from forklift_env import load_scene
-from forklift_env.planning import CSPACE_CLEARANCE_M, SceneSpaces, carried_parts
+from forklift_env.scene_planning import CSPACE_CLEARANCE_M, SceneSpaces, carried_parts
 from planners.bitset_cspace import free_bits_by_sets, kernel_runs
 from planners.collision import soundness_margins
 from planners.cspace import compute_cspace, correlate_direct
