@@ -67,6 +67,8 @@ def build_parser() -> argparse.ArgumentParser:
     del batch  # its arguments are parsed by _batch
 
     sub.add_parser("scenes", help="list the built-in scenes")
+    models = sub.add_parser("models", help="list the truck models and pallet types")
+    models.add_argument("--json", help="write them as JSON here ('-': standard output)")
     return parser
 
 
@@ -83,6 +85,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             for name in builtin_scene_names():
                 print(name)
             return EXIT_OK
+        if args.command == "models":
+            return _models(args.json)
         outputs = {
             opt: check_writable(getattr(args, opt, None), f"--{opt}")
             for opt in ("json", "png", "gif")
@@ -108,6 +112,24 @@ def _terminate(signum: int, frame: object) -> None:
 
 def _print(result: dict[str, Any]) -> None:
     print(json.dumps(result, indent=2, default=str))
+
+
+def _models(json_path: str | None) -> int:
+    """``forklift-env models``: a table, or ``{"trucks": [...], "pallets": [...]}``."""
+    from forklift_env.models import models_to_dict
+    from forklift_env.outputs import write_json
+
+    data = models_to_dict()
+    if json_path == "-":
+        _print(data)
+    elif json_path is not None:
+        write_json(check_writable(json_path, "--json"), data)
+    else:
+        for truck in data["trucks"]:
+            print(f"truck   {truck['name']:<14} {truck['title']}")
+        for pallet in data["pallets"]:
+            print(f"pallet  {pallet['name']:<14} {pallet['title']}")
+    return EXIT_OK
 
 
 def _render(scene: Any, png: Any, camera: str) -> int:

@@ -578,6 +578,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         thickness = self.model.fork_thickness_m
         if self.carried is not None:
             entry = self.pockets.entry_for(pose, compose(pose, self.carried))
+            assert entry is not None  # the pallet was picked up by this entry
             z = t.lift_m + thickness - entry.top_m
             self.pallet_pose = compose(pose, self.carried)
             if z <= RESTING_TOLERANCE_M:
@@ -592,6 +593,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         if not self.forks_in_pockets:
             return
         entry = self.pockets.entry_for(pose, self.pallet_pose)
+        assert entry is not None  # the forks are in the pockets of this entry
         rise = t.lift_m > lift_before_m
         if rise and t.lift_m + thickness >= entry.top_m - VERTICAL_TOLERANCE_M:
             self.carried = relative(pose, self.pallet_pose)

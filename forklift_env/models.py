@@ -13,16 +13,21 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from planners.geometry import Box
 
 
 @dataclass(frozen=True)
 class PalletSpec:
-    """EPAL Euro-pallet (EUR 1), EN 13698-1: 1200 x 800 x 144 mm, 11 boards, 9 blocks.
+    """A block pallet: three rows of three blocks between bottom boards and a top deck.
 
-    Frame: origin at the centre of the footprint on the floor, x along the 1200 mm length,
-    z up. Deck boards run along x; the three cross boards run along y under the deck.
+    The defaults are the EPAL Euro-pallet (EUR 1), EN 13698-1: 1200 x 800 x 144 mm,
+    11 boards, 9 blocks. Frame: origin at the centre of the footprint on the floor, x along
+    the length, z up. The three bottom boards run along x under the block rows, three cross
+    boards along y over the block columns, the deck boards along x on top. Four-way entry:
+    from the ``"short"`` faces (across x) the forks pass between the block rows, from the
+    ``"long"`` faces (across y) over the bottom boards, between the block columns.
     """
 
     name: str = "epal1"
@@ -35,8 +40,8 @@ class PalletSpec:
     block_length_m: float = 0.145  # along x, every block
     outer_block_width_m: float = 0.100  # along y, outer rows
     middle_block_width_m: float = 0.145  # along y, middle row
-    wide_deck_board_m: float = 0.145  # outer two and middle top boards
-    narrow_deck_board_m: float = 0.100  # the two between them
+    #: Widths of the top-deck boards across y, evenly spaced over the width.
+    deck_boards_m: tuple[float, ...] = (0.145, 0.100, 0.145, 0.100, 0.145)
     mass_kg: float = 25.0
     #: The faces the forks may enter by: ``"short"`` (the two faces across x, forks along
     #: x) and ``"long"`` (the two faces across y, forks along y).
@@ -64,15 +69,9 @@ class PalletSpec:
         return self.middle_block_width_m if row == 1 else self.outer_block_width_m
 
     def deck_boards_y_m(self) -> list[tuple[float, float]]:
-        """(centre y, width) of the five top-deck boards, evenly spaced across 800 mm."""
-        widths = [
-            self.wide_deck_board_m,
-            self.narrow_deck_board_m,
-            self.wide_deck_board_m,
-            self.narrow_deck_board_m,
-            self.wide_deck_board_m,
-        ]
-        gap = (self.width_m - sum(widths)) / 4.0
+        """(centre y, width) of the top-deck boards, evenly spaced across the width."""
+        widths = list(self.deck_boards_m)
+        gap = (self.width_m - sum(widths)) / (len(widths) - 1)
         out, y = [], -0.5 * self.width_m
         for w in widths:
             out.append((y + 0.5 * w, w))
@@ -80,7 +79,7 @@ class PalletSpec:
         return out
 
     def boxes(self) -> list[Box]:
-        """The 20 parts (3 bottom boards, 9 blocks, 3 cross boards, 5 deck boards)."""
+        """The parts: 3 bottom boards, 9 blocks, 3 cross boards, the deck boards (EPAL: 20)."""
         t, hb = self.board_thickness_m, self.block_height_m
         parts: list[Box] = []
         for r, y in enumerate(self.block_rows_y_m):
@@ -111,6 +110,7 @@ class PalletSpec:
         return parts
 
     def blocks(self) -> list[Box]:
+        """The parts the blades pass between (here the blocks)."""
         return [b for b in self.boxes() if b.name.startswith("block")]
 
     def pocket_width_m(self, side: str) -> float:
@@ -146,6 +146,100 @@ class PalletSpec:
 
 
 @dataclass(frozen=True)
+class StringerPalletSpec:
+    """A stringer pallet: three stringers along x between a bottom and a top deck.
+
+    The defaults are the GMA 48 x 40 in pallet (1219 x 1016 mm): three 1.5 x 3.5 in
+    (38 x 89 mm) stringers 48 in long, seven top and five bottom deck boards 5.5 in
+    (140 mm) wide and 5/8 in (16 mm) thick, 40 in long across the stringers. Frame: origin
+    at the centre of the footprint on the floor, x along the stringers, z up. Two-way
+    entry: the forks enter only by the two open ends (``"short"``, the faces across x),
+    between the stringers and over the bottom deck; the stringer faces (``"long"``) are
+    closed (stringers without fork notches).
+    """
+
+    name: str = "gma48x40"
+    title: str = "GMA 48 x 40 in stringer pallet 1219 x 1016 x 121 mm, two-way entry"
+    urdf: str = "pallet/gma48x40.urdf"
+    length_m: float = 1.219  # 48 in, along the stringers
+    width_m: float = 1.016  # 40 in, the deck boards' length
+    stringer_width_m: float = 0.038  # 1.5 in
+    stringer_height_m: float = 0.089  # 3.5 in
+    board_thickness_m: float = 0.016  # 5/8 in
+    board_width_m: float = 0.140  # 5.5 in
+    top_boards: int = 7
+    bottom_boards: int = 5
+    mass_kg: float = 19.0
+    entry_sides: tuple[str, ...] = ("short",)
+    half_turn_symmetric: bool = True
+
+    @property
+    def height_m(self) -> float:
+        return 2 * self.board_thickness_m + self.stringer_height_m
+
+    @property
+    def stringer_y_m(self) -> tuple[float, float, float]:
+        """y of the three stringers (centres): flush with the sides and in the middle."""
+        y = 0.5 * (self.width_m - self.stringer_width_m)
+        return (-y, 0.0, y)
+
+    def _boards_x_m(self, count: int) -> list[float]:
+        """x of ``count`` deck boards evenly spaced from one end to the other (centres)."""
+        x = 0.5 * (self.length_m - self.board_width_m)
+        return [-x + 2.0 * x * i / (count - 1) for i in range(count)]
+
+    def boxes(self) -> list[Box]:
+        """The parts: the bottom deck boards, 3 stringers, the top deck boards (GMA: 15)."""
+        t, hs, w = self.board_thickness_m, self.stringer_height_m, self.board_width_m
+        parts = [
+            Box((x, 0.0, 0.5 * t), (w, self.width_m, t), name=f"bottom_{i}")
+            for i, x in enumerate(self._boards_x_m(self.bottom_boards))
+        ]
+        parts += [
+            Box(
+                (0.0, y, t + 0.5 * hs),
+                (self.length_m, self.stringer_width_m, hs),
+                name=f"stringer_{i}",
+            )
+            for i, y in enumerate(self.stringer_y_m)
+        ]
+        parts += [
+            Box((x, 0.0, t + hs + 0.5 * t), (w, self.width_m, t), name=f"deck_{i}")
+            for i, x in enumerate(self._boards_x_m(self.top_boards))
+        ]
+        return parts
+
+    def blocks(self) -> list[Box]:
+        """The parts the blades pass between (here the stringers)."""
+        return [b for b in self.boxes() if b.name.startswith("stringer")]
+
+    def _check_side(self, side: str) -> None:
+        if side == "long":
+            raise ValueError(f"pallet {self.name!r} has no fork entry on its long sides")
+        if side != "short":
+            raise ValueError(f"side must be 'short' or 'long', got {side!r}")
+
+    def pocket_width_m(self, side: str) -> float:
+        """Free width between two stringers seen from an open end (m)."""
+        self._check_side(side)
+        return 0.5 * (self.width_m - 3 * self.stringer_width_m)
+
+    def pocket_centres_m(self, side: str) -> tuple[float, float]:
+        """Offsets of the two openings' centres across the end face (symmetric, m)."""
+        c = 0.5 * self.stringer_width_m + 0.5 * self.pocket_width_m(side)
+        return (-c, c)
+
+    def pocket_height_m(self, side: str) -> tuple[float, float]:
+        """(bottom, top) of the opening: the bottom deck's top to the top deck's underside."""
+        self._check_side(side)
+        return (self.board_thickness_m, self.board_thickness_m + self.stringer_height_m)
+
+
+#: Any pallet model.
+PalletModel = PalletSpec | StringerPalletSpec
+
+
+@dataclass(frozen=True)
 class ForkliftSpec:
     """A 2.5 t class counterbalance forklift with a fork positioner.
 
@@ -174,6 +268,9 @@ class ForkliftSpec:
     counterweight_front_x_m: float = -1.70
     counterweight_top_z_m: float = 1.15
     guard_height_m: float = 2.12
+    guard_rear_x_m: float = -1.30  # rear and front posts of the overhead guard
+    guard_front_x_m: float = 0.05
+    seat_x_m: float = -0.85
     mast_x_m: float = 0.40  # centre of the mast uprights
     mast_depth_m: float = 0.10
     mast_upright_width_m: float = 0.08
@@ -246,7 +343,7 @@ class ForkliftSpec:
             ),
         ]
         post = 0.06
-        roof_x0, roof_x1 = -1.30, 0.05
+        roof_x0, roof_x1 = self.guard_rear_x_m, self.guard_front_x_m
         for i, x in enumerate((roof_x0 + 0.5 * post, roof_x1 - 0.5 * post)):
             for j, y in enumerate((-0.5 * w + 0.5 * post, 0.5 * w - 0.5 * post)):
                 parts.append(
@@ -263,7 +360,7 @@ class ForkliftSpec:
                 name="guard_roof",
             )
         )
-        parts.append(Box((-0.85, 0.0, z1 + 0.25), (0.45, 0.45, 0.50), name="seat"))
+        parts.append(Box((self.seat_x_m, 0.0, z1 + 0.25), (0.45, 0.45, 0.50), name="seat"))
         for j, y in enumerate((-0.5 * self.mast_spacing_m, 0.5 * self.mast_spacing_m)):
             parts.append(
                 Box(
@@ -368,10 +465,89 @@ class ForkliftSpec:
 EPAL = PalletSpec()
 FORKLIFT = ForkliftSpec()
 
+#: A 1.5 t three-wheel electric counterbalance truck: twin steered rear wheels close
+#: together under the counterweight turn up to about 90 degrees, so with its short
+#: wheelbase the truck turns far tighter than ``FORKLIFT``; 1000 mm forks. Figures typical
+#: of the class (see ``docs/models.md``).
+THREE_WHEEL = ForkliftSpec(
+    name="cb1500-3w",
+    title="1.5 t three-wheel electric counterbalance forklift with fork positioner",
+    urdf="forklift/cb1500-3w.urdf",
+    wheelbase_m=1.16,
+    front_track_m=0.89,
+    rear_track_m=0.17,  # twin rear wheels, centre to centre
+    front_wheel_radius_m=0.23,  # 18 x 7-8 tyres
+    front_wheel_width_m=0.18,
+    rear_wheel_radius_m=0.19,  # 15 x 4.5-8 tyres
+    rear_wheel_width_m=0.11,
+    body_width_m=1.02,
+    body_rear_x_m=-1.48,
+    body_front_x_m=0.12,
+    body_bottom_z_m=0.09,
+    body_top_z_m=1.00,
+    counterweight_front_x_m=-1.15,
+    counterweight_top_z_m=1.08,
+    guard_height_m=2.02,
+    guard_rear_x_m=-1.05,
+    guard_front_x_m=0.00,
+    seat_x_m=-0.65,
+    mast_x_m=0.21,
+    mast_depth_m=0.09,
+    mast_upright_width_m=0.07,
+    mast_spacing_m=0.64,
+    mast_height_m=2.05,
+    carriage_front_x_m=0.32,
+    carriage_thickness_m=0.05,
+    carriage_width_m=0.90,
+    carriage_height_m=0.45,
+    backrest_height_m=0.80,
+    fork_length_m=1.00,
+    fork_width_m=0.10,
+    fork_thickness_m=0.04,
+    fork_shank_height_m=0.45,
+    lift_min_m=0.0,
+    lift_max_m=1.80,
+    insert_lift_m=0.03,
+    carry_lift_m=0.20,
+    spread_min_m=0.30,
+    spread_max_m=0.70,
+    min_turn_radius_m=1.00,
+    max_speed_mps=2.0,
+    max_reverse_speed_mps=2.0,
+    lift_rate_mps=0.40,
+    spread_rate_mps=0.20,
+    steer_rate_radps=1.5,
+    chassis_mass_kg=1500.0,
+    counterweight_mass_kg=900.0,
+    wheel_mass_kg=25.0,
+    mast_mass_kg=250.0,
+    carriage_mass_kg=90.0,
+    fork_mass_kg=35.0,
+)
+
+#: An ISO 6780 1200 x 1000 mm block pallet of the EPAL 2 class (1200 x 1000 x 162 mm):
+#: the EPAL 1 construction widened to 1000 mm, with 96 mm blocks and seven deck boards.
+ISO_1200X1000 = PalletSpec(
+    name="iso1200x1000",
+    title="ISO 1200 x 1000 x 162 mm block pallet (EPAL 2 class)",
+    urdf="pallet/iso1200x1000.urdf",
+    length_m=1.200,
+    width_m=1.000,
+    board_thickness_m=0.022,
+    block_height_m=0.096,
+    block_length_m=0.145,
+    outer_block_width_m=0.100,
+    middle_block_width_m=0.145,
+    deck_boards_m=(0.145, 0.100, 0.100, 0.145, 0.100, 0.100, 0.145),
+    mass_kg=33.0,
+)
+
+GMA_48X40 = StringerPalletSpec()
+
 #: The truck models by name; the first is the default of a scene's ``forklift.model``.
-TRUCKS: dict[str, ForkliftSpec] = {FORKLIFT.name: FORKLIFT}
+TRUCKS: dict[str, ForkliftSpec] = {t.name: t for t in (FORKLIFT, THREE_WHEEL)}
 #: The pallet models by type name; the first is the default of ``pallets[].type``.
-PALLETS: dict[str, PalletSpec] = {EPAL.name: EPAL}
+PALLETS: dict[str, PalletModel] = {p.name: p for p in (EPAL, ISO_1200X1000, GMA_48X40)}
 DEFAULT_TRUCK = FORKLIFT.name
 DEFAULT_PALLET = EPAL.name
 
@@ -384,7 +560,7 @@ def truck_model(name: str = DEFAULT_TRUCK) -> ForkliftSpec:
         raise KeyError(f"unknown truck model {name!r}; known: {', '.join(TRUCKS)}") from None
 
 
-def pallet_model(name: str = DEFAULT_PALLET) -> PalletSpec:
+def pallet_model(name: str = DEFAULT_PALLET) -> PalletModel:
     """The pallet model of type ``name``; ``KeyError`` naming the known ones otherwise."""
     try:
         return PALLETS[name]
@@ -441,3 +617,40 @@ class RackSpec:
 
 
 RACK = RackSpec()
+
+
+def models_to_dict() -> dict[str, list[dict[str, Any]]]:
+    """Every registered model as JSON: ``{"trucks": [...], "pallets": [...]}``, each entry
+    with its ``name`` (the scene's ``forklift.model`` / ``pallets[].type``), what it is and
+    the figures that matter to planning (m, rad, kg)."""
+    trucks = [
+        {
+            "name": t.name,
+            "title": t.title,
+            "default": t.name == DEFAULT_TRUCK,
+            "wheelbase_m": t.wheelbase_m,
+            "min_turn_radius_m": t.min_turn_radius_m,
+            "max_steer_rad": round(t.max_steer_rad, 4),
+            "body_width_m": t.body_width_m,
+            "length_to_fork_heel_m": round(t.heel_x_m - t.body_rear_x_m, 4),
+            "fork_length_m": t.fork_length_m,
+            "spread_m": [t.spread_min_m, t.spread_max_m],
+            "lift_m": [t.lift_min_m, t.lift_max_m],
+            "urdf": t.urdf,
+        }
+        for t in TRUCKS.values()
+    ]
+    pallets = [
+        {
+            "name": p.name,
+            "title": p.title,
+            "default": p.name == DEFAULT_PALLET,
+            "size_m": [p.length_m, p.width_m, round(p.height_m, 4)],
+            "entry_sides": list(p.entry_sides),
+            "half_turn_symmetric": p.half_turn_symmetric,
+            "mass_kg": p.mass_kg,
+            "urdf": p.urdf,
+        }
+        for p in PALLETS.values()
+    ]
+    return {"trucks": trucks, "pallets": pallets}

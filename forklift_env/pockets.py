@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from forklift_env.models import ForkliftSpec, PalletSpec
+from forklift_env.models import ForkliftSpec, PalletModel
 from planners.poses import Pose, compose, relative
 
 #: The forks count as inside a pallet's pockets when each blade overlaps the pallet's
@@ -34,7 +34,7 @@ class _Entry:
     top_m: float
 
 
-def _entry(pallet: PalletSpec, side: str) -> _Entry:
+def _entry(pallet: PalletModel, side: str) -> _Entry:
     centres = pallet.pocket_centres_m(side)
     half = 0.5 * pallet.pocket_width_m(side)
     bottom, top = pallet.pocket_height_m(side)
@@ -81,18 +81,19 @@ class PocketGeometry:
     comes within ``CLEAR_MARGIN_M`` of its footprint.
     """
 
-    def __init__(self, truck: ForkliftSpec, pallet: PalletSpec) -> None:
-        self.entries = {"short": _entry(pallet, "short"), "long": _entry(pallet, "long")}
+    def __init__(self, truck: ForkliftSpec, pallet: PalletModel) -> None:
+        self.entries = {side: _entry(pallet, side) for side in pallet.entry_sides}
         self.pallet_half_m = (0.5 * pallet.length_m, 0.5 * pallet.width_m)
         self.heel_x_m = truck.heel_x_m
         self.tip_x_m = truck.fork_tip_x_m
         self.half_width_m = 0.5 * truck.fork_width_m
         self.thickness_m = truck.fork_thickness_m
 
-    def entry_for(self, truck_pose: Pose, pallet_pose: Pose) -> _Entry:
-        """The side the forks point into: ``short`` if they run along the pallet's x."""
+    def entry_for(self, truck_pose: Pose, pallet_pose: Pose) -> _Entry | None:
+        """The side the forks point into (``short`` if they run along the pallet's x), or
+        None when the pallet has no fork entry on that side."""
         d = truck_pose[2] - pallet_pose[2]
-        return self.entries["short" if abs(math.cos(d)) >= abs(math.sin(d)) else "long"]
+        return self.entries.get("short" if abs(math.cos(d)) >= abs(math.sin(d)) else "long")
 
     def _blade_edges(
         self, truck_pose: Pose, spread_m: float, pallet_pose: Pose, along_x: bool
@@ -117,7 +118,7 @@ class PocketGeometry:
     ) -> bool:
         """Both blades inside the two pockets of the pallet (see the class docstring)."""
         entry = self.entry_for(truck_pose, pallet_pose)
-        if lift_m < entry.bottom_m - VERTICAL_TOLERANCE_M:
+        if entry is None or lift_m < entry.bottom_m - VERTICAL_TOLERANCE_M:
             return False
         along_x = entry.side == "short"
         used: set[int] = set()

@@ -18,7 +18,15 @@ from typing import Any
 import numpy as np
 import yaml
 
-from forklift_env.models import EPAL, FORKLIFT, RACK, ForkliftSpec, PalletSpec
+from forklift_env.models import (
+    EPAL,
+    FORKLIFT,
+    PALLETS,
+    RACK,
+    TRUCKS,
+    ForkliftSpec,
+    PalletModel,
+)
 from planners.geometry import Box, Mesh, Solid, boxes_placed
 from planners.poses import Pose
 
@@ -65,7 +73,7 @@ class Pallet:
     id: str
     pose: Pose
     movable: bool = True
-    model: PalletSpec = EPAL
+    model: PalletModel = EPAL
 
     def boxes(self) -> list[Box]:
         return boxes_placed(self.model.boxes(), self.pose)
@@ -310,16 +318,19 @@ def parse_scene(raw: Mapping[str, Any], base_dir: Path, source: str = "") -> Sce
         )
 
     fk_raw = raw["forklift"]
-    _check_keys(fk_raw, "forklift", required={"pose"}, optional={"pose", "min_turn_radius"})
+    _check_keys(
+        fk_raw, "forklift", required={"pose"}, optional={"pose", "min_turn_radius", "model"}
+    )
+    truck = TRUCKS[_model_name(fk_raw.get("model", FORKLIFT.name), "forklift.model", TRUCKS)]
     radius = _positive(
-        fk_raw.get("min_turn_radius", FORKLIFT.min_turn_radius_m), "forklift.min_turn_radius"
+        fk_raw.get("min_turn_radius", truck.min_turn_radius_m), "forklift.min_turn_radius"
     )
     if not TURN_RADIUS_RANGE_M[0] <= radius <= TURN_RADIUS_RANGE_M[1]:
         raise SceneError(
             f"forklift.min_turn_radius: {radius:g} m is outside the range the truck can "
             f"follow, {TURN_RADIUS_RANGE_M[0]:g} to {TURN_RADIUS_RANGE_M[1]:g} m"
         )
-    forklift = ForkliftStart(pose=_pose(fk_raw["pose"], "forklift.pose"), min_turn_radius_m=radius)
+    forklift = ForkliftStart(_pose(fk_raw["pose"], "forklift.pose"), radius, truck)
 
     pallets_raw = raw["pallets"]
     if not isinstance(pallets_raw, list) or not pallets_raw:
@@ -327,7 +338,9 @@ def parse_scene(raw: Mapping[str, Any], base_dir: Path, source: str = "") -> Sce
     pallets: list[Pallet] = []
     for i, p in enumerate(pallets_raw):
         where = f"pallets[{i}]"
-        _check_keys(p, where, required={"id", "pose"}, optional={"id", "pose", "movable"})
+        _check_keys(
+            p, where, required={"id", "pose"}, optional={"id", "pose", "movable", "type"}
+        )
         pid = p["id"]
         if not isinstance(pid, (str, int)) or isinstance(pid, bool) or str(pid) == "":
             raise SceneError(f"{where}.id: expected a non-empty string, got {pid!r}")
@@ -336,7 +349,8 @@ def parse_scene(raw: Mapping[str, Any], base_dir: Path, source: str = "") -> Sce
         movable = p.get("movable", True)
         if not isinstance(movable, bool):
             raise SceneError(f"{where}.movable: expected true or false, got {movable!r}")
-        pallets.append(Pallet(str(pid), _pose(p["pose"], f"{where}.pose"), movable))
+        model = PALLETS[_model_name(p.get("type", EPAL.name), f"{where}.type", PALLETS)]
+        pallets.append(Pallet(str(pid), _pose(p["pose"], f"{where}.pose"), movable, model))
 
     obstacles_raw = raw.get("obstacles", []) or []
     if not isinstance(obstacles_raw, list):
@@ -586,6 +600,13 @@ def _check_keys(raw: Any, where: str, required: set[str], optional: set[str]) ->
     for key in sorted(required):
         if key not in raw:
             raise SceneError(f"{where}.{key}: missing required key")
+
+
+def _model_name(value: Any, where: str, known: Mapping[str, Any]) -> str:
+    """A model name of ``known`` (``forklift.model``, ``pallets[i].type``)."""
+    if not isinstance(value, str) or value not in known:
+        raise SceneError(f"{where}: unknown model {value!r}; known: {', '.join(known)}")
+    return value
 
 
 def _number(value: Any, where: str) -> float:

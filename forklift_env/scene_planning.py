@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from forklift_env.grasping import scene_grasp_synthesis
-from forklift_env.models import ForkliftSpec, PalletSpec
+from forklift_env.models import ForkliftSpec, PalletModel
 from forklift_env.scene import Scene, SceneError, solids_overlap
 from planners.box_collision import BoxCollisionTest, convex_hull
 from planners.collision import CSpace, build_cspace
@@ -74,7 +74,7 @@ def entry_side(pallet_in_truck: Sequence[float]) -> str:
 
 
 def pallet_underside_z_m(
-    truck: ForkliftSpec, pallet: PalletSpec, pallet_in_truck: Sequence[float], lift_m: float
+    truck: ForkliftSpec, pallet: PalletModel, pallet_in_truck: Sequence[float], lift_m: float
 ) -> float:
     """Height (m) of the underside of ``pallet`` when the forks of ``truck`` at ``lift_m``
     carry it: it rests on the blades' top faces by the top of its pockets, or on the floor."""
@@ -90,7 +90,7 @@ def canonical_pallet_pose(pallet_in_truck: Sequence[float]) -> Pose:
 
 
 def carried_parts(
-    truck: ForkliftSpec, pallet: PalletSpec, pallet_in_truck: Sequence[float], spread_m: float
+    truck: ForkliftSpec, pallet: PalletModel, pallet_in_truck: Sequence[float], spread_m: float
 ) -> list[Box]:
     """The composite robot of the transfer: the truck at carrying lift and the pallet on
     its forks (pallet boxes placed at ``pallet_in_truck``), truck frame, m."""
@@ -100,7 +100,7 @@ def carried_parts(
 
 
 def lift_sweep_parts(
-    truck: ForkliftSpec, pallet: PalletSpec, pallet_in_truck: Sequence[float], spread_m: float
+    truck: ForkliftSpec, pallet: PalletModel, pallet_in_truck: Sequence[float], spread_m: float
 ) -> list[Box]:
     """The truck and the pallet while the forks rise from insertion to carrying lift: every
     part that moves (forks, carriage, backrest; the pallet) as the box spanning its whole

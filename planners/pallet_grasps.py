@@ -6,7 +6,10 @@ knows the simulator; the names of the parts are the only convention used:
 
 * truck: parts named ``*blade*`` are the fork blades (their inner faces are grasp faces, FA);
   the shanks' ``"+x"`` faces are the fork heel (FA). Wheels are boxes bounding the tyres.
-* pallet: parts named ``block*`` are its blocks; the other parts are boards.
+* pallet: parts named ``block*`` (a block pallet's blocks) or ``stringer*`` (a stringer
+  pallet's stringers) are the supports the blades pass between; the other parts are boards.
+  A face with fewer than three supports along it (a stringer's side) is not an entry: it
+  has no preferred grasp zone, and no grasp has the blades inside the pallet from it.
 
 **Bands.** Three height bands split at the blades' underside and top (``forklift_bands``):
 the *floor* band under the blades (wheels; the pallet's bottom boards and blocks), the *fork*
@@ -111,9 +114,10 @@ def to_frame(shape: Shape, frame: Sequence[float]) -> Shape:
 
 
 def _blocks(pallet_local: Sequence[Box]) -> list[Box]:
-    blocks = [b for b in pallet_local if b.name.startswith("block")]
+    """The supports the blades pass between: blocks or stringers."""
+    blocks = [b for b in pallet_local if b.name.startswith(("block", "stringer"))]
     if not blocks:
-        raise ValueError("pallet: no part named 'block*'")
+        raise ValueError("pallet: no part named 'block*' or 'stringer*'")
     return blocks
 
 

@@ -38,7 +38,7 @@ ROOT = Path(__file__).resolve().parent.parent
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from forklift_env.models import PALLETS, RACK, TRUCKS, ForkliftSpec, PalletSpec  # noqa: E402
+from forklift_env.models import PALLETS, RACK, TRUCKS, ForkliftSpec, PalletModel  # noqa: E402
 from planners.geometry import Box  # noqa: E402
 
 #: Vertex coordinates closer than this (m) to a box face plane are snapped onto it, undoing
@@ -227,7 +227,7 @@ def _urdf_text(robot: ET.Element, comment: str) -> str:
     return f'<?xml version="1.0"?>\n<!-- {comment} -->\n{body}\n'
 
 
-def pallet_urdf(spec: PalletSpec, mesh: trimesh.Trimesh, mesh_file: str) -> str:
+def pallet_urdf(spec: PalletModel, mesh: trimesh.Trimesh, mesh_file: str) -> str:
     """URDF of the pallet: one link, inertia of the box union, visual mesh, box collisions."""
     density = spec.mass_kg / mesh.volume
     com = np.asarray(mesh.center_mass, dtype=float)

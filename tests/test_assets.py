@@ -51,9 +51,17 @@ def epal_boxes_mm() -> list[tuple[tuple[float, float, float], tuple[float, float
     return out
 
 
-URDFS = ["pallet/epal.urdf", "forklift/forklift.urdf"]
+URDFS = [
+    "pallet/epal.urdf",
+    "pallet/iso1200x1000.urdf",
+    "pallet/gma48x40.urdf",
+    "forklift/forklift.urdf",
+    "forklift/cb1500-3w.urdf",
+]
 MESHES = [
     "pallet/epal.obj",
+    "pallet/iso1200x1000.obj",
+    "pallet/gma48x40.obj",
     "warehouse/wall.obj",
     "warehouse/column.obj",
     "warehouse/rack.obj",
