@@ -123,7 +123,9 @@ def _models(json_path: str | None) -> int:
     if json_path == "-":
         _print(data)
     elif json_path is not None:
-        write_json(check_writable(json_path, "--json"), data)
+        target = check_writable(json_path, "--json")
+        assert target is not None
+        write_json(target, data)
     else:
         for truck in data["trucks"]:
             print(f"truck   {truck['name']:<14} {truck['title']}")

@@ -338,9 +338,7 @@ def parse_scene(raw: Mapping[str, Any], base_dir: Path, source: str = "") -> Sce
     pallets: list[Pallet] = []
     for i, p in enumerate(pallets_raw):
         where = f"pallets[{i}]"
-        _check_keys(
-            p, where, required={"id", "pose"}, optional={"id", "pose", "movable", "type"}
-        )
+        _check_keys(p, where, required={"id", "pose"}, optional={"id", "pose", "movable", "type"})
         pid = p["id"]
         if not isinstance(pid, (str, int)) or isinstance(pid, bool) or str(pid) == "":
             raise SceneError(f"{where}.id: expected a non-empty string, got {pid!r}")
