@@ -19,7 +19,7 @@ import trimesh
 from shapely.geometry import Polygon
 
 from forklift_env.asset_paths import asset_path, assets_dir
-from forklift_env.models import FORKLIFT
+from forklift_env.models import FORKLIFT, PALLETS, TRUCKS
 from forklift_env.world import urdf_joints
 
 MM = 1e-3
@@ -315,7 +315,7 @@ def test_assets_are_current(tmp_path: Path) -> None:
     finally:
         del sys.modules[spec.name]
     written = module.build(tmp_path)
-    assert len(written) == 7
+    assert len(written) == 2 * len(PALLETS) + len(TRUCKS) + 4  # and four warehouse meshes
     for path in written:
         relative = path.relative_to(tmp_path)
         committed = assets_dir() / relative
