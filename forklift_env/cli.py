@@ -14,6 +14,7 @@ import sys
 from collections.abc import Callable, Sequence
 from typing import Any
 
+from forklift_env.batch import DEFAULT_MAX_RETRIES
 from forklift_env.outputs import OutputError, check_writable
 from forklift_env.scene import SceneError, builtin_scene_names, load_scene
 
@@ -194,8 +195,10 @@ def _run(scene_source: Any, seed: int, json_path: Any, png_path: Any, gif_path: 
 
 def _batch(argv: Sequence[str]) -> int:
     """``forklift-env batch``: ``--scenes`` and/or ``--random N [--first K]`` (the scenes
-    ``random:K`` .. ``random:K+N-1``), ``--workers``, ``--json OUT``; a progress bar, then
-    the success rate. Exit 0 iff every episode delivered."""
+    ``random:K`` .. ``random:K+N-1``), ``--seed``/``--repeat``, ``--workers``, ``--ray
+    [ADDRESS]``, ``--max-retries``, ``--json OUT``; a progress bar, then the success rate.
+    Exit 0 iff every episode delivered; 130 (or 128 + signal) if stopped early, after
+    printing and writing what finished, marked partial."""
     parser = argparse.ArgumentParser(
         prog="forklift-env batch",
         description="Run planner-agent episodes and print the success rate.",
@@ -203,33 +206,76 @@ def _batch(argv: Sequence[str]) -> int:
     parser.add_argument("--scenes", nargs="*", default=[], help="scene files or built-in names")
     parser.add_argument("--random", type=int, default=0, help="number of random scenes")
     parser.add_argument("--first", type=int, default=0, help="seed of the first random scene")
-    parser.add_argument("--workers", type=int, default=1, help="processes (default 1)")
-    parser.add_argument("--json", help="write every result as a JSON list here")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="env seed of each scene's first episode (default 0)"
+    )
+    parser.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="episodes per scene, seeds SEED, SEED+1, ... (default 1)",
+    )
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="processes (default 1), or the CPUs of a local Ray instance (default 2)",
+    )
+    parser.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help="run the episodes as Ray tasks: on the cluster at ADDRESS (or RAY_ADDRESS), "
+        "else on a new local Ray instance (needs the ray extra)",
+    )
+    parser.add_argument(
+        "--max-retries",
+        type=int,
+        default=DEFAULT_MAX_RETRIES,
+        help="runs again of an episode whose worker died (default %(default)s)",
+    )
+    parser.add_argument(
+        "--json", help="write the batch (every result, retries, failures) as JSON here"
+    )
     args = parser.parse_args(argv)
-    if args.random < 0 or args.first < 0 or args.workers < 1:
-        parser.error("--random and --first must be >= 0, --workers >= 1")
+    if args.random < 0 or args.first < 0 or args.seed < 0 or (args.workers or 1) < 1:
+        parser.error("--random, --first and --seed must be >= 0, --workers >= 1")
+    if args.repeat < 1 or args.max_retries < 0:
+        parser.error("--repeat must be >= 1, --max-retries >= 0")
     sources = list(args.scenes) + [f"random:{args.first + i}" for i in range(args.random)]
     if not sources:
         parser.error("give --scenes and/or --random N")
+    from forklift_env.batch import LocalPool, episode_specs, report_lines, run_batch
+    from forklift_env.distributed import RayEngine, RayUnavailable, import_ray
+
     try:
         check_writable(args.json, "--json")
         for source in sources:
             load_scene(source)  # bad input fails before any episode runs
+        specs = episode_specs(sources, seed=args.seed, repeat=args.repeat)
+        engine: Any = LocalPool(args.workers or 1, args.max_retries)
+        if args.ray is not None:
+            import_ray()  # not installed: one line before any episode runs
+            engine = RayEngine(args.ray or None, args.workers or 2, args.max_retries)
+        report = run_batch(specs, engine)
     except (SceneError, OutputError) as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    from forklift_env.episode import run_batch, summary_line
+    except RayUnavailable as exc:
+        print(f"{parser.prog}: error: --ray: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
     from forklift_env.outputs import write_json
 
-    results = run_batch(sources, workers=args.workers)
-    for r in results:
-        if not r["delivered"]:
-            bodies = r["collision_bodies"] or ""
-            print(f"not delivered: {r['scene']}: {r['reason']} {bodies}".rstrip())
-    print(summary_line(results))
+    for line in report_lines(report):
+        print(line)
     if args.json:
-        write_json(args.json, results)
-    return EXIT_OK if all(r["delivered"] for r in results) else EXIT_NOT_ACHIEVED
+        write_json(args.json, report.to_dict())
+    if report.stop_status is not None:
+        return report.stop_status
+    delivered = all(r["delivered"] for r in report.results)
+    return EXIT_OK if delivered and report.complete and not report.failed else EXIT_NOT_ACHIEVED
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -9,16 +9,14 @@ executes the plan in ``ForkliftPalletEnv`` and returns the result dict of the ``
 write that dict as JSON, a PNG of the final state seen from above with the path driven,
 and a GIF of the episode (top view with the trail beside the chase view).
 
-``run_batch(sources)`` runs many episodes with a progress bar and prints the success rate;
-``forklift-env batch`` (``forklift_env.cli``) is its command line.
+Batches of episodes (a local pool or Ray, one summary) are in ``forklift_env.batch``;
+``forklift-env batch`` (``forklift_env.cli``) is their command line.
 """
 
 from __future__ import annotations
 
-import multiprocessing
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -194,55 +192,3 @@ def _write_picture(path: str | Path, image: NDArray[np.uint8]) -> None:
     from forklift_env.outputs import write_png
 
     write_png(path, image)
-
-
-# --------------------------------------------------------------------------- batches
-
-
-def _run_quiet(source: str) -> dict[str, Any]:
-    return run_episode(source, 0)
-
-
-def run_batch(
-    sources: Sequence[str], workers: int = 1, progress: bool = True
-) -> list[dict[str, Any]]:
-    """Run one episode per scene source (seed 0) with a tqdm progress bar; print and
-    return the results in order. ``workers`` > 1 runs them in that many processes."""
-    from tqdm import tqdm
-
-    results: list[dict[str, Any]] = []
-    bar = tqdm(total=len(sources), disable=not progress, unit="episode")
-    delivered = 0
-    if workers > 1:
-        # spawn, not fork: the parent may hold threads (BLAS) and pybullet state
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            for result in pool.map(_run_quiet, sources):
-                results.append(result)
-                delivered += bool(result["delivered"])
-                bar.update(1)
-                bar.set_postfix(delivered=f"{delivered}/{len(results)}")
-    else:
-        for source in sources:
-            result = _run_quiet(source)
-            results.append(result)
-            delivered += bool(result["delivered"])
-            bar.update(1)
-            bar.set_postfix(delivered=f"{delivered}/{len(results)}")
-    bar.close()
-    return results
-
-
-def summary_line(results: Sequence[dict[str, Any]]) -> str:
-    """``delivered 19/20 (95.0 %), collisions 1, mean plan 1.52 s, mean sim 27.1 s``."""
-    n = len(results)
-    if n == 0:
-        return "no episodes"
-    ok = sum(bool(r["delivered"]) for r in results)
-    collisions = sum(int(r["collisions"]) for r in results)
-    plan = sum(float(r["plan_time_s"]) for r in results) / n
-    sim = sum(float(r["sim_time_s"]) for r in results) / n
-    return (
-        f"delivered {ok}/{n} ({100.0 * ok / n:.1f} %), collisions {collisions}, "
-        f"mean plan {plan:.2f} s, mean sim {sim:.1f} s"
-    )

@@ -99,5 +99,7 @@ def test_batch_command(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> No
     out = tmp_path / "batch.json"
     assert main(["batch", "--scenes", "thesis", "--json", str(out)]) == 0
     assert "delivered 1/1 (100.0 %), collisions 0" in capsys.readouterr().out
-    (result,) = json.loads(out.read_text())
+    data = json.loads(out.read_text())
+    assert data["complete"] and data["episodes"] == data["finished"] == 1
+    (result,) = data["results"]
     assert result["delivered"] is True and result["scene"] == "thesis"

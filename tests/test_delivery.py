@@ -14,8 +14,9 @@ import pytest
 from PIL import Image
 
 from forklift_env.agents import PathTracker, PlannerAgent, TrackingGains, _pieces
+from forklift_env.batch import LocalPool, episode_specs, run_batch, summary_line
 from forklift_env.env import DT_S
-from forklift_env.episode import REASONS, _result, run_batch, run_episode, summary_line
+from forklift_env.episode import REASONS, _result, run_episode
 from forklift_env.kinematics import Truck, TruckLimits, wrap_angle
 from forklift_env.models import FORKLIFT
 from forklift_env.scene import builtin_scene_names, load_scene
@@ -41,7 +42,9 @@ RESULT_KEYS = {
 @pytest.fixture(scope="module")
 def results() -> dict[str, dict[str, Any]]:
     workers = max(1, min(2, os.cpu_count() or 1))
-    return dict(zip(SOURCES, run_batch(SOURCES, workers=workers, progress=False), strict=True))
+    report = run_batch(episode_specs(SOURCES), LocalPool(workers), progress=False)
+    assert report.complete and not report.retried
+    return dict(zip(SOURCES, report.results, strict=True))
 
 
 @pytest.mark.parametrize("source", SOURCES)

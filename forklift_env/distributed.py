@@ -1,0 +1,135 @@
+"""Episodes as Ray tasks, on a local Ray instance or a cluster (the ``ray`` extra).
+
+``RayEngine`` is a ``forklift_env.batch`` engine: each ``EpisodeSpec`` (scene source, seed,
+a scene file's text) is one Ray task running ``forklift_env.batch.run_spec`` — the function
+the local pool runs — so the results are the same. A task whose worker process or node dies
+is submitted again, at most ``max_retries`` more times, and reported as a ``Retry``; an
+episode that raises is a ``Failed`` at once (it would raise again).
+
+``connect(address, num_cpus)``: with an address (``auto``, ``HOST:PORT`` of a ``ray start
+--head`` node, ``ray://HOST:10001``) or ``RAY_ADDRESS`` set, join that cluster; otherwise
+start a small local instance: ``num_cpus`` CPUs, no dashboard, quiet logs, a 256 MB
+object store. Usage statistics are off unless ``RAY_USAGE_STATS_ENABLED`` says otherwise.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Generator, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from forklift_env.batch import (
+    DEFAULT_MAX_RETRIES,
+    Done,
+    EpisodeSpec,
+    Event,
+    Failed,
+    Retry,
+    run_spec,
+)
+
+#: Object store of a local instance (bytes): results are small dicts, scenes are text.
+LOCAL_OBJECT_STORE_BYTES = 256 * 1024 * 1024
+#: Name of the episode task (worker processes show it as ``ray::forklift_episode``).
+TASK_NAME = "forklift_episode"
+#: Tasks in flight per CPU of the cluster: enough to keep every CPU busy, few enough to stream.
+IN_FLIGHT_PER_CPU = 2
+
+
+class RayUnavailable(RuntimeError):
+    """Ray is not installed, or the cluster cannot be reached (the message says which)."""
+
+
+def import_ray() -> Any:
+    """The ``ray`` module, or ``RayUnavailable`` naming the extra to install."""
+    try:
+        import ray
+    except ImportError:
+        raise RayUnavailable(
+            "Ray is not installed; install the extra: pip install 'forklift-env[ray]'"
+        ) from None
+    return ray
+
+
+def connect(address: str | None = None, num_cpus: int = 2) -> bool:
+    """Connect to Ray unless already connected; True if this call started the connection
+    (the caller then shuts it down). ``address`` None or empty: ``RAY_ADDRESS`` if set,
+    else a new local instance with ``num_cpus`` CPUs."""
+    ray = import_ray()
+    if ray.is_initialized():
+        return False
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    address = address or os.environ.get("RAY_ADDRESS") or None
+    try:
+        if address is not None:
+            ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
+        else:
+            ray.init(
+                num_cpus=num_cpus,
+                include_dashboard=False,
+                log_to_driver=False,
+                logging_level=logging.WARNING,
+                object_store_memory=LOCAL_OBJECT_STORE_BYTES,
+            )
+    except (ConnectionError, ValueError, RuntimeError) as exc:
+        where = f"at {address!r}" if address else "locally"
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise RayUnavailable(f"cannot start or reach Ray {where}: {first}") from None
+    return True
+
+
+@dataclass(frozen=True)
+class RayEngine:
+    """Episodes as Ray tasks (one CPU each). ``address``: see ``connect``; ``workers``: the
+    CPUs of a local instance (a cluster uses all of its CPUs)."""
+
+    address: str | None = None
+    workers: int = 2
+    max_retries: int = DEFAULT_MAX_RETRIES
+    name: str = "ray"
+
+    def run(self, specs: Sequence[EpisodeSpec]) -> Generator[Event, None, None]:
+        ray = import_ray()
+        started = connect(self.address, self.workers)
+        task = ray.remote(num_cpus=1, max_retries=0)(run_spec).options(name=TASK_NAME)
+        cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
+        pending = list(reversed(specs))  # popped from the end: batch order
+        attempts: dict[int, int] = {}
+        running: dict[Any, EpisodeSpec] = {}
+        try:
+            while pending or running:
+                while pending and len(running) < IN_FLIGHT_PER_CPU * cpus:
+                    spec = pending.pop()
+                    attempts[spec.index] = attempts.get(spec.index, 0) + 1
+                    running[task.remote(spec)] = spec
+                ready, _ = ray.wait(list(running), num_returns=1)
+                for ref in ready:
+                    spec = running.pop(ref)
+                    tries = attempts[spec.index]
+                    try:
+                        result = ray.get(ref)
+                    except ray.exceptions.RayTaskError as exc:  # the episode itself raised
+                        yield Failed(spec, tries, _cause(exc))
+                    except ray.exceptions.RayError as exc:  # its worker or node died
+                        error = type(exc).__name__
+                        if tries > self.max_retries:
+                            yield Failed(spec, tries, error)
+                        else:
+                            yield Retry(spec, tries, error)
+                            pending.append(spec)
+                    else:
+                        yield Done(spec, result, tries)
+        finally:
+            for ref in running:
+                ray.cancel(ref, force=True)
+            if started:
+                ray.shutdown()
+
+
+def _cause(exc: BaseException) -> str:
+    """The original exception of a task error, as one line."""
+    cause = getattr(exc, "cause", None) or exc
+    text = f"{type(cause).__name__}: {cause}".strip().splitlines()[0]
+    return text if len(text) <= 300 else text[:297] + "..."

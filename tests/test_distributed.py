@@ -1,0 +1,237 @@
+"""Batches on a local pool and on Ray: the same results, workers killed mid-batch cost only
+a retry of their episode, Ctrl-C keeps what finished and says the batch is partial."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import threading
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from forklift_env.batch import (
+    BatchReport,
+    EpisodeSpec,
+    LocalPool,
+    _scene_file,
+    episode_specs,
+    run_batch,
+    without_timings,
+)
+from forklift_env.cli import main
+from forklift_env.distributed import TASK_NAME, RayEngine, connect
+from forklift_env.scene import _scenes_dir, load_scene
+
+#: Two short episodes: a scene file (shipped as its text) and a random warehouse.
+RANDOM_SCENE = "random:1"
+
+
+@pytest.fixture(scope="module")
+def scene_file(tmp_path_factory: pytest.TempPathFactory) -> str:
+    path = tmp_path_factory.mktemp("scenes") / "dock.yaml"
+    shutil.copyfile(str(_scenes_dir() / "loading.yaml"), path)
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def specs(scene_file: str) -> list[EpisodeSpec]:
+    return episode_specs([scene_file, RANDOM_SCENE])
+
+
+@pytest.fixture(scope="module")
+def local(specs: list[EpisodeSpec]) -> list[dict[str, Any]]:
+    report = run_batch(specs, LocalPool(1), progress=False)
+    assert report.complete and not report.retried and not report.failed
+    assert all(r["delivered"] for r in report.results)
+    return [without_timings(r) for r in report.results]
+
+
+@pytest.fixture(scope="module")
+def ray_instance() -> Iterator[None]:
+    import ray
+
+    assert connect(None, num_cpus=2)  # a local instance, shared by this module's tests
+    assert ray.cluster_resources()["CPU"] == 2
+    yield
+    ray.shutdown()
+
+
+def test_specs_ship_scene_sources_and_seeds(scene_file: str) -> None:
+    specs = episode_specs(["thesis", RANDOM_SCENE, scene_file], seed=5, repeat=2)
+    assert [(s.index, s.source, s.seed) for s in specs] == [
+        (0, "thesis", 5),
+        (1, "thesis", 6),
+        (2, RANDOM_SCENE, 5),
+        (3, RANDOM_SCENE, 6),
+        (4, scene_file, 5),
+        (5, scene_file, 6),
+    ]
+    assert specs[0].text is None and specs[2].text is None
+    assert specs[4].text == Path(scene_file).read_text(encoding="utf-8")
+
+
+def test_a_node_without_the_scene_file_runs_its_text(scene_file: str, tmp_path: Path) -> None:
+    text = Path(scene_file).read_text(encoding="utf-8")
+    assert _scene_file(scene_file, text) == scene_file  # the same file here: used as it is
+    elsewhere = str(tmp_path / "gone" / "dock.yaml")
+    copy = _scene_file(elsewhere, text)
+    assert copy != elsewhere and Path(copy).name == "dock.yaml"
+    assert replace(load_scene(copy), source="") == replace(load_scene(scene_file), source="")
+
+
+def _fake_episodes(monkeypatch: pytest.MonkeyPatch, behave: Callable[[EpisodeSpec], None]) -> None:
+    """Replace the episode function by one that returns a delivered result unless
+    ``behave(spec)`` raises."""
+
+    def episode(spec: EpisodeSpec) -> dict[str, Any]:
+        behave(spec)
+        return {
+            "delivered": True,
+            "collisions": 0,
+            "plan_time_s": 1.0,
+            "sim_time_s": 20.0,
+            "reason": None,
+            "collision_bodies": None,
+            "scene": spec.source,
+            "seed": spec.seed,
+        }
+
+    monkeypatch.setattr("forklift_env.batch.run_spec", episode)
+
+
+def test_ctrl_c_keeps_what_finished_and_marks_the_batch_partial(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def behave(spec: EpisodeSpec) -> None:
+        if spec.index == 1:
+            raise KeyboardInterrupt
+
+    _fake_episodes(monkeypatch, behave)
+    out = tmp_path / "batch.json"
+    assert main(["batch", "--scenes", "thesis", "aisles", "loading", "--json", str(out)]) == 130
+    printed = capsys.readouterr().out
+    assert "delivered 1/1 (100.0 %)" in printed
+    assert "partial: 1 of 3 episodes finished (interrupted)" in printed
+    data = json.loads(out.read_text())
+    assert data["complete"] is False and data["stopped"] == "interrupted"
+    assert data["episodes"] == 3 and data["finished"] == 1
+    assert [r["scene"] for r in data["results"]] == ["thesis"]
+
+
+def test_an_episode_that_raises_fails_alone(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def behave(spec: EpisodeSpec) -> None:
+        if spec.source == "aisles":
+            raise ValueError("no such thing")
+
+    _fake_episodes(monkeypatch, behave)
+    assert main(["batch", "--scenes", "thesis", "aisles", "loading"]) == 1
+    printed = capsys.readouterr().out
+    assert "failed: aisles (seed 0) after 1 attempt(s): ValueError: no such thing" in printed
+    assert "delivered 2/2 (100.0 %), collisions 0" in printed and "failed 1" in printed
+
+
+def test_batch_options_are_checked(capsys: pytest.CaptureFixture[str]) -> None:
+    for bad in (["--repeat", "0"], ["--max-retries", "-1"], ["--seed", "-2"]):
+        with pytest.raises(SystemExit) as exit_:
+            main(["batch", "--scenes", "thesis", *bad])
+        assert exit_.value.code == 2
+    assert "--repeat must be >= 1" in capsys.readouterr().err
+
+
+def test_ray_batch_equals_the_local_pool(
+    ray_instance: None,
+    scene_file: str,
+    local: list[dict[str, Any]],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    out = tmp_path / "ray.json"
+    argv = ["batch", "--scenes", scene_file, RANDOM_SCENE, "--ray", "--json", str(out)]
+    assert main(argv) == 0
+    assert "delivered 2/2 (100.0 %), collisions 0" in capsys.readouterr().out
+    data = json.loads(out.read_text())
+    assert data["complete"] and not data["retried"] and not data["failed"]
+    assert [without_timings(r) for r in data["results"]] == local
+
+
+def _processes() -> Iterator[tuple[int, int, str]]:
+    """(pid, parent pid, command line) of every process that can be read."""
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+        yield int(entry.name), ppid, cmdline
+
+
+def _kill_first(match: Callable[[int, str], bool], done: threading.Event) -> int | None:
+    """SIGKILL the first process that ``match(ppid, cmdline)`` accepts, polling until
+    one appears or ``done`` is set; its pid, or None."""
+    while not done.is_set():
+        for pid, ppid, cmdline in _processes():
+            if match(ppid, cmdline):
+                os.kill(pid, signal.SIGKILL)
+                return pid
+        time.sleep(0.05)
+    return None
+
+
+def _batch_with_a_kill(
+    specs: list[EpisodeSpec], engine: Any, match: Callable[[int, str], bool]
+) -> tuple[BatchReport, int | None]:
+    reports: list[BatchReport] = []
+    done = threading.Event()
+
+    def batch() -> None:
+        try:
+            reports.append(run_batch(specs, engine, progress=False))
+        finally:
+            done.set()
+
+    thread = threading.Thread(target=batch)
+    thread.start()
+    killed = _kill_first(match, done)
+    thread.join()
+    return reports[0], killed
+
+
+def test_a_killed_ray_worker_costs_a_retry_of_its_episode(
+    ray_instance: None, specs: list[EpisodeSpec], local: list[dict[str, Any]]
+) -> None:
+    # a worker shows the task it runs in its command line: ray::forklift_episode
+    def episode_worker(ppid: int, cmdline: str) -> bool:
+        return cmdline.startswith(f"ray::{TASK_NAME}")
+
+    report, killed = _batch_with_a_kill(specs, RayEngine(max_retries=2), episode_worker)
+    assert killed is not None
+    assert report.complete and not report.failed
+    assert len(report.retried) == 1 and report.retried[0]["attempt"] == 1
+    assert "WorkerCrashedError" in report.retried[0]["error"]
+    assert [without_timings(r) for r in report.results] == local
+
+
+def test_a_killed_pool_worker_costs_a_retry_of_the_episodes_in_flight(
+    specs: list[EpisodeSpec], local: list[dict[str, Any]]
+) -> None:
+    me = os.getpid()
+
+    def pool_worker(ppid: int, cmdline: str) -> bool:
+        return ppid == me and "spawn_main" in cmdline
+
+    report, killed = _batch_with_a_kill(specs, LocalPool(2, max_retries=1), pool_worker)
+    assert killed is not None
+    assert report.complete and not report.failed
+    assert 1 <= len(report.retried) <= len(specs)
+    assert [without_timings(r) for r in report.results] == local
