@@ -46,6 +46,17 @@ from planners.paths import (
 # ~2*pi to zero.
 EPS = 1e-10
 
+#: Centre distance (normalised) below which the two circles of an LSL or RSR word are one
+#: circle: the straight vanishes and the word is the single arc from the start heading to
+#: the goal heading (the end moves by less than ``SAME_CIRCLE * r``, far inside
+#: ``paths.ENDPOINT_TOL_M``). Without it the direction of the vanishing straight is
+#: ``atan2`` of rounding noise, and the word may go once more round the circle, +2*pi*r.
+SAME_CIRCLE = 1e-7
+#: Rounding noise (normalised length) of the centre offsets: the direction of a straight of
+#: normalised length p is known to ``ANGLE_NOISE / p`` rad, and a turn within that of 0 or
+#: 2*pi is no turn (not a full loop).
+ANGLE_NOISE = 1e-14
+
 WORDS = ("LSL", "RSR", "RSL", "LSR", "RLR", "LRL")
 CSC_WORDS = WORDS[:4]
 _ORDER = {w: i for i, w in enumerate(WORDS)}
@@ -55,6 +66,12 @@ def mod2pi(v: Any, ops: Ops = ScalarOps) -> Any:
     """Angle(s) in ``[0, 2*pi)``; values within ``EPS`` below ``2*pi`` snap to 0."""
     m = v - TWO_PI * ops.floor(v / TWO_PI)
     return ops.where(m > TWO_PI - EPS, 0.0, m)
+
+
+def snap_turn(v: Any, tol: Any, ops: Ops = ScalarOps) -> Any:
+    """A turn ``v`` in ``[0, 2*pi)`` (rad) that is within ``tol`` of 0 or of a full loop is
+    no turn: 0."""
+    return ops.where((v < tol) | (v > TWO_PI - tol), 0.0, v)
 
 
 class Normalised(NamedTuple):
@@ -93,19 +110,23 @@ def normalise(dx: Any, dy: Any, th0: Any, th1: Any, radius: float, ops: Ops) -> 
 def dubins_lsl(n: Normalised, ops: Ops) -> tuple[Any, Any, Any, Any]:
     """L_t S_p L_q: outer tangent between the two left circles."""
     tmp = 2.0 + n.d * n.d - 2.0 * n.cab + 2.0 * n.d * (n.sa - n.sb)
-    theta = ops.atan2(n.cb - n.ca, n.d + n.sa - n.sb)
-    t = mod2pi(theta - n.alpha, ops)
-    q = mod2pi(n.beta - theta, ops)
-    return t, ops.sqrt(tmp), q, tmp >= -EPS
+    p = ops.sqrt(tmp)
+    theta = ops.where(p < SAME_CIRCLE, n.alpha, ops.atan2(n.cb - n.ca, n.d + n.sa - n.sb))
+    tol = EPS + ANGLE_NOISE / ops.where(p > SAME_CIRCLE, p, SAME_CIRCLE)
+    t = snap_turn(mod2pi(theta - n.alpha, ops), tol, ops)
+    q = snap_turn(mod2pi(n.beta - theta, ops), tol, ops)
+    return t, p, q, tmp >= -EPS
 
 
 def dubins_rsr(n: Normalised, ops: Ops) -> tuple[Any, Any, Any, Any]:
     """R_t S_p R_q: outer tangent between the two right circles."""
     tmp = 2.0 + n.d * n.d - 2.0 * n.cab + 2.0 * n.d * (n.sb - n.sa)
-    theta = ops.atan2(n.ca - n.cb, n.d - n.sa + n.sb)
-    t = mod2pi(n.alpha - theta, ops)
-    q = mod2pi(theta - n.beta, ops)
-    return t, ops.sqrt(tmp), q, tmp >= -EPS
+    p = ops.sqrt(tmp)
+    theta = ops.where(p < SAME_CIRCLE, n.alpha, ops.atan2(n.ca - n.cb, n.d - n.sa + n.sb))
+    tol = EPS + ANGLE_NOISE / ops.where(p > SAME_CIRCLE, p, SAME_CIRCLE)
+    t = snap_turn(mod2pi(n.alpha - theta, ops), tol, ops)
+    q = snap_turn(mod2pi(theta - n.beta, ops), tol, ops)
+    return t, p, q, tmp >= -EPS
 
 
 def dubins_rsl(n: Normalised, ops: Ops) -> tuple[Any, Any, Any, Any]:

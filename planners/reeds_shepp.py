@@ -53,6 +53,11 @@ from planners.paths import (
 # Tolerance (radius units / rad) on the sign conditions that decide whether a word exists.
 EPS = 1e-10
 HALF_PI = 0.5 * PI
+#: Rounding noise (radius units) of the offsets whose direction is a word's first turn.
+ANGLE_NOISE = 1e-14
+#: Centre distance (radius units) below which two circles are one (a word's straight
+#: vanishes and its first turn is none; the end moves by less than ``pi * SAME_CIRCLE * r``).
+SAME_CIRCLE = 1e-7
 
 
 class Query(NamedTuple):
@@ -161,7 +166,12 @@ Lengths = tuple[Any, ...]
 def left_straight_left(q: Query, ops: Ops) -> tuple[Lengths, Any]:
     """L+ S+ L+ (CSC, eq. 8.1)."""
     u, t = polar(q.x - q.sphi, q.y - 1.0 + q.cphi, ops)
+    # the direction of a short straight is rounding noise / u: a turn within that of 0 is
+    # none (else a pure straight or a pure arc may fail the sign test and be missed)
+    tol = EPS + ANGLE_NOISE / ops.where(u > SAME_CIRCLE, u, SAME_CIRCLE)
+    t = ops.where((ops.abs(t) < tol) | (u < SAME_CIRCLE), 0.0, t)
     v = wrap_pi(q.phi - t, ops)
+    v = ops.where(ops.abs(v) < tol, 0.0, v)
     return (t, u, v), (t >= -EPS) & (v >= -EPS)
 
 
