@@ -30,7 +30,7 @@ import heapq
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -53,6 +53,8 @@ REASON_EXPANSIONS = "expansion_limit"
 REASON_TIMEOUT = "timeout"
 
 _SQRT2 = math.sqrt(2.0)
+#: Every n-th sample of an analytic curve is checked first (most collisions show there).
+_ANALYTIC_STRIDE = 8
 
 
 @dataclass(frozen=True)
@@ -62,7 +64,12 @@ class SearchConfig:
     ``cell_m`` and ``heading_bins`` size the closed set; ``step_m`` is the arc length of a
     motion primitive (longer than a cell diagonal, so every primitive leaves its cell);
     ``sample_step_m`` is the spacing of the collision samples along primitives and
-    analytic curves (at most half a C-space cell). The work budgets ``max_expansions``
+    analytic curves (at most half a C-space cell). ``refinements`` are the finer
+    ``(cell_m, step_m)`` levels tried in turn where a level ends without a path;
+    ``expand_batch`` nodes are expanded per vectorised step. Analytic expansions are tried
+    every ``analytic_every`` expansions where the 2-D distance round the obstacles is at
+    most ``analytic_detour`` times the curve's length (else the curve surely hits
+    something), and at every expansion within two steps of a goal. The work budgets ``max_expansions``
     (nodes expanded) and ``max_nodes`` (nodes stored, memory) decide where a search
     gives up; ``safety_time_s`` is only an outer safety net against a runaway (wall
     clock, reason ``timeout``), far above what the budgets take.
@@ -76,7 +83,7 @@ class SearchConfig:
     switch_cost_m: float = 2.0
     steer_cost: float = 0.05
     heuristic_weight: float = 1.5
-    analytic_every: int = 3
+    analytic_every: int = 10
     analytic_goals: int = 2
     analytic_candidates: int = 4
     sample_step_m: float = 0.05
@@ -85,6 +92,9 @@ class SearchConfig:
     max_nodes: int = 200_000
     max_expansions: int = 4_000
     safety_time_s: float = 600.0
+    refinements: tuple[tuple[float, float], ...] = ((0.15, 0.45), (0.1, 0.3))
+    expand_batch: int = 16
+    analytic_detour: float = 1.3
     improve_expansions: int = 200
 
     def __post_init__(self) -> None:
@@ -100,11 +110,16 @@ class SearchConfig:
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"SearchConfig.{name} must be finite and > 0, got {value!r}")
-        if self.step_m <= _SQRT2 * self.cell_m:
-            raise ValueError(
-                f"SearchConfig.step_m ({self.step_m} m) must exceed the cell diagonal "
-                f"({_SQRT2 * self.cell_m:.3f} m) so that every primitive leaves its cell"
-            )
+        for cell_m, step_m in ((self.cell_m, self.step_m), *self.refinements):
+            if not (math.isfinite(cell_m) and cell_m > 0.0 and math.isfinite(step_m)):
+                raise ValueError(f"SearchConfig: cell_m must be finite and > 0, got {cell_m!r}")
+            if step_m <= _SQRT2 * cell_m:
+                raise ValueError(
+                    f"SearchConfig.step_m ({step_m} m) must exceed the cell diagonal "
+                    f"({_SQRT2 * cell_m:.3f} m) so that every primitive leaves its cell"
+                )
+        if self.expand_batch < 1 or not self.analytic_detour > 0.0:
+            raise ValueError("SearchConfig: expand_batch must be >= 1, analytic_detour > 0")
         for name in ("heading_bins", "analytic_every", "analytic_goals", "heuristic_headings"):
             if getattr(self, name) < 1:
                 raise ValueError(f"SearchConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -338,10 +353,15 @@ def hybrid_astar(
     ``collision_fn(poses (k, 3)) -> (k,) bool`` says which poses are free; poses whose
     position is outside ``bounds`` count as colliding. ``free_grid`` is the coarse grid of
     the holonomic heuristic (computed from ``collision_fn`` when omitted; the C-space can
-    give it cheaply by projecting over all its orientations). Returns the cheapest path
-    found within the caps, or ``found=False`` with the reason (``start_in_collision``,
-    ``goal_in_collision``, ``exhausted``, ``node_limit``, ``expansion_limit`` or, past
-    the safety net, ``timeout``).
+    give it cheaply by projecting over all its orientations).
+
+    Multi-resolution: the search runs first with ``(cell_m, step_m)``; where that level
+    ends without a path (its closed set exhausted, or its share of the expansions spent)
+    it runs again with each finer ``refinements`` level in turn, so it is complete up to
+    the finest level (within ``max_expansions``). Returns the cheapest path found, or
+    ``found=False`` with the reason (``start_in_collision``, ``goal_in_collision``,
+    ``exhausted`` — nothing exists at the finest level —, ``node_limit``,
+    ``expansion_limit`` or, past the safety net, ``timeout``).
     """
     cfg = config or SearchConfig()
     t0 = time.perf_counter()
@@ -389,35 +409,139 @@ def hybrid_astar(
     )
     h2d = holonomic_distance(grid, goal_arr[:, :2])
     h2d_slack = grid.cell_m * _SQRT2
+    shared = _Shared(
+        q0,
+        goal_arr,
+        radius_m,
+        (xmin, ymin, xmax, ymax),
+        free_fn,
+        candidates_fn,
+        lengths_fn,
+        grid,
+        h2d,
+        h2d_slack,
+        t0,
+    )
+    i0, j0, in0 = grid.cell_of(q0[None, :2])
+    if not (in0[0] and math.isfinite(float(h2d[i0[0], j0[0]]))):
+        return failure(REASON_EXHAUSTED, 0, 1)
 
-    def heuristic(poses: FloatArray) -> FloatArray:
+    levels = [(cfg.cell_m, cfg.step_m), *cfg.refinements]
+    expanded_total = 0
+    stored_total = 0
+    reason = REASON_EXHAUSTED
+    for k, (cell_m, step_m) in enumerate(levels):
+        left = cfg.max_expansions - expanded_total
+        if left < 1:
+            reason = REASON_EXPANSIONS
+            break
+        share = left if k == len(levels) - 1 else max(1, left // 2)
+        level = _search_level(shared, cfg, cell_m, step_m, share)
+        expanded_total += level.expanded
+        stored_total = max(stored_total, level.stored)
+        reason = level.reason
+        if level.best is not None:
+            end_node, tail, gi = level.best
+            poses, dirs, length = _reconstruct(
+                level.nodes, end_node, tail, level.prim_local, level.prim_dir, level.prim_len, cfg
+            )
+            return SearchResult(
+                True,
+                REASON_FOUND,
+                poses,
+                dirs,
+                length,
+                level.best_cost,
+                int(goal_index_map[gi]),
+                expanded_total,
+                stored_total,
+                time.perf_counter() - t0,
+                tail.word,
+            )
+        if reason in (REASON_TIMEOUT, REASON_NODES):
+            break
+    return failure(reason, expanded_total, stored_total)
+
+
+@dataclass(frozen=True)
+class _Shared:
+    """What every resolution level of one search shares: the query, the tests and the
+    holonomic heuristic."""
+
+    q0: FloatArray
+    goals: FloatArray
+    radius_m: float
+    bounds: tuple[float, float, float, float]
+    free_fn: CollisionFn
+    candidates_fn: Callable[[Pose, Pose, float], list[Path]]
+    lengths_fn: Callable[[ArrayLike, ArrayLike, float], FloatArray]
+    grid: FreeGrid
+    h2d: FloatArray
+    h2d_slack: float
+    t0: float
+
+    def estimates(self, poses: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(curve, holonomic): the obstacle-free curve length to the nearest goal and the
+        2-D distance round the obstacles (``inf`` where cut off), (n,) each, m."""
         n = poses.shape[0]
-        q0s = np.repeat(poses, goal_arr.shape[0], axis=0)
-        q1s = np.tile(goal_arr, (n, 1))
-        curve = np.asarray(lengths_fn(q0s, q1s, radius_m)).reshape(n, -1).min(axis=1)
-        i, j, inside = grid.cell_of(poses[:, :2])
-        hol = np.where(inside, h2d[i, j] - h2d_slack, np.inf)
-        return cfg.heuristic_weight * np.maximum(curve, np.maximum(hol, 0.0))
+        g = self.goals.shape[0]
+        q0s = np.repeat(poses, g, axis=0)
+        q1s = np.tile(self.goals, (n, 1))
+        curve = np.asarray(self.lengths_fn(q0s, q1s, self.radius_m)).reshape(n, g).min(axis=1)
+        i, j, inside = self.grid.cell_of(poses[:, :2])
+        hol = np.where(inside, self.h2d[i, j] - self.h2d_slack, np.inf)
+        return curve, np.maximum(hol, 0.0)
 
-    prim_local, prim_dir, prim_len, prim_cost = _primitives(radius_m, cfg)
+
+@dataclass
+class _Level:
+    """The outcome of one resolution level."""
+
+    best: tuple[int, Path, int] | None
+    best_cost: float
+    reason: str
+    expanded: int
+    stored: int
+    nodes: _Nodes
+    prim_local: FloatArray
+    prim_dir: NDArray[np.int8]
+    prim_len: FloatArray
+
+
+def _search_level(
+    sh: _Shared, cfg: SearchConfig, cell_m: float, step_m: float, budget: int
+) -> _Level:
+    """Hybrid A* at one resolution: closed set on ``cell_m`` cells and ``heading_bins``,
+    primitives of ``step_m``, at most ``budget`` expansions. Nodes are expanded
+    ``expand_batch`` at a time (the best of the open list), their successors checked and
+    scored in one vectorised call."""
+    xmin, ymin, xmax, ymax = sh.bounds
+    prim_local, prim_dir, prim_len, prim_cost = _primitives(
+        sh.radius_m, replace(cfg, cell_m=cell_m, step_m=step_m)
+    )
     n_prim, m_samples = prim_local.shape[:2]
     bin_width = 2.0 * math.pi / cfg.heading_bins
-    nx = int(math.ceil((xmax - xmin) / cfg.cell_m)) + 1
-    ny = int(math.ceil((ymax - ymin) / cfg.cell_m)) + 1
+    nx = int(math.ceil((xmax - xmin) / cell_m)) + 1
+    ny = int(math.ceil((ymax - ymin) / cell_m)) + 1
 
     def keys(poses: FloatArray) -> NDArray[np.int64]:
-        ix = np.floor((poses[:, 0] - xmin) / cfg.cell_m).astype(np.int64)
-        iy = np.floor((poses[:, 1] - ymin) / cfg.cell_m).astype(np.int64)
+        ix = np.floor((poses[:, 0] - xmin) / cell_m).astype(np.int64)
+        iy = np.floor((poses[:, 1] - ymin) / cell_m).astype(np.int64)
         it = np.mod(np.round(poses[:, 2] / bin_width).astype(np.int64), cfg.heading_bins)
         return (it * ny + iy) * nx + ix
 
     nodes = _Nodes([], [], [], [], [], [], [])
+    curve_to_goal: list[float] = []
+    hol_to_goal: list[float] = []
+    q0 = sh.q0
     root = nodes.add(float(q0[0]), float(q0[1]), float(q0[2]), 0.0, -1, -1, 0)
-    h0 = float(heuristic(q0[None, :])[0])
-    if not math.isfinite(h0):
-        return failure(REASON_EXHAUSTED, 0, 1)
-    open_heap: list[tuple[float, int]] = [(h0, root)]
-    best_g: dict[int, float] = {int(keys(q0[None, :])[0]): 0.0}
+    c0, h0 = sh.estimates(q0[None, :])
+    curve_to_goal.append(float(c0[0]))
+    hol_to_goal.append(float(h0[0]))
+    f0 = cfg.heuristic_weight * max(float(c0[0]), float(h0[0]))
+    node_key: list[int] = [int(keys(q0[None, :])[0])]
+    open_heap: list[tuple[float, int]] = [(f0, root)]
+    best_g: dict[int, float] = {node_key[0]: 0.0}
     closed: set[int] = set()
 
     best_cost = math.inf
@@ -429,94 +553,131 @@ def hybrid_astar(
     def try_analytic(node: int) -> None:
         nonlocal best_cost, best
         pose = (nodes.x[node], nodes.y[node], nodes.t[node])
-        lengths = np.asarray(lengths_fn(np.tile(pose, (goal_arr.shape[0], 1)), goal_arr, radius_m))
+        lengths = np.asarray(
+            sh.lengths_fn(np.tile(pose, (sh.goals.shape[0], 1)), sh.goals, sh.radius_m)
+        )
         for gi in np.argsort(lengths, kind="stable")[: cfg.analytic_goals]:
-            goal = (float(goal_arr[gi, 0]), float(goal_arr[gi, 1]), float(goal_arr[gi, 2]))
-            for path in candidates_fn(pose, goal, radius_m)[: cfg.analytic_candidates]:
+            goal = (float(sh.goals[gi, 0]), float(sh.goals[gi, 1]), float(sh.goals[gi, 2]))
+            for path in sh.candidates_fn(pose, goal, sh.radius_m)[: cfg.analytic_candidates]:
                 cost = nodes.g[node] + path_cost(path, cfg.reverse_cost, cfg.switch_cost_m)
                 first = _direction_of_first_motion(path)
                 if nodes.direction[node] != 0 and first != nodes.direction[node]:
                     cost += cfg.switch_cost_m
                 if cost >= best_cost:
                     continue
-                if bool(free_fn(path.sample(cfg.sample_step_m)).all()):
+                samples = path.sample(cfg.sample_step_m)
+                # a coarse pass first: most curves that collide do so at one of these
+                if not bool(sh.free_fn(samples[::_ANALYTIC_STRIDE]).all()):
+                    continue
+                if bool(sh.free_fn(samples).all()):
                     best_cost = cost
                     best = (node, path, int(gi))
                     break
 
-    while open_heap:
-        if expanded >= cfg.max_expansions:
-            reason = REASON_EXPANSIONS
-            break
-        if time.perf_counter() - t0 > cfg.safety_time_s:
+    def analytic_due(node: int) -> bool:
+        if cfg.analytic_every == 1 or expanded % cfg.analytic_every == 1:
+            return hol_to_goal[node] <= cfg.analytic_detour * curve_to_goal[node] + step_m
+        return curve_to_goal[node] <= 2.0 * step_m
+
+    stop = False
+    while open_heap and not stop:
+        if time.perf_counter() - sh.t0 > cfg.safety_time_s:
             reason = REASON_TIMEOUT
             break
-        f, node = heapq.heappop(open_heap)
-        if best is not None and (f >= best_cost or since_found >= cfg.improve_expansions):
-            break
-        pose = (nodes.x[node], nodes.y[node], nodes.t[node])
-        key = int(keys(np.asarray([pose]))[0])
-        if key in closed or nodes.g[node] > best_g.get(key, math.inf):
+        batch: list[int] = []
+        while open_heap and len(batch) < cfg.expand_batch:
+            if expanded >= budget:
+                reason = REASON_EXPANSIONS
+                stop = True
+                break
+            f, node = heapq.heappop(open_heap)
+            if best is not None and (f >= best_cost or since_found >= cfg.improve_expansions):
+                stop = True
+                break
+            key = node_key[node]
+            if key in closed or nodes.g[node] > best_g.get(key, math.inf):
+                continue
+            closed.add(key)
+            expanded += 1
+            if best is not None:
+                since_found += 1
+            if analytic_due(node):
+                try_analytic(node)
+            batch.append(node)
+        if not batch:
             continue
-        closed.add(key)
-        expanded += 1
-        if best is not None:
-            since_found += 1
-        if expanded % cfg.analytic_every == 1 or cfg.analytic_every == 1:
-            try_analytic(node)
-        world = _transform(pose, prim_local)
-        ok = free_fn(world.reshape(-1, 3)).reshape(n_prim, m_samples).all(axis=1)
-        if not ok.any():
+        parents = np.asarray(batch, dtype=np.int64)
+        px = np.asarray([nodes.x[b] for b in batch])
+        py = np.asarray([nodes.y[b] for b in batch])
+        pt = np.asarray([nodes.t[b] for b in batch])
+        world = _transform_many(px, py, pt, prim_local)  # (B, P, m, 3)
+        ok = sh.free_fn(world.reshape(-1, 3)).reshape(len(batch), n_prim, m_samples).all(axis=2)
+        bi, pi = np.nonzero(ok)
+        if bi.size == 0:
             continue
-        ends = world[ok, -1, :]
-        succ_prims = np.flatnonzero(ok)
+        ends = world[bi, pi, -1, :]
         succ_keys = keys(ends)
-        g_new = nodes.g[node] + prim_cost[succ_prims]
-        d_node = nodes.direction[node]
-        g_new = g_new + np.where(
-            (d_node != 0) & (prim_dir[succ_prims] != d_node), cfg.switch_cost_m, 0.0
+        pdir = np.asarray([nodes.direction[b] for b in batch], dtype=np.int64)[bi]
+        pg = np.asarray([nodes.g[b] for b in batch])[bi]
+        g_new = (
+            pg
+            + prim_cost[pi]
+            + np.where((pdir != 0) & (prim_dir[pi] != pdir), cfg.switch_cost_m, 0.0)
         )
-        fresh = np.array(
-            [
-                int(k) not in closed and g < best_g.get(int(k), math.inf)
-                for k, g in zip(succ_keys, g_new, strict=True)
-            ],
-            dtype=bool,
-        )
-        if not fresh.any():
+        fresh_idx: list[int] = []
+        for idx in range(bi.size):
+            k = int(succ_keys[idx])
+            g = float(g_new[idx])
+            if k in closed or g >= best_g.get(k, math.inf):
+                continue
+            best_g[k] = g
+            fresh_idx.append(idx)
+        if not fresh_idx:
             continue
-        h = heuristic(ends[fresh])
-        for e, p, k, g, hv in zip(
-            ends[fresh], succ_prims[fresh], succ_keys[fresh], g_new[fresh], h, strict=True
-        ):
+        sel = np.asarray(fresh_idx, dtype=np.int64)
+        curve, hol = sh.estimates(ends[sel])
+        h = cfg.heuristic_weight * np.maximum(curve, hol)
+        for j, idx in enumerate(fresh_idx):
+            hv = float(h[j])
             if not math.isfinite(hv):
                 continue
+            e = ends[idx]
+            p = int(pi[idx])
             child = nodes.add(
-                float(e[0]), float(e[1]), float(e[2]), float(g), node, int(p), int(prim_dir[p])
+                float(e[0]),
+                float(e[1]),
+                float(e[2]),
+                float(g_new[idx]),
+                int(parents[bi[idx]]),
+                p,
+                int(prim_dir[p]),
             )
-            best_g[int(k)] = float(g)
-            heapq.heappush(open_heap, (float(g) + float(hv), child))
+            node_key.append(int(succ_keys[idx]))
+            curve_to_goal.append(float(curve[j]))
+            hol_to_goal.append(float(hol[j]))
+            heapq.heappush(open_heap, (float(g_new[idx]) + hv, child))
         if len(nodes.x) >= cfg.max_nodes:
             reason = REASON_NODES
             break
 
-    if best is None:
-        return failure(reason, expanded, len(nodes.x))
-    end_node, tail, gi = best
-    poses, dirs, length = _reconstruct(nodes, end_node, tail, prim_local, prim_dir, prim_len, cfg)
-    return SearchResult(
-        True,
-        REASON_FOUND,
-        poses,
-        dirs,
-        length,
-        best_cost,
-        int(goal_index_map[gi]),
-        expanded,
-        len(nodes.x),
-        time.perf_counter() - t0,
-        tail.word,
+    return _Level(
+        best, best_cost, reason, expanded, len(nodes.x), nodes, prim_local, prim_dir, prim_len
     )
+
+
+def _transform_many(
+    px: FloatArray, py: FloatArray, pt: FloatArray, local: FloatArray
+) -> FloatArray:
+    """Local poses (P, m, 3) in the frames of B poses (``px``, ``py``, ``pt`` (B,)) to world
+    poses (B, P, m, 3), yaw wrapped."""
+    c = np.cos(pt)[:, None, None]
+    s = np.sin(pt)[:, None, None]
+    lx, ly, lt = local[None, ..., 0], local[None, ..., 1], local[None, ..., 2]
+    out = np.empty((px.shape[0], *local.shape))
+    out[..., 0] = px[:, None, None] + c * lx - s * ly
+    out[..., 1] = py[:, None, None] + s * lx + c * ly
+    out[..., 2] = wrap_angles(pt[:, None, None] + lt)
+    return out
 
 
 def _reconstruct(

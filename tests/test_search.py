@@ -209,7 +209,8 @@ def test_work_budgets_and_the_safety_net() -> None:
         SearchConfig(max_nodes=50, analytic_every=1000),
         free_grid=grid,
     )
-    assert r.reason == REASON_NODES and r.nodes_stored <= 50 + 6
+    # one batch of expansions past the cap at most (six primitives each)
+    assert r.reason == REASON_NODES and r.nodes_stored <= 50 + 6 * SearchConfig().expand_batch
 
 
 def test_holonomic_distance_goes_round_obstacles() -> None:
