@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-import forklift_env.planning as planning
+import forklift_env.scene_planning as planning
 from forklift_env.cli import main
-from planners.plan import Plan
+from planners.plan_records import Plan
 
 SCENES = Path(__file__).parent / "scenes"
 
