@@ -136,6 +136,14 @@ class PlannerConfig:
     search_budget_expansions : total expansions of the fallback searches of one phase
         (a work budget: the plan never depends on the machine's speed or load).
     max_transfer_attempts : grasps with a transit for which a transfer is tried.
+    cusp_cost_m : what a change of direction costs, in metres of driving, when legs and
+        plans are compared (each leg is the free curve of least length + cusp cost; the
+        plan the grasp whose legs cost least).
+    compare_grasps : grasps whose complete plans (by single curves) are compared before
+        the cheapest is chosen (grasps in quality order; 1 = the first that works, as in
+        the thesis).
+    shortcut_curves : curves tried (at most) to shorten a search result: a free curve
+        that joins two of its poses at less cost replaces the stretch between them.
     tabulate_all : also check every remaining curve of every grasp (and the transfers of
         one grasp per grasp group) after the plan is found, as in tables 5.2/5.3; the plan
         is the same.
@@ -152,6 +160,9 @@ class PlannerConfig:
     search: SearchConfig | None = field(default_factory=SearchConfig)
     search_budget_expansions: int = 6_000
     max_transfer_attempts: int = 4
+    cusp_cost_m: float = 1.0
+    compare_grasps: int = 3
+    shortcut_curves: int = 60
     tabulate_all: bool = False
     trial_pose_stride: int = 4
 
@@ -177,6 +188,10 @@ class PlannerConfig:
             raise ValueError("PlannerConfig.placement_offset_step_m must be > 0")
         if not 0.0 <= self.placement_tolerance_fraction <= 1.0:
             raise ValueError("PlannerConfig.placement_tolerance_fraction must be in [0, 1]")
+        if not (math.isfinite(self.cusp_cost_m) and self.cusp_cost_m >= 0.0):
+            raise ValueError(f"PlannerConfig.cusp_cost_m must be >= 0, got {self.cusp_cost_m!r}")
+        if self.compare_grasps < 1 or self.shortcut_curves < 0:
+            raise ValueError("PlannerConfig: compare_grasps >= 1 and shortcut_curves >= 0")
         if self.max_transfer_attempts < 1 or self.trial_pose_stride < 1:
             raise ValueError(
                 "PlannerConfig: max_transfer_attempts and trial_pose_stride must be >= 1"
@@ -362,9 +377,105 @@ class _Leg:
     word: str
     goal_index: int
 
+    @property
+    def cusps(self) -> int:
+        """Changes of direction along the leg."""
+        return count_cusps(self.directions)
+
+    def cost(self, cusp_cost_m: float) -> float:
+        """Length plus ``cusp_cost_m`` per change of direction (m)."""
+        return self.length_m + cusp_cost_m * self.cusps
+
+
+def count_cusps(directions: NDArray[np.int8]) -> int:
+    """Changes of sign in a sequence of motion directions (+1, -1; 0 = standing)."""
+    moving = directions[directions != 0]
+    return int(np.count_nonzero(moving[1:] != moving[:-1])) if moving.size > 1 else 0
+
 
 def _leg_from_search(result: SearchResult) -> _Leg:
     return _Leg(result.poses, result.directions, result.length_m, "search", result.goal_index)
+
+
+def _searched_leg(run: _Run, result: SearchResult, fn: CollisionFn) -> _Leg:
+    """The leg of a search result, shortened by ``shortcut``."""
+    return shortcut(_leg_from_search(result), fn, run.task.turn_radius_m, run.cfg.families, run.cfg)
+
+
+def _path_length(poses: FloatArray) -> FloatArray:
+    """Cumulative arc length (k,) along sampled poses (k, 3), m (chords)."""
+    steps = np.hypot(np.diff(poses[:, 0]), np.diff(poses[:, 1]))
+    return np.concatenate([[0.0], np.cumsum(steps)])
+
+
+def shortcut(
+    leg: _Leg,
+    fn: CollisionFn,
+    radius_m: float,
+    families: Sequence[str],
+    cfg: PlannerConfig,
+) -> _Leg:
+    """Shorten a sampled leg: from each kept pose, the farthest later pose that a free curve
+    reaches at less cost (length + cusp cost) than the stretch it replaces, greedily from
+    the start; at most ``cfg.shortcut_curves`` curves are checked. Returns the new leg (or
+    ``leg`` itself when nothing shorter is free). The ends are the leg's ends exactly."""
+    budget = cfg.shortcut_curves
+    poses, dirs = leg.poses, leg.directions
+    n = poses.shape[0]
+    if budget < 1 or n < 3:
+        return leg
+    s = _path_length(poses)
+    # candidate joints: every pose about half a metre apart, and every cusp
+    stride = max(1, int(round(0.5 / max(cfg.curve_step_m, 1e-9))))
+    joints = sorted(
+        set(range(0, n, stride))
+        | {n - 1}
+        | {i for i in range(1, n) if dirs[i] != dirs[i - 1] and dirs[i] != 0}
+    )
+    out_poses: list[FloatArray] = [poses[:1]]
+    out_dirs: list[NDArray[np.int8]] = []
+    length = 0.0
+    i_pos = 0
+    used = 0
+    changed = False
+    while i_pos < len(joints) - 1:
+        i = joints[i_pos]
+        taken = False
+        for j_pos in range(len(joints) - 1, i_pos + 1, -1):
+            if used >= budget:
+                break
+            j = joints[j_pos]
+            leg_cost = float(s[j] - s[i]) + cfg.cusp_cost_m * count_cusps(dirs[i:j])
+            q0, q1 = as_pose(poses[i]), as_pose(poses[j])
+            for _family, path in curve_candidates(q0, q1, radius_m, families)[:2]:
+                if path.length + cfg.cusp_cost_m * path.n_cusps >= leg_cost - 1e-6:
+                    continue
+                used += 1
+                samples, sdirs = path.sample_with_direction(cfg.curve_step_m)
+                if first_collision(fn, samples) is None:
+                    out_poses.append(samples[1:])
+                    out_dirs.append(sdirs[:-1].astype(np.int8))
+                    length += path.length
+                    i_pos = j_pos
+                    taken = changed = True
+                    break
+                if used >= budget:
+                    break
+            if taken:
+                break
+        if not taken:
+            j = joints[i_pos + 1]
+            out_poses.append(poses[i + 1 : j + 1])
+            out_dirs.append(dirs[i:j])
+            length += float(s[j] - s[i])
+            i_pos += 1
+    if not changed:
+        return leg
+    new_poses = np.vstack(out_poses)
+    moving = np.concatenate(out_dirs).astype(np.int8)
+    new_dirs = np.concatenate([moving, moving[-1:]]).astype(np.int8)
+    # the stretches kept are measured by their chords (0.05 m samples: within 1e-4)
+    return _Leg(new_poses, new_dirs, length, leg.word, leg.goal_index)
 
 
 def _grasp_pose(g: GraspLike) -> Pose:
@@ -418,7 +529,9 @@ def _curves(
     exhaustive: bool,
 ) -> _Leg | None:
     """Check the candidate curves from ``start`` to any of ``goals`` shortest first; return
-    the first free one (all of them are checked and recorded if ``exhaustive``)."""
+    the free one of least cost (length + ``cusp_cost_m`` per cusp): curves are checked
+    until the next is longer than the cheapest free one found (all of them are checked
+    and recorded if ``exhaustive``)."""
     cfg = run.cfg
     merged: list[tuple[float, int, str, Path, int]] = []
     for goal, gid in zip(goals, goal_ids, strict=True):
@@ -428,14 +541,17 @@ def _curves(
             merged.append((path.length, k, family, path, gid))
     merged.sort(key=lambda m: (round(m[0], 9), m[1]))
     chosen: _Leg | None = None
+    best = math.inf
     for _, _, family, path, gid in merged:
+        if not exhaustive and path.length >= best:
+            break
         poses, dirs = path.sample_with_direction(cfg.curve_step_m)
         hit = first_collision(fn, poses)
         run.record(phase, gi, path.word, family, start, path.q1, path.length, poses, hit)
-        if hit is None and chosen is None:
+        cost = path.length + cfg.cusp_cost_m * path.n_cusps
+        if hit is None and cost < best:
             chosen = _Leg(poses, dirs.astype(np.int8), path.length, path.word, gid)
-            if not exhaustive:
-                break
+            best = cost
     return chosen
 
 
@@ -572,7 +688,7 @@ def _transfer(
     if leg is None and use_search:
         result = _search(run, "transfer", gi, pose, goals, fn_t)
         if result is not None and result.found:
-            leg = _leg_from_search(result)
+            leg = _searched_leg(run, result, fn_t)
     if leg is None:
         return None
     return leg, places[leg.goal_index], pit
@@ -701,11 +817,16 @@ _Reached = tuple[int, "_Leg", FloatArray, float]
 
 
 def _plan_with_curves(run: _Run) -> tuple[Plan | None, list[_Reached]]:
-    """Lines 5–36 of algorithm 5.2 with curves only: grasps in quality order, the first
-    free transit curve, then the transfer curves; the grasps reached are returned for the
-    fallback search."""
+    """Lines 5–36 of algorithm 5.2 with curves only: grasps in quality order, the cheapest
+    free transit curve, then the transfer curves; the complete plans of up to
+    ``compare_grasps`` grasps are compared and the one of least driving cost (length +
+    cusp cost of both legs) wins. The grasps reached are returned for the fallback search."""
+    cfg = run.cfg
     reached: list[_Reached] = []
+    complete: list[tuple[float, int, _Leg, FloatArray, float, tuple[_Leg, _Placement, Pose]]] = []
     for gi in range(len(run.grasps)):
+        if len(complete) >= cfg.compare_grasps:
+            break
         g = run.grasps[gi]
         with _phase(run, "transit"):
             pre, insert_poses, d, insert_free = _insertion(run, gi)
@@ -720,18 +841,25 @@ def _plan_with_curves(run: _Run) -> tuple[Plan | None, list[_Reached]]:
                     [pre],
                     [0],
                     fn,
-                    run.cfg.tabulate_all,
+                    cfg.tabulate_all,
                 )
         if leg is None:
             continue
         reached.append((gi, leg, insert_poses, d))
-        if len(reached) > run.cfg.max_transfer_attempts:
+        if len(reached) > cfg.max_transfer_attempts:
             continue
+        best = min((c[0] for c in complete), default=math.inf)
+        if leg.cost(cfg.cusp_cost_m) >= best:
+            continue  # its transit alone costs more than a whole plan already found
         with _phase(run, "transfer"):
-            transfer = _transfer(run, gi, run.cfg.tabulate_all)
+            transfer = _transfer(run, gi, cfg.tabulate_all)
         if transfer is not None:
-            return _assemble(run, gi, leg, insert_poses, d, transfer), reached
-    return None, reached
+            cost = leg.cost(cfg.cusp_cost_m) + transfer[0].cost(cfg.cusp_cost_m)
+            complete.append((cost, gi, leg, insert_poses, d, transfer))
+    if not complete:
+        return None, reached
+    _, gi, leg, insert_poses, d, transfer = min(complete, key=lambda c: (c[0], c[1]))
+    return _assemble(run, gi, leg, insert_poses, d, transfer), reached
 
 
 def _plan_with_transfer_search(run: _Run, reached: Sequence[_Reached]) -> Plan | None:
@@ -782,7 +910,8 @@ def _plan_with_search(run: _Run) -> tuple[Plan | None, bool]:
         reached = True
         gi = members[result.goal_index]
         pre, insert_poses, d = free_inserts[gi]
-        leg = _leg_from_search(result)
+        with _phase(run, "transit"):
+            leg = _searched_leg(run, result, fn)
         with _phase(run, "transfer"):
             transfer = _transfer(run, gi, False, use_curves=True, use_search=True)
         if transfer is not None:

@@ -1,0 +1,284 @@
+"""Benchmark the project's leg planner against OMPL on the same C-space and queries.
+
+    nice -n 10 python scripts/bench_planning.py [--scenes thesis aisles ...] [--random 10]
+        [--first 0] [--ompl-time 1.0] [--rrtstar-time 10.0] [--budget-s 900]
+
+The queries are the legs of the project's own plans: for each scene, the transit (the
+start to the chosen pre-grasp pose, the empty truck's C-space) and the transfer (the grasp
+to the placement, the loaded truck's C-space, refined by the exact box test where the
+C-space is unsure). Each planner answers each query on that same collision test:
+
+- ``project``: the project's leg planner — the free Reeds–Shepp / Dubins curve of least
+  cost, else the multi-resolution hybrid A* and its shortcut pass (``planners.search``,
+  ``planners.manipulation.shortcut``), the configuration the planner ships with;
+- ``RRTConnect+simplify`` (``--ompl-time`` s, then OMPL's path simplifier), ``RRT*``
+  (``--rrtstar-time`` s) and ``BIT*`` (``--ompl-time`` s), OMPL's Reeds–Shepp state
+  space at the same turning radius, states checked at the same 5 cm spacing.
+
+Every path found is re-checked here by sampling it every 2 cm against the collision test;
+a path that fails the re-check counts as a failure. Printed per planner: queries solved,
+median time per query, and the median and total driven length relative to the best path
+any planner found for the query (``1.000`` = the best). Also the project's total driven
+length over the scenes against the sum of the per-query best. OMPL is the ``bench``
+extra (``pip install ".[bench]"``); without it only the project's planner runs.
+``--budget-s`` bounds the whole run (queries not reached are reported as not run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from forklift_env import load_scene  # noqa: E402
+from forklift_env.scene_planning import SceneSpaces, manipulation_task, plan_scene  # noqa: E402
+from planners.manipulation import (  # noqa: E402
+    PlannerConfig,
+    _Leg,
+    curve_candidates,
+    first_collision,
+    shortcut,
+)
+from planners.search import hybrid_astar  # noqa: E402
+
+FloatArray = NDArray[np.float64]
+CollisionFn = Callable[[FloatArray], NDArray[np.bool_]]
+RECHECK_STEP_M = 0.02
+
+
+@dataclass(frozen=True)
+class Query:
+    scene: str
+    leg: str
+    start: tuple[float, float, float]
+    goal: tuple[float, float, float]
+    fn: CollisionFn
+    radius_m: float
+    bounds: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
+class Answer:
+    solved: bool
+    time_s: float
+    length_m: float
+    poses: FloatArray
+
+
+def queries_of(name: str) -> list[Query]:
+    """The transit and transfer legs of the project's plan of scene ``name``."""
+    scene = load_scene(name)
+    plan = plan_scene(scene)
+    if not plan.found or plan.grasp_index is None:
+        return []
+    task = manipulation_task(scene)
+    spaces = SceneSpaces(scene)
+    g = plan.grasps[plan.grasp_index]
+    out = []
+    xmin, ymin, xmax, ymax = (float(b) for b in task.bounds)
+    bounds = (xmin, ymin, xmax, ymax)
+    transit = plan.segment("transit")
+    transfer = plan.segment("transfer")
+    pit = plan.carried_pallet_pose_in_truck
+    assert transit is not None and transfer is not None and pit is not None
+    for leg, seg, fn in (
+        ("transit", transit, spaces.transit(g.spread_m)),
+        ("transfer", transfer, spaces.transfer(pit, g.spread_m)),
+    ):
+        out.append(Query(name, leg, seg.start, seg.end, fn, task.turn_radius_m, bounds))
+    return out
+
+
+def recheck(q: Query, poses: FloatArray) -> bool:
+    """Whether the path through ``poses`` (k, 3) stays free, sampled every 2 cm (straight
+    interpolation between the given poses, which are at most 5 cm apart)."""
+    if poses.shape[0] == 0:
+        return False
+    pieces = [poses[:1]]
+    for a, b in zip(poses[:-1], poses[1:], strict=True):
+        n = max(1, int(math.ceil(math.hypot(*(b[:2] - a[:2])) / RECHECK_STEP_M)))
+        t = np.linspace(0.0, 1.0, n + 1)[1:, None]
+        dyaw = math.atan2(math.sin(b[2] - a[2]), math.cos(b[2] - a[2]))
+        step = np.hstack([a[:2] + t * (b[:2] - a[:2]), a[2] + t * dyaw])
+        pieces.append(step)
+    dense = np.vstack(pieces)
+    xmin, ymin, xmax, ymax = q.bounds
+    inside = (
+        (dense[:, 0] >= xmin)
+        & (dense[:, 0] <= xmax)
+        & (dense[:, 1] >= ymin)
+        & (dense[:, 1] <= ymax)
+    )
+    return bool(inside.all() and np.asarray(q.fn(dense), dtype=bool).all())
+
+
+def project_planner(q: Query, cfg: PlannerConfig) -> Answer:
+    t0 = time.perf_counter()
+    best: _Leg | None = None
+    best_cost = math.inf
+    for _family, path in curve_candidates(q.start, q.goal, q.radius_m, cfg.families):
+        if path.length >= best_cost:
+            break
+        poses, dirs = path.sample_with_direction(cfg.curve_step_m)
+        cost = path.length + cfg.cusp_cost_m * path.n_cusps
+        if first_collision(q.fn, poses) is None and cost < best_cost:
+            best = _Leg(poses, dirs.astype(np.int8), path.length, path.word, 0)
+            best_cost = cost
+    if best is None and cfg.search is not None:
+        r = hybrid_astar(q.start, [q.goal], q.radius_m, q.bounds, q.fn, cfg.search)
+        if r.found:
+            leg = _Leg(r.poses, r.directions, r.length_m, "search", 0)
+            best = shortcut(leg, q.fn, q.radius_m, cfg.families, cfg)
+    dt = time.perf_counter() - t0
+    if best is None:
+        return Answer(False, dt, math.inf, np.empty((0, 3)))
+    return Answer(True, dt, best.length_m, best.poses)
+
+
+def ompl_planner(kind: str, seconds: float, seed: int) -> Callable[[Query], Answer]:
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    ou.setLogLevel(ou.LOG_ERROR)
+
+    def solve(q: Query) -> Answer:
+        ou.RNG.setSeed(seed)
+        space = ob.ReedsSheppStateSpace(q.radius_m)
+        b = ob.RealVectorBounds(2)
+        b.setLow(0, q.bounds[0])
+        b.setHigh(0, q.bounds[2])
+        b.setLow(1, q.bounds[1])
+        b.setHigh(1, q.bounds[3])
+        space.setBounds(b)
+        ss = og.SimpleSetup(space)
+        buf = np.empty((1, 3))
+
+        def valid(s: object) -> bool:
+            buf[0, 0], buf[0, 1], buf[0, 2] = s.getX(), s.getY(), s.getYaw()  # type: ignore[attr-defined]
+            return bool(q.fn(buf)[0])
+
+        ss.setStateValidityChecker(valid)
+        si = ss.getSpaceInformation()
+        si.setStateValidityCheckingResolution(0.05 / space.getMaximumExtent())
+        start, goal = space.allocState(), space.allocState()
+        for st, p in ((start, q.start), (goal, q.goal)):
+            st.setX(p[0])
+            st.setY(p[1])
+            st.setYaw(p[2])
+        ss.setStartAndGoalStates(start, goal, 1e-3)
+        planner = {"RRTConnect+simplify": og.RRTConnect, "RRT*": og.RRTstar, "BIT*": og.BITstar}[
+            kind
+        ](si)
+        ss.setPlanner(planner)
+        t0 = time.perf_counter()
+        ss.solve(seconds)
+        if not ss.haveExactSolutionPath():
+            return Answer(False, time.perf_counter() - t0, math.inf, np.empty((0, 3)))
+        if kind == "RRTConnect+simplify":
+            ss.simplifySolution()
+        dt = time.perf_counter() - t0
+        path = ss.getSolutionPath()
+        length = float(path.length())
+        path.interpolate(max(2, int(math.ceil(length / 0.05)) + 1))
+        poses = np.array(
+            [
+                [s.getX(), s.getY(), s.getYaw()]
+                for s in (path.getState(i) for i in range(path.getStateCount()))
+            ]
+        )
+        return Answer(True, dt, length, poses)
+
+    return solve
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", nargs="*", default=["thesis", "aisles", "loading"])
+    ap.add_argument("--random", type=int, default=10, help="random:K scenes added")
+    ap.add_argument("--first", type=int, default=0)
+    ap.add_argument("--ompl-time", type=float, default=1.0)
+    ap.add_argument("--rrtstar-time", type=float, default=10.0)
+    ap.add_argument("--budget-s", type=float, default=900.0)
+    ap.add_argument("--no-ompl", action="store_true")
+    args = ap.parse_args()
+    t_begin = time.perf_counter()
+    names = list(args.scenes) + [f"random:{args.first + i}" for i in range(args.random)]
+    cfg = PlannerConfig()
+    planners: dict[str, Callable[[Query], Answer]] = {"project": lambda q: project_planner(q, cfg)}
+    if not args.no_ompl:
+        try:
+            import ompl  # noqa: F401
+        except ImportError:
+            print("ompl not installed (pip install '.[bench]'): the project's planner only")
+        else:
+            planners["RRTConnect+simplify"] = ompl_planner("RRTConnect+simplify", args.ompl_time, 1)
+            planners["RRT*"] = ompl_planner("RRT*", args.rrtstar_time, 1)
+            planners["BIT*"] = ompl_planner("BIT*", args.ompl_time, 1)
+    results: dict[str, list[Answer]] = {k: [] for k in planners}
+    queries: list[Query] = []
+    not_run = 0
+    for name in names:
+        if time.perf_counter() - t_begin > args.budget_s:
+            not_run += 1
+            continue
+        for q in queries_of(name):
+            queries.append(q)
+            for key, solve in planners.items():
+                a = solve(q)
+                if a.solved and not recheck(q, a.poses):
+                    a = Answer(False, a.time_s, math.inf, a.poses)
+                results[key].append(a)
+            row = "  ".join(
+                f"{k} {a.length_m:7.2f}" if a.solved else f"{k}    fail"
+                for k, a in ((k, results[k][-1]) for k in planners)
+            )
+            print(f"{q.scene:>12} {q.leg:8} {row}", flush=True)
+    best = [
+        min((results[k][i].length_m for k in planners if results[k][i].solved), default=math.inf)
+        for i in range(len(queries))
+    ]
+    solvable = [i for i, b in enumerate(best) if math.isfinite(b)]
+    print()
+    print(f"{len(queries)} queries on {len(names) - not_run} scenes ({not_run} not run: budget)")
+    print(
+        f"{'planner':<22}{'solved':>10}{'median s':>10}{'median len/best':>17}{'total len/best':>16}"
+    )
+    for key in planners:
+        ans = results[key]
+        solved = [i for i in solvable if ans[i].solved]
+        times = [ans[i].time_s for i in range(len(queries))]
+        ratios = [ans[i].length_m / best[i] for i in solved]
+        common = sum(best[i] for i in solved)
+        total = sum(ans[i].length_m for i in solved) / common if common else math.nan
+        med_ratio = statistics.median(ratios) if ratios else math.nan
+        print(
+            f"{key:<22}{len(solved):>5}/{len(solvable):<4}{statistics.median(times) if times else math.nan:>10.3f}"
+            f"{med_ratio:>17.3f}{total:>16.3f}"
+        )
+    proj = results["project"]
+    if all(proj[i].solved for i in solvable) and solvable:
+        total_p = sum(proj[i].length_m for i in solvable)
+        total_b = sum(best[i] for i in solvable)
+        print(
+            f"project total driven length {total_p:.1f} m vs best known {total_b:.1f} m: "
+            f"{100.0 * (total_p / total_b - 1.0):+.2f} %"
+        )
+    sys.stdout.flush()
+    # OMPL's bindings report leaked references at interpreter exit: end without them
+    os._exit(0)
+
+
+if __name__ == "__main__":
+    main()
