@@ -18,9 +18,11 @@ The planner itself is ``planners.manipulation`` (``plan_manipulation``); what it
   scene's boxes, 3-D) for the straight moves next to a pallet, where the forks run inside
   the pockets: the insertion, the lifting and lowering of the pallet (the vertical sweep of
   the forks and the pallet) and the reverse-out after placing, all kept on the floor.
-  Near the pick-up and the placement (``SITE_RADIUS_M``), where a pallet may stand a
-  hand's width from its neighbours, a transfer sample the 0.1 m C-space rejects is decided
-  by the exact test.
+  The transit and transfer tests are exact where the 0.1 m C-space is unsure: wherever a
+  curve (a single curve, an analytic expansion of the search, a shortcut) passes, a sample
+  the C-space rejects is decided by the exact test. The search's motion primitives use the
+  C-space alone, refined near the pick-up and the placement (``SITE_RADIUS_M``), where a
+  pallet may stand a hand's width from its neighbours.
 
 ``plan_to_dict`` gives the JSON of the ``plan`` command and ``draw_plan`` a
 picture in the style of the thesis's figures 5.23–5.30. Units: metres, radians, seconds.
@@ -58,6 +60,8 @@ CSPACE_CLEARANCE_M = 0.01
 #: Radius (m) around the pick-up and placement poses where the exact test refines the
 #: navigation C-space of the transfer.
 SITE_RADIUS_M = 2.5
+#: Doubtful samples of a path settled by the exact test per call, in path order.
+EXACT_CHUNK = 16
 
 
 # --------------------------------------------------------------------------- the bodies
@@ -200,7 +204,13 @@ class SceneSpaces:
         return self._transfer[key]
 
     def transit(self, spread_m: float) -> Callable[[FloatArray], BoolArray]:
-        return self.transit_cspace(spread_m).are_free
+        cs = self.transit_cspace(spread_m)
+        exact = BoxCollisionTest(
+            self.truck.parts(self.truck.insert_lift_m, spread_m),
+            self.others + self.pallet_boxes,
+            bounds=self.scene.bounds,
+        )
+        return _Refined(cs.are_free, exact.are_free, None, ())
 
     def insertion(self, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         return BoxCollisionTest(
@@ -224,7 +234,7 @@ class SceneSpaces:
         for flip in (0.0, math.pi):
             place = compose((goal[0], goal[1], goal[2] + flip), inverse)
             sites.append(_Site((place[0], place[1]), SITE_RADIUS_M))
-        return _Refined(cs.are_free, exact.are_free, sites)
+        return _Refined(cs.are_free, exact.are_free, None, tuple(sites))
 
     def placement(self, pallet_pose: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         pallet: list[Solid] = list(boxes_placed(self.pallet.boxes(), pallet_pose))
@@ -249,24 +259,53 @@ class SceneSpaces:
 
 @dataclass(frozen=True)
 class _Refined:
-    """Free where the C-space says so, or, near a site, where the exact test says so."""
+    """A path test exact where the C-space is unsure: free where the C-space says so (it is
+    sound: free there is free in 3-D); where it says occupied — a cell it cannot call free
+    within its sound margin — the exact box-against-box test decides, within ``sites``
+    (None: everywhere a path passes).
+
+    Called on the samples of one path in order, it settles the doubtful samples exactly in
+    chunks, in path order, and stops at the first chunk with a real collision: the flags
+    are exact up to the first colliding sample; later doubtful samples are reported
+    occupied unchecked (so ``.all()`` and the first collision are exact; ``one_path=False``
+    settles every doubtful sample, for many paths at once). ``primitives``
+    is the cheaper test the search's motion primitives use (exact only within
+    ``primitive_sites``; analytic curves, single curves and shortcuts use the full test).
+    """
 
     coarse: Callable[[FloatArray], BoolArray]
     exact: Callable[[FloatArray], BoolArray]
-    sites: Sequence[_Site]
+    sites: Sequence[_Site] | None
+    primitive_sites: Sequence[_Site] = ()
+    one_path: bool = True
 
     def __call__(self, poses: FloatArray) -> BoolArray:
         q = np.asarray(poses, dtype=float).reshape(-1, 3)
         free = np.asarray(self.coarse(q), dtype=bool).copy()
         doubt = ~free
         if doubt.any():
-            near = np.zeros(q.shape[0], dtype=bool)
-            for s in self.sites:
-                near |= np.hypot(q[:, 0] - s.xy[0], q[:, 1] - s.xy[1]) <= s.radius_m
-            ask = np.flatnonzero(doubt & near)
-            if ask.size:
-                free[ask] = self.exact(q[ask])
+            if self.sites is not None:
+                near = np.zeros(q.shape[0], dtype=bool)
+                for s in self.sites:
+                    near |= np.hypot(q[:, 0] - s.xy[0], q[:, 1] - s.xy[1]) <= s.radius_m
+                doubt &= near
+            ask = np.flatnonzero(doubt)
+            for k in range(0, ask.size, EXACT_CHUNK):
+                chunk = ask[k : k + EXACT_CHUNK]
+                ok = np.asarray(self.exact(q[chunk]), dtype=bool)
+                free[chunk] = ok
+                if self.one_path and not ok.all():
+                    free[ask[k + EXACT_CHUNK :]] = False
+                    break
         return free
+
+    @property
+    def primitives(self) -> Callable[[FloatArray], BoolArray]:
+        """The test for the search's motion primitives: the C-space, refined only near the
+        ``primitive_sites`` (the exact test costs about a millisecond a pose)."""
+        if not self.primitive_sites:
+            return self.coarse
+        return _Refined(self.coarse, self.exact, tuple(self.primitive_sites), one_path=False)
 
 
 # --------------------------------------------------------------------------- planning

@@ -144,6 +144,8 @@ class PlannerConfig:
         the thesis).
     shortcut_curves : curves tried (at most) to shorten a search result: a free curve
         that joins two of its poses at less cost replaces the stretch between them.
+    shortcut_keep_m : the first and last metres of a search result that the shortcut pass
+        leaves as they are (where the leg leaves the pick-up or enters the placement).
     tabulate_all : also check every remaining curve of every grasp (and the transfers of
         one grasp per grasp group) after the plan is found, as in tables 5.2/5.3; the plan
         is the same.
@@ -163,6 +165,7 @@ class PlannerConfig:
     cusp_cost_m: float = 1.0
     compare_grasps: int = 3
     shortcut_curves: int = 60
+    shortcut_keep_m: float = 1.5
     tabulate_all: bool = False
     trial_pose_stride: int = 4
 
@@ -425,13 +428,21 @@ def shortcut(
     if budget < 1 or n < 3:
         return leg
     s = _path_length(poses)
-    # candidate joints: every pose about half a metre apart, and every cusp
+    # candidate joints: poses about half a metre apart and the cusps, none within
+    # ``shortcut_keep_m`` of either end (there the leg leaves or enters a pallet's place,
+    # where clearances are tight: the search's straight primitives are kept)
     stride = max(1, int(round(0.5 / max(cfg.curve_step_m, 1e-9))))
-    joints = sorted(
-        set(range(0, n, stride))
-        | {n - 1}
+    keep = cfg.shortcut_keep_m
+    inner = {
+        i
+        for i in set(range(0, n, stride))
         | {i for i in range(1, n) if dirs[i] != dirs[i - 1] and dirs[i] != 0}
-    )
+        if keep <= s[i] <= s[-1] - keep
+    }
+    if len(inner) < 2:
+        return leg
+    joints = sorted(inner | {0, n - 1})
+    first_inner, last_inner = 1, len(joints) - 2
     out_poses: list[FloatArray] = [poses[:1]]
     out_dirs: list[NDArray[np.int8]] = []
     length = 0.0
@@ -441,7 +452,8 @@ def shortcut(
     while i_pos < len(joints) - 1:
         i = joints[i_pos]
         taken = False
-        for j_pos in range(len(joints) - 1, i_pos + 1, -1):
+        lo = i_pos + 2 if first_inner <= i_pos < last_inner else len(joints)
+        for j_pos in range(last_inner, lo - 1, -1):
             if used >= budget:
                 break
             j = joints[j_pos]

@@ -351,7 +351,9 @@ def hybrid_astar(
     ``radius_m`` (m) on the floor ``bounds`` (xmin, ymin, xmax, ymax; m).
 
     ``collision_fn(poses (k, 3)) -> (k,) bool`` says which poses are free; poses whose
-    position is outside ``bounds`` count as colliding. ``free_grid`` is the coarse grid of
+    position is outside ``bounds`` count as colliding. The motion primitives use
+    ``collision_fn.primitives`` where the test has that attribute (a cheaper sound test;
+    analytic curves use the full one). ``free_grid`` is the coarse grid of
     the holonomic heuristic (computed from ``collision_fn`` when omitted; the C-space can
     give it cheaply by projecting over all its orientations).
 
@@ -370,17 +372,23 @@ def hybrid_astar(
     xmin, ymin, xmax, ymax = (float(b) for b in bounds)
     candidates_fn, lengths_fn = _curve_family(cfg.reverse)
 
-    def free_fn(poses: FloatArray) -> BoolArray:
-        inside = (
-            (poses[:, 0] >= xmin)
-            & (poses[:, 0] <= xmax)
-            & (poses[:, 1] >= ymin)
-            & (poses[:, 1] <= ymax)
-        )
-        out = np.zeros(poses.shape[0], dtype=bool)
-        if inside.any():
-            out[inside] = np.asarray(collision_fn(poses[inside]), dtype=bool)
-        return out
+    def bounded(fn: CollisionFn) -> CollisionFn:
+        def free(poses: FloatArray) -> BoolArray:
+            inside = (
+                (poses[:, 0] >= xmin)
+                & (poses[:, 0] <= xmax)
+                & (poses[:, 1] >= ymin)
+                & (poses[:, 1] <= ymax)
+            )
+            out = np.zeros(poses.shape[0], dtype=bool)
+            if inside.any():
+                out[inside] = np.asarray(fn(poses[inside]), dtype=bool)
+            return out
+
+        return free
+
+    curve_fn = bounded(collision_fn)
+    free_fn = bounded(getattr(collision_fn, "primitives", collision_fn))
 
     def failure(reason: str, expanded: int = 0, stored: int = 0) -> SearchResult:
         return SearchResult(
@@ -396,9 +404,9 @@ def hybrid_astar(
             time.perf_counter() - t0,
         )
 
-    if not free_fn(q0[None, :])[0]:
+    if not curve_fn(q0[None, :])[0]:
         return failure(REASON_START)
-    goal_ok = free_fn(goal_arr)
+    goal_ok = curve_fn(goal_arr)
     if not goal_ok.any():
         return failure(REASON_GOAL)
     goal_index_map = np.flatnonzero(goal_ok)
@@ -415,6 +423,7 @@ def hybrid_astar(
         radius_m,
         (xmin, ymin, xmax, ymax),
         free_fn,
+        curve_fn,
         candidates_fn,
         lengths_fn,
         grid,
@@ -473,6 +482,7 @@ class _Shared:
     radius_m: float
     bounds: tuple[float, float, float, float]
     free_fn: CollisionFn
+    curve_fn: CollisionFn
     candidates_fn: Callable[[Pose, Pose, float], list[Path]]
     lengths_fn: Callable[[ArrayLike, ArrayLike, float], FloatArray]
     grid: FreeGrid
