@@ -491,12 +491,29 @@ def _load_mesh(path: Path, pose: Pose, scale: float) -> Mesh:
 
 
 def check_layout(scene: Scene) -> None:
-    """Reject bodies outside the floor and bodies that overlap (3-D, with a small tolerance)."""
+    """Reject bodies outside the floor and bodies that overlap (3-D, with a small tolerance).
+
+    Bodies may touch. Obstacles may not overlap one another, except walls with walls: a
+    wall's box reaches half its thickness past each end, so segments that meet at a corner
+    or cross share a square. Pallets may overlap nothing; nor may the truck at its start or
+    the task pallet at its goal.
+    """
     obstacle_parts: list[tuple[str, list[Solid]]] = []
+    extents: list[tuple[float, float, float, float]] = []
     for i, o in enumerate(scene.obstacles):
         solids: list[Solid] = [o.mesh()] if isinstance(o, MeshObstacle) else list(o.boxes())
         _inside_bounds(scene, solids, f"obstacles[{i}]")
+        extent = _extent(solids)
+        for j, other in enumerate(scene.obstacles[:i]):
+            if (o.kind == other.kind == "wall") or not _extents_meet(extent, extents[j]):
+                continue
+            if solids_overlap(solids, obstacle_parts[j][1]):
+                raise SceneError(
+                    f"obstacles[{i}]: the {o.kind} overlaps obstacles[{j}] ({other.kind}); "
+                    "obstacles may touch but not overlap (only walls may cross walls)"
+                )
         obstacle_parts.append((f"obstacles[{i}]", solids))
+        extents.append(extent)
     pallet_parts: list[tuple[str, list[Solid]]] = []
     for i, p in enumerate(scene.pallets):
         solids = list(p.boxes())
@@ -524,6 +541,23 @@ def check_layout(scene: Scene) -> None:
             raise SceneError(
                 f"task.goal: the pallet at the goal would overlap {_describe(scene, name)}"
             )
+
+
+def _extent(solids: Sequence[Solid]) -> tuple[float, float, float, float]:
+    """(xmin, ymin, xmax, ymax) of the footprints of ``solids`` (m)."""
+    pts = np.vstack([s.footprint() if isinstance(s, Box) else s.vertices_m[:, :2] for s in solids])
+    return (
+        float(pts[:, 0].min()),
+        float(pts[:, 1].min()),
+        float(pts[:, 0].max()),
+        float(pts[:, 1].max()),
+    )
+
+
+def _extents_meet(
+    a: tuple[float, float, float, float], b: tuple[float, float, float, float]
+) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
 
 
 def _pallet_index(scene: Scene, pallet_id: str) -> int:

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import yaml
 
-from forklift_env import SceneError, load_scene
+from forklift_env import SceneError, builtin_scene_names, load_scene
 from forklift_env.asset_paths import asset_path
 from forklift_env.cli import main as cli_main
 from forklift_env.models import PALLETS, TRUCKS, pallet_model, truck_model
@@ -232,3 +232,54 @@ def test_models_command_lists_every_model(capsys: pytest.CaptureFixture[str]) ->
     assert data["pallets"][2]["entry_sides"] == ["short"]
     assert cli_main(["models"]) == 0
     assert "cb1500-3w" in capsys.readouterr().out
+
+
+# --------------------------------------------------------------------------- obstacle layout
+
+
+def _with_obstacles(*obstacles: dict[str, Any]) -> dict[str, Any]:
+    raw = _thesis_with()
+    raw["obstacles"] = [
+        {"kind": "wall", "start": [9.0, -9.0], "end": [9.0, 9.0], "thickness": 0.2},
+        *obstacles,
+    ]
+    return raw
+
+
+@pytest.mark.parametrize(
+    "obstacle",
+    [
+        {"kind": "column", "center": [8.6, 0.0], "size": [0.6, 0.6]},  # touching the wall face
+        {"kind": "wall", "start": [5.0, 9.0], "end": [9.0, 9.0], "thickness": 0.2},  # a corner
+        {"kind": "wall", "start": [8.0, 3.0], "end": [10.0, 3.0], "thickness": 0.2},  # crossing
+        {"kind": "box", "center": [8.0, 2.0], "size": [1.0, 1.0, 1.0], "yaw": 0.0},  # 1 cm apart
+    ],
+)
+def test_obstacles_may_touch_and_walls_may_join(obstacle: dict[str, Any]) -> None:
+    load_scene(_with_obstacles(obstacle))
+
+
+@pytest.mark.parametrize(
+    ("obstacles", "message"),
+    [
+        (
+            [{"kind": "column", "center": [8.8, 0.0], "size": [0.6, 0.6]}],
+            r"obstacles\[1\]: the column overlaps obstacles\[0\] \(wall\)",
+        ),
+        (
+            [
+                {"kind": "rack", "center": [4.0, -8.0], "size": [4.0, 1.1, 3.0]},
+                {"kind": "box", "center": [2.1, -8.5], "size": [0.5, 0.5, 0.5]},  # an upright
+            ],
+            r"obstacles\[2\]: the box overlaps obstacles\[1\] \(rack\)",
+        ),
+    ],
+)
+def test_overlapping_obstacles_are_refused(obstacles: list[dict[str, Any]], message: str) -> None:
+    with pytest.raises(SceneError, match=message):
+        load_scene(_with_obstacles(*obstacles))
+
+
+def test_built_in_and_random_scenes_still_load() -> None:
+    for name in [*builtin_scene_names(), *(f"random:{seed}" for seed in range(40))]:
+        load_scene(name)
