@@ -504,12 +504,12 @@ def check_layout(scene: Scene) -> None:
         solids: list[Solid] = [o.mesh()] if isinstance(o, MeshObstacle) else list(o.boxes())
         _inside_bounds(scene, solids, f"obstacles[{i}]")
         extent = _extent(solids)
-        for j, other in enumerate(scene.obstacles[:i]):
-            if (o.kind == other.kind == "wall") or not _extents_meet(extent, extents[j]):
+        for j, earlier in enumerate(scene.obstacles[:i]):
+            if (o.kind == earlier.kind == "wall") or not _extents_meet(extent, extents[j]):
                 continue
             if solids_overlap(solids, obstacle_parts[j][1]):
                 raise SceneError(
-                    f"obstacles[{i}]: the {o.kind} overlaps obstacles[{j}] ({other.kind}); "
+                    f"obstacles[{i}]: the {o.kind} overlaps obstacles[{j}] ({earlier.kind}); "
                     "obstacles may touch but not overlap (only walls may cross walls)"
                 )
         obstacle_parts.append((f"obstacles[{i}]", solids))

@@ -297,9 +297,7 @@ def _precisions(scene: SceneBitmaps, kernels: RobotKernels, with_ace: bool) -> t
     (measured), so single precision is used while 8 ε ||A||_1 max|S| < 1/2, and every
     result is checked after rounding (residual < 1/4, else double precision).
     """
-    occ_n = kernels.occupancy.sum(axis=(3, 4), dtype=np.float64)  # (P, M, nb)
-    fa_n = kernels.fa.sum(axis=(3, 4), dtype=np.float64)
-    a_l1 = float((occ_n + (float(kernels.v_grasp) - 1.0) * fa_n).sum(axis=2).max())
+    a_l1 = kernels.l1_bound()
     e_max = 1.0
     ae_max = float(max(1, int(scene.ae.max()) if scene.ae.size else 1))
     return (_choose_dtype(a_l1 * e_max), _choose_dtype(a_l1 * ae_max) if with_ace else None)
@@ -479,7 +477,7 @@ def _chunk_products(
     X(m) = Σ_b conj(K_b) · S_b (keys "ce", "ace") and, with the half-turn symmetry,
     X(m + M/2) = Σ_b K_b · (conj(phase) · S_b) (keys "ce2", "ace2"); each (P, nm, L1, L2h).
     """
-    occ_all, fa_all = kernels.occupancy, kernels.fa
+    occ_all = kernels.occupancy
     P, _, nb = occ_all.shape[:3]
     nm = len(ms)
     shared = setup.shared
@@ -488,8 +486,7 @@ def _chunk_products(
     where = {key: n for n, key in enumerate(todo)}
     wts = np.zeros((len(todo), kernels.size, kernels.size), dtype=setup.dt_k)
     for n, (p, m, b) in enumerate(todo):
-        wts[n] = occ_all[p, m, b]
-        wts[n][fa_all[p, m, b]] = kernels.v_grasp
+        wts[n] = kernels.band_weights(p, m, b, setup.dt_k)
     spec = _kernel_spectra(wts, setup.fft_shape, fw)
     del wts
     gather = np.array(

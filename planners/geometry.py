@@ -45,6 +45,9 @@ class Box:
     rasteriser (``"solid"``; robot parts may use ``"grasp"`` faces through ``grasp_faces``).
     ``grasp_faces`` lists the box faces (``"+x"``, ``"-x"``, ``"+y"``, ``"-y"``) that belong
     to a grasp zone (FA on a robot, FM on an object), in the box's own frame.
+    ``grasp_weight`` scales the zone's weight (V_A on a robot: ``ceil(grasp_weight · V_A)``),
+    so one robot can have several levels of grasp zone (thesis §4.3.2: fingertips weighted
+    above the inner faces of the fingers).
     """
 
     center_m: tuple[float, float, float]
@@ -52,6 +55,7 @@ class Box:
     yaw_rad: float = 0.0
     name: str = ""
     grasp_faces: tuple[str, ...] = field(default=())
+    grasp_weight: float = 1.0
 
     @property
     def z_min_m(self) -> float:
@@ -85,6 +89,7 @@ class Box:
             yaw_rad=float(wrap_angle(self.yaw_rad + pose[2])),
             name=self.name,
             grasp_faces=self.grasp_faces,
+            grasp_weight=self.grasp_weight,
         )
 
     def corners_3d(self) -> FloatArray:

@@ -1,12 +1,20 @@
 """Grasp selection on the grasp boundary (thesis algorithms 4.2-4.4, corollary 3.1).
 
 The grasp boundary is ``CE = 0 ∧ ACE > 0``; a grasp is a configuration of it whose ACE is
-the absolute maximum, or a local maximum at or above a threshold ``u``. Local maxima are
-taken per (spread, orientation) slice, as in the thesis (4.3 line 19, 4.4 line 23), as the
-maxima of the boundary's profiles: a cell not exceeded by its neighbours along x, or not
-exceeded by its neighbours along y (non-strictly). So a ridge of the boundary — the finger-only
-grasps sliding along a bar, table 4.1, or the grasps along one side of table 4.2 — gives all
-its cells, as in the thesis's tables. Grasps are sorted best first.
+the absolute maximum, or a local maximum at or above a threshold ``u`` (corollary 3.1,
+algorithms 4.2-4.4). Two readings of "local maximum" (``maxima``):
+
+* ``"xyt"`` (the default): a real maximum over the (x, y, θ) neighbourhood of a boundary
+  configuration — no boundary value among its 26 neighbours (θ wrapping round) exceeds
+  it; a plateau of equal maxima (a grasp with play) is one grasp, its cell nearest the
+  plateau's centroid. The threshold u then only drops the weak maxima.
+* ``"profile"``: the maxima of the boundary's profiles per (spread, orientation) slice, as
+  the thesis tabulates them (4.3 line 19, 4.4 line 23): a cell not exceeded by its
+  neighbours along x, or along y (non-strictly). A ridge — the finger-only grasps sliding
+  along a bar, table 4.1, or the grasps along one side of table 4.2 — gives all its cells,
+  and u does most of the selecting.
+
+Grasps are sorted best first.
 
 ``synthesise_grasps`` runs the whole method from solids: rasterise the scene and the robot,
 compute the C-space by FFT, select the grasps.
@@ -22,7 +30,7 @@ import numpy as np
 from scipy import ndimage
 
 from planners.cspace import CSpaceResult, compute_cspace
-from planners.poses import compose
+from planners.poses import FloatArray, IntArray, compose
 from planners.raster import (
     ALL_HEIGHTS,
     DEFAULT_WEIGHTS,
@@ -97,22 +105,31 @@ def select_grasps(
     relative: float | None = None,
     frame: Sequence[float] | None = None,
     max_grasps: int | None = None,
+    maxima: str = "xyt",
 ) -> list[Grasp]:
     """The absolute maximum and the local maxima of ACE on the grasp boundary, ``>= u``.
 
     threshold : u as an ACE value; relative : u as a fraction of the absolute maximum;
         neither: u = the maximum. The absolute maximum is always included.
     frame : (x, y, yaw) of the grid's frame in the world, when the grid is a local frame.
+    maxima : ``"xyt"`` (maxima over (x, y, θ) neighbourhoods) or ``"profile"`` (the
+        thesis's per-slice profile maxima); see the module docstring.
     Returns grasps sorted by quality (best first), ties by (p, m, i, j). Empty if the grasp
     boundary is empty.
     """
+    if maxima not in ("xyt", "profile"):
+        raise ValueError(f"maxima must be 'xyt' or 'profile', got {maxima!r}")
     bnd = result.boundary
     if len(bnd) == 0:
         return []
     vmax = int(bnd.ace.max())
     u = min(threshold_value(result, threshold, relative), vmax)
+    if maxima == "xyt":
+        out = _volume_maxima(result, u, frame)
+        out.sort(key=lambda g: (-g.quality, g.cell[3], g.cell[2], g.cell[0], g.cell[1]))
+        return out[:max_grasps] if max_grasps is not None else out
     shape = result.grid.shape
-    out: list[Grasp] = []
+    out = []
     keys = np.unique(np.stack([bnd.p[bnd.ace >= u], bnd.m[bnd.ace >= u]], axis=1), axis=0)
     for p, m in keys:
         v = bnd.slice_values(int(p), int(m), shape)
@@ -132,6 +149,60 @@ def select_grasps(
             )
     out.sort(key=lambda g: (-g.quality, g.cell[3], g.cell[2], g.cell[0], g.cell[1]))
     return out[:max_grasps] if max_grasps is not None else out
+
+
+#: The (θ, x, y) neighbourhood of a configuration: its 26 neighbours and itself.
+_CUBE = np.ones((3, 3, 3), dtype=bool)
+
+
+def boundary_volume(result: CSpaceResult, p: int) -> IntArray:
+    """(M, nx, ny) int64 ACE on the grasp boundary of spread index ``p`` (0 off it)."""
+    bnd = result.boundary
+    nx, ny = result.grid.shape
+    vol = np.zeros((len(result.thetas_rad), nx, ny), dtype=np.int64)
+    sel = bnd.p == p
+    vol[bnd.m[sel], bnd.i[sel], bnd.j[sel]] = bnd.ace[sel]
+    return vol
+
+
+def _volume_maxima(result: CSpaceResult, u: int, frame: Sequence[float] | None) -> list[Grasp]:
+    """The boundary configurations no (x, y, θ) neighbour exceeds, ``>= u``; one per plateau
+    (8-connected in x, y and neighbouring in θ), its cell nearest the plateau's centroid."""
+    out: list[Grasp] = []
+    for p in np.unique(result.boundary.p):
+        vol = boundary_volume(result, int(p))
+        # θ wraps round; x and y end at the grid (0 outside: no boundary there)
+        peak = ndimage.maximum_filter(vol, footprint=_CUBE, mode=("wrap", "constant", "constant"))
+        top = (vol == peak) & (vol >= u) & (vol > 0)
+        labels, n = ndimage.label(top, structure=_CUBE)
+        for k, cells in enumerate(ndimage.find_objects(labels), start=1):
+            if cells is None:
+                continue
+            mm, ii, jj = np.nonzero(labels[cells] == k)
+            mm, ii, jj = mm + cells[0].start, ii + cells[1].start, jj + cells[2].start
+            c = np.array([mm.mean(), ii.mean(), jj.mean()])
+            n_best = int(np.argmin((mm - c[0]) ** 2 + (ii - c[1]) ** 2 + (jj - c[2]) ** 2))
+            m, i, j = int(mm[n_best]), int(ii[n_best]), int(jj[n_best])
+            theta = float(result.thetas_rad[m])
+            out.append(
+                Grasp(
+                    _frame_pose(result.grid, frame, i, j, theta),
+                    float(result.spreads_m[int(p)]),
+                    int(vol[m, i, j]),
+                    (i, j, m, int(p)),
+                )
+            )
+    return out
+
+
+def quality_curves(result: CSpaceResult) -> FloatArray:
+    """(P, M) the best ACE on the grasp boundary per spread and orientation (0 where the
+    boundary is empty): the quality curves of the thesis's figs. 4.27, 5.4 and 5.8."""
+    bnd = result.boundary
+    curves = np.zeros((len(result.spreads_m), len(result.thetas_rad)), dtype=np.float64)
+    if len(bnd):
+        np.maximum.at(curves, (bnd.p, bnd.m), bnd.ace.astype(np.float64))
+    return curves
 
 
 @dataclass(frozen=True, eq=False)
@@ -160,6 +231,7 @@ def synthesise_grasps(
     margins: RobotMargins = NO_MARGINS,
     mode: str | None = None,
     border: bool = True,
+    maxima: str = "xyt",
 ) -> GraspSynthesis:
     """Grasps of a robot (a gripper) on the movable objects of a scene (algorithm 4.4).
 
@@ -168,7 +240,8 @@ def synthesise_grasps(
     solids : the scene, with roles and preferred grasp zones FM.
     grid : the workspace; n_theta : M orientations θ_m = -π + m 2π/M (or ``thetas_rad``).
     spreads_m : the openings to try; bands : height bands.
-    threshold / relative : the threshold u (see ``select_grasps``).
+    threshold / relative : the threshold u; maxima : which local maxima (see
+    ``select_grasps``).
     """
     if not any(s.role == "movable" for s in solids):
         raise ValueError("solids: no movable object to grasp (the scene is empty of objects)")
@@ -185,5 +258,5 @@ def synthesise_grasps(
         k=weights.k,
     )
     cs = compute_cspace(scene, kernels, mode=mode)
-    grasps = select_grasps(cs, threshold, relative=relative)
+    grasps = select_grasps(cs, threshold, relative=relative, maxima=maxima)
     return GraspSynthesis(scene, kernels, cs, grasps)

@@ -28,7 +28,8 @@ _OVERLAP_TOL = 1e-9
 class Prism:
     """A vertical prism: a convex polygon ``vertices_m`` (k, 2) extruded over a z-range.
 
-    ``grasp_edges`` lists edge indices e (from vertex e to e + 1) that belong to a grasp zone.
+    ``grasp_edges`` lists edge indices e (from vertex e to e + 1) that belong to a grasp zone;
+    ``grasp_weight`` scales its weight as for a ``Box``.
     """
 
     vertices_m: FloatArray
@@ -36,6 +37,7 @@ class Prism:
     z_max_m: float = 1.0
     name: str = ""
     grasp_edges: tuple[int, ...] = field(default=())
+    grasp_weight: float = 1.0
 
     def __post_init__(self) -> None:
         v = np.asarray(self.vertices_m, dtype=float)

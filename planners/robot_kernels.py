@@ -12,8 +12,10 @@ import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy import ndimage
 
 from planners.geometry import Box, Mesh, rotation_2d
@@ -49,7 +51,12 @@ def _rotated(shape: Shape, theta: float) -> Shape:
     rot = rotation_2d(theta)
     if isinstance(shape, Prism):
         return Prism(
-            shape.vertices_m @ rot.T, shape.z_min_m, shape.z_max_m, shape.name, shape.grasp_edges
+            shape.vertices_m @ rot.T,
+            shape.z_min_m,
+            shape.z_max_m,
+            shape.name,
+            shape.grasp_edges,
+            shape.grasp_weight,
         )
     v = shape.vertices_m.copy()
     v[:, :2] = v[:, :2] @ rot.T
@@ -130,6 +137,9 @@ class RobotKernels:
     centre : c, the kernel cell (c, c) holds the robot origin; K = 2c + 1.
     v_grasp : V_A, the weight of FA cells (A* = 1 on the robot, V_A on FA).
     margins : the growth applied; radius_m : the robot's largest radius (m).
+    fa_levels : further grasp-zone levels, ``(V, mask)`` with ``mask`` shaped like ``fa``:
+        the FA cells of parts whose ``grasp_weight`` w != 1 weigh ``V = ceil(w · V_A)``
+        (where levels overlap, the largest weight).
     """
 
     resolution_m: float
@@ -142,16 +152,32 @@ class RobotKernels:
     v_grasp: int
     margins: RobotMargins
     radius_m: float
+    fa_levels: tuple[tuple[int, BoolArray], ...] = ()
 
     @property
     def size(self) -> int:
         return 2 * self.centre + 1
 
+    def band_weights(self, p: int, m: int, b: int, dtype: Any = np.int64) -> NDArray[Any]:
+        """(K, K) A* of band b for spread index p and orientation index m, as ``dtype``."""
+        a = self.occupancy[p, m, b].astype(dtype)
+        a[self.fa[p, m, b]] = self.v_grasp
+        for v, mask in self.fa_levels:
+            cells = mask[p, m, b]
+            a[cells] = np.maximum(a[cells], v)
+        return a
+
     def weights(self, p: int, m: int) -> IntArray:
         """(nb, K, K) int64 A* for spread index p and orientation index m."""
-        a = self.occupancy[p, m].astype(np.int64)
-        a[self.fa[p, m]] = self.v_grasp
-        return a
+        return np.stack([self.band_weights(p, m, b) for b in range(len(self.bands))])
+
+    def l1_bound(self) -> float:
+        """The largest sum of A* over the bands at one spread and orientation (>= any
+        |CE| or |ACE| / max|AE|)."""
+        occ_n = self.occupancy.sum(axis=(3, 4), dtype=np.float64)  # (P, M, nb)
+        fa_n = self.fa.sum(axis=(3, 4), dtype=np.float64)
+        top = max([self.v_grasp] + [v for v, _ in self.fa_levels])
+        return float((occ_n + (float(top) - 1.0) * fa_n).sum(axis=2).max())
 
     def union_connected(self) -> bool:
         """True when, for every spread and orientation, the union over bands is 8-connected."""
@@ -229,7 +255,7 @@ def robot_kernels(
     th_draw = th[: th.size // 2] if mirror else th
     items = _polygon_jobs(uniq, users, th, kgrid, bands, margins, occ)
     drawn = _draw_polygons(items, th_draw, kgrid, mirror)
-    _accumulate(uniq, users, drawn, bands, occ, fa)
+    levels = _accumulate(uniq, users, drawn, bands, occ, fa)
     if not occ.any(axis=(2, 3, 4)).all():
         raise ValueError("parts: the robot has no cell in any band at some orientation")
     _check_resolved(part_lists[0], r)
@@ -239,7 +265,10 @@ def robot_kernels(
         v_a = int(v_grasp)
         if v_a < 1:
             raise ValueError(f"v_grasp must be >= 1, got {v_grasp}")
-    return RobotKernels(r, th, sp, tuple(bands), occ, fa, c, v_a, margins, radius)
+    fa_levels = tuple(
+        (max(1, math.ceil(w * v_a)), mask) for w, mask in sorted(levels.items()) if w != 1.0
+    )
+    return RobotKernels(r, th, sp, tuple(bands), occ, fa, c, v_a, margins, radius, fa_levels)
 
 
 def _checked_inputs(
@@ -422,9 +451,11 @@ def _accumulate(
     bands: Sequence[Band],
     occ: BoolArray,
     fa: BoolArray,
-) -> None:
+) -> dict[float, BoolArray]:
     """OR every drawn part into the occupancy of its bands and spreads; its cells under its
-    grasp segments into FA."""
+    grasp segments into FA. Returns, per ``grasp_weight`` other than 1, the FA cells of the
+    parts of that weight (shaped like ``fa``)."""
+    levels: dict[float, BoolArray] = {}
     for u, s in enumerate(uniq):
         if (u, -1) not in drawn:
             continue
@@ -432,11 +463,17 @@ def _accumulate(
         hits = [drawn[key] for key in drawn if key[0] == u and key[1] >= 0]
         fa_cells = cells & np.logical_or.reduce(hits) if hits else None
         in_bands = [b for b, band in enumerate(bands) if band.overlaps(*z_range(s))]
+        weight = float(getattr(s, "grasp_weight", 1.0))
+        if fa_cells is not None and weight != 1.0 and weight not in levels:
+            levels[weight] = np.zeros_like(fa)
         for p in users[u]:
             for b in in_bands:
                 occ[p, :, b] |= cells
                 if fa_cells is not None:
                     fa[p, :, b] |= fa_cells
+                    if weight != 1.0:
+                        levels[weight][p, :, b] |= fa_cells
+    return levels
 
 
 def _check_resolved(parts: Sequence[Shape], r: float) -> None:

@@ -43,13 +43,16 @@ class SceneSolid:
     ``grasp_segments_m`` are (2, 2) segments in world metres marking preferred grasp zones FM
     (the exterior-boundary cells of the movable object next to them get ``V_FM``); for a
     ``Box`` its ``grasp_faces`` add to them. ``grasp_bands`` restricts FM to the bands with
-    those names (empty: every band the solid is in).
+    those names (empty: every band the solid is in). ``grasp_weight`` scales the FM weight of
+    these zones (``ceil(grasp_weight · V_FM)``): several solids (or several ``SceneSolid`` s
+    of one object) give several levels of preferred zone (thesis §4.3.2, table 4.2).
     """
 
     shape: Shape
     role: str = "obstacle"
     grasp_segments_m: tuple[FloatArray, ...] = ()
     grasp_bands: tuple[str, ...] = ()
+    grasp_weight: float = 1.0
 
     def __post_init__(self) -> None:
         _check_role(self.role)
@@ -148,6 +151,7 @@ def rasterise_scene(
     obst = np.zeros(shape, dtype=bool)
     mov = np.zeros(shape, dtype=bool)
     fm_near = np.zeros(shape, dtype=bool)
+    fm_levels: dict[float, BoolArray] = {}  # grasp_weight != 1 -> its FM cells
     for s in solids:
         if not isinstance(s, SceneSolid):
             raise ValueError(f"solids must be SceneSolid, got {type(s).__name__}")
@@ -167,6 +171,9 @@ def rasterise_scene(
                         structure=EIGHT,
                     )
                 fm_near[b] |= near
+                if s.grasp_weight != 1.0:
+                    level = fm_levels.setdefault(s.grasp_weight, np.zeros(shape, dtype=bool))
+                    level[b] |= near
     if floor_polygon_m is not None:
         obst |= outside_polygon(floor_polygon_m, grid)[None]
     if border:
@@ -189,4 +196,7 @@ def rasterise_scene(
     else:
         v_fm = max(1, math.ceil(weights.k * int(np.count_nonzero(ring_m))))
     ae[fm] = v_fm
+    for w, near_w in sorted(fm_levels.items()):
+        cells = near_w & fm
+        ae[cells] = np.maximum(ae[cells], max(1, math.ceil(w * v_fm)))
     return SceneBitmaps(grid, tuple(bands), e, ae, mov, fm, v_fm)

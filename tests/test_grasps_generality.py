@@ -50,7 +50,9 @@ def test_bar_palm_and_fingers_is_the_strict_maximum_fingers_only_share_a_lower_v
     # fingers and the palm touch it (strict best); backing off, the longer fingers still
     # cover the whole bar: a row of equal, lower values (the pattern of table 4.1).
     bar = SceneSolid(box_xy(20, 24, 20, 23), "movable")
-    res = synthesise_grasps(gripper(3), [bar], GRID, thetas_rad=[0.0], relative=0.5)
+    res = synthesise_grasps(
+        gripper(3), [bar], GRID, thetas_rad=[0.0], relative=0.5, maxima="profile"
+    )
     g = res.grasps
     assert len(g) >= 3
     best = g[0]
@@ -61,6 +63,11 @@ def test_bar_palm_and_fingers_is_the_strict_maximum_fingers_only_share_a_lower_v
     assert len(plateau) == FINGER - 4 - 1
     assert xs == list(range(best.cell[0] - len(plateau), best.cell[0]))
     assert all(q.cell[1] == best.cell[1] for q in plateau)
+    # real (x, y, θ) maxima: the strict best, and the plateau as one grasp (its last cell
+    # touches the best, so it is no maximum)
+    real = select_grasps(res.cspace, relative=0.5)
+    assert [q.quality for q in real] == [best.quality, g[1].quality]
+    assert real[1].cell[0] in xs[:-1] and real[1].cell[1] == best.cell[1]
     # the grasp boundary really is CE = 0 and ACE > 0 there
     cs = res.cspace
     assert cs.free(0, 0)[best.cell[0], best.cell[1]]
