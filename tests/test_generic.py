@@ -131,3 +131,20 @@ def test_without_backtracking_the_thesiss_algorithm_stops_at_the_first_grasp() -
     again = plan_pick_and_place(robot, obj, walls, synthesis.grasps, task, grid, 32, sound=False)
     assert again.reason == "no_transfer"
     assert max(t.grasp_index for t in again.tried) == len(synthesis.grasps) - 1  # all tried
+
+
+def test_quality_curves_hold_the_best_value_per_orientation() -> None:
+    from planners.grasps import quality_curves
+
+    robot, obj, walls, grid = _disc_robot_scene()
+    synthesis = synthesise(robot, obj, (3.0, 3.0, 0.0), walls, grid, 16, relative_threshold=0.3)
+    curves = quality_curves(synthesis.cspace)
+    b = synthesis.cspace.boundary
+    assert curves.shape == (1, 16)
+    assert curves.max() == b.ace.max()
+    for m in range(16):
+        on = b.ace[b.m == m]
+        assert curves[0, m] == (on.max() if on.size else 0)
+    # every grasp is the best of its orientation or below it
+    for g in synthesis.grasps:
+        assert g.quality <= curves[0, g.cell[2]]
