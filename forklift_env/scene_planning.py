@@ -48,7 +48,7 @@ from planners.geometry import Box, Mesh, Solid, boxes_placed
 from planners.manipulation import ManipulationTask, PlannerConfig, plan_manipulation
 from planners.pallet_grasps import forklift_bands
 from planners.plan_records import Plan, Segment, Trial
-from planners.poses import BoolArray, FloatArray, Pose, compose, relative
+from planners.poses import BoolArray, FloatArray, Pose, compose, relative, wrap_angle
 from planners.raster import Grid
 
 #: Orientations of the navigation C-spaces (θ_m = -π + m 2π/M), the thesis's M = 256: with
@@ -86,10 +86,11 @@ def pallet_underside_z_m(
     return max(0.0, lift_m + truck.fork_thickness_m - top)
 
 
-def canonical_pallet_pose(pallet_in_truck: Sequence[float]) -> Pose:
-    """The pallet pose with its yaw in [-pi/2, pi/2) (an EPAL is symmetric under a half
-    turn, so both poses are the same body), rounded to 1e-9 (a cache key)."""
-    yaw = (float(pallet_in_truck[2]) + 0.5 * math.pi) % math.pi - 0.5 * math.pi
+def canonical_pallet_pose(pallet_in_truck: Sequence[float], half_turn: bool = True) -> Pose:
+    """The pallet pose rounded to 1e-9 (a cache key), with its yaw in [-pi/2, pi/2) when the
+    pallet is the same body after a half turn (``half_turn``; every shipped pallet is)."""
+    yaw = float(pallet_in_truck[2])
+    yaw = (yaw + 0.5 * math.pi) % math.pi - 0.5 * math.pi if half_turn else wrap_angle(yaw)
     return (round(float(pallet_in_truck[0]), 9), round(float(pallet_in_truck[1]), 9), round(yaw, 9))
 
 
@@ -195,7 +196,10 @@ class SceneSpaces:
         return self._transit[key]
 
     def transfer_cspace(self, pallet_in_truck: Pose, spread_m: float) -> CSpace:
-        key = (canonical_pallet_pose(pallet_in_truck), round(float(spread_m), 9))
+        key = (
+            canonical_pallet_pose(pallet_in_truck, self.pallet.half_turn_symmetric),
+            round(float(spread_m), 9),
+        )
         if key not in self._transfer:
             pit = key[0]
             self._transfer[key] = self._build(
@@ -358,6 +362,7 @@ def manipulation_task(scene: Scene) -> ManipulationTask:
         bounds=scene.bounds,
         insert_lift_m=truck.insert_lift_m,
         carry_lift_m=truck.carry_lift_m,
+        pallet_symmetry=2 if pallet.half_turn_symmetric else 1,
         goal_tolerance_m=scene.task.tolerance_position_m,
     )
 

@@ -102,7 +102,9 @@ class ManipulationTask:
     its x, width), the x of the fork tips in the truck frame ``fork_tip_x_m``, the minimum
     turning radius ``turn_radius_m`` of the front-axle centre, the floor ``bounds``
     (xmin, ymin, xmax, ymax), the fork heights ``insert_lift_m`` (transit, insertion,
-    after placing) and ``carry_lift_m`` (transfer), and ``goal_tolerance_m``, how far the
+    after placing) and ``carry_lift_m`` (transfer), ``pallet_symmetry`` the order of the
+    load's rotational symmetry (2: a pallet, goal yaw θ or θ + π; 1: an asymmetric load,
+    θ only), and ``goal_tolerance_m``, how far the
     pallet may be put down from its goal (the task's position tolerance), all in metres."""
 
     start: Pose
@@ -115,6 +117,7 @@ class ManipulationTask:
     insert_lift_m: float
     carry_lift_m: float
     goal_tolerance_m: float = 0.0
+    pallet_symmetry: int = 2  # order of the load's rotational symmetry (its goal poses)
 
 
 @dataclass(frozen=True)
@@ -240,13 +243,14 @@ def straight_poses(q: Sequence[float], distance_m: float, step_m: float) -> Floa
 
 
 def placement_poses(
-    goal_pallet_pose: Sequence[float], pallet_in_truck: Sequence[float]
+    goal_pallet_pose: Sequence[float], pallet_in_truck: Sequence[float], symmetry: int = 2
 ) -> list[Pose]:
-    """The two truck poses that put the pallet (carried at ``pallet_in_truck``) on its goal:
-    goal ∘ inverse(pallet_in_truck) for the goal yaw θ and θ + π."""
+    """The truck poses that put the pallet (carried at ``pallet_in_truck``) on its goal:
+    goal ∘ inverse(pallet_in_truck) for each goal yaw of the pallet's rotational symmetry
+    of order ``symmetry`` (θ + 2πk / symmetry; a pallet: θ and θ + π; an asymmetric load: θ)."""
     inverse = relative(pallet_in_truck, (0.0, 0.0, 0.0))
     out = []
-    for flip in (0.0, math.pi):
+    for flip in (2.0 * math.pi * k / symmetry for k in range(symmetry)):
         goal = (
             goal_pallet_pose[0],
             goal_pallet_pose[1],
@@ -658,7 +662,7 @@ def _placements(run: _Run, gi: int) -> list[_Placement]:
     pit = as_pose(relative(pose, t.pallet_pose))
     d = standoff_m(pose, t.pallet_pose, t.pallet_size_m, t.fork_tip_x_m, cfg.retreat_clearance_m)
     tolerance = cfg.placement_tolerance_fraction * t.goal_tolerance_m
-    exact = placement_poses(t.goal_pallet_pose, pit)
+    exact = placement_poses(t.goal_pallet_pose, pit, t.pallet_symmetry)
     found: list[_Placement] = []
     offsets = placement_offsets(tolerance, cfg.placement_offset_step_m)
     for i, offset in enumerate(offsets):

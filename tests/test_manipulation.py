@@ -466,6 +466,8 @@ def test_geometry_helpers() -> None:
         p = compose(q, pit)
         assert np.allclose(p[:2], (5.0, 5.0))
     assert math.isclose(abs(float(wrap_angle(a[2] - b[2]))), math.pi)
+    (only,) = placement_poses((5.0, 5.0, 0.0), pit, symmetry=1)  # an asymmetric load
+    assert only == a
     cands = curve_candidates((0, 0, 0), (6, 3, 1.0), RADIUS_M)
     assert [c[1].length for c in cands] == sorted(c[1].length for c in cands)
     assert {f for f, _ in cands} == {"dubins", "reeds_shepp"}
