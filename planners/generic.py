@@ -365,17 +365,10 @@ def _placed(shape: Shape, pose: Sequence[float]) -> Shape:
     """A solid given in a body frame moved to the floor pose ``pose``."""
     if isinstance(shape, Box):
         return shape.placed(pose)
+    if isinstance(shape, Prism):
+        return shape.placed(pose)
     c, s = math.cos(pose[2]), math.sin(pose[2])
     rot = np.array([[c, -s], [s, c]])
-    if isinstance(shape, Prism):
-        return Prism(
-            shape.vertices_m @ rot.T + np.asarray(pose[:2], dtype=float),
-            shape.z_min_m,
-            shape.z_max_m,
-            shape.name,
-            shape.grasp_edges,
-            shape.grasp_weight,
-        )
     v = shape.vertices_m.copy()
     v[:, :2] = v[:, :2] @ rot.T + np.asarray(pose[:2], dtype=float)
     return Mesh(v, shape.faces, shape.name)

@@ -9,7 +9,7 @@ that is how the collision test accounts for the discretisation (``planners.colli
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,6 +44,19 @@ class Prism:
         if v.ndim != 2 or v.shape[1] != 2 or v.shape[0] < 3 or not np.all(np.isfinite(v)):
             raise ValueError(f"vertices_m must be a finite (k >= 3, 2) array, got {v.shape}")
         object.__setattr__(self, "vertices_m", v)
+
+    def placed(self, pose: Sequence[float]) -> Prism:
+        """This prism (given in a body frame) moved to the floor pose ``pose`` = (x, y, yaw)."""
+        rot = rotation_2d(float(pose[2]))
+        offset = np.array([float(pose[0]), float(pose[1])])
+        return Prism(
+            self.vertices_m @ rot.T + offset,
+            self.z_min_m,
+            self.z_max_m,
+            self.name,
+            self.grasp_edges,
+            self.grasp_weight,
+        )
 
 
 Shape = Box | Mesh | Prism

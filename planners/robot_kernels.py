@@ -48,16 +48,9 @@ def orientations(n_theta: int) -> FloatArray:
 def _rotated(shape: Shape, theta: float) -> Shape:
     if isinstance(shape, Box):
         return shape.placed((0.0, 0.0, theta))
-    rot = rotation_2d(theta)
     if isinstance(shape, Prism):
-        return Prism(
-            shape.vertices_m @ rot.T,
-            shape.z_min_m,
-            shape.z_max_m,
-            shape.name,
-            shape.grasp_edges,
-            shape.grasp_weight,
-        )
+        return shape.placed((0.0, 0.0, theta))
+    rot = rotation_2d(theta)
     v = shape.vertices_m.copy()
     v[:, :2] = v[:, :2] @ rot.T
     return Mesh(v, shape.faces, shape.name)

@@ -19,6 +19,7 @@ import math
 import os
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
@@ -35,7 +36,6 @@ from planners.generic import (  # noqa: E402
     plan_pick_and_place,
 )
 from planners.pallet_grasps import forklift_bands, pallet_grasp_zones  # noqa: E402
-from planners.plan_records import Plan  # noqa: E402
 from planners.raster import Grid  # noqa: E402
 
 #: The thesis's goal q_G, read as the truck's pose.
@@ -84,30 +84,19 @@ def _pose(q: Sequence[float] | None) -> str:
     return "free" if q is None else f"({q[0]:6.2f}, {q[1]:6.2f}, {q[2]:5.2f})"
 
 
-def print_literal(plan: PickPlacePlan) -> None:
+def print_tables(title: str, tried: Sequence[Any], reason: str | None) -> None:
+    """Tables 5.2 (transit) and 5.3 (transfer) of the curves ``tried`` (each with
+    ``phase``, ``grasp_index``, ``word``, ``length_m`` and ``first_collision``)."""
     for phase, table in (("transit", "5.2"), ("transfer", "5.3")):
-        print(f"\nLiteral algorithm 5.2, table {table} ({phase}):")
+        print(f"\n{title}, table {table} ({phase}):")
         print("| grasp | word | length (m) | feasible / first collision |")
         print("|---|---|---|---|")
-        for t in plan.tried:
+        for t in tried:
             if t.phase == phase:
                 print(
                     f"| {t.grasp_index} | {t.word} | {t.length_m:.2f} | {_pose(t.first_collision)} |"
                 )
-    print(f"\nliteral result: {plan.reason or 'plan found'}")
-
-
-def print_project(plan: Plan) -> None:
-    for phase, table in (("transit", "5.2"), ("transfer", "5.3")):
-        print(f"\nThe project's planner, table {table} ({phase}):")
-        print("| grasp | word | length (m) | feasible / first collision |")
-        print("|---|---|---|---|")
-        for t in plan.tried:
-            if t.phase == phase:
-                print(
-                    f"| {t.grasp_index} | {t.word} | {t.length_m:.2f} | {_pose(t.first_collision)} |"
-                )
-    print(f"\nproject result: {plan.reason or 'plan found'}")
+    print(f"\n{title}: {reason or 'plan found'}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -116,8 +105,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     plan, n = literal_plan(args.resolution)
     print(f"thesis scene, {n} grasps, literal mode at {args.resolution:g} m, M = {N_THETA}")
-    print_literal(plan)
-    print_project(plan_scene(load_scene("thesis")))
+    print_tables("Literal algorithm 5.2", plan.tried, plan.reason)
+    project = plan_scene(load_scene("thesis"))
+    print_tables("The project's planner", project.tried, project.reason)
     return 0
 
 
