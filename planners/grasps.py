@@ -165,24 +165,53 @@ def boundary_volume(result: CSpaceResult, p: int) -> IntArray:
     return vol
 
 
+def _full_circle(thetas_rad: FloatArray) -> bool:
+    """True when the orientations are M evenly spaced angles round the whole circle."""
+    M = thetas_rad.size
+    steps = np.diff(np.concatenate([thetas_rad, thetas_rad[:1] + 2 * math.pi]))
+    return M > 2 and bool(np.allclose(steps, 2 * math.pi / M, atol=1e-9))
+
+
+def _root(parent: list[int], a: int) -> int:
+    """The representative of ``a`` in the union-find forest ``parent``."""
+    while parent[a] != a:
+        a = parent[a]
+    return a
+
+
 def _volume_maxima(result: CSpaceResult, u: int, frame: Sequence[float] | None) -> list[Grasp]:
     """The boundary configurations no (x, y, θ) neighbour exceeds, ``>= u``; one per plateau
-    (8-connected in x, y and neighbouring in θ), its cell nearest the plateau's centroid."""
+    (8-connected in x, y and neighbouring in θ, round the circle when the orientations go
+    round it), its cell nearest the plateau's centroid."""
     out: list[Grasp] = []
+    circle = _full_circle(np.asarray(result.thetas_rad, dtype=float))
+    M = len(result.thetas_rad)
     for p in np.unique(result.boundary.p):
         vol = boundary_volume(result, int(p))
-        # θ wraps round; x and y end at the grid (0 outside: no boundary there)
-        peak = ndimage.maximum_filter(vol, footprint=_CUBE, mode=("wrap", "constant", "constant"))
+        # x and y end at the grid (0 outside: no boundary there)
+        mode = ("wrap" if circle else "constant", "constant", "constant")
+        peak = ndimage.maximum_filter(vol, footprint=_CUBE, mode=mode)
         top = (vol == peak) & (vol >= u) & (vol > 0)
         labels, n = ndimage.label(top, structure=_CUBE)
-        for k, cells in enumerate(ndimage.find_objects(labels), start=1):
-            if cells is None:
-                continue
-            mm, ii, jj = np.nonzero(labels[cells] == k)
-            mm, ii, jj = mm + cells[0].start, ii + cells[1].start, jj + cells[2].start
+        if circle and n > 1:  # plateaus crossing θ = -π are one
+            pairs = {
+                (int(labels[0][i, j]), int(labels[-1][i2, j2]))
+                for i, j in zip(*np.nonzero(top[0]), strict=True)
+                for i2 in range(max(0, i - 1), min(top.shape[1], i + 2))
+                for j2 in range(max(0, j - 1), min(top.shape[2], j + 2))
+                if top[-1][i2, j2]
+            }
+            parent = list(range(n + 1))
+            for a, b in pairs:
+                parent[_root(parent, b)] = _root(parent, a)
+            labels = np.asarray([_root(parent, a) for a in range(n + 1)])[labels]
+        for k in np.unique(labels[labels > 0]):
+            mm, ii, jj = np.nonzero(labels == k)
+            if circle and mm.min() == 0 and mm.max() == M - 1:
+                mm = np.where(mm < M // 2, mm + M, mm)  # unwrap across θ = -π
             c = np.array([mm.mean(), ii.mean(), jj.mean()])
             n_best = int(np.argmin((mm - c[0]) ** 2 + (ii - c[1]) ** 2 + (jj - c[2]) ** 2))
-            m, i, j = int(mm[n_best]), int(ii[n_best]), int(jj[n_best])
+            m, i, j = int(mm[n_best]) % M, int(ii[n_best]), int(jj[n_best])
             theta = float(result.thetas_rad[m])
             out.append(
                 Grasp(

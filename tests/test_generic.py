@@ -148,3 +148,20 @@ def test_quality_curves_hold_the_best_value_per_orientation() -> None:
     # every grasp is the best of its orientation or below it
     for g in synthesis.grasps:
         assert g.quality <= curves[0, g.cell[2]]
+
+
+def test_a_plateau_across_theta_minus_pi_is_one_grasp() -> None:
+    from planners.cspace import CSpaceResult, GraspBoundary
+    from planners.grasps import select_grasps
+
+    M, grid = 8, Grid((0.0, 0.0), 1.0, (5, 5))
+    th = orientations(M)
+    # one plateau of value 7 at cell (2, 2) for θ_0 and θ_7 (neighbours round the circle),
+    # and a lower neighbour at θ_1
+    m = np.array([0, 7, 1], dtype=np.int32)
+    cells = np.array([2, 2, 2], dtype=np.int32)
+    b = GraspBoundary(np.zeros(3, np.int32), m, cells, cells, np.array([7, 7, 3], np.int64))
+    free = np.zeros((1, M, 5, 1), np.uint8)
+    cs = CSpaceResult(grid, th, np.array([0.0]), "valid", free, b, None, None, ("f", "f"))
+    (g,) = select_grasps(cs, 1)
+    assert g.quality == 7 and g.cell[2] in (0, 7)
