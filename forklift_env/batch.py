@@ -28,7 +28,7 @@ import hashlib
 import multiprocessing
 import os
 import tempfile
-from collections.abc import Generator, Iterable, Sequence
+from collections.abc import Callable, Generator, Iterable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -163,13 +163,15 @@ class LocalPool:
 
     workers: int = 1
     max_retries: int = DEFAULT_MAX_RETRIES
+    #: What runs each spec (a module-level function, so that a spawned process finds it).
+    function: Callable[[Any], Any] | None = None
     name: str = "local"
 
     def run(self, specs: Sequence[EpisodeSpec]) -> Generator[Event, None, None]:
         if self.workers <= 1:
             for spec in specs:
                 try:
-                    result = run_spec(spec)
+                    result = (self.function or run_spec)(spec)
                 except Exception as exc:  # an episode that raises fails alone
                     yield Failed(spec, 1, _describe(exc))
                 else:
@@ -193,7 +195,7 @@ class LocalPool:
                 while pending and len(running) < 2 * self.workers:
                     spec = pending.pop()
                     attempts[spec.index] = attempts.get(spec.index, 0) + 1
-                    running[pool.submit(run_spec, spec)] = spec
+                    running[pool.submit(self.function or run_spec, spec)] = spec
                 finished, _ = wait(running, return_when=FIRST_COMPLETED)
                 broken: list[EpisodeSpec] = []
                 for future in finished:

@@ -16,8 +16,9 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Generator, Sequence
+from collections.abc import Callable, Generator, Mapping, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 from forklift_env.batch import (
@@ -88,12 +89,15 @@ class RayEngine:
     address: str | None = None
     workers: int = 2
     max_retries: int = DEFAULT_MAX_RETRIES
+    #: What runs each spec (default ``run_spec``: a batch episode).
+    function: Callable[[Any], Any] | None = None
     name: str = "ray"
 
     def run(self, specs: Sequence[EpisodeSpec]) -> Generator[Event, None, None]:
         ray = import_ray()
         started = connect(self.address, self.workers)
-        task = ray.remote(num_cpus=1, max_retries=0)(run_spec).options(name=TASK_NAME)
+        function = self.function or run_spec
+        task = ray.remote(num_cpus=1, max_retries=0)(function).options(name=TASK_NAME)
         cpus = max(1, int(ray.cluster_resources().get("CPU", 1)))
         pending = list(reversed(specs))  # popped from the end: batch order
         attempts: dict[int, int] = {}
@@ -133,3 +137,46 @@ def _cause(exc: BaseException) -> str:
     cause = getattr(exc, "cause", None) or exc
     text = f"{type(cause).__name__}: {cause}".strip().splitlines()[0]
     return text if len(text) <= 300 else text[:297] + "..."
+
+
+# --------------------------------------------------------------------------- RLlib
+
+
+def forklift_env_ids() -> list[str]:
+    """Every gymnasium id whose entry point is in this package (``ForkliftPallet-v0`` and
+    the other tasks of the family), sorted."""
+    import gymnasium
+
+    import forklift_env  # noqa: F401  (importing the package registers the ids)
+
+    return sorted(
+        env_id
+        for env_id, spec in gymnasium.registry.items()
+        if isinstance(spec.entry_point, str) and spec.entry_point.startswith("forklift_env")
+    )
+
+
+def register_envs(flatten: bool = True) -> list[str]:
+    """Register every forklift task with Ray's env registry under its gymnasium id, so
+    ``config.environment("ForkliftPallet-v0", env_config={...})`` works in RLlib on every
+    node; ``env_config`` is passed to ``gymnasium.make`` (``scene``, ``max_episode_steps``,
+    ``reward_type``, ...). ``flatten``: the dict observation flattened into one vector
+    (``gymnasium.wrappers.FlattenObservation``), which RLlib's default models take.
+    Needs ``ray[rllib]``. Returns the ids registered."""
+    from ray.tune.registry import register_env
+
+    ids = forklift_env_ids()
+    for env_id in ids:
+        register_env(env_id, partial(make_env, env_id, flatten))
+    return ids
+
+
+def make_env(env_id: str, flatten: bool, config: Mapping[str, Any]) -> Any:
+    """``gymnasium.make(env_id, **config)``, flattened if asked (see ``register_envs``)."""
+    import gymnasium
+    from gymnasium.wrappers import FlattenObservation
+
+    import forklift_env  # noqa: F401  (a fresh worker registers the ids)
+
+    env = gymnasium.make(env_id, **dict(config))
+    return FlattenObservation(env) if flatten else env

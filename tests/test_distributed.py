@@ -7,6 +7,8 @@ import json
 import os
 import shutil
 import signal
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -26,7 +28,13 @@ from forklift_env.batch import (
     without_timings,
 )
 from forklift_env.cli import main
-from forklift_env.distributed import TASK_NAME, RayEngine, connect
+from forklift_env.distributed import (
+    TASK_NAME,
+    RayEngine,
+    connect,
+    forklift_env_ids,
+    register_envs,
+)
 from forklift_env.scene import _scenes_dir, load_scene
 
 #: Two short episodes: a scene file (shipped as its text) and a random warehouse.
@@ -235,3 +243,41 @@ def test_a_killed_pool_worker_costs_a_retry_of_the_episodes_in_flight(
     assert report.complete and not report.failed
     assert 1 <= len(report.retried) <= len(specs)
     assert [without_timings(r) for r in report.results] == local
+
+
+def test_the_task_family_is_registered_with_ray_by_its_gymnasium_ids() -> None:
+    from ray.tune.registry import ENV_CREATOR, _global_registry
+
+    ids = register_envs()
+    assert "ForkliftPallet-v0" in ids and ids == forklift_env_ids()
+    for env_id in ids:
+        assert _global_registry.contains(ENV_CREATOR, env_id)
+    creator = _global_registry.get(ENV_CREATOR, "ForkliftPallet-v0")
+    env = creator({"scene": "thesis", "max_episode_steps": 5})
+    try:
+        obs, _ = env.reset(seed=0)
+        assert obs.ndim == 1 and obs in env.observation_space  # flattened for RLlib's models
+        steps = 0
+        truncated = terminated = False
+        while not (terminated or truncated):
+            _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+            steps += 1
+        assert steps <= 5
+    finally:
+        env.close()
+
+
+def test_rllib_trains_with_two_env_runners(ray_instance: None) -> None:
+    import ray
+
+    address = ray.get_runtime_context().gcs_address
+    script = Path(__file__).resolve().parent.parent / "scripts" / "train_rllib.py"
+    argv = [sys.executable, str(script), "--ray", address, "--env-runners", "2"]
+    argv += ["--iterations", "2", "--train-batch", "200", "--epochs", "1"]
+    argv += ["--max-episode-steps", "100"]
+    run = subprocess.run(argv, capture_output=True, text=True, timeout=900)
+    assert run.returncode == 0, run.stdout + run.stderr[-3000:]
+    rows = [line.split() for line in run.stdout.splitlines() if line[:4].strip().isdigit()]
+    assert [int(row[0]) for row in rows] == [1, 2]
+    assert [int(row[1]) for row in rows] == [200, 400]  # env steps sampled, in total
+    assert int(rows[-1][2]) >= 4  # episodes of 100 steps ended
