@@ -79,13 +79,13 @@ def run_spec(spec: EpisodeSpec) -> dict[str, Any]:
     result dict, whose ``scene`` is ``spec.source`` and ``seed`` is ``spec.seed``."""
     from forklift_env.episode import run_episode
 
-    source = spec.source if spec.text is None else _scene_file(spec.source, spec.text)
+    source = spec.source if spec.text is None else scene_path_for(spec.source, spec.text)
     result = run_episode(source, spec.seed)
     result["scene"] = spec.source
     return result
 
 
-def _scene_file(source: str, text: str) -> str:
+def scene_path_for(source: str, text: str) -> str:
     """A path holding ``text``: ``source`` itself if it holds that text here, else a copy
     under the temporary folder named by the text's hash (same file name, so the scene's
     default name is the same)."""

@@ -248,18 +248,19 @@ def _batch(argv: Sequence[str]) -> int:
     if not sources:
         parser.error("give --scenes and/or --random N")
     from forklift_env.batch import LocalPool, episode_specs, report_lines, run_batch
-    from forklift_env.distributed import RayEngine, RayUnavailable, import_ray
+    from forklift_env.distributed import RayEngine, RayUnavailable, ray_session
 
     try:
         check_writable(args.json, "--json")
         for source in sources:
             load_scene(source)  # bad input fails before any episode runs
         specs = episode_specs(sources, seed=args.seed, repeat=args.repeat)
-        engine: Any = LocalPool(args.workers or 1, args.max_retries)
-        if args.ray is not None:
-            import_ray()  # not installed: one line before any episode runs
-            engine = RayEngine(args.ray or None, args.workers or 2, args.max_retries)
-        report = run_batch(specs, engine)
+        if args.ray is None:
+            report = run_batch(specs, LocalPool(args.workers or 1, args.max_retries))
+        else:  # connected before the progress bar starts
+            with ray_session(args.ray or None, args.workers or 2):
+                engine = RayEngine(args.ray or None, args.workers or 2, args.max_retries)
+                report = run_batch(specs, engine)
     except (SceneError, OutputError) as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT

@@ -16,8 +16,11 @@ from __future__ import annotations
 
 import logging
 import os
-from collections.abc import Callable, Generator, Mapping, Sequence
-from dataclasses import dataclass
+import socket
+import sys
+from collections.abc import Callable, Generator, Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, replace
 from functools import partial
 from typing import Any
 
@@ -28,13 +31,17 @@ from forklift_env.batch import (
     Event,
     Failed,
     Retry,
+    episode_specs,
     run_spec,
+    scene_path_for,
 )
 
 #: Object store of a local instance (bytes): results are small dicts, scenes are text.
 LOCAL_OBJECT_STORE_BYTES = 256 * 1024 * 1024
 #: Name of the episode task (worker processes show it as ``ray::forklift_episode``).
 TASK_NAME = "forklift_episode"
+#: Seconds to wait for a cluster's address to answer before giving up.
+CONNECT_TIMEOUT_S = 10.0
 #: Tasks in flight per CPU of the cluster: enough to keep every CPU busy, few enough to stream.
 IN_FLIGHT_PER_CPU = 2
 
@@ -63,6 +70,8 @@ def connect(address: str | None = None, num_cpus: int = 2) -> bool:
         return False
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     address = address or os.environ.get("RAY_ADDRESS") or None
+    if address is not None:
+        _check_reachable(address)
     try:
         if address is not None:
             ray.init(address=address, log_to_driver=False, logging_level=logging.WARNING)
@@ -79,6 +88,33 @@ def connect(address: str | None = None, num_cpus: int = 2) -> bool:
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         raise RayUnavailable(f"cannot start or reach Ray {where}: {first}") from None
     return True
+
+
+@contextmanager
+def ray_session(address: str | None = None, num_cpus: int = 2) -> Iterator[None]:
+    """``connect`` for the duration of a ``with`` block; the connection is shut down at the
+    end if the block started it."""
+    started = connect(address, num_cpus)
+    try:
+        yield
+    finally:
+        if started:
+            import_ray().shutdown()
+
+
+def _check_reachable(address: str) -> None:
+    """``RayUnavailable`` at once if nothing listens at a ``HOST:PORT`` or
+    ``ray://HOST:PORT`` address (Ray itself retries for minutes); ``auto`` and other forms
+    are left to Ray."""
+    hostport = address.removeprefix("ray://")
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit() or "/" in hostport:
+        return
+    try:
+        with socket.create_connection((host.strip("[]"), int(port)), timeout=CONNECT_TIMEOUT_S):
+            pass
+    except OSError as exc:
+        raise RayUnavailable(f"cannot reach Ray at {address!r}: {exc.strerror or exc}") from None
 
 
 @dataclass(frozen=True)
@@ -180,3 +216,68 @@ def make_env(env_id: str, flatten: bool, config: Mapping[str, Any]) -> Any:
 
     env = gymnasium.make(env_id, **dict(config))
     return FlattenObservation(env) if flatten else env
+
+
+# --------------------------------------------------------------------------- datasets
+
+
+@dataclass(frozen=True)
+class RecordSpec(EpisodeSpec):
+    """One expert episode of ``forklift-env record`` (``forklift_env.record``): task id
+    ``env_id`` on ``scene`` (None: a random scene per reset), reset seed ``seed``; ``source``
+    names the scene in messages and ``text`` carries a scene file's text as for a batch."""
+
+    env_id: str = ""
+    scene: str | None = None
+
+
+def record_specs(tasks: Iterable[tuple[str, str | None, int, int]]) -> list[RecordSpec]:
+    """``RecordSpec``s of ``forklift_env.record.episode_tasks`` tuples
+    ``(env_id, scene, seed, index)``; a scene file's text is read once, here."""
+    texts: dict[str, str | None] = {}
+    specs = []
+    for env_id, scene, seed, index in tasks:
+        if scene is not None and scene not in texts:
+            texts[scene] = episode_specs([scene])[0].text
+        text = None if scene is None else texts[scene]
+        source = scene if scene is not None else "a random scene per reset"
+        specs.append(RecordSpec(index, source, seed, text, env_id=env_id, scene=scene))
+    return specs
+
+
+def run_record(spec: RecordSpec) -> Any:
+    """``forklift_env.record.record_episode`` of one spec: the ``EpisodeRecord``, whose
+    ``scene`` is the spec's scene source whatever path the worker read it from."""
+    from forklift_env.record import record_episode
+
+    scene = spec.scene
+    if scene is not None and spec.text is not None:
+        scene = scene_path_for(scene, spec.text)
+    record = record_episode(spec.env_id, scene, spec.seed, spec.index)
+    return replace(record, scene=spec.scene)
+
+
+def record_runner(engine: Any) -> Callable[[Iterable[Any]], Iterator[Any]]:
+    """A ``run`` for ``forklift_env.record.record_dataset``: the episodes on ``engine``
+    (a ``LocalPool`` or ``RayEngine`` whose ``function`` is ``run_record``), records as
+    they finish. A retry is reported on stderr; an episode that fails for good raises
+    ``RecordError``, so no dataset is written."""
+    from tqdm import tqdm
+
+    from forklift_env.record import RecordError
+
+    def run(tasks: Iterable[Any]) -> Iterator[Any]:
+        for event in engine.run(record_specs(tasks)):
+            spec = event.spec
+            where = f"episode {spec.index} ({spec.source}, seed {spec.seed})"
+            if isinstance(event, Retry):
+                tqdm.write(f"retrying {where}: {event.error}", file=sys.stderr)
+            elif isinstance(event, Failed):
+                raise RecordError(
+                    f"{where} failed after {event.attempts} attempt(s): {event.error}; "
+                    "no dataset written"
+                )
+            else:
+                yield event.result
+
+    return run

@@ -22,9 +22,9 @@ from forklift_env.batch import (
     BatchReport,
     EpisodeSpec,
     LocalPool,
-    _scene_file,
     episode_specs,
     run_batch,
+    scene_path_for,
     without_timings,
 )
 from forklift_env.cli import main
@@ -87,9 +87,9 @@ def test_specs_ship_scene_sources_and_seeds(scene_file: str) -> None:
 
 def test_a_node_without_the_scene_file_runs_its_text(scene_file: str, tmp_path: Path) -> None:
     text = Path(scene_file).read_text(encoding="utf-8")
-    assert _scene_file(scene_file, text) == scene_file  # the same file here: used as it is
+    assert scene_path_for(scene_file, text) == scene_file  # the same file here: used as it is
     elsewhere = str(tmp_path / "gone" / "dock.yaml")
-    copy = _scene_file(elsewhere, text)
+    copy = scene_path_for(elsewhere, text)
     assert copy != elsewhere and Path(copy).name == "dock.yaml"
     assert replace(load_scene(copy), source="") == replace(load_scene(scene_file), source="")
 
@@ -153,6 +153,13 @@ def test_batch_options_are_checked(capsys: pytest.CaptureFixture[str]) -> None:
             main(["batch", "--scenes", "thesis", *bad])
         assert exit_.value.code == 2
     assert "--repeat must be >= 1" in capsys.readouterr().err
+
+
+def test_an_unreachable_cluster_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["batch", "--scenes", "thesis", "--ray", "127.0.0.1:1"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1
+    assert err.startswith("forklift-env batch: error: --ray: cannot reach Ray at '127.0.0.1:1'")
 
 
 def test_ray_batch_equals_the_local_pool(
