@@ -192,15 +192,29 @@ def _processes() -> Iterator[tuple[int, int, str]]:
 
 
 def _kill_first(match: Callable[[int, str], bool], done: threading.Event) -> int | None:
-    """SIGKILL the first process that ``match(ppid, cmdline)`` accepts, polling until
-    one appears or ``done`` is set; its pid, or None."""
+    """SIGKILL the first descendant of this process that ``match(ppid, cmdline)`` accepts
+    (never another program's process), polling until one appears or ``done`` is set; its
+    pid, or None."""
+    me = os.getpid()
     while not done.is_set():
-        for pid, ppid, cmdline in _processes():
-            if match(ppid, cmdline):
+        table = list(_processes())
+        parents = {pid: ppid for pid, ppid, _ in table}
+        for pid, ppid, cmdline in table:
+            if match(ppid, cmdline) and _descends_from(pid, me, parents):
                 os.kill(pid, signal.SIGKILL)
                 return pid
         time.sleep(0.05)
     return None
+
+
+def _descends_from(pid: int, ancestor: int, parents: dict[int, int]) -> bool:
+    seen = set()
+    while pid in parents and pid not in seen:
+        seen.add(pid)
+        pid = parents[pid]
+        if pid == ancestor:
+            return True
+    return False
 
 
 def _batch_with_a_kill(
@@ -225,7 +239,8 @@ def _batch_with_a_kill(
 def test_a_killed_ray_worker_costs_a_retry_of_its_episode(
     ray_instance: None, specs: list[EpisodeSpec], local: list[dict[str, Any]]
 ) -> None:
-    # a worker shows the task it runs in its command line: ray::forklift_episode
+    # a worker shows the task it runs in its command line: ray::forklift_episode; the
+    # local instance's raylet, a child of this process, starts the workers
     def episode_worker(ppid: int, cmdline: str) -> bool:
         return cmdline.startswith(f"ray::{TASK_NAME}")
 
