@@ -8,7 +8,8 @@ Runs the same planner-agent episodes (``random:FIRST`` ..) with each engine of
 timed in the same run (the baseline), then the overhead of one task measured with a task
 that does nothing (one at a time: the round trip; 200 at once: the throughput), the
 bytes shipped per episode (the pickled ``EpisodeSpec``) and returned (the result), and the
-time to start a local Ray instance. Every engine must return the same results (timings
+time to start a local Ray instance. One episode on another scene runs first, in this
+process, so that every engine finds the compiled kernels on disk. Every engine must return the same results (timings
 aside); the script checks that and exits 1 otherwise.
 """
 
@@ -31,6 +32,7 @@ from forklift_env.batch import (  # noqa: E402
     LocalPool,
     episode_specs,
     run_batch,
+    run_spec,
     without_timings,
 )
 from forklift_env.distributed import RayEngine, connect  # noqa: E402
@@ -94,6 +96,9 @@ def main(argv: list[str] | None = None) -> int:
         f"{args.episodes} episodes (random:{args.first} .. random:{args.first + args.episodes - 1}), "
         f"{os.cpu_count()} CPUs, load average {os.getloadavg()[0]:.1f} at the start"
     )
+    t0 = time.perf_counter()
+    run_spec(episode_specs([f"random:{args.first + args.episodes}"])[0])  # compiles, fills caches
+    print(f"warm-up episode (numba compilation kept on disk): {time.perf_counter() - t0:.1f} s")
     rows: list[tuple[str, int, float]] = []
     reference: list[dict[str, Any]] | None = None
     same = True
@@ -142,6 +147,7 @@ def main(argv: list[str] | None = None) -> int:
         "local Ray instance start: "
         + ", ".join(f"{t:.1f} s ({n} CPU)" for n, t in sorted(starts.items()))
     )
+    print(f"load average at the end: {os.getloadavg()[0]:.1f}")
     print(f"results identical across engines (timings aside): {same}")
     return 0 if same else 1
 
