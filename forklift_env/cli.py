@@ -2,30 +2,54 @@
 
 Exit codes: 0 success (delivered / plan found / grasps found / picture written), 1 the
 task was not achieved (the JSON says why), 2 bad input (one line on stderr naming the
-field or option).
+field or option), 130 interrupted by Ctrl-C (143 by SIGTERM), with no output file left.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
+import warnings
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 from forklift_env.batch import DEFAULT_MAX_RETRIES
-from forklift_env.outputs import OutputError, check_writable
+from forklift_env.limits import MAX_BATCH_EPISODES
+from forklift_env.outputs import STDOUT, OutputError, check_writable, output_set
 from forklift_env.scene import SceneError, builtin_scene_names, load_scene
 
 EXIT_OK = 0
 EXIT_NOT_ACHIEVED = 1
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
 DEFAULT_SCENE = "thesis"
+#: Longest error line printed (characters); longer messages are cut.
+MAX_ERROR_CHARS = 300
+
+
+class Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line, ``prog: error: message``, exit 2
+    (argparse prints the usage first)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise SystemExit(fail(self.prog, message))
+
+
+def fail(prog: str, message: object) -> int:
+    """Print ``prog: error: message`` as one line (cut to ``MAX_ERROR_CHARS``) on stderr;
+    ``EXIT_BAD_INPUT``."""
+    line = " ".join(str(message).split())
+    if len(line) > MAX_ERROR_CHARS:
+        line = line[: MAX_ERROR_CHARS - 3] + "..."
+    print(f"{prog}: error: {line}", file=sys.stderr)
+    return EXIT_BAD_INPUT
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="forklift-env",
         description="A pybullet forklift that picks up EPAL pallets: plan, synthesise grasps, "
         "run headless episodes.",
@@ -74,8 +98,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; library warnings are not shown, Ctrl-C exits 130 quietly."""
     # a terminated run unwinds like an interrupted one: half-written outputs are removed
     signal.signal(signal.SIGTERM, _terminate)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return _main(argv)
+    except KeyboardInterrupt:
+        print("forklift-env: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _main(argv: Sequence[str] | None) -> int:
     words = list(sys.argv[1:] if argv is None else argv)
     if words[:1] == ["batch"]:
         return _batch(words[1:])
@@ -92,27 +127,44 @@ def main(argv: Sequence[str] | None = None) -> int:
             opt: check_writable(getattr(args, opt, None), f"--{opt}")
             for opt in ("json", "png", "gif")
         }
+        to_stdout = [f"--{opt}" for opt, path in outputs.items() if str(path) == STDOUT]
+        if len(to_stdout) > 1:
+            raise OutputError(f"{to_stdout[1]}: standard output is already {to_stdout[0]}")
+        _QUIET[0] = bool(to_stdout)  # standard output carries the file, not the summary
         if getattr(args, "seed", 0) < 0:
             raise OutputError(f"--seed: must be >= 0, got {args.seed}")
         scene = load_scene(args.scene)
-        if args.command == "render":
-            return _render(scene, outputs["png"], args.camera)
-        if args.command == "grasps":
-            return _grasps(scene, outputs["json"], outputs["png"])
-        if args.command == "plan":
-            return _plan(scene, outputs["json"], outputs["png"])
-        return _run(args.scene, args.seed, outputs["json"], outputs["png"], outputs["gif"])
+        with output_set():  # every output file, or none
+            if args.command == "render":
+                return _render(scene, outputs["png"], args.camera)
+            if args.command == "grasps":
+                return _grasps(scene, outputs["json"], outputs["png"])
+            if args.command == "plan":
+                return _plan(scene, outputs["json"], outputs["png"])
+            return _run(args.scene, args.seed, outputs["json"], outputs["png"], outputs["gif"])
     except (SceneError, OutputError) as exc:
-        print(f"forklift-env: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return fail("forklift-env", exc)
+
+
+def usable_cpus() -> int:
+    """The CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
 
 
 def _terminate(signum: int, frame: object) -> None:
     raise SystemExit(128 + signum)
 
 
+#: Whether the summary is left out: an output goes to standard output.
+_QUIET = [False]
+
+
 def _print(result: dict[str, Any]) -> None:
-    print(json.dumps(result, indent=2, default=str))
+    if not _QUIET[0]:
+        print(json.dumps(result, indent=2, default=str))
 
 
 def _models(json_path: str | None) -> int:
@@ -142,7 +194,8 @@ def _render(scene: Any, png: Any, camera: str) -> int:
     with World(scene) as world:
         image = world.render(camera=camera, width=960, height=720)
     write_png(png, image)
-    print(f"wrote {png}")
+    if not _QUIET[0]:
+        print(f"wrote {png}")
     return EXIT_OK
 
 
@@ -199,7 +252,7 @@ def _batch(argv: Sequence[str]) -> int:
     [ADDRESS]``, ``--max-retries``, ``--json OUT``; a progress bar, then the success rate.
     Exit 0 iff every episode delivered; 130 (or 128 + signal) if stopped early, after
     printing and writing what finished, marked partial."""
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="forklift-env batch",
         description="Run planner-agent episodes and print the success rate.",
     )
@@ -244,15 +297,24 @@ def _batch(argv: Sequence[str]) -> int:
         parser.error("--random, --first and --seed must be >= 0, --workers >= 1")
     if args.repeat < 1 or args.max_retries < 0:
         parser.error("--repeat must be >= 1, --max-retries >= 0")
-    sources = list(args.scenes) + [f"random:{args.first + i}" for i in range(args.random)]
-    if not sources:
+    if not args.scenes and not args.random:
         parser.error("give --scenes and/or --random N")
+    episodes = (len(args.scenes) + args.random) * args.repeat
+    if episodes > MAX_BATCH_EPISODES:
+        option = "--repeat" if len(args.scenes) + args.random <= MAX_BATCH_EPISODES else "--random"
+        parser.error(
+            f"{option}: {episodes} episodes, more than the {MAX_BATCH_EPISODES} one batch runs; "
+            "split it into batches with --first"
+        )
+    if args.ray is None and args.workers is not None:
+        args.workers = min(args.workers, usable_cpus())  # more processes only cost memory
+    sources = list(args.scenes) + [f"random:{args.first + i}" for i in range(args.random)]
     from forklift_env.batch import LocalPool, episode_specs, report_lines, run_batch
     from forklift_env.distributed import RayEngine, RayUnavailable, ray_session
 
     try:
         check_writable(args.json, "--json")
-        for source in sources:
+        for source in args.scenes:
             load_scene(source)  # bad input fails before any episode runs
         specs = episode_specs(sources, seed=args.seed, repeat=args.repeat)
         if args.ray is None:
@@ -262,11 +324,9 @@ def _batch(argv: Sequence[str]) -> int:
                 engine = RayEngine(args.ray or None, args.workers or 2, args.max_retries)
                 report = run_batch(specs, engine)
     except (SceneError, OutputError) as exc:
-        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return fail(parser.prog, exc)
     except RayUnavailable as exc:
-        print(f"{parser.prog}: error: --ray: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return fail(parser.prog, f"--ray: {exc}")
     from forklift_env.outputs import write_json
 
     for line in report_lines(report):
