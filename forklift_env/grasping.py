@@ -12,12 +12,13 @@ front-axle poses at the grasp, best first. Units: metres, radians, seconds.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
 from forklift_env.outputs import write_atomic
 from forklift_env.scene import Scene
+from planners.cache import cached, content_key
 from planners.geometry import Solid
 from planners.grasp_figure import draw_grasp_figure
 from planners.pallet_grasps import PalletGrasps, synthesise_pallet_grasps
@@ -41,19 +42,49 @@ def grasp_obstacles(scene: Scene) -> list[Solid]:
 
 
 def scene_grasp_synthesis(scene: Scene, obstacles: list[Solid] | None = None) -> PalletGrasps:
-    """The grasp synthesis of the scene's task pallet (see the module docstring)."""
+    """The grasp synthesis of the scene's task pallet (see the module docstring).
+
+    Kept per truck model, pallet (its boxes and pose), obstacles and floor
+    (``planners.cache``, kind ``"grasps"``): a second plan of a scene, or a reset of an env
+    on it, reuses the synthesis; the reused value's ``timings_s`` are zeros.
+    """
     pallet = scene.task_pallet
     truck = scene.forklift.model
-    return synthesise_pallet_grasps(
-        lambda s: truck.parts(truck.insert_lift_m, s),
-        pallet.boxes(),
+    solids = grasp_obstacles(scene) if obstacles is None else obstacles
+    boxes = pallet.boxes()
+
+    def compute() -> PalletGrasps:
+        return synthesise_pallet_grasps(
+            lambda s: truck.parts(truck.insert_lift_m, s),
+            boxes,
+            pallet.pose,
+            solids,
+            floor_bounds_m=scene.bounds,
+            spread_limits_m=(truck.spread_min_m, truck.spread_max_m),
+            resolution_m=GRASP_RESOLUTION_M,
+            n_theta=GRASP_N_THETA,
+        )
+
+    key = content_key(
+        "scene_grasp_synthesis",
+        truck,
+        boxes,
         pallet.pose,
-        grasp_obstacles(scene) if obstacles is None else obstacles,
-        floor_bounds_m=scene.bounds,
-        spread_limits_m=(truck.spread_min_m, truck.spread_max_m),
-        resolution_m=GRASP_RESOLUTION_M,
-        n_theta=GRASP_N_THETA,
+        solids,
+        scene.bounds,
+        GRASP_RESOLUTION_M,
+        GRASP_N_THETA,
     )
+    computed: list[PalletGrasps] = []
+
+    def compute_once() -> PalletGrasps:
+        computed.append(compute())
+        return computed[0]
+
+    result = cached("grasps", key, compute_once)
+    if computed:
+        return result
+    return replace(result, timings_s={k: 0.0 for k in result.timings_s})
 
 
 @dataclass(frozen=True)

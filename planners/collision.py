@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from planners.cache import cached, cached_robot_kernels, content_key, robot_parts_key
 from planners.cspace import MAX_BYTES, CSpaceResult, compute_cspace
 from planners.geometry import FloatArray
 from planners.raster import (
@@ -49,7 +50,6 @@ from planners.raster import (
     Shape,
     orientations,
     rasterise_scene,
-    robot_kernels,
 )
 
 #: Relative slack added to the margins so that poses exactly on a cell or angle limit are
@@ -188,20 +188,36 @@ def build_cspace(
             f"(> max_bytes={max_bytes / 1e9:.2f} GB)"
         )
     margins = soundness_margins(grid.resolution_m, len(th), clearance_m)
-    kernels = robot_kernels(
-        robot, grid.resolution_m, th, spreads_m, bands, margins=margins, v_grasp=1
-    )
-    scene = rasterise_scene(
+
+    def build() -> CSpace:
+        kernels = cached_robot_kernels(
+            robot, grid.resolution_m, th, spreads_m, bands, margins=margins, v_grasp=1
+        )
+        scene = rasterise_scene(
+            scene_solids,
+            grid,
+            bands,
+            weights=SceneWeights(v_grasp=1),
+            border=True,
+            floor_polygon_m=floor_polygon_m,
+            max_bytes=max_bytes,
+        )
+        result = compute_cspace(scene, kernels, with_ace=False, max_bytes=max_bytes)
+        return from_result(result, margins, kernels.radius_m)
+
+    # the same robot among the same solids on the same grid: the kept C-space (planners.cache)
+    key = content_key(
+        "build_cspace",
+        robot_parts_key(robot, spreads_m),
         scene_solids,
         grid,
-        bands,
-        weights=SceneWeights(v_grasp=1),
-        border=True,
-        floor_polygon_m=floor_polygon_m,
-        max_bytes=max_bytes,
+        int(n_theta),
+        [float(s) for s in spreads_m],
+        list(bands),
+        float(clearance_m),
+        floor_polygon_m,
     )
-    result = compute_cspace(scene, kernels, with_ace=False, max_bytes=max_bytes)
-    return from_result(result, margins, kernels.radius_m)
+    return cached("cspace", key, build)
 
 
 def from_result(result: CSpaceResult, margins: RobotMargins, radius_m: float) -> CSpace:

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from planners.cache import cached_robot_kernels
 from planners.cspace import CSpaceResult, compute_cspace
 from planners.geometry import Box, Mesh
 from planners.grasps import Grasp
@@ -70,7 +71,6 @@ from planners.raster import (
     grasp_segments,
     orientations,
     rasterise_scene,
-    robot_kernels,
 )
 
 RobotAtSpread = Callable[[float], Sequence[Shape]]
@@ -297,7 +297,7 @@ def synthesise_pallet_grasps(
     _check_pockets_resolved(pallet_boxes, probe, r, clearance_m)
     th = orientations(n_theta)
     margins = RobotMargins(clearance_m=clearance_m)
-    kernels = robot_kernels(robot_at_spread, r, th, sp, bands, margins=margins, k=k)
+    kernels = cached_robot_kernels(robot_at_spread, r, th, sp, bands, margins=margins, k=k)
     # Window: every pose whose FA in the FM bands can reach the pallet's faces.
     body = bands[2]
     fa_radius = 0.0
