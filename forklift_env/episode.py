@@ -26,6 +26,8 @@ from numpy.typing import NDArray
 from forklift_env.env import DEFAULT_MAX_EPISODE_STEPS, DT_S, ForkliftPalletEnv
 from forklift_env.kinematics import TruckLimits
 from forklift_env.scene import Scene, load_scene
+from forklift_env.top_view import TopView, top_pixel
+from forklift_env.world import FORKLIFT_NAME, PALLET_PREFIX
 
 #: Simulated seconds between two GIF frames, and the GIF's frame rate (2x real time).
 GIF_FRAME_INTERVAL_S = 0.2
@@ -76,8 +78,9 @@ def run_episode(
         trail: list[tuple[float, float, bool]] = [(*scene.forklift.pose[:2], False)]
         frames: list[NDArray[np.uint8]] = []
         every = max(1, round(GIF_FRAME_INTERVAL_S / DT_S))
-        if gif_path is not None:
-            frames.append(_frame(env, trail))
+        movie = _Movie(env, scene) if gif_path is not None else None
+        if movie is not None:
+            frames.append(movie.frame(trail))
         steps, terminated, truncated = 0, False, False
         if plan.found:
             limits = TruckLimits.from_spec(scene.forklift.model, scene.forklift.min_turn_radius_m)
@@ -87,8 +90,8 @@ def run_episode(
                 steps += 1
                 truck = env.truck
                 trail.append((truck.x_m, truck.y_m, bool(info["attached"])))
-                if gif_path is not None and (steps % every == 0 or terminated or truncated):
-                    frames.append(_frame(env, trail))
+                if movie is not None and (steps % every == 0 or terminated or truncated):
+                    frames.append(movie.frame(trail))
         if not info["is_success"] and plan.found and not (terminated or truncated):
             # the plan is over but the pallet is not delivered: let the clock run out
             while not (terminated or truncated):
@@ -159,33 +162,47 @@ def _top_with_trail(
     width, height = size
     image = Image.fromarray(env.render_view("top", width, height))
     draw = ImageDraw.Draw(image)
-    pixels = [
-        (*_top_pixel(env.scene.bounds, width, height, x, y), loaded) for x, y, loaded in trail
-    ]
+    pixels = [(*top_pixel(env.scene.bounds, width, height, x, y), loaded) for x, y, loaded in trail]
     for (u0, v0, _), (u1, v1, loaded) in zip(pixels[:-1], pixels[1:], strict=True):
         colour = TRAIL_LOADED_RGB if loaded else TRAIL_EMPTY_RGB
         draw.line([(u0, v0), (u1, v1)], fill=colour, width=TRAIL_WIDTH_PX)
     return np.asarray(image, dtype=np.uint8)
 
 
-def _top_pixel(
-    bounds: tuple[float, float, float, float], width: int, height: int, x: float, y: float
-) -> tuple[float, float]:
-    """Pixel (u right, v down) of floor point (x, y) in the world's top camera: the whole
-    floor centred, orthographic, +x right and +y up."""
-    xmin, ymin, xmax, ymax = bounds
-    aspect = width / height
-    half_w = max(0.5 * (xmax - xmin), 0.5 * (ymax - ymin) * aspect)
-    half_h = half_w / aspect
-    cx, cy = 0.5 * (xmin + xmax), 0.5 * (ymin + ymax)
-    return (0.5 * width * (1.0 + (x - cx) / half_w), 0.5 * height * (1.0 - (y - cy) / half_h))
+class _Movie:
+    """The GIF's frames: the top view (``TopView``: the static floor drawn once, the moving
+    bodies' tiles anew) with the trail drawn on a layer that only grows, beside the chase
+    view."""
 
+    def __init__(self, env: ForkliftPalletEnv, scene: Scene) -> None:
+        from PIL import Image, ImageDraw
 
-def _frame(env: ForkliftPalletEnv, trail: Sequence[tuple[float, float, bool]]) -> NDArray[np.uint8]:
-    """One GIF frame: top view with the trail | chase view."""
-    top = _top_with_trail(env, trail, GIF_VIEW_SIZE)
-    chase = env.render_view("chase", *GIF_VIEW_SIZE)
-    return np.ascontiguousarray(np.concatenate([top, chase], axis=1))
+        assert env.world is not None
+        width, height = GIF_VIEW_SIZE
+        moving = (FORKLIFT_NAME, PALLET_PREFIX + scene.task.pallet)
+        self.env = env
+        self.bounds = scene.bounds
+        self.top = TopView(env.world, width, height, moving)
+        self.layer = Image.new("RGBA", GIF_VIEW_SIZE, (0, 0, 0, 0))
+        self.pen = ImageDraw.Draw(self.layer)
+        self.drawn = 1  # trail points whose segment into them is on the layer
+
+    def frame(self, trail: Sequence[tuple[float, float, bool]]) -> NDArray[np.uint8]:
+        """One frame (h, 2 w, 3) uint8: top view with the trail | chase view."""
+        from PIL import Image
+
+        chase = self.env.render_view("chase", *GIF_VIEW_SIZE)  # also syncs the bodies
+        width, height = GIF_VIEW_SIZE
+        for k in range(self.drawn, len(trail)):
+            (x0, y0, _), (x1, y1, loaded) = trail[k - 1], trail[k]
+            u0, v0 = top_pixel(self.bounds, width, height, x0, y0)
+            u1, v1 = top_pixel(self.bounds, width, height, x1, y1)
+            colour = TRAIL_LOADED_RGB if loaded else TRAIL_EMPTY_RGB
+            self.pen.line([(u0, v0), (u1, v1)], fill=(*colour, 255), width=TRAIL_WIDTH_PX)
+        self.drawn = max(self.drawn, len(trail))
+        top = Image.fromarray(self.top.render())
+        top.paste(self.layer, (0, 0), self.layer)
+        return np.ascontiguousarray(np.concatenate([np.asarray(top), chase], axis=1))
 
 
 def _write_picture(path: str | Path, image: NDArray[np.uint8]) -> None:

@@ -80,20 +80,45 @@ def write_figure(path: str | Path, figure: Any, dpi: int = 120) -> Path:
 
 
 def write_gif(path: str | Path, frames: Sequence[NDArray[np.uint8]], fps: float) -> Path:
-    """Write (h, w, 3) uint8 frames as a looping GIF at ``fps`` frames per second."""
+    """Write (h, w, 3) uint8 frames as a looping GIF at ``fps`` frames per second, every
+    frame in one global palette (``gif_palette``), without dithering."""
     from PIL import Image
 
     if not frames:
         raise ValueError("frames is empty: nothing to write as a GIF")
-    images = [Image.fromarray(np.asarray(f)) for f in frames]
+    palette = gif_palette(frames)
+    images = [
+        Image.fromarray(np.asarray(f)).quantize(palette=palette, dither=Image.Dither.NONE)
+        for f in frames
+    ]
     duration_ms = int(round(1000.0 / fps))
 
     def save(tmp: Path) -> None:
         images[0].save(
-            tmp, "GIF", save_all=True, append_images=images[1:], duration=duration_ms, loop=0
+            tmp,
+            "GIF",
+            save_all=True,
+            append_images=images[1:],
+            duration=duration_ms,
+            loop=0,
+            optimize=False,
         )
 
     return write_atomic(path, save)
+
+
+#: Frames sampled (evenly) to choose the GIF's global palette.
+GIF_PALETTE_SAMPLES = 12
+
+
+def gif_palette(frames: Sequence[NDArray[np.uint8]]) -> Any:
+    """A 256-colour PIL palette image for all ``frames``: median cut over a strip of up
+    to ``GIF_PALETTE_SAMPLES`` evenly spaced frames."""
+    from PIL import Image
+
+    picks = np.unique(np.linspace(0, len(frames) - 1, GIF_PALETTE_SAMPLES).round().astype(int))
+    strip = np.concatenate([np.asarray(frames[int(k)]) for k in picks], axis=0)
+    return Image.fromarray(strip).quantize(256, method=Image.Quantize.MEDIANCUT)
 
 
 def _jsonable(value: Any) -> Any:

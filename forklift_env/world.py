@@ -244,6 +244,7 @@ class World:
         self._by_id: dict[int, str] = {}
         self._link_names: dict[int, dict[int, str]] = {}
         self._inertial: dict[int, tuple[Transform, Transform]] = {}
+        self._placed: dict[int, Transform] = {}  # base COM frame last set by _place
         self._pallet_movable: dict[str, bool] = {}
         self.truck: ForkliftSpec = scene.forklift.model
         """The truck model: its limits bound ``set_forklift``."""
@@ -668,6 +669,7 @@ class World:
         link: Transform = ((x, y, z_m), (0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)))
         com_pos, com_orn = _compose(link, self._inertial[body][0])
         self._bc.resetBasePositionAndOrientation(body, com_pos, com_orn)
+        self._placed[body] = (com_pos, com_orn)  # what render(hidden=...) puts back
         self._bc.resetBaseVelocity(body, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 
     def _link_pose(self, body: int) -> tuple[float, float, float, float]:
@@ -765,12 +767,28 @@ class World:
             out[start:stop] = [h[2] if h[0] >= 0 else 1.0 for h in hits]
         return out
 
-    def render(self, camera: str = "top", width: int = 640, height: int = 480) -> NDArray[np.uint8]:
+    def render(
+        self,
+        camera: str = "top",
+        width: int = 640,
+        height: int = 480,
+        *,
+        region: tuple[int, int, int, int] | None = None,
+        hidden: Iterable[str] = (),
+    ) -> NDArray[np.uint8]:
         """An RGB picture (height, width, 3) uint8 from the headless tiny renderer.
 
         ``camera="top"``: orthographic, straight down over the whole floor (+x right, +y
         up). ``camera="chase"``: perspective from behind and above the truck, looking along
         its forks.
+
+        region : (u0, v0, u1, v1) pixels, top camera only: that window of the width x height
+            picture, (v1 - v0, u1 - u0, 3), drawn by the full picture's projection cropped
+            (the renderer's cost is its pixels). The same region of the same world always
+            gives the same pixels; against a whole picture, pixels where an edge falls
+            exactly on a pixel centre may round to the other side.
+        hidden : names of bodies left out of the picture (moved out of view and put back
+            exactly where they were placed).
         """
         self._check_open()
         if not isinstance(width, int) or not isinstance(height, int) or width < 1 or height < 1:
@@ -787,6 +805,31 @@ class World:
             view, projection = self._chase_camera(width, height)
         else:
             raise ValueError(f"camera must be 'top' or 'chase', got {camera!r}")
+        if region is not None:
+            if camera != "top":
+                raise ValueError("region is for the top camera only")
+            u0, v0, u1, v1 = (int(v) for v in region)
+            if not (0 <= u0 < u1 <= width and 0 <= v0 < v1 <= height):
+                raise ValueError(
+                    f"region must lie within {width} x {height} pixels, got {region!r}"
+                )
+            projection = _cropped(projection, (u0, v0, u1, v1), width, height)
+            width, height = u1 - u0, v1 - v0
+        away = [self.body_id(name) for name in hidden]
+        kept = [self._placed.get(b) or self._bc.getBasePositionAndOrientation(b) for b in away]
+        for b in away:  # far off to the side and below the floor: in no view
+            self._bc.resetBasePositionAndOrientation(b, (1e6, 1e6, -1e6), (0.0, 0.0, 0.0, 1.0))
+        try:
+            rgba = self._camera_image(view, projection, width, height)
+        finally:
+            for b, (position, orientation) in zip(away, kept, strict=True):
+                self._bc.resetBasePositionAndOrientation(b, position, orientation)
+        return np.ascontiguousarray(rgba[:, :, :3])
+
+    def _camera_image(
+        self, view: Any, projection: Any, width: int, height: int
+    ) -> NDArray[np.uint8]:
+        """(height, width, 4) uint8 RGBA of the tiny renderer."""
         image = self._bc.getCameraImage(
             width,
             height,
@@ -797,8 +840,7 @@ class World:
             renderer=pybullet.ER_TINY_RENDERER,
             flags=pybullet.ER_NO_SEGMENTATION_MASK,
         )
-        rgba = np.asarray(image[2], dtype=np.uint8).reshape(height, width, 4)
-        return np.ascontiguousarray(rgba[:, :, :3])
+        return np.asarray(image[2], dtype=np.uint8).reshape(height, width, 4)
 
     def _top_camera(self, width: int, height: int) -> tuple[Any, list[float]]:
         xmin, ymin, xmax, ymax = self._scene.bounds
@@ -832,6 +874,23 @@ class World:
 
 #: A rigid transform: position (3,) in m and unit quaternion (x, y, z, w).
 Transform = tuple[Sequence[float], Sequence[float]]
+
+
+def _cropped(
+    projection: Sequence[float], region: tuple[int, int, int, int], width: int, height: int
+) -> list[float]:
+    """The projection (column-major 4 x 4) whose picture is ``region`` (u0, v0, u1, v1) of
+    the width x height picture of ``projection``: clip-space x and y mapped affinely so the
+    region's edges become -1 and 1 (v down, clip y up)."""
+    u0, v0, u1, v1 = region
+    sx, sy = (u1 - u0) / width, (v1 - v0) / height
+    cx, cy = (u0 + u1) / width - 1.0, 1.0 - (v0 + v1) / height  # region centre, clip space
+    m = [float(v) for v in projection]
+    for col in range(4):  # x' = (x - cx w) / sx, y' = (y - cy w) / sy
+        w = m[4 * col + 3]
+        m[4 * col + 0] = (m[4 * col + 0] - cx * w) / sx
+        m[4 * col + 1] = (m[4 * col + 1] - cy * w) / sy
+    return m
 
 
 def _quat_mul(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float, float]:

@@ -12,6 +12,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from planners.box_overlap import free_poses, pack_solids
 from planners.geometry import Box, FloatArray, Solid
 from planners.poses import BoolArray
 
@@ -57,8 +58,15 @@ class BoxCollisionTest:
             centre = poly.mean(axis=0)
             radius = float(np.hypot(*(poly - centre).T).max())
             self._shapes.append((poly, float(s.z_min_m), float(s.z_max_m), centre, radius))
+        self._solids = pack_solids(self._shapes, self._radius)
 
     def are_free(self, poses: FloatArray) -> BoolArray:
+        """(k,) bool: which poses (k, 3) are free (compiled: ``planners.box_overlap``)."""
+        q = np.asarray(poses, dtype=float).reshape(-1, 3)
+        return free_poses(q, self._corners, self._local, self._rz, self._bounds, self._solids)
+
+    def are_free_reference(self, poses: FloatArray) -> BoolArray:
+        """``are_free`` in numpy, solid by solid (the reference the compiled test equals)."""
         q = np.asarray(poses, dtype=float).reshape(-1, 3)
         free = np.ones(q.shape[0], dtype=bool)
         if q.shape[0] == 0:

@@ -11,9 +11,11 @@ Rows:
   world is rebuilt);
 - the wall time of a whole planner episode on the ``thesis`` scene, planning included.
 
-The process is pinned to one CPU core. Reference figures measured on this machine with the
-same harness: highway-env ``parking-v0`` about 55-90 steps/s, panda-gym
-``PandaPickAndPlace-v3`` about 460 steps/s.
+- the anchor: a raw pybullet loop on the same world (the truck moved by
+  ``resetBasePositionAndOrientation`` along the same random poses, then
+  ``performCollisionDetection``), and each step row's ratio to it.
+
+The process is pinned to one CPU core.
 
     python scripts/bench_env.py [--steps 20000] [--repeats 3]
 """
@@ -38,10 +40,30 @@ from forklift_env.env import ForkliftPalletEnv  # noqa: E402
 from forklift_env.episode import run_episode  # noqa: E402
 from forklift_env.scene import load_scene  # noqa: E402
 
-REFERENCES = (
-    ("highway-env parking-v0 (reference, this machine)", "55-90"),
-    ("panda-gym PandaPickAndPlace-v3 (reference, this machine)", "460"),
-)
+
+def raw_pybullet_steps(scene: str, steps: int, seed: int = 0) -> float:
+    """Steps per second of a bare pybullet loop on the scene's world: move the truck,
+    run the collision detection (the anchor of the step rows)."""
+    from forklift_env.world import FORKLIFT_NAME, World
+
+    world = World(scene)
+    client = world._bc  # the world's own pybullet client
+    truck = world.body_id(FORKLIFT_NAME)
+    x0, y0, x1, y1 = world.scene.bounds
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform((x0, y0), (x1, y1), (steps, 2))
+    yaw = rng.uniform(-np.pi, np.pi, steps)
+    poses = [
+        ((x, y, 0.0), (0.0, 0.0, np.sin(0.5 * t), np.cos(0.5 * t)))
+        for (x, y), t in zip(xy, yaw, strict=True)
+    ]
+    t0 = time.perf_counter()
+    for position, orientation in poses:
+        client.resetBasePositionAndOrientation(truck, position, orientation)
+        client.performCollisionDetection()
+    elapsed = time.perf_counter() - t0
+    world.close()
+    return steps / elapsed
 
 
 def random_steps(scene: str, lidar_rays: int, steps: int, seed: int = 0) -> float:
@@ -102,16 +124,27 @@ def main() -> None:
 
     best = lambda f: max(f() for _ in range(args.repeats))  # noqa: E731
     rows: list[tuple[str, str, str]] = []
+    anchor = best(lambda: raw_pybullet_steps("thesis", args.steps))
+    rows.append(("raw pybullet loop, thesis (anchor)", f"{anchor:,.0f} steps/s", "1.00x"))
     for scene in ("thesis", "aisles"):
         for rays in (0, 32):
             rate = best(lambda s=scene, r=rays: random_steps(s, r, args.steps))
-            target = "≥ 5,000" if rays == 0 else "≥ 2,000"
             rows.append(
-                (f"env.step, random actions, {scene}, lidar {rays}", f"{rate:,.0f} steps/s", target)
+                (
+                    f"env.step, random actions, {scene}, lidar {rays}",
+                    f"{rate:,.0f} steps/s",
+                    f"{rate / anchor:.2f}x",
+                )
             )
     for scene in ("thesis", "loading"):
         rate, n = planner_steps(scene)
-        rows.append((f"env.step, planner agent, {scene} ({n} steps)", f"{rate:,.0f} steps/s", "-"))
+        rows.append(
+            (
+                f"env.step, planner agent, {scene} ({n} steps)",
+                f"{rate:,.0f} steps/s",
+                f"{rate / anchor:.2f}x",
+            )
+        )
     rows.append(
         (
             "reset, fixed scene (thesis)",
@@ -131,17 +164,16 @@ def main() -> None:
             f"planner episode, thesis (plan {result['plan_time_s']:.2f} s, {result['steps']} steps, "
             f"delivered {result['delivered']})",
             f"{wall:.2f} s",
-            "≤ 10 s",
+            "-",
         )
     )
-    for name, figure in REFERENCES:
-        rows.append((name, f"{figure} steps/s", "-"))
 
     width = max(len(r[0]) for r in rows)
-    print(f"| {'measurement'.ljust(width)} | {'measured':>16} | {'target':>8} |")
-    print(f"|{'-' * (width + 2)}|{'-' * 17}:|{'-' * 9}:|")
+    print(f"# load average at start {os.getloadavg()[0]:.2f}; best of {args.repeats}")
+    print(f"| {'measurement'.ljust(width)} | {'measured':>16} | {'vs anchor':>9} |")
+    print(f"|{'-' * (width + 2)}|{'-' * 17}:|{'-' * 10}:|")
     for name, value, target in rows:
-        print(f"| {name.ljust(width)} | {value:>16} | {target:>8} |")
+        print(f"| {name.ljust(width)} | {value:>16} | {target:>9} |")
 
 
 if __name__ == "__main__":

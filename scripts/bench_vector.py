@@ -1,0 +1,104 @@
+"""Benchmark of vector envs: env-steps/s of one env, gymnasium's AsyncVectorEnv and
+``forklift_env.vector.BatchedVectorEnv``, timed side by side in one run.
+
+    python scripts/bench_vector.py [--scene thesis] [--steps 3000] [--envs 8] [--repeat 3]
+
+Rows (random actions, seeded; the same total number of env steps for every row):
+
+* ``one env``: ``gym.make`` and a plain ``step`` loop in this process (the anchor);
+* ``AsyncVectorEnv, W workers``: gymnasium's, one env per worker process;
+* ``BatchedVectorEnv, W workers x E envs``: blocks of envs stepped per message.
+
+Each row is timed ``--repeat`` times, interleaved; the best is printed with its ratio to the
+one-env anchor of the same run, and the load average when the run started.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import forklift_env  # noqa: E402,F401  (registers the ids)
+from forklift_env.vector import BatchedVectorEnv  # noqa: E402
+
+ENV_ID = "ForkliftPallet-v0"
+
+
+def one_env(scene: str, steps: int) -> float:
+    env = gym.make(ENV_ID, scene=scene)
+    env.action_space.seed(0)
+    env.reset(seed=0)
+    actions = [env.action_space.sample() for _ in range(steps)]
+    t0 = time.perf_counter()
+    for a in actions:
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    elapsed = time.perf_counter() - t0
+    env.close()
+    return steps / elapsed
+
+
+def vector(make: Callable[[], gym.vector.VectorEnv], steps: int) -> float:
+    envs = make()
+    envs.action_space.seed(0)
+    envs.reset(seed=0)
+    n = envs.num_envs
+    actions = [envs.action_space.sample() for _ in range(max(1, steps // n))]
+    envs.step(actions[0])  # the workers' first step (imports, first contact query) untimed
+    t0 = time.perf_counter()
+    for a in actions:
+        envs.step(a)
+    elapsed = time.perf_counter() - t0
+    envs.close()
+    return len(actions) * n / elapsed
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default="thesis")
+    ap.add_argument("--steps", type=int, default=3000, help="env steps per row")
+    ap.add_argument("--envs", type=int, default=8, help="envs of the batched vector env")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    w, e = args.workers, args.envs
+    rows: dict[str, Callable[[], float]] = {
+        "one env": lambda: one_env(args.scene, args.steps),
+        f"AsyncVectorEnv, {w} workers": lambda: vector(
+            lambda: gym.make_vec(ENV_ID, num_envs=w, vectorization_mode="async", scene=args.scene),
+            args.steps,
+        ),
+        f"BatchedVectorEnv, {w} workers x {e // w} envs": lambda: vector(
+            lambda: BatchedVectorEnv(ENV_ID, num_envs=e, workers=w, scene=args.scene), args.steps
+        ),
+    }
+    print(
+        f"# {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
+        f"gymnasium {gym.__version__}, load average at start {os.getloadavg()[0]:.2f}; "
+        f"scene {args.scene}, random actions, best of {args.repeat}"
+    )
+    best = {name: 0.0 for name in rows}
+    for _ in range(args.repeat):
+        for name, run in rows.items():
+            best[name] = max(best[name], run())
+    anchor = best["one env"]
+    print("| vector env | env-steps/s | ratio to one env |")
+    print("|---|---|---|")
+    for name, rate in best.items():
+        print(f"| {name} | {rate:,.0f} | {rate / anchor:.2f}x |")
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=3)
+    main()

@@ -1,0 +1,41 @@
+"""The compiled exact box test gives the numpy reference's answer on every pose."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from forklift_env import load_scene
+from forklift_env.scene_planning import SceneSpaces, carried_parts
+from planners.box_collision import BoxCollisionTest
+from planners.geometry import Box, Mesh
+
+
+@pytest.mark.parametrize("name", ["thesis", "aisles", "random:5"])
+def test_compiled_equals_reference(name: str) -> None:
+    scene = load_scene(name)
+    spaces = SceneSpaces(scene)
+    robot = carried_parts(spaces.truck, spaces.pallet, (1.2, 0.0, 0.0), spaces.truck.spread_min_m)
+    test = BoxCollisionTest(robot, spaces.others + spaces.pallet_boxes, bounds=scene.bounds)
+    rng = np.random.default_rng(1)
+    x0, y0, x1, y1 = scene.bounds
+    poses = np.column_stack(
+        [rng.uniform(x0, x1, 4000), rng.uniform(y0, y1, 4000), rng.uniform(-np.pi, np.pi, 4000)]
+    )
+    free = test.are_free(poses)
+    np.testing.assert_array_equal(free, test.are_free_reference(poses))
+    assert 0.05 < free.mean() < 0.95
+    assert test.are_free(poses[:0]).shape == (0,)
+
+
+def test_touching_faces_are_free_and_meshes_use_their_hull() -> None:
+    robot = [Box((0.0, 0.0, 0.5), (1.0, 1.0, 1.0))]
+    wall = Box((1.0 + 0.002, 0.0, 0.5), (1.0, 4.0, 1.0))  # touches the grown robot's face
+    tetra = Mesh(
+        np.array([[3.0, -0.5, 0.0], [4.0, -0.5, 0.0], [3.5, 0.5, 0.0], [3.5, 0.0, 1.0]]),
+        np.array([[0, 1, 2], [0, 1, 3], [1, 2, 3], [0, 2, 3]]),
+    )
+    test = BoxCollisionTest(robot, [wall, tetra])
+    poses = np.array([[0.0, 0.0, 0.0], [1e-6, 0.0, 0.0], [2.5, 0.0, 0.0], [3.5, 1.2, 0.0]])
+    np.testing.assert_array_equal(test.are_free(poses), test.are_free_reference(poses))
+    np.testing.assert_array_equal(test.are_free(poses), [True, False, False, True])

@@ -1,0 +1,56 @@
+"""BatchedVectorEnv steps like SyncVectorEnv: same observations, rewards, flags and infos,
+autoresets included; bad arguments are refused."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+import forklift_env  # noqa: F401
+from forklift_env.vector import BatchedVectorEnv
+
+KWARGS: dict[str, Any] = {"scene": "thesis", "max_episode_steps": 12}
+
+
+def assert_same(a: Any, b: Any, path: str = "") -> None:
+    if isinstance(a, dict):
+        assert set(a) == set(b), (path, set(a) ^ set(b))
+        for key in a:
+            assert_same(a[key], b[key], f"{path}/{key}")
+        return
+    x, y = np.asarray(a), np.asarray(b)
+    assert x.dtype == y.dtype and x.shape == y.shape, (path, x.dtype, y.dtype)
+    if x.dtype == object:
+        assert list(x) == list(y), path
+    else:
+        np.testing.assert_array_equal(x, y, err_msg=path)
+
+
+def test_batched_equals_sync_vector_env() -> None:
+    batched = BatchedVectorEnv("ForkliftPallet-v0", num_envs=3, workers=2, **KWARGS)
+    sync = gym.vector.SyncVectorEnv(
+        [lambda: gym.make("ForkliftPallet-v0", **KWARGS) for _ in range(3)]
+    )
+    try:
+        assert batched.observation_space == sync.observation_space
+        assert batched.action_space == sync.action_space
+        for x, y in zip(batched.reset(seed=7), sync.reset(seed=7), strict=True):
+            assert_same(x, y)
+        batched.action_space.seed(2)
+        for _ in range(30):  # 12-step episodes: two autoresets per env
+            action = batched.action_space.sample()
+            for x, y in zip(batched.step(action), sync.step(action), strict=True):
+                assert_same(x, y)
+    finally:
+        batched.close()
+        sync.close()
+
+
+def test_bad_arguments() -> None:
+    with pytest.raises(ValueError, match="num_envs"):
+        BatchedVectorEnv("ForkliftPallet-v0", num_envs=0)
+    with pytest.raises(ValueError, match="workers"):
+        BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, workers=3)
