@@ -37,7 +37,8 @@ import scipy
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from forklift_env.models import pallet_model, truck_model  # noqa: E402
-from planners.collision import build_cspace  # noqa: E402
+from planners import cache  # noqa: E402
+from planners.collision import build_cspace, soundness_margins  # noqa: E402
 from planners.cspace import compute_cspace, correlate_direct  # noqa: E402
 from planners.geometry import Box, boxes_placed  # noqa: E402
 from planners.pallet_grasps import (  # noqa: E402
@@ -50,6 +51,7 @@ from planners.raster import (  # noqa: E402
     ALL_HEIGHTS,
     Grid,
     SceneSolid,
+    SceneWeights,
     orientations,
     rasterise_scene,
     robot_kernels,
@@ -145,7 +147,9 @@ def bench_row(n: int, m: int, banded: bool, repeat: int, direct_angles: int) -> 
     }
 
 
-def bench_grasps(repeat: int) -> tuple[float, int, dict[str, float]]:
+def bench_grasps(repeat: int) -> tuple[float, float, int, dict[str, float]]:
+    """(cold s, warm s, grasps, stages): cold with the kernel cache emptied before each run,
+    warm with the truck's kernels kept (``planners.cache``)."""
     pallet = boxes_placed(PALLET.boxes(), MOVABLE_POSE)
     limits = (TRUCK.spread_min_m, TRUCK.spread_max_m)
 
@@ -159,21 +163,46 @@ def bench_grasps(repeat: int) -> tuple[float, int, dict[str, float]]:
             spread_limits_m=limits,
         )
 
-    res = run()
-    t = best_of(run, repeat)
-    return t, len(res.grasps), res.timings_s
+    def cold() -> PalletGrasps:
+        cache.clear_memory()
+        return run()
+
+    res = cold()
+    t_cold = best_of(cold, repeat)
+    run()
+    t_warm = best_of(run, repeat)
+    return t_cold, t_warm, len(res.grasps), res.timings_s
 
 
-def bench_navigation(repeat: int) -> float:
+def bench_navigation(repeat: int) -> dict[str, float]:
+    """Seconds of the navigation C-space (N = M = 256, 3 bands, CE only): the free stack by
+    FFT and by bit sets on the same bitmaps, and ``build_cspace`` whole (kernels drawn,
+    scene rasterised; caches emptied before each run)."""
     parts = truck(SPREAD)
     grid = Grid.covering(FLOOR, 20.0 / 256)
     solids = thesis_obstacles() + boxes_placed(PALLET.boxes(), MOVABLE_POSE)
+    bands = forklift_bands(parts)
+    margins = soundness_margins(grid.resolution_m, 256, 0.01)
+    kern = robot_kernels(
+        parts, grid.resolution_m, orientations(256), (SPREAD,), bands, margins=margins, v_grasp=1
+    )
+    scene = rasterise_scene(
+        [SceneSolid(b) for b in solids], grid, bands, weights=SceneWeights(v_grasp=1), border=True
+    )
+    fft = compute_cspace(scene, kern, with_ace=False, method="fft")
+    sets = compute_cspace(scene, kern, with_ace=False, method="sets")
+    assert np.array_equal(fft.free_bits, sets.free_bits), "bit sets differ from the FFT"
 
-    def run() -> None:
-        build_cspace(parts, solids, grid, 256, bands=forklift_bands(parts))
+    def build() -> None:
+        cache.clear_memory()
+        build_cspace(parts, solids, grid, 256, bands=bands)
 
-    run()
-    return best_of(run, repeat)
+    build()
+    return {
+        "fft": best_of(lambda: compute_cspace(scene, kern, with_ace=False, method="fft"), repeat),
+        "sets": best_of(lambda: compute_cspace(scene, kern, with_ace=False, method="sets"), repeat),
+        "build": best_of(build, repeat),
+    }
 
 
 def main() -> None:
@@ -208,11 +237,17 @@ def main() -> None:
                     f"| {row['direct']:.2f} | {row['ratio']:.0f}x | {row['peak_mb']:.0f} |",
                     flush=True,
                 )
-    t, count, stages = bench_grasps(args.repeat)
+    t_cold, t_warm, count, stages = bench_grasps(args.repeat)
     parts = ", ".join(f"{k} {v:.3f} s" for k, v in stages.items())
-    print(f"\ngrasp synthesis, thesis scene: {t:.3f} s ({count} grasps; last run: {parts})")
     print(
-        f"navigation collision test (N = 256, M = 256, 3 bands): {bench_navigation(args.repeat):.3f} s"
+        f"\ngrasp synthesis, thesis scene: {t_cold:.3f} s cold, {t_warm:.3f} s with the truck's "
+        f"kernels kept ({t_warm / t_cold:.2f}x; {count} grasps; stages of a cold run: {parts})"
+    )
+    nav = bench_navigation(args.repeat)
+    print(
+        f"navigation C-space (N = 256, M = 256, 3 bands, CE only): FFT {nav['fft']:.3f} s, "
+        f"bit sets {nav['sets']:.3f} s ({nav['fft'] / nav['sets']:.1f}x faster, identical free "
+        f"stacks); build_cspace whole {nav['build']:.3f} s"
     )
 
 

@@ -1,0 +1,141 @@
+"""Benchmark of the whole plan, cold and warm, against a baseline commit in the same run.
+
+    python scripts/bench_plan_speed.py [--baseline REF] [--scene thesis] [--repeat 5] [--random 100]
+
+For the baseline (``git archive`` of REF into a temporary folder) and this tree, each run is a
+fresh process that imports the package, loads the scene and calls ``plan_scene`` twice:
+
+* ``cold``: the first plan of the process (nothing in memory; compiled code loaded from the
+  on-disk numba cache, which the untimed first run of each tree writes);
+* ``warm``: the same scene planned again in the process (the caches of ``planners.cache``);
+* ``cold, disk cache``: a fresh process whose ``FORKLIFT_ENV_CACHE_DIR`` already holds the
+  scene's kernels, C-spaces and grasps (this tree only);
+* ``import``: seconds to import the package and its planner.
+
+Runs alternate between the trees; medians of ``--repeat`` are printed with the ratio to the
+baseline. ``--random N`` then plans ``random:0`` … ``random:N-1`` once each in one process
+per tree (the first plan of each scene; the robot kernels are reused across scenes) and
+prints the median and 95th percentile.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_run import BASELINE_REF, ROOT, export  # noqa: E402
+
+DRIVER = r"""
+import json, sys, time
+t0 = time.perf_counter()
+try:
+    from forklift_env.scene_planning import plan_scene
+except ImportError:  # older trees
+    from forklift_env.planning import plan_scene
+from forklift_env import load_scene
+t1 = time.perf_counter()
+names = sys.argv[1:]
+out = {"import": t1 - t0, "plans": []}
+for name in names:
+    scene = load_scene(name)
+    t = time.perf_counter()
+    plan = plan_scene(scene)
+    cold = time.perf_counter() - t
+    t = time.perf_counter()
+    plan_scene(scene) if len(names) == 1 else None
+    warm = time.perf_counter() - t
+    out["plans"].append({"scene": name, "cold": cold, "warm": warm, "found": plan.found})
+print(json.dumps(out))
+"""
+
+
+def run(tree: Path, names: list[str], cache_dir: Path | None = None) -> dict:
+    """The driver's JSON, run on the code in ``tree`` (from an empty folder, so that the
+    current directory does not shadow it)."""
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    env.pop("FORKLIFT_ENV_CACHE_DIR", None)
+    if cache_dir is not None:
+        env["FORKLIFT_ENV_CACHE_DIR"] = str(cache_dir)
+    with tempfile.TemporaryDirectory() as empty:
+        out = subprocess.run(
+            [sys.executable, "-c", DRIVER, *names],
+            env=env,
+            cwd=empty,
+            check=True,
+            capture_output=True,
+            text=True,
+        )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def pct(values: list[float], q: float) -> float:
+    s = sorted(values)
+    return s[min(len(s) - 1, max(0, round(q * (len(s) - 1))))]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--baseline", default=BASELINE_REF)
+    ap.add_argument("--repo", type=Path, default=ROOT)
+    ap.add_argument("--scene", default="thesis")
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--random", type=int, default=0, help="also plan random:0 .. random:N-1")
+    args = ap.parse_args()
+    print(
+        f"# {os.cpu_count()} cores, load average at start {os.getloadavg()[0]:.2f}; "
+        f"scene {args.scene}; medians of {args.repeat} fresh processes per tree, alternating"
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        base_dir = Path(tmp) / "baseline"
+        base_dir.mkdir()
+        trees = {f"baseline {args.baseline}": export(args.repo, args.baseline, base_dir)}
+        trees["this tree"] = ROOT
+        disk = Path(tmp) / "cache"
+        for tree in trees.values():
+            run(tree, [args.scene])  # numba's on-disk machine code, first imports
+        run(ROOT, [args.scene], disk)  # the disk cache of the scene
+        rows: dict[str, list[dict]] = {name: [] for name in trees}
+        rows["this tree, disk cache"] = []
+        for _ in range(args.repeat):
+            for name, tree in trees.items():
+                rows[name].append(run(tree, [args.scene]))
+            rows["this tree, disk cache"].append(run(ROOT, [args.scene], disk))
+        print("| code | import (s) | cold plan (s) | warm plan (s) |")
+        print("|---|---|---|---|")
+        med: dict[str, tuple[float, float, float]] = {}
+        for name, runs in rows.items():
+            med[name] = (
+                statistics.median(r["import"] for r in runs),
+                statistics.median(r["plans"][0]["cold"] for r in runs),
+                statistics.median(r["plans"][0]["warm"] for r in runs),
+            )
+            print(f"| {name} | {med[name][0]:.2f} | {med[name][1]:.3f} | {med[name][2]:.3f} |")
+        base = med[f"baseline {args.baseline}"]
+        for name in ("this tree", "this tree, disk cache"):
+            ratios = " | ".join(f"{m / b:.2f}x" for m, b in zip(med[name], base, strict=True))
+            print(f"| ratio {name} / baseline | {ratios} |")
+        if args.random:
+            names = [f"random:{k}" for k in range(args.random)]
+            print(f"\nrandom:0 … random:{args.random - 1}, first plan of each scene, one process")
+            print("| code | median (s) | p95 (s) | found |")
+            print("|---|---|---|---|")
+            for name, tree in trees.items():
+                plans = run(tree, names)["plans"]
+                cold = [p["cold"] for p in plans]
+                found = sum(p["found"] for p in plans)
+                print(
+                    f"| {name} | {statistics.median(cold):.3f} | {pct(cold, 0.95):.3f} "
+                    f"| {found}/{len(plans)} |"
+                )
+
+
+if __name__ == "__main__":
+    main()
