@@ -37,6 +37,7 @@ from forklift_env.scene_planning import (  # noqa: E402
     manipulation_task,
     plan_scene,
 )
+from planners import cache  # noqa: E402
 from planners.manipulation import (  # noqa: E402
     PlannerConfig,
     placement_poses,
@@ -55,6 +56,7 @@ def bench_scene(name: str, repeats: int) -> tuple[dict[str, float], Plan]:
     runs: list[dict[str, float]] = []
     plan: Plan | None = None
     for _ in range(repeats):
+        cache.clear_memory()  # each run builds everything again (no kept kernels or spaces)
         t0 = time.perf_counter()
         plan = plan_scene(scene)
         wall = time.perf_counter() - t0
