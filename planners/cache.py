@@ -10,7 +10,8 @@ returns the value stored under that key or computes and stores it:
 * **in memory** (always): least recently used values are dropped beyond
   ``MEMORY_LIMIT_BYTES`` (sizes from the values' numpy arrays);
 * **on disk** (optional): with ``set_cache_dir(folder)`` or the environment variable
-  ``FORKLIFT_ENV_CACHE_DIR``, values are pickled to ``folder/<kind>/<key>.pkl``. A value is
+  ``FORKLIFT_ENV_CACHE_DIR``, values are pickled to ``folder/<kind>/<key>.pkl`` (the key
+  also hashes the source of the ``planners`` modules, so another version never reads them). A value is
   written to a temporary file in the same folder and renamed into place, so concurrent
   writers (batch workers, several processes) never leave or read a half-written file; a
   file that cannot be read is recomputed. Only point the cache at a folder you trust: its
@@ -91,9 +92,22 @@ def _feed(h: Any, value: Any) -> None:
         raise TypeError(f"cannot key a cache on a {type(value).__name__}")
 
 
+def _code_fingerprint() -> bytes:
+    """SHA-256 of the source of every ``planners`` module: a value computed by other code
+    (another version of the package) is never read back from disk."""
+    h = hashlib.sha256()
+    for path in sorted(Path(__file__).resolve().parent.glob("*.py")):
+        h.update(path.name.encode() + b":" + path.read_bytes())
+    return h.digest()
+
+
+_CODE = _code_fingerprint()
+
+
 def content_key(*parts: Any) -> str:
-    """A hex SHA-256 of the inputs (numbers, strings, arrays, sequences, dicts, dataclasses)."""
-    h = hashlib.sha256(b"forklift-env cache %d;" % FORMAT_VERSION)
+    """A hex SHA-256 of the inputs (numbers, strings, arrays, sequences, dicts, dataclasses)
+    and of the planners' source code."""
+    h = hashlib.sha256(b"forklift-env cache %d;" % FORMAT_VERSION + _CODE)
     _feed(h, parts)
     return h.hexdigest()
 
