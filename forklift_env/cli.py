@@ -2,7 +2,7 @@
 
 Exit codes: 0 success (delivered / plan found / grasps found / picture written), 1 the
 task was not achieved (the JSON says why), 2 bad input (one line on stderr naming the
-field or option).
+field or option), 130 interrupted by Ctrl-C (143 by SIGTERM), with no output file left.
 """
 
 from __future__ import annotations
@@ -11,21 +11,43 @@ import argparse
 import json
 import signal
 import sys
+import warnings
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, NoReturn
 
 from forklift_env.batch import DEFAULT_MAX_RETRIES
-from forklift_env.outputs import OutputError, check_writable
+from forklift_env.outputs import STDOUT, OutputError, check_writable, output_set
 from forklift_env.scene import SceneError, builtin_scene_names, load_scene
 
 EXIT_OK = 0
 EXIT_NOT_ACHIEVED = 1
 EXIT_BAD_INPUT = 2
+EXIT_INTERRUPTED = 130
 DEFAULT_SCENE = "thesis"
+#: Longest error line printed (characters); longer messages are cut.
+MAX_ERROR_CHARS = 300
+
+
+class Parser(argparse.ArgumentParser):
+    """An ``ArgumentParser`` whose errors are one line, ``prog: error: message``, exit 2
+    (argparse prints the usage first)."""
+
+    def error(self, message: str) -> NoReturn:
+        raise SystemExit(fail(self.prog, message))
+
+
+def fail(prog: str, message: object) -> int:
+    """Print ``prog: error: message`` as one line (cut to ``MAX_ERROR_CHARS``) on stderr;
+    ``EXIT_BAD_INPUT``."""
+    line = " ".join(str(message).split())
+    if len(line) > MAX_ERROR_CHARS:
+        line = line[: MAX_ERROR_CHARS - 3] + "..."
+    print(f"{prog}: error: {line}", file=sys.stderr)
+    return EXIT_BAD_INPUT
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="forklift-env",
         description="A pybullet forklift that picks up EPAL pallets: plan, synthesise grasps, "
         "run headless episodes.",
@@ -74,8 +96,19 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; library warnings are not shown, Ctrl-C exits 130 quietly."""
     # a terminated run unwinds like an interrupted one: half-written outputs are removed
     signal.signal(signal.SIGTERM, _terminate)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return _main(argv)
+    except KeyboardInterrupt:
+        print("forklift-env: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _main(argv: Sequence[str] | None) -> int:
     words = list(sys.argv[1:] if argv is None else argv)
     if words[:1] == ["batch"]:
         return _batch(words[1:])
@@ -92,27 +125,36 @@ def main(argv: Sequence[str] | None = None) -> int:
             opt: check_writable(getattr(args, opt, None), f"--{opt}")
             for opt in ("json", "png", "gif")
         }
+        to_stdout = [f"--{opt}" for opt, path in outputs.items() if str(path) == STDOUT]
+        if len(to_stdout) > 1:
+            raise OutputError(f"{to_stdout[1]}: standard output is already {to_stdout[0]}")
+        _QUIET[0] = bool(to_stdout)  # standard output carries the file, not the summary
         if getattr(args, "seed", 0) < 0:
             raise OutputError(f"--seed: must be >= 0, got {args.seed}")
         scene = load_scene(args.scene)
-        if args.command == "render":
-            return _render(scene, outputs["png"], args.camera)
-        if args.command == "grasps":
-            return _grasps(scene, outputs["json"], outputs["png"])
-        if args.command == "plan":
-            return _plan(scene, outputs["json"], outputs["png"])
-        return _run(args.scene, args.seed, outputs["json"], outputs["png"], outputs["gif"])
+        with output_set():  # every output file, or none
+            if args.command == "render":
+                return _render(scene, outputs["png"], args.camera)
+            if args.command == "grasps":
+                return _grasps(scene, outputs["json"], outputs["png"])
+            if args.command == "plan":
+                return _plan(scene, outputs["json"], outputs["png"])
+            return _run(args.scene, args.seed, outputs["json"], outputs["png"], outputs["gif"])
     except (SceneError, OutputError) as exc:
-        print(f"forklift-env: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return fail("forklift-env", exc)
 
 
 def _terminate(signum: int, frame: object) -> None:
     raise SystemExit(128 + signum)
 
 
+#: Whether the summary is left out: an output goes to standard output.
+_QUIET = [False]
+
+
 def _print(result: dict[str, Any]) -> None:
-    print(json.dumps(result, indent=2, default=str))
+    if not _QUIET[0]:
+        print(json.dumps(result, indent=2, default=str))
 
 
 def _models(json_path: str | None) -> int:
@@ -142,7 +184,8 @@ def _render(scene: Any, png: Any, camera: str) -> int:
     with World(scene) as world:
         image = world.render(camera=camera, width=960, height=720)
     write_png(png, image)
-    print(f"wrote {png}")
+    if not _QUIET[0]:
+        print(f"wrote {png}")
     return EXIT_OK
 
 

@@ -8,7 +8,10 @@ poses are ``(x, y, yaw)``.
 
 from __future__ import annotations
 
+import functools
 import math
+import numbers
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from importlib import resources
@@ -16,8 +19,21 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
+from numpy.typing import NDArray
 
+from forklift_env.limits import (
+    MAX_ABS_NUMBER,
+    MAX_MESH_FACES,
+    MAX_MESH_FILE_BYTES,
+    MAX_MESH_VERTICES,
+    MAX_NAME_CHARS,
+    MAX_OBSTACLES,
+    MAX_PALLETS,
+    MAX_PLANNING_BYTES,
+    MAX_SCENE_BOXES,
+    planning_bytes,
+    show,
+)
 from forklift_env.models import (
     EPAL,
     FORKLIFT,
@@ -27,6 +43,7 @@ from forklift_env.models import (
     ForkliftSpec,
     PalletModel,
 )
+from forklift_env.scene_file import InputError, check_path, parse_yaml, read_bytes, read_text
 from planners.geometry import Box, Mesh, Solid, boxes_placed
 from planners.poses import Pose
 
@@ -38,6 +55,12 @@ MAX_OBSTACLE_BOXES = 2048
 #: Overlap area (m^2) below which two footprints are considered touching, not overlapping.
 OVERLAP_TOLERANCE_M2 = 1e-6
 DEFAULT_RESOLUTION_M = 0.1
+#: Finest raster accepted (m per cell); the planning memory estimate bounds it further.
+MIN_RESOLUTION_M = 0.001
+#: Largest magnitude of an angle (rad): any finite angle is wrapped to (-pi, pi].
+MAX_ABS_ANGLE = 1e300
+#: Smallest side, thickness or height of an obstacle (m).
+MIN_SIZE_M = 0.001
 #: Coarsest raster accepted (m per cell): a coarser grid does not resolve the truck (its
 #: 0.1 m forks, a 1.1 m body) well enough to plan with.
 MAX_RESOLUTION_M = 0.25
@@ -236,32 +259,31 @@ def load_scene(source: str | Path | Mapping[str, Any]) -> Scene:
         try:
             seed = int(seed_text)
         except ValueError:
-            raise SceneError(f"scene: random seed must be an integer, got {seed_text!r}") from None
+            raise SceneError(
+                f"scene: random seed must be an integer, got {show(seed_text)}"
+            ) from None
         if seed < 0:
             raise SceneError(f"scene: random seed must be >= 0, got {seed}")
         return parse_scene(random_scene(seed), base_dir=Path.cwd(), source=text)
+    try:
+        check_path(text, "scene")
+    except InputError as exc:
+        raise SceneError(str(exc)) from None
     path = Path(text)
     if not path.suffix and text in builtin_scene_names():
         path = Path(str(_scenes_dir() / f"{text}.yaml"))
-    if not path.exists():
-        if not path.suffix:
-            names = ", ".join(builtin_scene_names())
-            raise SceneError(
-                f"scene: {text!r} is neither a file nor a built-in scene "
-                f"(built-in: {names}; or random:<seed>)"
-            )
-        raise SceneError(f"scene: file {text!r} does not exist")
+    elif not path.suffix and not os.path.lexists(text):
+        names = ", ".join(builtin_scene_names())
+        raise SceneError(
+            f"scene: {show(text)} is neither a file nor a built-in scene "
+            f"(built-in: {names}; or random:<seed>)"
+        )
     try:
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise SceneError(f"scene: malformed YAML in {text!r}{where}: {problem}") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SceneError(f"scene: cannot read {text!r}: {exc}") from None
+        raw = parse_yaml(read_text(path, "scene", noun="file"), "scene", show(text))
+    except InputError as exc:
+        raise SceneError(str(exc)) from None
     if not isinstance(raw, Mapping):
-        raise SceneError(f"scene: {text!r} must hold a mapping, got {type(raw).__name__}")
+        raise SceneError(f"scene: {show(text)} must hold a mapping, got {type(raw).__name__}")
     return parse_scene(raw, base_dir=path.parent, source=str(path))
 
 
@@ -293,15 +315,18 @@ def parse_scene(raw: Mapping[str, Any], base_dir: Path, source: str = "") -> Sce
     _check_keys(
         raw, "scene", required={"bounds", "forklift", "pallets", "task"}, optional=_TOP_KEYS
     )
-    name = raw.get("name", Path(source).stem if source else "scene")
-    if not isinstance(name, str) or not name:
-        raise SceneError(f"name: expected a non-empty string, got {name!r}")
+    name = _text(raw.get("name", Path(source).stem if source else "scene"), "name")
     bounds = _numbers(raw["bounds"], "bounds", 4)
     if bounds[2] <= bounds[0] or bounds[3] <= bounds[1]:
         raise SceneError(
             f"bounds: expected [xmin, ymin, xmax, ymax] with xmin < xmax and ymin < ymax, got {list(bounds)}"
         )
     resolution = _positive(raw.get("resolution", DEFAULT_RESOLUTION_M), "resolution")
+    if resolution < MIN_RESOLUTION_M:
+        raise SceneError(
+            f"resolution: {resolution:g} m per cell is finer than the {MIN_RESOLUTION_M:g} m "
+            "accepted"
+        )
     if resolution > MAX_RESOLUTION_M:
         raise SceneError(
             f"resolution: {resolution:g} m per cell does not resolve the forklift; "
@@ -315,6 +340,13 @@ def parse_scene(raw: Mapping[str, Any], base_dir: Path, source: str = "") -> Sce
             f"bounds: a {bounds[2] - bounds[0]:g} x {bounds[3] - bounds[1]:g} m floor at "
             f"resolution {resolution:g} m needs {cells:.3g} raster cells, more than the "
             f"{MAX_RASTER_CELLS:.3g} allowed; use a smaller floor or a coarser resolution"
+        )
+    if planning_bytes(cells) > MAX_PLANNING_BYTES:
+        raise SceneError(
+            f"resolution: planning a {bounds[2] - bounds[0]:g} x {bounds[3] - bounds[1]:g} m "
+            f"floor at {resolution:g} m per cell ({cells:.3g} cells) needs about "
+            f"{planning_bytes(cells) / 1e9:.1f} GB, more than the "
+            f"{MAX_PLANNING_BYTES / 1e9:g} GB accepted; use a coarser resolution"
         )
 
     fk_raw = raw["forklift"]
@@ -332,40 +364,52 @@ def parse_scene(raw: Mapping[str, Any], base_dir: Path, source: str = "") -> Sce
         )
     forklift = ForkliftStart(_pose(fk_raw["pose"], "forklift.pose"), radius, truck)
 
-    pallets_raw = raw["pallets"]
-    if not isinstance(pallets_raw, list) or not pallets_raw:
+    pallets_raw = _list(raw["pallets"], "pallets", MAX_PALLETS)
+    if not pallets_raw:
         raise SceneError("pallets: expected a non-empty list of pallets")
     pallets: list[Pallet] = []
     for i, p in enumerate(pallets_raw):
         where = f"pallets[{i}]"
         _check_keys(p, where, required={"id", "pose"}, optional={"id", "pose", "movable", "type"})
         pid = p["id"]
-        if not isinstance(pid, (str, int)) or isinstance(pid, bool) or str(pid) == "":
-            raise SceneError(f"{where}.id: expected a non-empty string, got {pid!r}")
+        if isinstance(pid, int) and not isinstance(pid, bool) and abs(pid) < 10**MAX_NAME_CHARS:
+            pid = str(pid)
+        pid = _text(pid, f"{where}.id")
         if any(q.id == str(pid) for q in pallets):
-            raise SceneError(f"{where}.id: duplicate pallet id {str(pid)!r}")
+            raise SceneError(f"{where}.id: duplicate pallet id {show(str(pid))}")
         movable = p.get("movable", True)
         if not isinstance(movable, bool):
-            raise SceneError(f"{where}.movable: expected true or false, got {movable!r}")
+            raise SceneError(f"{where}.movable: expected true or false, got {show(movable)}")
         model = PALLETS[_model_name(p.get("type", EPAL.name), f"{where}.type", PALLETS)]
         pallets.append(Pallet(str(pid), _pose(p["pose"], f"{where}.pose"), movable, model))
 
-    obstacles_raw = raw.get("obstacles", []) or []
-    if not isinstance(obstacles_raw, list):
-        raise SceneError("obstacles: expected a list")
-    obstacles = [_obstacle(o, f"obstacles[{i}]", base_dir) for i, o in enumerate(obstacles_raw)]
+    obstacles_raw = _list(raw.get("obstacles"), "obstacles", MAX_OBSTACLES)
+    obstacles = []
+    boxes = 0
+    for i, o in enumerate(obstacles_raw):
+        obstacles.append(_obstacle(o, f"obstacles[{i}]", base_dir))
+        boxes += len(obstacles[-1].boxes())
+        if boxes > MAX_SCENE_BOXES:
+            raise SceneError(
+                f"obstacles[{i}]: the obstacles up to here have {boxes} boxes, more than the "
+                f"{MAX_SCENE_BOXES} accepted in one scene"
+            )
 
     task_raw = raw["task"]
     _check_keys(
         task_raw, "task", required={"pallet", "goal"}, optional={"pallet", "goal", "tolerance"}
     )
-    task_pallet = str(task_raw["pallet"])
+    task_pallet = task_raw["pallet"]
+    if isinstance(task_pallet, int) and not isinstance(task_pallet, bool):
+        if abs(task_pallet) < 10**MAX_NAME_CHARS:
+            task_pallet = str(task_pallet)
+    task_pallet = _text(task_pallet, "task.pallet")
     match = [p for p in pallets if p.id == task_pallet]
     if not match:
         ids = ", ".join(p.id for p in pallets)
-        raise SceneError(f"task.pallet: no pallet with id {task_pallet!r} (pallets: {ids})")
+        raise SceneError(f"task.pallet: no pallet with id {show(task_pallet)} (pallets: {ids})")
     if not match[0].movable:
-        raise SceneError(f"task.pallet: pallet {task_pallet!r} is not movable")
+        raise SceneError(f"task.pallet: pallet {show(task_pallet)} is not movable")
     tol_pos, tol_yaw = DEFAULT_TOLERANCE_POSITION_M, DEFAULT_TOLERANCE_YAW_RAD
     if "tolerance" in task_raw:
         tol = task_raw["tolerance"]
@@ -392,8 +436,10 @@ def _obstacle(o: Any, where: str, base_dir: Path) -> Obstacle:
     if not isinstance(o, Mapping):
         raise SceneError(f"{where}: expected a mapping with a 'kind', got {type(o).__name__}")
     kind = o.get("kind")
-    if kind not in _OBSTACLE_KEYS:
-        raise SceneError(f"{where}.kind: expected one of {sorted(_OBSTACLE_KEYS)}, got {kind!r}")
+    if not isinstance(kind, str) or kind not in _OBSTACLE_KEYS:
+        raise SceneError(
+            f"{where}.kind: expected one of {sorted(_OBSTACLE_KEYS)}, got {show(kind)}"
+        )
     required, optional = _OBSTACLE_KEYS[kind]
     _check_keys(o, where, required=required | {"kind"}, optional=required | optional | {"kind"})
     if kind == "wall":
@@ -404,27 +450,29 @@ def _obstacle(o: Any, where: str, base_dir: Path) -> Obstacle:
         return Wall(
             (start[0], start[1]),
             (end[0], end[1]),
-            _positive(o.get("thickness", 0.2), f"{where}.thickness"),
-            _positive(o.get("height", 3.0), f"{where}.height"),
+            _size(o.get("thickness", 0.2), f"{where}.thickness"),
+            _size(o.get("height", 3.0), f"{where}.height"),
         )
     if kind == "column":
         c = _numbers(o["center"], f"{where}.center", 2)
         s = _sizes(o["size"], f"{where}.size", 2)
-        return Column(
-            (c[0], c[1]), (s[0], s[1]), _positive(o.get("height", 4.0), f"{where}.height")
-        )
+        return Column((c[0], c[1]), (s[0], s[1]), _size(o.get("height", 4.0), f"{where}.height"))
     if kind == "box":
         c = _numbers(o["center"], f"{where}.center", 2)
         s = _sizes(o["size"], f"{where}.size", 3)
         return BoxObstacle(
-            (c[0], c[1]), (s[0], s[1], s[2]), _yaw(_number(o.get("yaw", 0.0), f"{where}.yaw"))
+            (c[0], c[1]),
+            (s[0], s[1], s[2]),
+            _yaw(_number(o.get("yaw", 0.0), f"{where}.yaw", MAX_ABS_ANGLE)),
         )
     if kind == "rack":
         c = _numbers(o["center"], f"{where}.center", 2)
         s = _sizes(o["size"], f"{where}.size", 3)
         levels = o.get("levels", 3)
         if not isinstance(levels, int) or isinstance(levels, bool) or not 1 <= levels <= 20:
-            raise SceneError(f"{where}.levels: expected an integer from 1 to 20, got {levels!r}")
+            raise SceneError(
+                f"{where}.levels: expected an integer from 1 to 20, got {show(levels)}"
+            )
         if s[0] < 2 * RACK.upright_m or s[1] < 2 * RACK.upright_m:
             raise SceneError(
                 f"{where}.size: a rack must be at least {2 * RACK.upright_m:g} m long and deep"
@@ -440,20 +488,20 @@ def _obstacle(o: Any, where: str, base_dir: Path) -> Obstacle:
         return Rack(
             (c[0], c[1]),
             (s[0], s[1], s[2]),
-            _yaw(_number(o.get("yaw", 0.0), f"{where}.yaw")),
+            _yaw(_number(o.get("yaw", 0.0), f"{where}.yaw", MAX_ABS_ANGLE)),
             levels,
         )
     # mesh
     file = o["file"]
     if not isinstance(file, str) or not file:
-        raise SceneError(f"{where}.file: expected a path string, got {file!r}")
+        raise SceneError(f"{where}.file: expected a path string, got {show(file)}")
+    try:
+        check_path(file, f"{where}.file")
+    except InputError as exc:
+        raise SceneError(str(exc)) from None
     path = Path(file)
     if not path.is_absolute():
-        path = (base_dir / path).resolve()
-    if path.is_dir():
-        raise SceneError(f"{where}.file: {str(path)!r} is a folder, not a mesh file")
-    if not path.is_file():
-        raise SceneError(f"{where}.file: mesh file {str(path)!r} does not exist")
+        path = Path(os.path.abspath(base_dir / path))
     obstacle = MeshObstacle(
         path,
         _pose(o.get("pose", [0.0, 0.0, 0.0]), f"{where}.pose"),
@@ -467,24 +515,101 @@ def _obstacle(o: Any, where: str, base_dir: Path) -> Obstacle:
 
 
 def _load_mesh(path: Path, pose: Pose, scale: float) -> Mesh:
-    import trimesh
-
+    """The mesh file at ``path`` placed at ``pose`` and scaled (read once per file state)."""
     try:
-        loaded = trimesh.load(str(path), force="mesh", process=True)
-    except Exception:  # trimesh raises many types (IndexError, KeyError, ...) for bad files
-        raise SceneError(
-            f"cannot read mesh {str(path)!r}: not a valid {path.suffix or 'mesh'} file"
-        ) from None
-    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
-        raise SceneError(f"mesh {str(path)!r} holds no triangles")
-    v = np.asarray(loaded.vertices, dtype=float) * scale
+        info = os.stat(path)
+    except OSError:
+        info = None  # read_mesh_file names the problem
+    key = (str(path), None if info is None else (info.st_ino, info.st_size, info.st_mtime_ns))
+    faces, vertices = _read_mesh(*key)
+    v = vertices * scale
     if not np.all(np.isfinite(v)):
-        raise SceneError(f"mesh {str(path)!r} has non-finite vertices")
+        raise SceneError(f"mesh {show(str(path))} has non-finite vertices")
     c, s = math.cos(pose[2]), math.sin(pose[2])
     world = np.column_stack(
         [c * v[:, 0] - s * v[:, 1] + pose[0], s * v[:, 0] + c * v[:, 1] + pose[1], v[:, 2]]
     )
-    return Mesh(world, np.asarray(loaded.faces, dtype=np.int64), name=path.stem)
+    return Mesh(world, faces, name=path.stem)
+
+
+@functools.lru_cache(maxsize=16)
+def _read_mesh(path: str, state: object) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """(faces (F, 3), vertices (V, 3) in m) of the mesh file ``path``; ``state`` (inode,
+    size, modification time) keys the cache. Refuses what is not a regular file, a file
+    over ``MAX_MESH_FILE_BYTES``, a header announcing more than ``MAX_MESH_FACES`` faces,
+    and meshes over the face and vertex limits, before the simulator sees them."""
+    try:
+        data = read_bytes(path, "mesh", MAX_MESH_FILE_BYTES, noun="mesh file")
+    except InputError as exc:
+        raise SceneError(str(exc).removeprefix("mesh: ")) from None
+    suffix = Path(path).suffix.lower().lstrip(".")
+    announced = announced_faces(data, suffix)
+    if announced is not None and announced > MAX_MESH_FACES:
+        raise SceneError(
+            f"mesh {show(path)} has {announced} faces, more than the {MAX_MESH_FACES} accepted"
+        )
+    loaded = _trimesh_load(data, suffix, path)
+    if len(loaded.faces) > MAX_MESH_FACES or len(loaded.vertices) > MAX_MESH_VERTICES:
+        raise SceneError(
+            f"mesh {show(path)} has {len(loaded.faces)} faces and {len(loaded.vertices)} "
+            f"vertices, more than the {MAX_MESH_FACES} and {MAX_MESH_VERTICES} accepted"
+        )
+    vertices = np.array(loaded.vertices, dtype=float)
+    faces = np.array(loaded.faces, dtype=np.int64)
+    vertices.flags.writeable = False
+    faces.flags.writeable = False
+    return faces, vertices
+
+
+def _trimesh_load(data: bytes, suffix: str, path: str) -> Any:
+    import io
+    import logging
+    import warnings
+
+    import trimesh
+
+    log = logging.getLogger("trimesh")
+    level = log.level
+    log.setLevel(logging.CRITICAL)  # trimesh logs what it skips; the error below says it
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            loaded = trimesh.load(
+                io.BytesIO(data), file_type=suffix or None, force="mesh", process=True
+            )
+    except Exception:  # trimesh raises many types (IndexError, KeyError, ...) for bad files
+        raise SceneError(
+            f"cannot read mesh {show(path)}: not a valid {'.' + suffix if suffix else 'mesh'} file"
+        ) from None
+    finally:
+        log.setLevel(level)
+    if not isinstance(loaded, trimesh.Trimesh) or len(loaded.faces) == 0:
+        raise SceneError(f"mesh {show(path)} holds no triangles")
+    return loaded
+
+
+def announced_faces(data: bytes, suffix: str) -> int | None:
+    """The face count a mesh file announces before its geometry, read without parsing
+    it: a binary STL's triangle count, a PLY or OFF header's face count, the number of
+    ``f`` lines of an OBJ; ``None`` for other formats."""
+    if suffix == "stl" and not data[:5].lower().startswith(b"solid") and len(data) >= 84:
+        return int.from_bytes(data[80:84], "little")
+    if suffix == "stl":
+        return data.count(b"facet")
+    if suffix == "obj":
+        return data.count(b"\nf ") + data.startswith(b"f ")
+    if suffix == "ply":
+        header = data[: data.find(b"end_header")] if b"end_header" in data else b""
+        for line in header.splitlines():
+            words = line.split()
+            if words[:2] == [b"element", b"face"] and len(words) == 3 and words[2].isdigit():
+                return int(words[2]) if len(words[2]) < 20 else MAX_MESH_FACES + 1
+        return None
+    if suffix == "off":
+        words = data[:4096].split()
+        if words[:1] == [b"OFF"] and len(words) >= 3 and words[2].isdigit():
+            return int(words[2]) if len(words[2]) < 20 else MAX_MESH_FACES + 1
+    return None
 
 
 # --------------------------------------------------------------------------- layout checks
@@ -521,7 +646,7 @@ def check_layout(scene: Scene) -> None:
         for name, other in obstacle_parts + pallet_parts:
             if solids_overlap(solids, other):
                 raise SceneError(
-                    f"pallets[{i}].pose: pallet {p.id!r} overlaps {_describe(scene, name)}"
+                    f"pallets[{i}].pose: pallet {show(p.id)} overlaps {_describe(scene, name)}"
                 )
         pallet_parts.append((f"pallets[{i}]", solids))
     model = scene.forklift.model
@@ -567,7 +692,7 @@ def _pallet_index(scene: Scene, pallet_id: str) -> int:
 def _describe(scene: Scene, name: str) -> str:
     if name.startswith("pallets["):
         idx = int(name[len("pallets[") : -1])
-        return f"pallet {scene.pallets[idx].id!r} ({name})"
+        return f"pallet {show(scene.pallets[idx].id)} ({name})"
     idx = int(name[len("obstacles[") : -1])
     return f"{name} ({scene.obstacles[idx].kind})"
 
@@ -625,9 +750,10 @@ def _check_keys(raw: Any, where: str, required: set[str], optional: set[str]) ->
     if not isinstance(raw, Mapping):
         raise SceneError(f"{where}: expected a mapping, got {type(raw).__name__}")
     for key in raw:
-        if key not in optional and key not in required:
+        if not isinstance(key, str) or (key not in optional and key not in required):
             raise SceneError(
-                f"{where}.{key}: unknown key (allowed: {', '.join(sorted(optional | required))})"
+                f"{where}.{_key_text(key)}: unknown key "
+                f"(allowed: {', '.join(sorted(optional | required))})"
             )
     for key in sorted(required):
         if key not in raw:
@@ -637,21 +763,60 @@ def _check_keys(raw: Any, where: str, required: set[str], optional: set[str]) ->
 def _model_name(value: Any, where: str, known: Mapping[str, Any]) -> str:
     """A model name of ``known`` (``forklift.model``, ``pallets[i].type``)."""
     if not isinstance(value, str) or value not in known:
-        raise SceneError(f"{where}: unknown model {value!r}; known: {', '.join(known)}")
+        raise SceneError(f"{where}: unknown model {show(value)}; known: {', '.join(known)}")
     return value
 
 
-def _number(value: Any, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SceneError(f"{where}: expected a number, got {value!r}")
-    if not math.isfinite(value):
-        raise SceneError(f"{where}: expected a finite number, got {value!r}")
-    return float(value)
+def _key_text(key: Any) -> str:
+    """A mapping key as a field name: short plain text as is, anything else shown."""
+    if isinstance(key, str) and len(key) <= 40 and key.isprintable() and key.strip() == key:
+        return key
+    if isinstance(key, str):
+        return repr(key[:40]) + ("..." if len(key) > 40 else "")
+    return show(key)
+
+
+def _number(value: Any, where: str, max_abs: float = MAX_ABS_NUMBER) -> float:
+    """A finite real number (numpy scalars too) of magnitude at most ``max_abs``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise SceneError(f"{where}: expected a number, got {show(value)}")
+    if isinstance(value, numbers.Integral):
+        if abs(int(value)) > max_abs:
+            raise SceneError(f"{where}: {show(int(value))} is beyond the {max_abs:g} accepted")
+        return float(value)
+    v = float(value)
+    if not math.isfinite(v):
+        raise SceneError(f"{where}: expected a finite number, got {show(value)}")
+    if abs(v) > max_abs:
+        raise SceneError(f"{where}: {v:g} is beyond the {max_abs:g} accepted")
+    return v
+
+
+def _list(value: Any, where: str, max_items: int) -> list[Any]:
+    """``value`` as a list of at most ``max_items`` items (``None`` is empty)."""
+    if value is None:
+        return []
+    if not isinstance(value, (list, tuple)):
+        raise SceneError(f"{where}: expected a list, got {show(value)}")
+    if len(value) > max_items:
+        raise SceneError(f"{where}: {len(value)} items, more than the {max_items} accepted")
+    return list(value)
+
+
+def _text(value: Any, where: str) -> str:
+    """A non-empty string of at most ``MAX_NAME_CHARS`` characters."""
+    if not isinstance(value, str) or not value:
+        raise SceneError(f"{where}: expected a non-empty string, got {show(value)}")
+    if len(value) > MAX_NAME_CHARS:
+        raise SceneError(
+            f"{where}: {show(value)} is longer than the {MAX_NAME_CHARS} characters accepted"
+        )
+    return value
 
 
 def _numbers(value: Any, where: str, n: int) -> tuple[float, ...]:
-    if not isinstance(value, (list, tuple)):
-        raise SceneError(f"{where}: expected a list of {n} numbers, got {value!r}")
+    if not isinstance(value, (list, tuple, np.ndarray)):
+        raise SceneError(f"{where}: expected a list of {n} numbers, got {show(value)}")
     if len(value) != n:
         raise SceneError(f"{where}: expected {n} numbers, got {len(value)}")
     return tuple(_number(v, f"{where}[{i}]") for i, v in enumerate(value))
@@ -660,9 +825,18 @@ def _numbers(value: Any, where: str, n: int) -> tuple[float, ...]:
 def _sizes(value: Any, where: str, n: int) -> tuple[float, ...]:
     sizes = _numbers(value, where, n)
     for i, s in enumerate(sizes):
-        if s <= 0:
-            raise SceneError(f"{where}[{i}]: sizes must be > 0, got {s:g}")
+        _size(s, f"{where}[{i}]")
     return sizes
+
+
+def _size(value: Any, where: str) -> float:
+    """A length of a solid (m): at least ``MIN_SIZE_M``."""
+    v = _number(value, where)
+    if v <= 0:
+        raise SceneError(f"{where}: sizes must be > 0, got {v:g}")
+    if v < MIN_SIZE_M:
+        raise SceneError(f"{where}: sizes must be at least {MIN_SIZE_M:g} m, got {v:g}")
+    return v
 
 
 def _positive(value: Any, where: str) -> float:
@@ -673,11 +847,11 @@ def _positive(value: Any, where: str) -> float:
 
 
 def _pose(value: Any, where: str) -> Pose:
-    if not isinstance(value, (list, tuple)) or len(value) != 3:
-        got = f"{len(value)} numbers" if isinstance(value, (list, tuple)) else repr(value)
+    if not isinstance(value, (list, tuple, np.ndarray)) or len(value) != 3:
+        got = f"{len(value)} numbers" if isinstance(value, (list, tuple)) else show(value)
         raise SceneError(f"{where}: expected [x, y, yaw], got {got}")
-    x, y, yaw = _numbers(value, where, 3)
-    return (x, y, _yaw(yaw))
+    x, y = _number(value[0], f"{where}[0]"), _number(value[1], f"{where}[1]")
+    return (x, y, _yaw(_number(value[2], f"{where}[2]", MAX_ABS_ANGLE)))
 
 
 def _yaw(yaw: float) -> float:

@@ -20,21 +20,41 @@ from __future__ import annotations
 import contextlib
 import math
 import os
-from collections.abc import Iterable, Sequence
+import sys
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import pybullet
 from numpy.typing import NDArray
-from pybullet_utils.bullet_client import BulletClient
 
 from forklift_env.asset_paths import asset_path
 from forklift_env.models import ForkliftSpec
 from forklift_env.scene import MeshObstacle, Obstacle, Scene, load_scene
 from planners.geometry import Box
 from planners.poses import Pose, wrap_angle
+
+
+@contextlib.contextmanager
+def _stderr_silenced() -> Iterator[None]:
+    """Standard error (file descriptor 2) sent to the null device for the block: pybullet
+    prints its build time there when it is first imported."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        null = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(null, 2)
+        os.close(null)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+with _stderr_silenced():
+    import pybullet
+from pybullet_utils.bullet_client import BulletClient  # noqa: E402
 
 #: Two bodies are in contact when the signed distance of their closest points is below this
 #: (m): a penetration deeper than 0.1 mm. Touching (distance 0, e.g. a pallet flush against

@@ -258,7 +258,7 @@ def test_yaws_are_wrapped() -> None:
 def test_mesh_path_that_is_a_folder_or_garbage(tmp_path: Path) -> None:
     raw = scene_with()
     raw["obstacles"].append({"kind": "mesh", "file": str(tmp_path)})
-    with pytest.raises(SceneError, match=r"^obstacles\[4\]\.file: .* is a folder, not a mesh file"):
+    with pytest.raises(SceneError, match=r"^obstacles\[4\]\.file: mesh file .* is a folder"):
         load_scene(raw)
     (tmp_path / "garbage.obj").write_text("v 1 2\nf 9 9 9\n")
     raw["obstacles"][-1]["file"] = str(tmp_path / "garbage.obj")
