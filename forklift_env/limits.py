@@ -39,14 +39,14 @@ MAX_PATH_COMPONENT_BYTES = 255
 
 #: Orientations of the navigation C-spaces the planner builds for a scene.
 NAVIGATION_ORIENTATIONS = 256
-#: Planning memory: a fixed part and bytes per floor cell and orientation, fitted to the
-#: peak resident memory of ``forklift-env plan`` on the thesis floor at 0.1 to 0.025 m per
-#: cell (``scripts/abuse_cli.py --memory`` prints the measurement).
-PLANNING_BASE_BYTES = 150e6
+#: Planning memory: a fixed part and bytes per floor cell and orientation, an upper bound
+#: of the peak resident memory of ``forklift-env plan`` on the thesis floor at 0.1, 0.05 and
+#: 0.035 m per cell (``python scripts/abuse_cli.py --memory`` prints the comparison).
+PLANNING_BASE_BYTES = 330e6
 PLANNING_BYTES_PER_CELL_ORIENTATION = 2.5
-#: Largest planning estimate accepted (bytes): about 550,000 floor cells, e.g. 74 x 74 m at
-#: 0.1 m or 24 x 24 m at 0.033 m per cell; it also keeps a plan within a minute on 2 cores.
-MAX_PLANNING_BYTES = 0.5e9
+#: Largest planning estimate accepted (bytes): about 650,000 floor cells, e.g. 80 x 80 m at
+#: 0.1 m or 24 x 24 m at 0.03 m per cell, which also keeps a plan within a minute on 2 cores.
+MAX_PLANNING_BYTES = 0.75e9
 
 #: Longest rendering of a value in an error message (characters).
 MAX_SHOWN_CHARS = 100

@@ -287,9 +287,7 @@ def cases(folder: Path, quick: bool) -> list[Case]:
         f.truncate(6 << 30)  # a 6 GB sparse file
     mesh_case("mesh_6gb_sparse", str(sparse))
     faces = d / "million.obj"
-    with open(faces, "w") as f:
-        f.write("v 0 0 0\nv 1 0 0\nv 0 1 0\n")
-        f.write("f 1 2 3\n" * 1_000_000)
+    faces.write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\n" + "f 1 2 3\n" * 1_000_000)
     mesh_case("mesh_1m_faces", str(faces))
     stl = d / "million.stl"
     with open(stl, "wb") as f:
@@ -342,26 +340,26 @@ def cases(folder: Path, quick: bool) -> list[Case]:
         return out
 
     # runs that must work and write through links, atomically
-    target = d / "target.json"
-    target.write_text("old\n")
+    linked = d / "target.json"
+    linked.write_text("old\n")
     link = d / "link.json"
-    link.symlink_to(target)
+    link.symlink_to(linked)
 
     def link_kept() -> str:
         if not link.is_symlink():
             return "the link was replaced"
-        return "" if target.read_text().startswith("{") else "the target was not written"
+        return "" if linked.read_text().startswith("{") else "the target was not written"
 
     out.append(Case("json_through_symlink", ["plan", "--json", str(link)], False, check=link_kept))
     out.append(Case("json_to_stdout", ["plan", "--json", "-"], False))
     out.append(Case("json_control_char_runs", ["plan", "--json", str(d / "x\x01y.json")], False))
     out.append(
         Case(
-            "resolution_0.04_runs",
+            "resolution_0.03_runs",
             [
                 "plan",
                 "--scene",
-                str(scene_file(d, "fine.yaml", yaml.safe_dump(thesis_with(resolution=0.04)))),
+                str(scene_file(d, "fine.yaml", yaml.safe_dump(thesis_with(resolution=0.03)))),
             ],
             False,
         )

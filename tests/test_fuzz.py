@@ -170,14 +170,14 @@ def _base_mappings() -> list[dict[str, Any]]:
     return out
 
 
-def _verdict(load: Any) -> dict[str, Any]:
+def _verdict(source: Any) -> dict[str, Any]:
     """Load one case: ``{"ok": True}`` (and its World built) or ``{"error": message}``;
     any other exception is reported as ``{"crash": ...}``."""
-    from forklift_env.scene import SceneError
+    from forklift_env.scene import SceneError, load_scene
     from forklift_env.world import World
 
     try:
-        scene = load()
+        scene = load_scene(source)
     except SceneError as exc:
         return {"error": str(exc)}
     except Exception as exc:  # the fuzz finding: anything but a SceneError
@@ -192,21 +192,17 @@ def _verdict(load: Any) -> dict[str, Any]:
 
 def run_cases(folder: Path) -> list[dict[str, Any]]:
     """Every case, in order: its kind, its verdict and (for text cases) its file."""
-    from forklift_env.scene import load_scene
-
     rng = random.Random(SEED)
     bases = _base_mappings()
     results = []
     for k in range(MAPPING_CASES):
         raw = mutate(rng.choice(bases), rng)
-        results.append({"case": f"mapping {k}", **_verdict(lambda: load_scene(raw))})
+        results.append({"case": f"mapping {k}", **_verdict(raw)})
     for k in range(TEXT_CASES):
         text = mutate_text(yaml.safe_dump(rng.choice(bases), sort_keys=False), rng)
         path = folder / f"case_{k}.yaml"
         path.write_text(text, encoding="utf-8", errors="surrogateescape")
-        results.append(
-            {"case": f"text {k}", "file": str(path), **_verdict(lambda: load_scene(path))}
-        )
+        results.append({"case": f"text {k}", "file": str(path), **_verdict(path)})
     return results
 
 
