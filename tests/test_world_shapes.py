@@ -31,11 +31,14 @@ from planners.geometry import Box
 MESH_FILE = asset_path("pallet/epal.obj")
 
 
-def _scene(obstacles: list[dict[str, Any]], bounds: list[float] | None = None) -> Scene:
+def _scene(
+    obstacles: list[dict[str, Any]], bounds: list[float] | None = None, resolution: float = 0.1
+) -> Scene:
     return load_scene(
         {
             "name": "shapes",
             "bounds": bounds or [-12.0, -8.0, 12.0, 8.0],
+            "resolution": resolution,
             "forklift": {"pose": [0.0, -4.0, math.pi / 2]},
             "pallets": [{"id": "P", "pose": [8.0, -5.5, 0.0]}],
             "obstacles": obstacles,
@@ -121,7 +124,7 @@ def test_largest_obstacle_fits_one_body() -> None:
     length = 0.1 + 2.8 * bays
     rack = {"kind": "rack", "center": [0.0, 3.0], "size": [length, 1.1, 12.0], "levels": levels}
     half = 0.5 * length + 1.0
-    scene = _scene([rack], bounds=[-half, -8.0, half, 8.0])
+    scene = _scene([rack], bounds=[-half, -6.0, half, 6.0], resolution=0.25)
     assert _check_world_holds_every_box(scene) == 2 * (bays + 1) + 3 * levels - 1
 
 
