@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import warnings
@@ -16,6 +17,7 @@ from collections.abc import Callable, Sequence
 from typing import Any, NoReturn
 
 from forklift_env.batch import DEFAULT_MAX_RETRIES
+from forklift_env.limits import MAX_BATCH_EPISODES
 from forklift_env.outputs import STDOUT, OutputError, check_writable, output_set
 from forklift_env.scene import SceneError, builtin_scene_names, load_scene
 
@@ -144,6 +146,14 @@ def _main(argv: Sequence[str] | None) -> int:
         return fail("forklift-env", exc)
 
 
+def usable_cpus() -> int:
+    """The CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
 def _terminate(signum: int, frame: object) -> None:
     raise SystemExit(128 + signum)
 
@@ -242,7 +252,7 @@ def _batch(argv: Sequence[str]) -> int:
     [ADDRESS]``, ``--max-retries``, ``--json OUT``; a progress bar, then the success rate.
     Exit 0 iff every episode delivered; 130 (or 128 + signal) if stopped early, after
     printing and writing what finished, marked partial."""
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="forklift-env batch",
         description="Run planner-agent episodes and print the success rate.",
     )
@@ -287,15 +297,24 @@ def _batch(argv: Sequence[str]) -> int:
         parser.error("--random, --first and --seed must be >= 0, --workers >= 1")
     if args.repeat < 1 or args.max_retries < 0:
         parser.error("--repeat must be >= 1, --max-retries >= 0")
-    sources = list(args.scenes) + [f"random:{args.first + i}" for i in range(args.random)]
-    if not sources:
+    if not args.scenes and not args.random:
         parser.error("give --scenes and/or --random N")
+    episodes = (len(args.scenes) + args.random) * args.repeat
+    if episodes > MAX_BATCH_EPISODES:
+        option = "--repeat" if len(args.scenes) + args.random <= MAX_BATCH_EPISODES else "--random"
+        parser.error(
+            f"{option}: {episodes} episodes, more than the {MAX_BATCH_EPISODES} one batch runs; "
+            "split it into batches with --first"
+        )
+    if args.ray is None and args.workers is not None:
+        args.workers = min(args.workers, usable_cpus())  # more processes only cost memory
+    sources = list(args.scenes) + [f"random:{args.first + i}" for i in range(args.random)]
     from forklift_env.batch import LocalPool, episode_specs, report_lines, run_batch
     from forklift_env.distributed import RayEngine, RayUnavailable, ray_session
 
     try:
         check_writable(args.json, "--json")
-        for source in sources:
+        for source in args.scenes:
             load_scene(source)  # bad input fails before any episode runs
         specs = episode_specs(sources, seed=args.seed, repeat=args.repeat)
         if args.ray is None:
@@ -305,11 +324,9 @@ def _batch(argv: Sequence[str]) -> int:
                 engine = RayEngine(args.ray or None, args.workers or 2, args.max_retries)
                 report = run_batch(specs, engine)
     except (SceneError, OutputError) as exc:
-        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return fail(parser.prog, exc)
     except RayUnavailable as exc:
-        print(f"{parser.prog}: error: --ray: {exc}", file=sys.stderr)
-        return EXIT_BAD_INPUT
+        return fail(parser.prog, f"--ray: {exc}")
     from forklift_env.outputs import write_json
 
     for line in report_lines(report):

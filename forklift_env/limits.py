@@ -37,6 +37,10 @@ MAX_MESH_VERTICES = 131_072
 MAX_PATH_BYTES = 4096
 MAX_PATH_COMPONENT_BYTES = 255
 
+#: Most episodes of one ``forklift-env batch`` (its results are kept for the summary and
+#: the JSON).
+MAX_BATCH_EPISODES = 100_000
+
 #: Orientations of the navigation C-spaces the planner builds for a scene.
 NAVIGATION_ORIENTATIONS = 256
 #: Planning memory: a fixed part and bytes per floor cell and orientation, an upper bound

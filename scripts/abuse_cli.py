@@ -325,7 +325,6 @@ def cases(folder: Path, quick: bool) -> list[Case]:
         ("json_dev_stdout", ["plan", "--json", "/dev/stdout"], "--json"),
         ("two_stdouts", ["run", "--json", "-", "--png", "-"], "--png"),
         ("batch_random_1e8", ["batch", "--random", "100000000"], "--random"),
-        ("batch_workers_1000", ["batch", "--random", "1", "--workers", "1000"], "--workers"),
         ("batch_unknown", ["batch", "--nope"], "--nope"),
         ("batch_nothing", ["batch"], "batch"),
     ]:
@@ -366,7 +365,9 @@ def cases(folder: Path, quick: bool) -> list[Case]:
     )
     out.append(Case("random_1e26_seed_runs", ["plan", "--scene", "random:" + "1" * 26], False))
     out.append(
-        Case("batch_workers_capped_runs", ["batch", "--random", "2", "--workers", "2"], False)
+        Case(
+            "batch_workers_1000_capped_runs", ["batch", "--random", "2", "--workers", "1000"], False
+        )
     )
 
     # signals: no output of the set is left

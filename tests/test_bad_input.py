@@ -351,3 +351,27 @@ def test_world_refuses_copy_and_pickle() -> None:
             with pytest.raises(TypeError, match="owns its pybullet client"):
                 attempt(world)
         assert world.forklift_contacts() == []  # the original still works
+
+
+def test_batch_refuses_huge_batches_in_one_line(capsys: Any) -> None:
+    with pytest.raises(SystemExit) as info:
+        cli.main(["batch", "--random", "100000000"])
+    assert info.value.code == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and err[0].startswith("forklift-env batch: error: --random: 100000000")
+
+
+def test_batch_workers_are_capped_at_the_cpus(
+    monkeypatch: pytest.MonkeyPatch, capsys: Any
+) -> None:
+    import forklift_env.batch as batch
+
+    engines: list[Any] = []
+
+    def record(specs: Any, engine: Any) -> Any:
+        engines.append(engine)
+        return batch.BatchReport(episodes=0, engine="local")
+
+    monkeypatch.setattr(batch, "run_batch", record)
+    cli.main(["batch", "--random", "3", "--workers", "1000"])
+    assert engines[0].workers == cli.usable_cpus() < 1000
