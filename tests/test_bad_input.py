@@ -361,9 +361,7 @@ def test_batch_refuses_huge_batches_in_one_line(capsys: Any) -> None:
     assert len(err) == 1 and err[0].startswith("forklift-env batch: error: --random: 100000000")
 
 
-def test_batch_workers_are_capped_at_the_cpus(
-    monkeypatch: pytest.MonkeyPatch, capsys: Any
-) -> None:
+def test_batch_workers_are_capped_at_the_cpus(monkeypatch: pytest.MonkeyPatch, capsys: Any) -> None:
     import forklift_env.batch as batch
 
     engines: list[Any] = []
