@@ -2,7 +2,8 @@
 
 ``load_scene`` reads and validates a scene (file, built-in name or ``random:<seed>``),
 ``World`` builds its pybullet world, and importing the package registers the Gymnasium
-environment ``ForkliftPallet-v0``.
+environments of the task family: ``ForkliftApproach-v0``, ``ForkliftPick-v0``,
+``ForkliftDeliver-v0`` and ``ForkliftPallet-v0`` (``forklift_env.env``).
 """
 
 from __future__ import annotations
@@ -12,18 +13,22 @@ from typing import Any
 import gymnasium
 
 from forklift_env.scene import Scene, SceneError, builtin_scene_names, load_scene
+from forklift_env.tasks import TASK_SPECS
 
 __all__ = ["Scene", "SceneError", "World", "builtin_scene_names", "load_scene"]
 __version__ = "0.1.0"
 
-#: The registered env's time limit in steps; equal to ``forklift_env.env.DEFAULT_MAX_EPISODE_STEPS``.
-_MAX_EPISODE_STEPS = 3000
-if "ForkliftPallet-v0" not in gymnasium.registry:
-    gymnasium.register(
-        id="ForkliftPallet-v0",
-        entry_point="forklift_env.env:ForkliftPalletEnv",
-        max_episode_steps=_MAX_EPISODE_STEPS,
-    )
+#: The registered ids: (id, task, time limit in steps), from ``forklift_env.tasks``.
+ENV_IDS = tuple((spec.env_id, spec.name, spec.max_episode_steps) for spec in TASK_SPECS.values())
+_MAX_EPISODE_STEPS = ENV_IDS[-1][2]
+for _id, _task, _steps in ENV_IDS:
+    if _id not in gymnasium.registry:
+        gymnasium.register(
+            id=_id,
+            entry_point="forklift_env.env:ForkliftPalletEnv",
+            max_episode_steps=_steps,
+            kwargs={"task": _task},
+        )
 
 
 def __getattr__(name: str) -> Any:

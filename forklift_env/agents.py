@@ -1,8 +1,10 @@
-"""The planner agent: executes a manipulation ``Plan`` in ``ForkliftPallet-v0``.
+"""The planner agent: executes a manipulation ``Plan`` (or part of one) in the task family.
 
-``PlannerAgent.for_scene(scene)`` plans with the manipulation planner
-(``forklift_env.scene_planning.plan_scene``); ``act(observation)`` then returns the action of
-each step. Path segments (transit, insert, transfer, retreat) are split at every change of
+``PlannerAgent.for_scene(scene)`` plans the scene's whole task with the manipulation planner
+(``forklift_env.scene_planning.plan_scene``); ``PlannerAgent.for_env(env)`` plans from an
+env's current state for its task (``ForkliftApproach-v0``, ``ForkliftPick-v0``,
+``ForkliftDeliver-v0`` or ``ForkliftPallet-v0``, ``forklift_env.expert``);
+``act(observation)`` then returns the action of each step. Path segments (transit, insert, transfer, retreat) are split at every change of
 direction into pieces driven by ``PathTracker``; lift and lower stand still and move the
 forks to the segment's height.
 
@@ -25,7 +27,7 @@ has reached the first curvature of the piece.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -289,19 +291,25 @@ class PlannerAgent:
 
     def __init__(
         self,
-        plan: Plan,
+        plan: Plan | Sequence[Segment],
         limits: TruckLimits,
         dt_s: float = DT_S,
         gains: TrackingGains | None = None,
     ) -> None:
-        if not plan.found:
-            raise ValueError(f"the plan was not found ({plan.reason}); nothing to execute")
-        self.plan = plan
+        if isinstance(plan, Plan):
+            if not plan.found:
+                raise ValueError(f"the plan was not found ({plan.reason}); nothing to execute")
+            segments: Sequence[Segment] = plan.segments
+            self.plan: Plan | None = plan
+        else:
+            segments = tuple(plan)
+            self.plan = None
+        self.segments = tuple(segments)
         self.limits = limits
         self.dt_s = float(dt_s)
         self.gains = gains or TrackingGains()
         self.stages: list[_Stage] = []
-        for segment in plan.segments:
+        for segment in self.segments:
             self._add_segment(segment)
         self.stage_index = 0
         self._ready = False
@@ -314,6 +322,33 @@ class PlannerAgent:
         plan = plan_scene(scene)
         limits = TruckLimits.from_spec(scene.forklift.model, scene.forklift.min_turn_radius_m)
         return cls(plan, limits, DT_S, gains)
+
+    @classmethod
+    def for_env(cls, env: Any, gains: TrackingGains | None = None) -> PlannerAgent:
+        """The expert for an env of the task family in its current state (after
+        ``reset``, any task, any options): it plans from the truck's pose (and its load)
+        to the episode's goal (``forklift_env.expert``). ``env`` may be wrapped.
+        ``ValueError`` (``NoPlanError``) if the planner finds no plan from there."""
+        from forklift_env.env import ForkliftPalletEnv
+        from forklift_env.expert import scene_tasks
+
+        raw = getattr(env, "unwrapped", env)
+        if not isinstance(raw, ForkliftPalletEnv):
+            raise TypeError(f"for_env needs an env of the task family, got {type(raw).__name__}")
+        if raw.scene is None or raw.world is None:
+            raise RuntimeError("for_env needs an env after reset() (and not closed)")
+        truck = raw.truck
+        start = (truck.x_m, truck.y_m, truck.yaw_rad)
+        tasks = scene_tasks(raw.scene)
+        if raw.task == "approach":
+            segments = tasks.approach_segments(start, raw.goal_pose, raw.goal_spread_m)
+        elif raw.task == "pick":
+            segments = tasks.pick_segments(start, raw.goal_pose, raw.goal_spread_m)
+        elif raw.task == "deliver":
+            segments = list(tasks.deliver_segments(start, raw.goal_pose))
+        else:
+            return cls(tasks.pallet_plan(start, raw.goal_pose), raw.limits, DT_S, gains)
+        return cls(segments, raw.limits, DT_S, gains)
 
     def _add_segment(self, segment: Segment) -> None:
         if segment.kind in ("lift", "lower"):

@@ -20,8 +20,11 @@ from planners.poses import Pose, compose, wrap_angle
 #: Conservative advancement never moves less than this (m) between two contact queries;
 #: thinner than any part in the warehouse (the thinnest, a pallet board, is 22 mm).
 MIN_ADVANCE_M = 0.005
-#: Links of the truck that may touch the pallet they are engaged in.
+#: Links of the truck that may touch the pallet they are engaged in (their blades only).
 FORK_LINKS = frozenset({"fork_left", "fork_right"})
+#: A fork link's contact with the engaged pallet counts when its point lies this far (m)
+#: above the blade's top face: it is the fork's shank, not its blade, that touches.
+SHANK_TOLERANCE_M = 0.005
 
 
 @dataclass(frozen=True)
@@ -64,6 +67,7 @@ class ContactMonitor:
         self.margin_m = margin_m
         self.task_body = PALLET_PREFIX + scene.task.pallet
         self.truck_rect_m = truck_rectangle(scene.forklift.model)
+        self.fork_thickness_m = scene.forklift.model.fork_thickness_m
         pallet = scene.task_pallet.model
         self.pallet_half_m = (0.5 * pallet.length_m, 0.5 * pallet.width_m)
         self.static: list[tuple[str, float, float, float, float]] = []
@@ -165,12 +169,7 @@ class ContactMonitor:
         clearance = self.margin_m
         worst: Contact | None = None
         for c in self.world.contacts(bodies, ignore_pairs=ignore, distance_m=self.margin_m):
-            if (
-                state.forks_engaged
-                and c.body_a == FORKLIFT_NAME
-                and c.body_b == self.task_body
-                and c.link_a in FORK_LINKS
-            ):
+            if not self.counts(c, state):
                 continue
             clearance = min(clearance, max(c.distance_m, 0.0))
             if c.distance_m < CONTACT_DISTANCE_M and (
@@ -178,6 +177,24 @@ class ContactMonitor:
             ):
                 worst = c
         return clearance, worst
+
+    def counts(self, contact: Contact, state: MovingState) -> bool:
+        """Whether ``contact`` (of the truck or its load, at ``state``) is a collision.
+
+        Everything counts except the blades of the forks touching the task pallet they
+        are engaged in (in its pockets, or carrying it): a fork link's point on the blade
+        (not above its top face) while engaged. The carriage, the mast, the backrest and
+        the fork shanks touching the engaged pallet are collisions.
+        """
+        if not (
+            state.forks_engaged
+            and contact.body_a == FORKLIFT_NAME
+            and contact.body_b == self.task_body
+            and contact.link_a in FORK_LINKS
+        ):
+            return True
+        blade_top = state.lift_m + self.fork_thickness_m
+        return contact.position[2] > blade_top + SHANK_TOLERANCE_M
 
     def check_step(
         self,

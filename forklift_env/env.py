@@ -1,4 +1,6 @@
-"""The Gymnasium environment ``ForkliftPallet-v0``: pick up an EPAL pallet, deliver it.
+"""The Gymnasium environments of the task family: ``ForkliftApproach-v0``,
+``ForkliftPick-v0``, ``ForkliftDeliver-v0`` and ``ForkliftPallet-v0`` (one class, a ``task``
+argument).
 
 The truck is the kinematic model of ``forklift_env.kinematics``; pybullet (through
 ``forklift_env.world``, the one module that imports it) only holds the bodies for contact
@@ -10,11 +12,15 @@ checks, lidar rays and pictures. The pieces, each usable alone:
   (inside its pockets, clear of it), pure geometry;
 - ``forklift_env.contacts.ContactMonitor``: the swept contact check of one step (broad
   phase on axis-aligned boxes, conservative advancement between the poses of the step);
+- ``forklift_env.tasks``: goals, success tests and rewards of each task (pure numpy);
+- ``forklift_env.expert``: the scene's reference plan and the starts drawn from its free
+  C-space;
 - ``ForkliftPalletEnv``: the environment composing them (see its docstring).
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import os
 import sys
@@ -35,29 +41,46 @@ from forklift_env.kinematics import Truck, TruckLimits
 from forklift_env.models import TRUCKS, ForkliftSpec
 from forklift_env.pockets import VERTICAL_TOLERANCE_M, PocketGeometry
 from forklift_env.scene import Scene, load_scene
+from forklift_env.tasks import (
+    PICK_LIFT_M,
+    PICKUP_STAGE_M,
+    PREVIOUS_GOAL_KEY,
+    PREVIOUS_STAGE_KEY,
+    REWARD_TYPES,
+    STAGE_KEY,
+    TASK_SPECS,
+    TASKS,
+    TRUCK_YAW_WEIGHT_M_PER_RAD,
+    Tolerances,
+    goal_errors,
+    is_success,
+    pallet_goal,
+    pick_goal,
+    step_bound_m,
+    task_spec,
+    truck_goal,
+)
+from forklift_env.tasks import compute_reward as task_reward
 from forklift_env.world import FORKLIFT_NAME, Contact, World
 from planners.poses import FloatArray, Pose, compose, relative, wrap_angle
 
 #: Duration of one ``step`` (s); ``render_fps`` is its inverse.
 DT_S = 0.05
-#: Episode length of the registered env (steps; 150 s of simulated time).
-DEFAULT_MAX_EPISODE_STEPS = 3000
+#: Episode length of the registered ``ForkliftPallet-v0`` (steps; 100 s of simulated time,
+#: about three times the expert's steps on the built-in and random scenes).
+DEFAULT_MAX_EPISODE_STEPS = TASK_SPECS["pallet"].max_episode_steps
 #: Height of the lidar's scan plane above the floor (m): through the top deck of a pallet.
 LIDAR_HEIGHT_M = 0.13
 #: Lidar range (m), measured from the truck's bounding rectangle.
 LIDAR_RANGE_M = 10.0
 #: The pallet rests on the floor when its underside is lower than this (m).
 RESTING_TOLERANCE_M = 1e-6
-#: Dense reward: metres of penalty per radian of yaw error (half a pallet length).
-YAW_WEIGHT_M_PER_RAD = 0.6
-#: Dense reward: penalty (m) while the pallet is not placed (lifted, attached or forks in it).
-PLACED_WEIGHT_M = 1.0
-#: Reward added on the step of a collision, both reward types (``collision_reward``).
-DEFAULT_COLLISION_REWARD = -100.0
 #: Position bound (m) of the observation when every reset draws a random scene.
 RANDOM_SCENE_POSITION_LIMIT_M = 50.0
 #: Pseudo-body named in ``info["collision"]`` when the truck or its load leaves the floor.
 BOUNDS_NAME = "bounds"
+#: Keys of ``reset(options=...)``.
+RESET_OPTIONS = ("start", "goal")
 
 OBSERVATION_FIELDS = (
     "x_m",
@@ -77,9 +100,9 @@ OBSERVATION_FIELDS = (
 )
 #: Index of each field in ``observation["observation"]`` (lidar ranges follow the last).
 OBS = {name: i for i, name in enumerate(OBSERVATION_FIELDS)}
-GOAL_FIELDS = ("x_m", "y_m", "cos_2yaw", "sin_2yaw", "placed")
+#: Goal fields of ``ForkliftPallet-v0`` (see ``forklift_env.tasks`` for every task).
+GOAL_FIELDS = TASK_SPECS["pallet"].goal_fields
 
-REWARD_TYPES = ("dense", "sparse")
 CAMERAS = ("top", "chase")
 
 
@@ -128,12 +151,6 @@ def action_from_commands(
 # --------------------------------------------------------------------------- the env
 
 
-def _goal_vector(x: float, y: float, yaw: float, placed: bool) -> NDArray[np.float32]:
-    return np.array(
-        (x, y, math.cos(2.0 * yaw), math.sin(2.0 * yaw), 1.0 if placed else 0.0), dtype=np.float32
-    )
-
-
 def _has_display() -> bool:
     if sys.platform.startswith("linux"):
         return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
@@ -141,17 +158,28 @@ def _has_display() -> bool:
 
 
 class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
-    """Pick up an EPAL Euro-pallet with a forklift and deliver it to a goal pose.
+    """A forklift and EPAL Euro-pallets: approach, pick up, deliver — the task family.
 
     ## Description
 
     A counterbalance forklift (front drive axle, rear steered wheels, a fork positioner)
-    drives kinematically in a warehouse scene (``forklift_env.scene``), slides its forks
-    into the pockets of the task pallet, lifts it, carries it to the goal pose, lowers it
-    onto the floor and backs out. pybullet checks contacts after every step: the truck
-    (every link) and the carried pallet against everything else. The task is
-    goal-conditioned like highway-env's ``parking-v0``, so hindsight experience replay
-    works (``compute_reward`` is vectorised).
+    drives kinematically in a warehouse scene (``forklift_env.scene``). pybullet checks
+    contacts after every step: the truck (every link) and the carried pallet against
+    everything else. One class serves four registered tasks (``task``), from "drive to the
+    pallet" to the whole pick and delivery, each goal-conditioned like highway-env's
+    ``parking-v0`` so hindsight experience replay works (``compute_reward`` is vectorised):
+
+    | id | ``task`` | goal | success | horizon |
+    |---|---|---|---|---|
+    | ``ForkliftApproach-v0`` | ``approach`` | the truck at the pre-grasp pose of a grasp of the task pallet, forks at its spread | within 0.15 m, 0.10 rad, 0.03 m of spread | 300 |
+    | ``ForkliftPick-v0`` | ``pick`` | forks in the pockets at that grasp, the pallet lifted | the pallet on the forks, its underside >= 0.10 m above the floor, the truck within 0.30 m, 0.15 rad of the grasp | 600 |
+    | ``ForkliftDeliver-v0`` | ``deliver`` | the pallet, carried from the start, on its goal | placed on the goal within the scene's tolerances, released, forks withdrawn | 600 |
+    | ``ForkliftPallet-v0`` | ``pallet`` | the whole task: pick the pallet up and deliver it | as ``deliver`` | 2000 |
+
+    The grasp is the one the manipulation planner uses on the scene's own task
+    (``forklift_env.expert``: grasp synthesis, C-spaces, plan); the pre-grasp pose is that
+    grasp backed off along its heading until the fork tips are 0.30 m short of the pallet.
+    Horizons are about three times the expert's steps (``BENCHMARKS.md``).
 
     ## Action Space
 
@@ -174,13 +202,19 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
     the steering moves towards its target at its rate, then the truck drives an exact
     circular arc (``forklift_env.kinematics``).
 
+    Which spread fits which face of an EPAL (blades 100 mm wide, each in one pocket): from
+    an 800 mm face (blades along the pallet's 1200 mm length, between the block rows;
+    pockets 227.5 mm wide centred 186 mm off the middle) a spread of 0.30–0.50 m, 0.37 m
+    centred; from a 1200 mm face (blades across, over the bottom boards; pockets 382.5 mm
+    wide centred 264 mm off the middle) 0.30–0.70 m, 0.53 m centred.
+
     ## Observation Space
 
     ``Dict`` with ``observation``, ``achieved_goal`` and ``desired_goal`` (float32).
     ``L`` is the position bound: the largest ``|coordinate|`` of the scene's floor bounds
     plus 1 m (``RANDOM_SCENE_POSITION_LIMIT_M`` = 50 m when every reset draws a random scene).
 
-    ``observation`` (14 + ``lidar_rays``,):
+    ``observation`` (14 + ``lidar_rays``,), the same for every task:
 
     | index | observation | min | max | unit |
     |---|---|---|---|---|
@@ -196,64 +230,104 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
     | 13 | height of the pallet's underside | 0 | 1.8 | m |
     | 14... | lidar: free distance from the truck's bounding rectangle along ray ``i`` at ``2 pi i / lidar_rays`` from the forks, 0.13 m above the floor (pybullet ``rayTestBatch``) | 0 | 10 | m |
 
-    ``achieved_goal`` and ``desired_goal`` (5,): x, y (m, in [-L, L]), cos 2 yaw, sin 2 yaw
-    (so yaw and yaw + pi, the same placement of a symmetric pallet, coincide) and
-    ``placed`` (0/1): the pallet rests on the floor, released, with the forks withdrawn
-    clear of it. The desired goal is the scene's ``task.goal`` with ``placed = 1``.
+    ``achieved_goal`` and ``desired_goal``:
+
+    - ``approach`` (5,): x, y (m, in [-L, L]), cos yaw, sin yaw of the truck, spread (m);
+    - ``pick`` (6,): the same and the height of the pallet's underside (m, [0, 1.8]); the
+      desired height is 0.10 m, reached or exceeded;
+    - ``deliver``, ``pallet`` (5,): x, y, cos 2 yaw, sin 2 yaw of the pallet (so yaw and
+      yaw + pi, the same placement of a symmetric pallet, coincide) and ``placed`` (0/1):
+      the pallet rests on the floor, released, with the forks withdrawn clear of it. The
+      desired goal is the scene's ``task.goal`` with ``placed = 1``.
 
     ## Rewards
 
-    ``reward = compute_reward(achieved_goal, desired_goal, info)``:
+    ``reward = compute_reward(achieved_goal, desired_goal, info)`` (``forklift_env.tasks``):
 
-    - ``"sparse"``: 0 when the achieved goal is within the tolerances of the desired one
-      (position, yaw modulo pi, same ``placed``), else -1;
-    - ``"dense"``: ``-(d + 0.6 m/rad * dyaw + 1.0 m * |placed - placed_goal|)`` with the
-      position error ``d`` (m) and the yaw error modulo pi ``dyaw`` (rad);
-    - both: plus ``collision_reward`` (default -100) on the step of a collision
-      (``info["collision"]`` is not None). ``info`` may be one dict or a sequence of
-      dicts (vectorised calls); without it no collision term is added.
+    - ``"sparse"``: 0 on success (the achieved goal within the task's tolerances of the
+      desired one), else -1;
+    - ``"dense"`` (default), shaped by a potential (Ng et al. 1999) so the optimal policy
+      is unchanged: ``clip(-1/2 - (D' - D) / (2 B), -1, 0)``, 0 on success, with ``D`` the
+      distance-to-go (m) before and after the step and ``B`` the most one step can change
+      it. Moving towards the goal pays from the first step (up to 0), standing still costs
+      -1/2 a step, moving away -1. ``D`` is the position error plus 1.0 m/rad of yaw error
+      and 1.0 m/m of spread error (approach, pick; plus 2.0 m/m of missing lift for pick),
+      or the pallet's position error plus 0.6 m/rad of yaw error (modulo pi) and 1.0 m
+      while it is not placed (deliver, pallet). For ``pallet``, until the pallet rides on
+      the forks and while it is off its goal, ``D`` also counts the truck's way to the
+      nearest grasp of the pallet (as approach's distance) plus 1.0 m for the pick-up,
+      so the truck is drawn to the pallet first, then the pallet to its goal. ``info``
+      carries what the shaping needs (``previous_achieved_goal``, ``stage_distance_m``,
+      ``previous_stage_distance_m``), so relabelled goals get the exact shaped reward;
+    - both: plus ``collision_reward`` on the step of a collision (``info["collision"]``
+      is not None). By default it is ``-(horizon + 1)``: every step earns at least -1, so
+      an episode that ends in a collision at any step scores below every collision-free
+      episode of the same horizon — a collision never pays. ``info`` may be one dict or a
+      sequence / array of dicts (vectorised calls); without it (None) only the sparse
+      reward can be computed, without the collision term.
 
     ## Starting State
 
-    The truck at the scene's ``forklift.pose``, standing, wheels straight, lift 0.03 m
-    (``insert_lift_m``), spread 0.30 m; every pallet at its scene pose on the floor. Fixed
-    scenes start identically on every reset; with ``scene=None`` each reset draws the scene
-    ``random:<k>`` with ``k`` from the env's seeded generator.
+    - ``pallet``: the truck at the scene's ``forklift.pose``, standing, wheels straight,
+      lift 0.03 m (``insert_lift_m``), spread 0.30 m; every pallet at its scene pose.
+    - ``approach``, ``pick``: the same truck and pallets, the truck drawn from the
+      scene's free C-space with the env's seeded generator: 1–3 m from the pre-grasp pose
+      at any heading (approach), 0.5–2.5 m within 45 degrees of its heading (pick); a
+      pose the exact box test finds free and from which a single Dubins or Reeds–Shepp
+      curve to the pre-grasp pose is free in the planner's C-space.
+    - ``deliver``: the truck holding the pallet on its forks as the grasp holds it, at
+      carrying lift (0.20 m) and the grasp's spread, drawn likewise 1–4 m from the
+      placement pose, free with its load, with a free curve to the placement.
+
+    The same seed gives the same start, other seeds other starts. With ``scene=None``
+    each reset first draws the scene ``random:<k>`` with ``k`` from the same generator.
+
+    ``reset(options=...)`` takes (unknown keys raise ``ValueError``):
+
+    - ``"start"``: the truck pose [x, y, yaw] (m, rad) to start from (collision-free,
+      else ``ValueError``); for ``deliver`` the truck holds the pallet there;
+    - ``"goal"``: ``approach``: the truck pose [x, y, yaw] or [x, y, yaw, spread];
+      ``pick``: the grasp, a truck pose [x, y, yaw] or [x, y, yaw, spread] with the forks
+      in the pockets; ``deliver``, ``pallet``: the pallet pose [x, y, yaw].
 
     ## Pallet handling
 
-    The task pallet becomes attached when both blades are in its pockets
-    (``PocketGeometry``) and rise to touch the underside of its deck; it then rides on the
-    forks (its pose fixed in the truck frame, its underside at ``lift + 0.04 m - pocket
-    top``) and is released, resting on the floor, when the forks are lowered until it
-    touches down. A lift with the blades outside the pockets lifts nothing. Other pallets
-    are obstacles.
+    The blades are *in the pockets* when, seen from above, each lies in one pocket of the
+    face it entered by, at least half the pallet's depth in, and in height between the
+    pocket's floor (the floor, or the bottom boards from a 1200 mm face) and the underside
+    of the deck. The task pallet becomes attached when the blades are in its pockets and
+    a step raises them into the deck; it then rides on the forks (its pose fixed in the
+    truck frame, its underside at ``lift + 0.04 m - pocket top``) and is released, resting
+    on the floor, when the forks are lowered until it touches down. A lift with the blades
+    outside the pockets, or above the deck, lifts nothing. Other pallets are obstacles.
 
     ## Episode End
 
-    - Termination, success (``info["is_success"]``): the pallet within
-      ``tolerance_position_m`` of the goal position and ``tolerance_yaw_rad`` of its yaw
-      (modulo pi), resting on the floor, released, forks withdrawn clear of it.
-    - Termination, collision: any contact (penetration > 0.1 mm) other than the engaged
-      forks with the task pallet; ``info["collision"]`` names the two bodies, e.g.
-      ``("forklift", "obstacle:0:wall")``. Leaving the floor's bounds is a collision with
+    - Termination, success (``info["is_success"]``): see the table above.
+    - Termination, collision: any contact (penetration > 0.1 mm) other than the fork
+      blades with the task pallet they are in; ``info["collision"]`` names the two bodies,
+      e.g. ``("forklift", "obstacle:0:wall")`` (the carriage or mast touching the engaged
+      pallet is a collision too). Leaving the floor's bounds is a collision with
       ``"bounds"``. The check covers the swept motion of the step (``ContactMonitor``).
-    - Truncation: ``max_episode_steps`` steps (3000 = 150 s for the registered env).
+    - Truncation: ``max_episode_steps`` steps (the horizon of the table above).
 
     ``info`` holds ``is_success``, ``collision`` (None or two body names),
     ``collision_links`` (None or two link names), ``attached``, ``forks_in_pockets``,
-    ``placed``, ``position_error_m``, ``yaw_error_rad`` and ``pallet_pose``
-    (x, y, yaw, z_underside).
+    ``placed``, ``position_error_m`` and ``yaw_error_rad`` (of the achieved goal: the
+    truck for approach and pick, the pallet otherwise), ``pallet_pose``
+    (x, y, yaw, z_underside) and the shaping terms above.
 
     ## Arguments
 
     ```python
     import gymnasium as gym
-    import forklift_env  # registers ForkliftPallet-v0
+    import forklift_env  # registers the four ids
 
-    env = gym.make("ForkliftPallet-v0", scene="thesis", render_mode="rgb_array")
+    env = gym.make("ForkliftApproach-v0", scene="thesis", render_mode="rgb_array")
     ```
 
+    - ``task``: ``"approach"``, ``"pick"``, ``"deliver"`` or ``"pallet"`` (default; each
+      registered id sets it).
     - ``scene``: a scene file, a built-in name (``thesis``, ``aisles``, ``loading``),
       ``random:<seed>``, a parsed mapping or a ``Scene``; ``None`` (default) draws a
       random scene at every reset. Invalid scenes raise ``SceneError``.
@@ -261,18 +335,23 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
       ``"human"`` (the pybullet window; needs a display).
     - ``reward_type``: ``"dense"`` (default) or ``"sparse"``.
     - ``lidar_rays``: number of lidar rays, 0 (default) for none.
-    - ``max_episode_steps``: ``gym.make``'s time limit (default 3000); given to the class
-      itself, the env truncates on its own.
+    - ``max_episode_steps``: ``gym.make``'s time limit (default the task's horizon);
+      given to the class itself, the env truncates on its own.
     - ``tolerance_position_m``, ``tolerance_yaw_rad``: success tolerances (> 0); default the
-      scene's (0.10 m and 5 degrees unless the scene says otherwise).
-    - ``collision_reward``: reward added on a collision (default -100; 0 for a pure 0/-1
-      sparse reward).
+      task's (the scene's for deliver and pallet: 0.10 m and 5 degrees unless it says
+      otherwise).
+    - ``collision_reward``: reward added on a collision (default ``-(horizon + 1)``; 0 for
+      a pure 0/-1 sparse reward).
     - ``camera``: ``"top"`` (default, the whole floor from above) or ``"chase"`` (behind
       the truck); ``render_width``, ``render_height``: picture size in pixels (320 x 240).
 
+    ``copy.deepcopy(env)`` gives an independent env with its own pybullet world, in the
+    state of a fresh one (reset it before stepping): a pybullet client cannot be copied.
+
     ## Version History
 
-    - v0: initial version.
+    - v0: ``ForkliftPallet-v0`` first; the task family, shaped dense reward, drawn starts,
+      ``reset`` options and the pocket height check added in the same version.
     """
 
     metadata: dict[str, Any] = {
@@ -289,10 +368,11 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         max_episode_steps: int | None = None,
         tolerance_position_m: float | None = None,
         tolerance_yaw_rad: float | None = None,
-        collision_reward: float = DEFAULT_COLLISION_REWARD,
+        collision_reward: float | None = None,
         camera: str = "top",
         render_width: int = 320,
         render_height: int = 240,
+        task: str = "pallet",
     ) -> None:
         EzPickle.__init__(
             self,
@@ -307,8 +387,11 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             camera=camera,
             render_width=render_width,
             render_height=render_height,
+            task=task,
         )
         self._world: World | None = None
+        if task not in TASKS:
+            raise ValueError(f"task must be one of {', '.join(TASKS)}, got {task!r}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode must be None, 'human' or 'rgb_array', got {render_mode!r}"
@@ -338,22 +421,33 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             ("tolerance_yaw_rad", tolerance_yaw_rad),
         ):
             if value is not None and not (
-                isinstance(value, (int, float)) and math.isfinite(value) and value > 0
+                isinstance(value, (int, float, np.floating))
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+                and value > 0
             ):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
-        if not (isinstance(collision_reward, (int, float)) and math.isfinite(collision_reward)):
-            raise ValueError(f"collision_reward must be a finite number, got {collision_reward!r}")
+        if collision_reward is not None and not (
+            isinstance(collision_reward, (int, float, np.floating))
+            and not isinstance(collision_reward, bool)
+            and math.isfinite(collision_reward)
+        ):
+            raise ValueError(
+                f"collision_reward must be a finite number or None, got {collision_reward!r}"
+            )
         if camera not in CAMERAS:
             raise ValueError(f"camera must be 'top' or 'chase', got {camera!r}")
         for name, size in (("render_width", render_width), ("render_height", render_height)):
             if isinstance(size, bool) or not isinstance(size, int) or size < 1:
                 raise ValueError(f"{name} must be a positive integer, got {size!r}")
 
+        self.task = task
+        self.task_spec = task_spec(task)
         self.render_mode = render_mode
         self.reward_type = reward_type
         self.lidar_rays = int(lidar_rays)
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
-        self.collision_reward = float(collision_reward)
+        self._collision_reward = None if collision_reward is None else float(collision_reward)
         self.camera = camera
         self.render_size = (render_width, render_height)
         self._tolerance_override = (tolerance_position_m, tolerance_yaw_rad)
@@ -399,8 +493,14 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         high = [L, L, 1, 1, speed, 0.5 * math.pi, lift_hi, spread_hi, 1]
         low += [-3 * L, -3 * L, -1, -1, 0.0] + [0.0] * self.lidar_rays
         high += [3 * L, 3 * L, 1, 1, lift_hi] + [LIDAR_RANGE_M] * self.lidar_rays
-        goal_low = np.array([-L, -L, -1, -1, 0], dtype=np.float32)
-        goal_high = np.array([L, L, 1, 1, 1], dtype=np.float32)
+        if self.task in ("deliver", "pallet"):
+            g_low, g_high = [-L, -L, -1, -1, 0], [L, L, 1, 1, 1]
+        else:
+            g_low, g_high = [-L, -L, -1, -1, spread_lo], [L, L, 1, 1, spread_hi]
+            if self.task == "pick":
+                g_low, g_high = g_low + [0.0], g_high + [lift_hi]
+        goal_low = np.array(g_low, dtype=np.float32)
+        goal_high = np.array(g_high, dtype=np.float32)
         self.observation_space = spaces.Dict(
             {
                 "observation": spaces.Box(
@@ -422,14 +522,56 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self.forks_in_pockets = False
         self.tolerance_position_m = 0.0
         self.tolerance_yaw_rad = 0.0
-        self._goal = np.zeros(5, dtype=np.float32)
+        self.goal_pose: Pose = (0.0, 0.0, 0.0)
+        self.goal_spread_m = self.model.spread_min_m
+        self._goal = np.zeros(self.task_spec.goal_size, dtype=np.float32)
+        self._tolerances = Tolerances(math.inf, math.inf)
+        self._grasps_in_pallet: FloatArray = np.zeros((0, 3))
+        self._previous_goal = self._goal.copy()
+        self._previous_stage_m = 0.0
+        self._stage_m = 0.0
+
+    @property
+    def horizon(self) -> int:
+        """The episode's step limit: ``max_episode_steps`` given to the class, else the
+        registered time limit, else the task's default."""
+        if self.max_episode_steps is not None:
+            return self.max_episode_steps
+        spec = self.spec
+        if spec is not None and spec.max_episode_steps is not None:
+            return int(spec.max_episode_steps)
+        return self.task_spec.max_episode_steps
+
+    @property
+    def collision_reward(self) -> float:
+        """Reward added on the step of a collision (default ``-(horizon + 1)``)."""
+        if self._collision_reward is not None:
+            return self._collision_reward
+        return -float(self.horizon + 1)
+
+    @property
+    def step_bound_m(self) -> float:
+        """``B`` of the dense reward: the most one step changes the distance-to-go (m)."""
+        lim = self.limits
+        pallet = self.scene.task_pallet.model if self.scene is not None else None
+        # the farthest a carried pallet's centre can be from the front-axle centre
+        reach = self.model.fork_tip_x_m + (0.5 * pallet.length_m if pallet is not None else 1.0)
+        return step_bound_m(
+            self.task,
+            max(lim.max_speed_mps, lim.max_reverse_speed_mps),
+            lim.max_curvature_per_m,
+            lim.lift_rate_mps,
+            lim.spread_rate_mps,
+            DT_S,
+            reach,
+        )
 
     # ------------------------------------------------------------------ lifetime
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, NDArray[np.float32]], dict[str, Any]]:
-        """Start an episode (see Starting State); ``options`` is accepted and unused."""
+        """Start an episode (see Starting State for the start and ``options``)."""
         super().reset(seed=seed)
         if self._fixed_scene is not None:
             scene = self._fixed_scene
@@ -437,35 +579,121 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             scene = load_scene(f"random:{int(self.np_random.integers(0, 2**31 - 1))}")
             if max(abs(v) for v in scene.bounds) > self.position_limit_m:
                 raise RuntimeError(f"random scene {scene.source} exceeds the observation bounds")
+        start_option, goal_option = _parse_options(options, self.task, scene.forklift.model)
         if scene is not self.scene or self._world is None:
             self._build_world(scene)
         assert self._world is not None and self._monitor is not None and self.scene is not None
         self._reset_episode_state()
+        spec = self.task_spec
         tol_p, tol_y = self._tolerance_override
-        self.tolerance_position_m = float(
-            tol_p if tol_p is not None else scene.task.tolerance_position_m
+        default_p = spec.tolerance_position_m or scene.task.tolerance_position_m
+        default_y = spec.tolerance_yaw_rad or scene.task.tolerance_yaw_rad
+        self.tolerance_position_m = float(tol_p if tol_p is not None else default_p)
+        self.tolerance_yaw_rad = float(tol_y if tol_y is not None else default_y)
+        self._tolerances = Tolerances(
+            self.tolerance_position_m,
+            self.tolerance_yaw_rad,
+            spec.tolerance_spread_m if spec.tolerance_spread_m is not None else math.inf,
         )
-        self.tolerance_yaw_rad = float(tol_y if tol_y is not None else scene.task.tolerance_yaw_rad)
         model = self.model = scene.forklift.model
         self.limits = TruckLimits.from_spec(model, scene.forklift.min_turn_radius_m)
-        self.truck = Truck(
-            self.limits, scene.forklift.pose, model.insert_lift_m, model.spread_min_m
-        )
         self.pallet_pose = scene.task_pallet.pose
+        start = self._set_goal_and_start(scene, start_option, goal_option)
+        lift, spread = model.insert_lift_m, model.spread_min_m
+        if self.task == "deliver":
+            ref = self.reference
+            lift, spread = ref.carry_lift_m, ref.spread_m
+            self.carried = ref.pallet_in_truck
+            self.pallet_pose = compose(start, ref.pallet_in_truck)
+            self.pallet_z_m = ref.carried_z_m
+        self.truck = Truck(self.limits, start, lift, spread)
         self._monitor.invalidate()
-        self._monitor.place_task_pallet(self.pallet_pose)
+        if self.carried is None:
+            self._monitor.place_task_pallet(self.pallet_pose)
+        else:
+            self._monitor.place_task_pallet(scene.task_pallet.pose)
+            self._monitor.carry_task_pallet()
         self._monitor.clearance_m = 0.0
         self._lidar_local = None
-        gx, gy, gyaw = scene.task.goal
-        self._goal = _goal_vector(gx, gy, gyaw, True)
         self._collision = None
         self._out_of_bounds = False
-        self.forks_in_pockets = self._in_pockets()
+        self.forks_in_pockets = self.carried is None and self._in_pockets()
         state = self._moving_state()
         self._monitor.check_step(state, state, 0.0, 0.0, restart=True)
+        self._stage_m = self._stage_distance()
+        self._previous_stage_m = self._stage_m
+        self._previous_goal = self._achieved_goal()
         if self.render_mode == "human":
             self.render()
         return self._observation(), self._info()
+
+    def _set_goal_and_start(
+        self, scene: Scene, start: Pose | None, goal: tuple[float, ...] | None
+    ) -> Pose:
+        """Set the episode's goal (``goal_pose``, ``goal_spread_m``, the desired goal) and
+        return the truck's start pose."""
+        from forklift_env.expert import scene_tasks
+
+        spec = self.task_spec
+        if self.task == "pallet":
+            gx, gy, gyaw = goal[:3] if goal is not None else scene.task.goal
+            self.goal_pose = (float(gx), float(gy), float(gyaw))
+            self._goal = pallet_goal(*self.goal_pose, True)
+            self._grasps_in_pallet = self._pallet_grasps(scene)
+            if start is None:
+                return scene.forklift.pose
+            _check_start_free(scene, start)
+            return start
+        tasks = scene_tasks(scene)
+        self.reference = ref = tasks.reference
+        target: Pose
+        if self.task == "deliver":
+            gx, gy, gyaw = goal[:3] if goal is not None else scene.task.goal
+            self.goal_pose = (float(gx), float(gy), float(gyaw))
+            self._goal = pallet_goal(*self.goal_pose, True)
+            target = ref.placement_pose
+            if goal is not None:
+                places = tasks.placements(self.goal_pose)
+                if not places:
+                    raise ValueError(
+                        f"options['goal']: the pallet cannot be put down at {list(goal)}"
+                    )
+                target = places[0][0]
+        else:
+            default = ref.pregrasp_pose if self.task == "approach" else ref.grasp_pose
+            pose = goal[:3] if goal is not None else default
+            self.goal_pose = (float(pose[0]), float(pose[1]), float(pose[2]))
+            self.goal_spread_m = (
+                float(goal[3]) if goal is not None and len(goal) > 3 else ref.spread_m
+            )
+            if self.task == "approach":
+                self._goal = truck_goal(*self.goal_pose, self.goal_spread_m)
+                target = self.goal_pose
+            else:
+                self._goal = pick_goal(*self.goal_pose, self.goal_spread_m, PICK_LIFT_M)
+                target = ref.pregrasp_pose
+        if start is not None:
+            if not tasks.start_free(self.task, start):
+                raise ValueError(
+                    f"options['start']: the truck at {list(start)} is in collision"
+                    + (" with its load" if self.task == "deliver" else "")
+                )
+            return start
+        assert spec.start_radius_m is not None
+        return tasks.draw_start(
+            self.task, self.np_random, spec.start_radius_m, spec.start_yaw_spread_rad, target
+        )
+
+    def _pallet_grasps(self, scene: Scene) -> FloatArray:
+        """(g, 3) truck poses of the grasp synthesis in the pallet's frame (pallet task)."""
+        if self.reward_type != "dense":
+            return np.zeros((0, 3))
+        from forklift_env.expert import scene_grasps
+
+        pallet = scene.task_pallet.pose
+        return np.asarray(
+            [relative(pallet, tuple(g.pose)) for g in scene_grasps(scene)], dtype=float
+        ).reshape(-1, 3)
 
     def _build_world(self, scene: Scene) -> None:
         if self._world is not None:
@@ -499,6 +727,15 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             self._world = None
         self._monitor = None
 
+    def __deepcopy__(self, memo: dict[int, Any]) -> ForkliftPalletEnv:
+        """A fresh env with the same arguments and its own pybullet world (a pybullet
+        client cannot be copied): reset it before stepping."""
+        kwargs: dict[str, Any] = copy.deepcopy(self._ezpickle_kwargs, memo)
+        args: tuple[Any, ...] = copy.deepcopy(self._ezpickle_args, memo)
+        clone = type(self)(*args, **kwargs)
+        clone.spec = self.spec
+        return clone
+
     # ------------------------------------------------------------------ step
 
     def step(
@@ -514,6 +751,8 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             raise ValueError(f"action must be finite, got {a.tolist()}")
         speed, steer, lift_rate, spread_rate = commands_from_action(a.tolist(), self.limits)
 
+        self._previous_goal = self._achieved_goal()
+        self._previous_stage_m = self._stage_m
         truck = self.truck
         before = self._moving_state()
         odometer = truck.odometer_m
@@ -523,7 +762,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
 
         engaged_before = self.forks_in_pockets or self.carried is not None
         attached_before = self.carried is not None
-        self._handle_pallet(before.lift_m)
+        self._handle_pallet(before.pose, before.lift_m)
         after = self._moving_state()
         changed = engaged_before != after.forks_engaged or attached_before != (
             self.carried is not None
@@ -533,6 +772,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         )
         self._collision = contact
         self._out_of_bounds = contact is None and self._outside_bounds(after)
+        self._stage_m = self._stage_distance()
 
         observation = self._observation()
         info = self._info()
@@ -569,8 +809,13 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             (t.x_m, t.y_m, t.yaw_rad), t.lift_m, t.spread_m, self.pallet_pose
         )
 
-    def _handle_pallet(self, lift_before_m: float) -> None:
-        """Attach, carry and release the task pallet after the truck moved."""
+    def _handle_pallet(self, pose_before: Pose, lift_before_m: float) -> None:
+        """Attach, carry and release the task pallet after the truck moved.
+
+        Attach: the blades were in the pockets (in height too: under the deck) at the
+        start of the step's lift, are still over the pockets after it, and the step raised
+        their top faces to the underside of the deck.
+        """
         assert self._monitor is not None
         t = self.truck
         pose = (t.x_m, t.y_m, t.yaw_rad)
@@ -590,14 +835,18 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
                 self.pallet_z_m = z
             return
         self.forks_in_pockets = self._in_pockets()
-        if not self.forks_in_pockets:
+        rise = t.lift_m > lift_before_m
+        if not rise:
             return
         entry = self.pockets.entry_for(pose, self.pallet_pose)
-        assert entry is not None  # the forks are in the pockets of this entry
-        rise = t.lift_m > lift_before_m
-        if rise and t.lift_m + thickness >= entry.top_m - VERTICAL_TOLERANCE_M:
+        if entry is None:  # no pockets on the face the forks point into
+            return
+        if t.lift_m + thickness < entry.top_m - VERTICAL_TOLERANCE_M:
+            return
+        if self.pockets.in_pockets(pose, lift_before_m, t.spread_m, self.pallet_pose):
             self.carried = relative(pose, self.pallet_pose)
             self.pallet_z_m = max(0.0, t.lift_m + thickness - entry.top_m)
+            self.forks_in_pockets = True
             self._monitor.carry_task_pallet()
 
     def _outside_bounds(self, state: MovingState) -> bool:
@@ -618,9 +867,35 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             and self.pockets.clear_of((t.x_m, t.y_m, t.yaw_rad), t.spread_m, self.pallet_pose)
         )
 
+    def _achieved_goal(self) -> NDArray[np.float32]:
+        t = self.truck
+        if self.task == "approach":
+            return truck_goal(t.x_m, t.y_m, t.yaw_rad, t.spread_m)
+        if self.task == "pick":
+            return pick_goal(t.x_m, t.y_m, t.yaw_rad, t.spread_m, self.pallet_z_m)
+        return pallet_goal(*self.pallet_pose, self._placed())
+
+    def _stage_distance(self) -> float:
+        """The goal-independent part of the distance-to-go (m; see Rewards): for
+        ``pallet``, the truck's way to the nearest grasp plus the pick-up while the pallet
+        is neither carried nor on its goal; 0 otherwise."""
+        if self.task != "pallet" or self.carried is not None or not len(self._grasps_in_pallet):
+            return 0.0
+        position, yaw = self._errors()
+        if position <= self.tolerance_position_m and yaw <= self.tolerance_yaw_rad:
+            return 0.0
+        px, py, pyaw = self.pallet_pose
+        g = self._grasps_in_pallet
+        c, s = math.cos(pyaw), math.sin(pyaw)
+        gx = px + c * g[:, 0] - s * g[:, 1]
+        gy = py + s * g[:, 0] + c * g[:, 1]
+        t = self.truck
+        dyaw = np.abs(np.angle(np.exp(1j * (t.yaw_rad - (pyaw + g[:, 2])))))
+        d = np.hypot(gx - t.x_m, gy - t.y_m) + TRUCK_YAW_WEIGHT_M_PER_RAD * dyaw
+        return float(d.min()) + PICKUP_STAGE_M
+
     def _observation(self) -> dict[str, NDArray[np.float32]]:
         t = self.truck
-        px, py, pyaw = self.pallet_pose
         rel = relative((t.x_m, t.y_m, t.yaw_rad), self.pallet_pose)
         values = [
             t.x_m,
@@ -643,7 +918,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             obs = np.concatenate([obs, self._lidar().astype(np.float32)])
         return {
             "observation": obs,
-            "achieved_goal": _goal_vector(px, py, pyaw, self._placed()),
+            "achieved_goal": self._achieved_goal(),
             "desired_goal": self._goal.copy(),
         }
 
@@ -674,8 +949,12 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         return self._world.ray_test_batch(origins, ends) * LIDAR_RANGE_M
 
     def _errors(self) -> tuple[float, float]:
-        assert self.scene is not None
-        gx, gy, gyaw = self.scene.task.goal
+        """(position m, yaw rad) errors of the pallet from the goal (yaw modulo pi) for
+        deliver and pallet, of the truck from the goal pose otherwise."""
+        gx, gy, gyaw = self.goal_pose
+        if self.task in ("approach", "pick"):
+            t = self.truck
+            return math.hypot(t.x_m - gx, t.y_m - gy), abs(wrap_angle(t.yaw_rad - gyaw))
         px, py, pyaw = self.pallet_pose
         dyaw = abs(wrap_angle(2.0 * (pyaw - gyaw))) / 2.0
         return math.hypot(px - gx, py - gy), dyaw
@@ -690,12 +969,17 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             collision, links = (contact.body_a, contact.body_b), (contact.link_a, contact.link_b)
         elif self._out_of_bounds:
             collision, links = (FORKLIFT_NAME, BOUNDS_NAME), ("chassis", BOUNDS_NAME)
-        success = (
-            collision is None
-            and placed
-            and position_error <= self.tolerance_position_m
-            and yaw_error <= self.tolerance_yaw_rad
-        )
+        achieved = self._achieved_goal()
+        errors = goal_errors(self.task, achieved.astype(np.float64), self._goal)
+        if self.task in ("deliver", "pallet"):
+            errors = type(errors)(
+                np.asarray(position_error, dtype=np.float64),
+                np.asarray(yaw_error, dtype=np.float64),
+                errors.spread_m,
+                errors.missing_lift_m,
+                errors.placed,
+            )
+        success = collision is None and bool(is_success(self.task, errors, self._tolerances))
         return {
             "is_success": bool(success),
             "collision": collision,
@@ -706,6 +990,9 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             "position_error_m": position_error,
             "yaw_error_rad": yaw_error,
             "pallet_pose": (*self.pallet_pose, self.pallet_z_m),
+            PREVIOUS_GOAL_KEY: self._previous_goal.copy(),
+            STAGE_KEY: self._stage_m,
+            PREVIOUS_STAGE_KEY: self._previous_stage_m,
         }
 
     # ------------------------------------------------------------------ reward
@@ -713,38 +1000,41 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
     def compute_reward(
         self, achieved_goal: Any, desired_goal: Any, info: Any = None
     ) -> NDArray[np.float64] | float:
-        """Reward of achieved vs desired goals, (..., 5) each (see Rewards); vectorised.
+        """Reward of achieved vs desired goals, (..., n) each (see Rewards); vectorised.
 
-        ``info``: None, one info dict, or a sequence / object array of info dicts (one per
-        goal pair) whose ``"collision"`` entries add ``collision_reward``. Returns a float
-        for a single pair, else an array of the goals' leading shape.
+        ``info``: None (sparse only), one info dict, or a sequence / object array of info
+        dicts (one per goal pair) whose ``"collision"`` entries add ``collision_reward``
+        and whose shaping entries the dense reward reads. Returns a float for a single
+        pair, else an array of the goals' leading shape.
         """
-        a = np.asarray(achieved_goal, dtype=np.float64)
-        d = np.asarray(desired_goal, dtype=np.float64)
-        n = len(GOAL_FIELDS)
-        if a.ndim == 0 or a.shape[-1] != n or d.ndim == 0 or d.shape[-1] != n:
-            raise ValueError(
-                f"achieved_goal and desired_goal must have shape (..., {n}), "
-                f"got {a.shape} and {d.shape}"
-            )
-        position = np.hypot(a[..., 0] - d[..., 0], a[..., 1] - d[..., 1])
-        dot = a[..., 2] * d[..., 2] + a[..., 3] * d[..., 3]
-        cross = a[..., 2] * d[..., 3] - a[..., 3] * d[..., 2]
-        yaw = 0.5 * np.arctan2(np.abs(cross), dot)
-        placed = np.abs(a[..., 4] - d[..., 4])
-        if self.reward_type == "sparse":
-            ok = (
-                (position <= self.tolerance_position_m)
-                & (yaw <= self.tolerance_yaw_rad + 1e-6)
-                & (placed < 0.5)
-            )
-            reward = np.where(ok, 0.0, -1.0)
-        else:
-            reward = -(position + YAW_WEIGHT_M_PER_RAD * yaw + PLACED_WEIGHT_M * placed)
-        reward = reward + self.collision_reward * _collided(info, reward.shape)
+        reward = task_reward(
+            self.task,
+            self.reward_type,
+            achieved_goal,
+            desired_goal,
+            info,
+            self._tolerances_for_reward(),
+            self.step_bound_m,
+            self.collision_reward,
+        )
         if reward.ndim == 0:
             return float(reward)
         return reward
+
+    def _tolerances_for_reward(self) -> Tolerances:
+        if math.isfinite(self._tolerances.position_m):
+            return self._tolerances
+        # before the first reset: the task's (or given) tolerances, the scene's otherwise
+        spec = self.task_spec
+        scene = self._fixed_scene
+        tol_p, tol_y = self._tolerance_override
+        p = (
+            tol_p
+            or spec.tolerance_position_m
+            or (scene.task.tolerance_position_m if scene else 0.1)
+        )
+        y = tol_y or spec.tolerance_yaw_rad or (scene.task.tolerance_yaw_rad if scene else 0.0873)
+        return Tolerances(float(p), float(y), spec.tolerance_spread_m or math.inf)
 
     # ------------------------------------------------------------------ rendering
 
@@ -782,18 +1072,57 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         return self._world
 
 
-def _collided(info: Any, shape: tuple[int, ...]) -> NDArray[np.float64]:
-    """1.0 where an info dict reports a collision, broadcast to ``shape``."""
-    if info is None:
-        return np.zeros(shape)
-    if isinstance(info, Mapping):
-        return np.full(shape, 1.0 if info.get("collision") is not None else 0.0)
-    flags = np.array(
-        [
-            1.0 if (isinstance(i, Mapping) and i.get("collision") is not None) else 0.0
-            for i in np.ravel(info)
-        ]
-    )
-    return (
-        flags.reshape(shape) if flags.size == int(np.prod(shape)) else np.broadcast_to(flags, shape)
-    )
+#: The env class under its task-neutral name.
+ForkliftEnv = ForkliftPalletEnv
+
+
+def _pose_option(value: Any, name: str, sizes: tuple[int, ...]) -> tuple[float, ...]:
+    try:
+        v = tuple(float(x) for x in value)
+    except (TypeError, ValueError):
+        raise ValueError(
+            f"options[{name!r}] must be a list of {' or '.join(map(str, sizes))} numbers, got {value!r}"
+        ) from None
+    if len(v) not in sizes or not all(math.isfinite(x) for x in v):
+        raise ValueError(
+            f"options[{name!r}] must be {' or '.join(map(str, sizes))} finite numbers, got {list(v)}"
+        )
+    return v
+
+
+def _parse_options(
+    options: Mapping[str, Any] | None, task: str, model: ForkliftSpec
+) -> tuple[Pose | None, tuple[float, ...] | None]:
+    """(start pose or None, goal or None) of ``reset``'s options; unknown keys raise."""
+    if options is None:
+        return None, None
+    if not isinstance(options, Mapping):
+        raise ValueError(f"options must be a dict, got {type(options).__name__}")
+    unknown = sorted(set(options) - set(RESET_OPTIONS))
+    if unknown:
+        raise ValueError(
+            f"unknown reset option(s) {', '.join(map(repr, unknown))}; "
+            f"known: {', '.join(RESET_OPTIONS)}"
+        )
+    start = goal = None
+    if options.get("start") is not None:
+        s = _pose_option(options["start"], "start", (3,))
+        start = (s[0], s[1], wrap_angle(s[2]))
+    if options.get("goal") is not None:
+        sizes = (3,) if task in ("deliver", "pallet") else (3, 4)
+        goal = _pose_option(options["goal"], "goal", sizes)
+        if len(goal) == 4 and not model.spread_min_m <= goal[3] <= model.spread_max_m:
+            raise ValueError(
+                f"options['goal'] spread must be in [{model.spread_min_m}, "
+                f"{model.spread_max_m}] m, got {goal[3]}"
+            )
+    return start, goal
+
+
+def _check_start_free(scene: Scene, pose: Pose) -> None:
+    """``ValueError`` if the empty truck at ``pose`` collides (exact box test)."""
+    from forklift_env.expert import empty_truck_test
+
+    spread = scene.forklift.model.spread_min_m
+    if not bool(empty_truck_test(scene, spread)(np.asarray([pose]))[0]):
+        raise ValueError(f"options['start']: the truck at {list(pose)} is in collision")

@@ -76,9 +76,10 @@ class PocketGeometry:
     Each blade is the rectangle from the heel (``truck.heel_x_m``) to the tip, as wide as a
     fork, centred at +-spread/2. The blades are *in the pockets* of a pallet when, seen
     from above, both lie between the block rows (or columns) of the side they entered by,
-    one per pocket, each overlapping the pallet's depth by ``POCKET_DEPTH_FRACTION``, and
-    their undersides are not below the pocket floor. They are *clear* of it when neither
-    comes within ``CLEAR_MARGIN_M`` of its footprint.
+    one per pocket, each overlapping the pallet's depth by ``POCKET_DEPTH_FRACTION``, and in
+    height they fit the opening: undersides not below the pocket floor, top faces not above
+    the underside of the deck (``VERTICAL_TOLERANCE_M`` of slack on both). They are *clear*
+    of it when neither comes within ``CLEAR_MARGIN_M`` of its footprint.
     """
 
     def __init__(self, truck: ForkliftSpec, pallet: PalletModel) -> None:
@@ -119,7 +120,9 @@ class PocketGeometry:
         """Both blades inside the two pockets of the pallet (see the class docstring)."""
         entry = self.entry_for(truck_pose, pallet_pose)
         if entry is None or lift_m < entry.bottom_m - VERTICAL_TOLERANCE_M:
-            return False
+            return False  # no pocket on that face, or below its floor (bottom boards)
+        if lift_m + self.thickness_m > entry.top_m + VERTICAL_TOLERANCE_M:
+            return False  # at or above the deck: the blades are not in the pockets
         along_x = entry.side == "short"
         used: set[int] = set()
         min_depth = POCKET_DEPTH_FRACTION * 2.0 * entry.half_depth_m

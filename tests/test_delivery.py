@@ -118,7 +118,7 @@ def test_tracker_corrects_an_initial_offset() -> None:
 def test_agent_actions_are_in_the_action_space() -> None:
     scene = load_scene("thesis")
     agent = PlannerAgent.for_scene(scene)
-    assert agent.plan.found and agent.phase == "transit"
+    assert agent.plan is not None and agent.plan.found and agent.phase == "transit"
     from forklift_env.env import ForkliftPalletEnv
 
     env = ForkliftPalletEnv(scene=scene)

@@ -421,6 +421,74 @@ def test_forks_barely_in_the_pockets_lift_into_the_deck_and_collide() -> None:
     env.close()
 
 
+def test_forks_above_the_deck_lift_nothing_and_at_insert_height_lift_it() -> None:
+    for lift, lifts in ((1.0, False), (FORKLIFT.insert_lift_m, True)):
+        env = ForkliftPalletEnv(scene=open_floor())
+        env.reset(seed=0)
+        set_spread(env, SHORT_SPREAD_M)
+        set_lift(env, lift)
+        _, _, terminated, _, info = travel(env, INSERT_M)  # over the deck, or into the pockets
+        assert not terminated and info["collision"] is None
+        assert info["forks_in_pockets"] == lifts
+        _, _, terminated, _, info = set_lift(env, lift + 0.2)
+        assert not terminated and info["attached"] == lifts
+        assert (info["pallet_pose"][3] > 0.1) == lifts
+        env.close()
+
+
+def test_blades_at_deck_height_are_not_in_the_pockets_and_collide() -> None:
+    env = ForkliftPalletEnv(scene=open_floor())
+    env.reset(seed=0)
+    set_spread(env, SHORT_SPREAD_M)
+    # blade top faces 2 cm above the underside of the deck: they run into the cross board
+    set_lift(env, EPAL.pocket_height_m("short")[1] - FORKLIFT.fork_thickness_m + 0.02)
+    _, _, terminated, _, info = travel(env, INSERT_M)
+    assert terminated and not info["forks_in_pockets"] and not info["attached"]
+    assert info["collision"] == ("forklift", "pallet:P")
+    assert info["collision_links"][0] in ("fork_left", "fork_right")
+    env.close()
+
+
+def test_pushing_the_engaged_forks_past_the_heel_is_a_collision() -> None:
+    env = ForkliftPalletEnv(scene=open_floor())
+    env.reset(seed=0)
+    set_spread(env, SHORT_SPREAD_M)
+    _, _, terminated, _, info = travel(env, INSERT_M - 0.01)
+    assert not terminated and info["forks_in_pockets"]  # engaged: the blades may touch
+    _, _, terminated, _, info = drive(env, (0.5, 0.0, 0.0, 0.0), 12)  # heel into the face
+    assert terminated and info["forks_in_pockets"]
+    assert info["collision"] == ("forklift", "pallet:P")
+    heel = env.truck.x_m + FORKLIFT.heel_x_m
+    assert -0.5 * EPAL.length_m < heel <= -0.5 * EPAL.length_m + 0.5 * DT_S + 1e-9
+    env.close()
+
+
+@pytest.mark.parametrize(
+    ("link", "z_m", "counts"),
+    [
+        ("carriage", 0.10, True),  # carriage and backrest
+        ("chassis", 0.12, True),  # the mast is part of the chassis link
+        ("fork_left", 0.10, True),  # the shank, above the blade's top face
+        ("fork_right", FORKLIFT.insert_lift_m + FORKLIFT.fork_thickness_m, False),  # blade
+        ("fork_left", FORKLIFT.insert_lift_m, False),  # the blade's underside
+    ],
+)
+def test_only_the_blades_may_touch_the_engaged_pallet(link: str, z_m: float, counts: bool) -> None:
+    from forklift_env.contacts import MovingState
+    from forklift_env.world import Contact
+
+    env = ForkliftPalletEnv(scene=open_floor())
+    env.reset(seed=0)
+    monitor = env._monitor
+    assert monitor is not None
+    engaged = MovingState((0.0, 0.0, 0.0), FORKLIFT.insert_lift_m, 0.37, 0.0, 0.0, None, 0.0, True)
+    loose = MovingState((0.0, 0.0, 0.0), FORKLIFT.insert_lift_m, 0.37, 0.0, 0.0, None, 0.0, False)
+    contact = Contact("forklift", "pallet:P", link, "pallet", -0.01, (-0.6, 0.18, z_m))
+    assert monitor.counts(contact, engaged) == counts
+    assert monitor.counts(contact, loose)  # not engaged: every contact is a collision
+    env.close()
+
+
 def test_pocket_geometry() -> None:
     pockets = PocketGeometry(FORKLIFT, EPAL)
     pallet = (2.0, 1.0, 0.7)
@@ -471,7 +539,7 @@ def test_driving_into_a_wall_ends_the_episode_the_step_it_happens() -> None:
     tip = env.truck.x_m + FORKLIFT.fork_tip_x_m
     face = wall_x - 0.1
     assert face < tip <= face + step + 1e-9  # caught on the first step that touches
-    assert reward < -90.0  # collision_reward
+    assert reward <= -(DEFAULT_MAX_EPISODE_STEPS + 1)  # the default collision_reward
     env.close()
 
 
@@ -553,18 +621,20 @@ def test_compute_reward_is_vectorised_and_matches_step() -> None:
         assert isinstance(batch, np.ndarray) and batch.shape == (30,)
         assert np.array_equal(batch, np.array(rewards))
         # hindsight: the achieved goal as the desired one is a success
-        her = env.compute_reward(np.stack(achieved), np.stack(achieved), None)
-        assert np.all(her == 0.0)
+        her = np.asarray(
+            env.compute_reward(np.stack(achieved), np.stack(achieved), np.array(infos))
+        )
+        collided = np.array([i["collision"] is not None for i in infos])
+        assert np.all(her[~collided] == 0.0)
         env.close()
-    env = ForkliftPalletEnv(scene="thesis", reward_type="dense")
+    env = ForkliftPalletEnv(scene="thesis", reward_type="sparse", collision_reward=-100.0)
     a = np.array([1.0, 0.0, math.cos(2 * 0.1), math.sin(2 * 0.1), 1.0])
     d = np.array([0.0, 0.0, 1.0, 0.0, 1.0])
-    assert env.compute_reward(a, d, {"collision": None}) == pytest.approx(-(1.0 + 0.6 * 0.1))
-    assert env.compute_reward(a, d, {"collision": ("forklift", "bounds")}) == pytest.approx(
-        -(1.0 + 0.6 * 0.1) - 100.0
-    )
+    assert env.compute_reward(a, d, {"collision": None}) == -1.0
+    assert env.compute_reward(a, d, {"collision": ("forklift", "bounds")}) == -101.0
     flipped = np.array([0.0, 0.0, math.cos(2 * math.pi), math.sin(2 * math.pi), 1.0])
-    assert env.compute_reward(flipped, d) == pytest.approx(0.0, abs=1e-12)  # yaw + pi: same goal
+    assert env.compute_reward(flipped, d) == 0.0  # yaw + pi: the same goal
+    env.close()
 
 
 def test_tolerances_override_the_scene() -> None:

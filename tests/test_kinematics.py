@@ -128,3 +128,23 @@ def test_angle_helpers() -> None:
     for k in (-0.5, -0.1, 0.0, 0.2, 0.58):
         steer = steer_from_curvature(k, LIMITS.wheelbase_m)
         assert curvature_from_steer(steer, LIMITS.wheelbase_m) == pytest.approx(k)
+
+
+def test_one_step_steers_first_then_drives_the_arc_of_the_new_steering() -> None:
+    rate_step = LIMITS.steer_rate_radps * 0.05
+    truck = Truck(LIMITS, pose=(1.0, 2.0, 0.3), steer_rad=0.1)
+    truck.step(1.6, 0.1 + 0.5 * rate_step, 0.0, 0.0, 0.05)
+    steer = 0.1 + 0.5 * rate_step
+    expected = arc_end(1.0, 2.0, 0.3, 1.6 * 0.05, curvature_from_steer(steer, LIMITS.wheelbase_m))
+    assert truck.steer_rad == steer
+    assert truck.pose == expected  # exactly: the new steering, one arc
+    # the old steering's arc lands elsewhere: the order is observable
+    old = arc_end(1.0, 2.0, 0.3, 1.6 * 0.05, curvature_from_steer(0.1, LIMITS.wheelbase_m))
+    assert math.hypot(old[0] - expected[0], old[1] - expected[1]) > 1e-5
+    # a target beyond one step's rate: the steering moves by the rate, then the arc
+    truck = Truck(LIMITS, pose=(0.0, 0.0, 0.0))
+    truck.step(-2.0, LIMITS.max_steer_rad, 0.0, 0.0, 0.05)
+    assert truck.steer_rad == rate_step
+    assert truck.pose == arc_end(
+        0.0, 0.0, 0.0, -0.1, curvature_from_steer(rate_step, LIMITS.wheelbase_m)
+    )
