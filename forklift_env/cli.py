@@ -30,6 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="A pybullet forklift that picks up EPAL pallets: plan, synthesise grasps, "
         "run headless episodes.",
     )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     scene_help = (
         "scene file, built-in name (" + ", ".join(builtin_scene_names()) + ") or random:<seed>"
@@ -67,6 +68,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     del batch  # its arguments are parsed by _batch
 
+    record = sub.add_parser(
+        "record",
+        help="expert episodes of a task as a Minari dataset (forklift-env record --help)",
+        add_help=False,
+    )
+    del record  # its arguments are parsed by _record
+
     sub.add_parser("scenes", help="list the built-in scenes")
     models = sub.add_parser("models", help="list the truck models and pallet types")
     models.add_argument("--json", help="write them as JSON here ('-': standard output)")
@@ -79,6 +87,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     words = list(sys.argv[1:] if argv is None else argv)
     if words[:1] == ["batch"]:
         return _batch(words[1:])
+    if words[:1] == ["record"]:
+        return _record(words[1:])
     parser = build_parser()
     args = parser.parse_args(words)
     try:
@@ -277,6 +287,77 @@ def _batch(argv: Sequence[str]) -> int:
         return report.stop_status
     delivered = all(r["delivered"] for r in report.results)
     return EXIT_OK if delivered and report.complete and not report.failed else EXIT_NOT_ACHIEVED
+
+
+def _version() -> str:
+    from forklift_env import __version__
+
+    return __version__
+
+
+def record_parser() -> argparse.ArgumentParser:
+    """The arguments of ``forklift-env record``."""
+    parser = argparse.ArgumentParser(
+        prog="forklift-env record",
+        description="Record expert episodes (PlannerAgent.for_env) of a task as a Minari "
+        "dataset (needs the datasets extra: pip install 'forklift-env[datasets]').",
+    )
+    parser.add_argument("--env", required=True, help="task id, e.g. ForkliftPick-v0")
+    where = parser.add_mutually_exclusive_group(required=True)
+    where.add_argument(
+        "--scene", help="every episode on this scene (file, built-in, random:<seed>)"
+    )
+    where.add_argument("--random", type=int, help="cycle through N random scenes")
+    parser.add_argument("--first", type=int, default=0, help="seed of the first random scene")
+    parser.add_argument("--episodes", type=int, required=True, help="number of episodes")
+    parser.add_argument("--dataset-id", required=True, help="e.g. forklift/pick-expert-v0")
+    parser.add_argument("--seed", type=int, default=0, help="reset seed of episode 0 (default 0)")
+    return parser
+
+
+def _record(argv: Sequence[str]) -> int:
+    """``forklift-env record``: episodes of ``record_episode``, written by ``write_dataset``
+    (``forklift_env.record``). Exit 0 iff every episode succeeded."""
+    parser = record_parser()
+    args = parser.parse_args(argv)
+    if args.random is not None and args.random < 1:
+        parser.error("--random must be >= 1")
+    if args.first < 0 or args.seed < 0:
+        parser.error("--first and --seed must be >= 0")
+    if args.episodes < 1:
+        parser.error("--episodes must be >= 1")
+    try:
+        import minari  # noqa: F401
+    except ImportError:
+        print(
+            f"{parser.prog}: error: Minari is not installed: pip install 'forklift-env[datasets]'",
+            file=sys.stderr,
+        )
+        return EXIT_BAD_INPUT
+    from forklift_env.record import RecordError, record_dataset
+
+    if args.scene is not None:
+        scenes = [args.scene]
+    else:
+        scenes = [f"random:{args.first + i}" for i in range(args.random)]
+    try:
+        for source in scenes:
+            load_scene(source)  # bad input fails before any episode runs
+        path, records = record_dataset(args.env, scenes, args.episodes, args.dataset_id, args.seed)
+    except (SceneError, RecordError) as exc:
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    for r in records:
+        if not r.success:
+            print(
+                f"not successful: episode {r.index} ({r.scene}, seed {r.seed}): {r.failure or 'expert episode failed'}"
+            )
+    ok = sum(r.success for r in records)
+    steps = sum(r.steps for r in records)
+    print(
+        f"wrote {args.dataset_id} to {path}: {len(records)} episodes, {steps} steps, success {ok}/{len(records)}"
+    )
+    return EXIT_OK if ok == len(records) else EXIT_NOT_ACHIEVED
 
 
 if __name__ == "__main__":  # pragma: no cover

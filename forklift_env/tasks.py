@@ -311,11 +311,21 @@ def collided(info: Any, shape: tuple[int, ...]) -> FloatArray:
     return _shaped(flags, shape)
 
 
+_MISSING_INFO = (
+    "the dense reward needs each step's info with its 'previous_achieved_goal' and stage "
+    "distances (stable-baselines3's HerReplayBuffer: replay_buffer_kwargs="
+    "{'copy_info_dict': True}); or use reward_type='sparse'"
+)
+
+
 def _previous_goals(info: Any, shape: tuple[int, ...], n: int) -> FloatArray:
+    infos = [info] if isinstance(info, Mapping) else _flat(info)
+    if not all(isinstance(i, Mapping) and PREVIOUS_GOAL_KEY in i for i in infos):
+        raise ValueError(_MISSING_INFO)
     if isinstance(info, Mapping):
         prev = np.asarray(info[PREVIOUS_GOAL_KEY], dtype=np.float64)
         return np.broadcast_to(prev, (*shape, n))
-    rows = [np.asarray(i[PREVIOUS_GOAL_KEY], dtype=np.float64) for i in _flat(info)]
+    rows = [np.asarray(i[PREVIOUS_GOAL_KEY], dtype=np.float64) for i in infos]
     stacked = np.stack(rows) if rows else np.zeros((0, n))
     if stacked.shape[0] == int(np.prod(shape)):
         return stacked.reshape((*shape, n))
@@ -346,10 +356,7 @@ def compute_reward(
         reward = np.where(success, 0.0, -1.0)
     else:
         if info is None:
-            raise ValueError(
-                "the dense reward needs the step's info (its 'previous_achieved_goal' and "
-                "stage distances); pass info, or use reward_type='sparse'"
-            )
+            raise ValueError(_MISSING_INFO)
         n = task_spec(task).goal_size
         before = goal_errors(task, _previous_goals(info, shape, n), desired_goal)
         d_now = goal_distance_m(task, errors) + _info_array(info, STAGE_KEY, shape, 0.0)

@@ -235,8 +235,10 @@ def test_relabelled_rewards_match_step_rewards(env_id: str, reward_type: str) ->
 def test_dense_reward_without_info_is_an_error() -> None:
     env = ForkliftPalletEnv(scene="thesis", task="approach")
     g = np.zeros(5)
-    with pytest.raises(ValueError, match="needs the step's info"):
+    with pytest.raises(ValueError, match="needs each step's info"):
         env.compute_reward(g, g + 1.0, None)
+    with pytest.raises(ValueError, match="copy_info_dict"):
+        env.compute_reward(np.stack([g, g]), np.stack([g, g]), [{}, {}])
     with pytest.raises(ValueError, match="task must be one of"):
         ForkliftPalletEnv(scene="thesis", task="lift")
     env.close()
