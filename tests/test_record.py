@@ -5,6 +5,7 @@ from __future__ import annotations
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -98,7 +99,7 @@ def test_an_interrupted_write_leaves_no_dataset(
 
 
 def test_info_arrays_keep_every_key_or_refuse() -> None:
-    infos = [
+    infos: list[dict[str, Any]] = [
         {"collision": None, "x": 1.0, "flag": True},
         {"collision": ("forklift", "obstacle:0:wall"), "x": 2.0, "flag": False},
     ]
