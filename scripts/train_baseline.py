@@ -81,13 +81,30 @@ def sac(args: argparse.Namespace) -> None:
     from stable_baselines3 import SAC, HerReplayBuffer
     from stable_baselines3.common.callbacks import BaseCallback
 
+    from forklift_env.tasks import PREVIOUS_GOAL_KEY, PREVIOUS_STAGE_KEY, STAGE_KEY
+
+    class LeanInfoHer(HerReplayBuffer):
+        """HER that keeps (and copies for relabelling) only the info keys the reward
+        reads: the collision and the dense reward's shaping terms."""
+
+        KEYS = ("collision", PREVIOUS_GOAL_KEY, STAGE_KEY, PREVIOUS_STAGE_KEY)
+
+        def add(
+            self, obs: Any, next_obs: Any, action: Any, reward: Any, done: Any, infos: Any
+        ) -> None:
+            lean = [{k: i[k] for k in self.KEYS if k in i} for i in infos]
+            for full, small in zip(infos, lean, strict=True):
+                if "TimeLimit.truncated" in full:
+                    small["TimeLimit.truncated"] = full["TimeLimit.truncated"]
+            super().add(obs, next_obs, action, reward, done, lean)
+
     torch.set_num_threads(1)
     env = make_env(args.env, args.scene, args.max_episode_steps)
     eval_env = make_env(args.env, args.scene, args.max_episode_steps)
     model = SAC(
         "MultiInputPolicy",
         env,
-        replay_buffer_class=HerReplayBuffer,
+        replay_buffer_class=LeanInfoHer,
         # the dense reward's shaping reads each step's info (previous achieved goal)
         replay_buffer_kwargs={
             "n_sampled_goal": 4,
@@ -191,7 +208,7 @@ def bc(args: argparse.Namespace) -> None:
             opt.zero_grad()
             loss.backward()
             opt.step()
-            total += float(loss) * len(idx)
+            total += loss.item() * len(idx)
         if epoch % max(1, args.epochs // 5) == 0 or epoch == args.epochs - 1:
             print(f"epoch {epoch:4d}  loss {total / n:.5f}", flush=True)
 
@@ -272,7 +289,7 @@ def plot(args: argparse.Namespace) -> None:
     print(f"wrote {args.png}")
 
 
-def main() -> None:
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for name in ("sac", "bc", "speed"):
@@ -304,7 +321,12 @@ def main() -> None:
     pl.add_argument("runs", nargs="+", help="run folders with curve.csv")
     pl.add_argument("--png", required=True)
     pl.add_argument("--title", default="SAC + HER, 100,000 env steps")
-    args = parser.parse_args()
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if getattr(args, "steps", 1) < 1 or not math.isfinite(getattr(args, "lr", 1.0)):
         parser.error("--steps must be >= 1")
     {"sac": sac, "bc": bc, "speed": speed, "plot": plot}[args.command](args)

@@ -9,14 +9,17 @@ ROOT = Path(__file__).resolve().parent.parent
 README = (ROOT / "README.md").read_text(encoding="utf-8")
 
 
-def test_python_snippets_run(capsys) -> None:
+def test_python_snippets_run(capsys, tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
     blocks = re.findall(r"```python\n(.*?)```", README, re.S)
     assert len(blocks) >= 3
-    namespace: dict[str, object] = {}
     for i, block in enumerate(blocks):
+        namespace: dict[str, object] = {}  # each snippet runs on its own
         exec(compile(block, f"README.md python block {i}", "exec"), namespace)
-    # the agent snippet prints the delivery verdict
-    assert "True None" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    # the agent snippets print their verdicts; the dataset snippet what Minari loaded
+    assert out.count("True None") >= 2
+    assert "3 ForkliftPick-v0" in out and "True [b'' b'']" in out
 
 
 def test_ci_runs_the_readme_test_command() -> None:
