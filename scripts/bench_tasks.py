@@ -71,8 +71,12 @@ def main() -> None:
         f"{'id':22s} {'success':>9s} {'collisions':>10s} {'steps med':>9s} {'p95':>5s} "
         f"{'max':>5s} {'horizon':>7s} {'max/horizon':>11s} {'plan s':>7s}"
     )
+    results: dict[str, list[dict[str, object]]] = {i: [] for i in args.ids}
+    for k in range(args.scenes):  # scenes outside: one reference plan per scene
+        for env_id in args.ids:
+            results[env_id].append(run_one(env_id, args.first + k))
     for env_id in args.ids:
-        rows = [run_one(env_id, args.first + k) for k in range(args.scenes)]
+        rows = results[env_id]
         ok = [r for r in rows if r["success"]]
         steps = np.array([r["steps"] for r in ok], dtype=float)
         plan = np.array([r["plan_s"] for r in rows if r["steps"]], dtype=float)

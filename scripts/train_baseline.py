@@ -117,7 +117,7 @@ def sac(args: argparse.Namespace) -> None:
         batch_size=args.batch,
         gamma=args.gamma,
         tau=0.05,
-        policy_kwargs={"net_arch": [256, 256]},
+        policy_kwargs={"net_arch": [args.width, args.width]},
         seed=args.seed,
         verbose=0,
         device="cpu",
@@ -302,7 +302,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--eval-every", type=int, default=5_000)
     s.add_argument("--eval-episodes", type=int, default=20)
     s.add_argument("--learning-starts", type=int, default=1_000)
-    s.add_argument("--batch", type=int, default=256)
+    s.add_argument("--batch", type=int, default=128)
+    s.add_argument("--width", type=int, default=128, help="units of the two hidden layers")
     s.add_argument("--lr", type=float, default=1e-3)
     s.add_argument("--gamma", type=float, default=0.95)
     s.add_argument("--max-episode-steps", type=int, default=None)

@@ -31,3 +31,4 @@ def test_package_finds_assets_and_scenes_from_any_folder(tmp_path: Path) -> None
     for key in ("urdf", "pallet"):
         assert Path(info[key]).is_file()
     assert "forklift" in info["bodies"] and "pallet:M1" in info["bodies"]
+    assert (Path(info["package"]).parent / "py.typed").is_file()  # typed for mypy users
