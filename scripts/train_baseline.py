@@ -114,6 +114,8 @@ def sac(args: argparse.Namespace) -> None:
         learning_rate=args.lr,
         buffer_size=min(1_000_000, args.steps),
         learning_starts=min(args.learning_starts, max(1, args.steps // 2)),
+        train_freq=args.train_freq,
+        gradient_steps=1,
         batch_size=args.batch,
         gamma=args.gamma,
         tau=0.05,
@@ -304,6 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--learning-starts", type=int, default=1_000)
     s.add_argument("--batch", type=int, default=128)
     s.add_argument("--width", type=int, default=128, help="units of the two hidden layers")
+    s.add_argument("--train-freq", type=int, default=4, help="env steps per gradient step")
     s.add_argument("--lr", type=float, default=1e-3)
     s.add_argument("--gamma", type=float, default=0.95)
     s.add_argument("--max-episode-steps", type=int, default=None)
