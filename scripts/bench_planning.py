@@ -35,6 +35,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -146,7 +147,7 @@ def project_planner(q: Query, cfg: PlannerConfig) -> Answer:
     return Answer(True, dt, best.length_m, best.poses)
 
 
-def ompl_planner(kind: str, seconds: float, seed: int) -> Callable[[Query], Answer]:
+def ompl_planner(kind: str, seconds: float) -> Callable[[Query], Answer]:
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -154,7 +155,6 @@ def ompl_planner(kind: str, seconds: float, seed: int) -> Callable[[Query], Answ
     ou.setLogLevel(ou.LOG_ERROR)
 
     def solve(q: Query) -> Answer:
-        ou.RNG.setSeed(seed)
         space = ob.ReedsSheppStateSpace(q.radius_m)
         b = ob.RealVectorBounds(2)
         b.setLow(0, q.bounds[0])
@@ -203,6 +203,60 @@ def ompl_planner(kind: str, seconds: float, seed: int) -> Callable[[Query], Answ
     return solve
 
 
+def thesis_check() -> None:
+    """The measurements behind the README's thesis comparison."""
+    import dataclasses
+
+    from planners import dubins
+    from planners.geometry import boxes_placed
+    from planners.poses import relative
+
+    scene = load_scene("thesis")
+    spaces = SceneSpaces(scene)
+    plan = plan_scene(scene, PlannerConfig(families=("dubins",), tabulate_all=True))
+    g = plan.grasps[0]
+    pit = relative(g.pose, scene.task_pallet.pose)
+    fn = spaces.transfer(pit, g.spread_m)
+    q_g = (6.0, 2.5, 0.5 * math.pi)  # the thesis reads q_G as the truck's pose
+    path = next(
+        c
+        for c in dubins.candidates(g.pose, q_g, scene.forklift.min_turn_radius_m)
+        if c.word == "LSL"
+    )
+    poses = path.sample(0.05)
+    refined: Any = fn  # the planner's test: C-space, exact where it is unsure
+    coarse = np.asarray(refined.coarse(poses), dtype=np.bool_)
+    exact = np.asarray(refined.exact(poses), dtype=np.bool_)
+    dist = np.hypot(poses[:, 0] - g.pose[0], poses[:, 1] - g.pose[1])
+    print(
+        f"thesis LSL from the left grasp to q_G {q_g[:2]} (the truck's pose): "
+        f"{path.length:.2f} m, {len(poses)} samples at 5 cm; the 0.1 m C-space rejects "
+        f"{int((~coarse).sum())} ({dist[~coarse].min():.2f}-{dist[~coarse].max():.2f} m "
+        f"from the grasp), the exact box test {int((~exact).sum())}; the planner's test: "
+        f"{'free' if bool(np.asarray(fn(poses)).all()) else 'colliding'}"
+    )
+    legs = [(s.kind, s.word, round(s.length_m, 2)) for s in plan.segments if s.word]
+    print(f"Dubins words only, pallet goal {scene.task.goal}: {plan.reason or 'plan'} {legs}")
+    for half in (12.0, 12.8):
+        sc = dataclasses.replace(scene, bounds=(-half, -half, half, half))
+        p = plan_scene(sc, PlannerConfig(families=("dubins",), tabulate_all=True, search=None))
+        free = [
+            f"g{t.grasp_index} {t.word} {t.length_m:.1f}" for t in p.trials("transit") if t.feasible
+        ]
+        print(f"floor ±{half} m: free Dubins transits {free}")
+    first = next(
+        t.first_collision
+        for t in plan.trials("transit")
+        if t.word == "LSR" and t.grasp_index == 0 and t.first_collision
+    )
+    parts = spaces.truck.parts(spaces.truck.insert_lift_m, g.spread_m)
+    xy = np.vstack([b.footprint() for b in boxes_placed(parts, first)])
+    print(
+        f"left grasp LSR first collision {tuple(round(v, 2) for v in first)}: the truck spans "
+        f"x {xy[:, 0].min():.2f}..{xy[:, 0].max():.2f} (floor from x = -12)"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", nargs="*", default=["thesis", "aisles", "loading"])
@@ -212,7 +266,12 @@ def main() -> None:
     ap.add_argument("--rrtstar-time", type=float, default=10.0)
     ap.add_argument("--budget-s", type=float, default=900.0)
     ap.add_argument("--no-ompl", action="store_true")
+    ap.add_argument("--thesis", action="store_true", help="the thesis comparison only")
     args = ap.parse_args()
+    if args.thesis:
+        thesis_check()
+        sys.stdout.flush()
+        os._exit(0)
     t_begin = time.perf_counter()
     names = list(args.scenes) + [f"random:{args.first + i}" for i in range(args.random)]
     cfg = PlannerConfig()
@@ -223,9 +282,12 @@ def main() -> None:
         except ImportError:
             print("ompl not installed (pip install '.[bench]'): the project's planner only")
         else:
-            planners["RRTConnect+simplify"] = ompl_planner("RRTConnect+simplify", args.ompl_time, 1)
-            planners["RRT*"] = ompl_planner("RRT*", args.rrtstar_time, 1)
-            planners["BIT*"] = ompl_planner("BIT*", args.ompl_time, 1)
+            from ompl import util as ou
+
+            ou.RNG.setSeed(1)  # once, before any sampling (OMPL's seed is process-wide)
+            planners["RRTConnect+simplify"] = ompl_planner("RRTConnect+simplify", args.ompl_time)
+            planners["RRT*"] = ompl_planner("RRT*", args.rrtstar_time)
+            planners["BIT*"] = ompl_planner("BIT*", args.ompl_time)
     results: dict[str, list[Answer]] = {k: [] for k in planners}
     queries: list[Query] = []
     not_run = 0

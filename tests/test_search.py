@@ -19,6 +19,7 @@ from planners.search import (
     REASON_TIMEOUT,
     FreeGrid,
     SearchConfig,
+    SearchResult,
     holonomic_distance,
     hybrid_astar,
 )
@@ -175,40 +176,18 @@ def test_a_goal_nobody_can_reach_fails_cleanly() -> None:
 def test_work_budgets_and_the_safety_net() -> None:
     fn = rectangle_collision_fn(TRUCK_RECT, WALL)
     grid = FreeGrid.from_collision_fn(fn, BOUNDS, 0.2, 16)
-    runs = [
-        hybrid_astar(
-            START,
-            [GOAL],
-            RADIUS_M,
-            BOUNDS,
-            fn,
-            SearchConfig(max_expansions=7, analytic_every=1000),
-            free_grid=grid,
-        )
-        for _ in range(2)
-    ]
+
+    def search(**limits: float) -> SearchResult:
+        cfg = SearchConfig(analytic_every=1000, **limits)  # type: ignore[arg-type]
+        return hybrid_astar(START, [GOAL], RADIUS_M, BOUNDS, fn, cfg, free_grid=grid)
+
+    runs = [search(max_expansions=7) for _ in range(2)]
     # a work budget: exactly that many expansions, the same nodes every time
     assert all(r.reason == REASON_EXPANSIONS and r.nodes_expanded == 7 for r in runs)
     assert runs[0].nodes_stored == runs[1].nodes_stored
-    r = hybrid_astar(
-        START,
-        [GOAL],
-        RADIUS_M,
-        BOUNDS,
-        fn,
-        SearchConfig(safety_time_s=1e-12, analytic_every=1000),
-        free_grid=grid,
-    )
+    r = search(safety_time_s=1e-12)
     assert r.reason == REASON_TIMEOUT and r.nodes_expanded == 0
-    r = hybrid_astar(
-        START,
-        [GOAL],
-        RADIUS_M,
-        BOUNDS,
-        fn,
-        SearchConfig(max_nodes=50, analytic_every=1000),
-        free_grid=grid,
-    )
+    r = search(max_nodes=50)
     # one batch of expansions past the cap at most (six primitives each)
     assert r.reason == REASON_NODES and r.nodes_stored <= 50 + 6 * SearchConfig().expand_batch
 
