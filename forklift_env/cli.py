@@ -256,6 +256,31 @@ def _run(scene_source: Any, seed: int, json_path: Any, png_path: Any, gif_path: 
     return EXIT_OK if result["delivered"] else EXIT_NOT_ACHIEVED
 
 
+def _engine_options(parser: argparse.ArgumentParser) -> None:
+    """``--workers``, ``--ray [ADDRESS]`` and ``--max-retries`` of ``batch`` and ``record``."""
+    parser.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="processes (default 1), or the CPUs of a local Ray instance (default 2)",
+    )
+    parser.add_argument(
+        "--ray",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="ADDRESS",
+        help="run the episodes as Ray tasks: on the cluster at ADDRESS (or RAY_ADDRESS), "
+        "else on a new local Ray instance (needs the ray extra)",
+    )
+    parser.add_argument(
+        "--max-retries",
+        type=int,
+        default=DEFAULT_MAX_RETRIES,
+        help="runs again of an episode whose worker died (default %(default)s)",
+    )
+
+
 def _batch(argv: Sequence[str]) -> int:
     """``forklift-env batch``: ``--scenes`` and/or ``--random N [--first K]`` (the scenes
     ``random:K`` .. ``random:K+N-1``), ``--seed``/``--repeat``, ``--workers``, ``--ray
@@ -278,27 +303,7 @@ def _batch(argv: Sequence[str]) -> int:
         default=1,
         help="episodes per scene, seeds SEED, SEED+1, ... (default 1)",
     )
-    parser.add_argument(
-        "--workers",
-        type=int,
-        default=None,
-        help="processes (default 1), or the CPUs of a local Ray instance (default 2)",
-    )
-    parser.add_argument(
-        "--ray",
-        nargs="?",
-        const="",
-        default=None,
-        metavar="ADDRESS",
-        help="run the episodes as Ray tasks: on the cluster at ADDRESS (or RAY_ADDRESS), "
-        "else on a new local Ray instance (needs the ray extra)",
-    )
-    parser.add_argument(
-        "--max-retries",
-        type=int,
-        default=DEFAULT_MAX_RETRIES,
-        help="runs again of an episode whose worker died (default %(default)s)",
-    )
+    _engine_options(parser)
     parser.add_argument(
         "--json", help="write the batch (every result, retries, failures) as JSON here"
     )
@@ -372,7 +377,27 @@ def record_parser() -> argparse.ArgumentParser:
     parser.add_argument("--episodes", type=int, required=True, help="number of episodes")
     parser.add_argument("--dataset-id", required=True, help="e.g. forklift/pick-expert-v0")
     parser.add_argument("--seed", type=int, default=0, help="reset seed of episode 0 (default 0)")
+    _engine_options(parser)
     return parser
+
+
+def _record_on(args: argparse.Namespace, scenes: list[str]) -> tuple[Any, list[Any]]:
+    """``record_dataset`` in this process, on a local pool (``--workers``) or on Ray; the
+    episodes are the same whichever runs them, and the dataset is written once, whole."""
+    from forklift_env.batch import LocalPool
+    from forklift_env.distributed import RayEngine, ray_session, record_runner, run_record
+    from forklift_env.record import record_dataset
+
+    def record(run: Any) -> tuple[Any, list[Any]]:
+        return record_dataset(args.env, scenes, args.episodes, args.dataset_id, args.seed, run)
+
+    if args.ray is not None:
+        with ray_session(args.ray or None, args.workers or 2):
+            engine = RayEngine(args.ray or None, args.workers or 2, args.max_retries, run_record)
+            return record(record_runner(engine))
+    if (args.workers or 1) > 1:
+        return record(record_runner(LocalPool(args.workers, args.max_retries, run_record)))
+    return record(None)
 
 
 def _record(argv: Sequence[str]) -> int:
@@ -386,6 +411,8 @@ def _record(argv: Sequence[str]) -> int:
         parser.error("--first and --seed must be >= 0")
     if args.episodes < 1:
         parser.error("--episodes must be >= 1")
+    if (args.workers or 1) < 1 or args.max_retries < 0:
+        parser.error("--workers must be >= 1, --max-retries >= 0")
     try:
         import minari  # noqa: F401
     except ImportError:
@@ -394,7 +421,8 @@ def _record(argv: Sequence[str]) -> int:
             file=sys.stderr,
         )
         return EXIT_BAD_INPUT
-    from forklift_env.record import RecordError, record_dataset
+    from forklift_env.distributed import RayUnavailable
+    from forklift_env.record import RecordError
 
     if args.scene is not None:
         scenes = [args.scene]
@@ -403,9 +431,12 @@ def _record(argv: Sequence[str]) -> int:
     try:
         for source in scenes:
             load_scene(source)  # bad input fails before any episode runs
-        path, records = record_dataset(args.env, scenes, args.episodes, args.dataset_id, args.seed)
+        path, records = _record_on(args, scenes)
     except (SceneError, RecordError) as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except RayUnavailable as exc:
+        print(f"{parser.prog}: error: --ray: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     for r in records:
         if not r.success:

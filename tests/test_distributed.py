@@ -16,6 +16,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from forklift_env.batch import (
@@ -303,3 +304,52 @@ def test_rllib_trains_with_two_env_runners(ray_instance: None) -> None:
     assert [int(row[0]) for row in rows] == [1, 2]
     assert [int(row[1]) for row in rows] == [200, 400]  # env steps sampled, in total
     assert int(rows[-1][2]) >= 4  # episodes of 100 steps ended
+
+
+def _episodes(minari: Any, dataset_id: str) -> list[Any]:
+    return list(minari.load_dataset(dataset_id).iterate_episodes())
+
+
+def _same_episode(a: Any, b: Any) -> bool:
+    arrays = [(a.actions, b.actions), (a.rewards, b.rewards)]
+    arrays += [(a.terminations, b.terminations), (a.truncations, b.truncations)]
+    arrays += [(a.observations[k], b.observations[k]) for k in a.observations]
+    arrays += [(a.infos[k], b.infos[k]) for k in a.infos]
+    same_keys = a.observations.keys() == b.observations.keys() and a.infos.keys() == b.infos.keys()
+    return same_keys and all(np.array_equal(x, y) for x, y in arrays)
+
+
+def test_record_on_ray_writes_the_dataset_the_local_run_writes(
+    ray_instance: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import minari
+
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    args = ["record", "--env", "ForkliftApproach-v0", "--scene", "thesis", "--episodes", "2"]
+    assert main([*args, "--dataset-id", "forklift/local-v0"]) == 0
+    assert main([*args, "--dataset-id", "forklift/ray-v0", "--ray"]) == 0
+    local, on_ray = _episodes(minari, "forklift/local-v0"), _episodes(minari, "forklift/ray-v0")
+    assert len(local) == len(on_ray) == 2
+    assert all(_same_episode(a, b) for a, b in zip(local, on_ray, strict=True))
+
+
+def _fail_first(spec: Any) -> Any:
+    from forklift_env.distributed import run_record
+
+    if spec.index == 0:
+        raise RuntimeError("this episode breaks")
+    return run_record(spec)
+
+
+def test_a_record_that_loses_an_episode_leaves_no_dataset(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from forklift_env.distributed import record_runner
+    from forklift_env.record import RecordError, record_dataset
+
+    root = tmp_path / "datasets"
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    run = record_runner(LocalPool(1, function=_fail_first))
+    with pytest.raises(RecordError, match="episode 0 .* failed after 1 attempt"):
+        record_dataset("ForkliftApproach-v0", ["thesis"], 2, "forklift/broken-v0", 0, run, False)
+    assert not root.exists() or not list(root.rglob("*.hdf5"))
