@@ -245,12 +245,21 @@ def test_a_killed_ray_worker_costs_a_retry_of_its_episode(
     def episode_worker(ppid: int, cmdline: str) -> bool:
         return cmdline.startswith(f"ray::{TASK_NAME}")
 
-    report, killed = _batch_with_a_kill(specs, RayEngine(max_retries=2), episode_worker)
-    assert killed is not None
-    assert report.complete and not report.failed
-    assert len(report.retried) == 1 and report.retried[0]["attempt"] == 1
-    assert "WorkerCrashedError" in report.retried[0]["error"]
-    assert [without_timings(r) for r in report.results] == local
+    # a kill can land just after a task returned, before Ray renames the idle worker: that
+    # batch owes no retry, so the kill is repeated (at most three batches) until one hits a
+    # running episode; every batch must still be complete and equal to the local pool
+    retried: list[dict[str, Any]] = []
+    for _ in range(3):
+        report, killed = _batch_with_a_kill(specs, RayEngine(max_retries=2), episode_worker)
+        assert killed is not None
+        assert report.complete and not report.failed
+        assert [without_timings(r) for r in report.results] == local
+        assert len(report.retried) <= 1
+        retried = report.retried
+        if retried:
+            break
+    assert len(retried) == 1 and retried[0]["attempt"] == 1
+    assert "WorkerCrashedError" in retried[0]["error"]
 
 
 def test_a_killed_pool_worker_costs_a_retry_of_the_episodes_in_flight(
