@@ -516,6 +516,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
 
     def _reset_episode_state(self) -> None:
         self.steps = 0
+        self._ended = False  # terminated or truncated: step() refuses until reset()
         self.pallet_pose: Pose = (0.0, 0.0, 0.0)
         self.pallet_z_m = 0.0
         self.carried: Pose | None = None
@@ -741,9 +742,15 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
     def step(
         self, action: Any
     ) -> tuple[dict[str, NDArray[np.float32]], SupportsFloat, bool, bool, dict[str, Any]]:
-        """Advance ``DT_S`` seconds under ``action`` (see Action Space)."""
+        """Advance ``DT_S`` seconds under ``action`` (see Action Space). Once an episode
+        has ended (terminated or truncated) ``step`` raises ``RuntimeError`` and moves
+        nothing until ``reset()``."""
         if self._world is None or self._monitor is None or self.scene is None:
             raise RuntimeError("call reset() before step() (or the env is closed)")
+        if self._ended:
+            raise RuntimeError(
+                "step() after the episode ended (terminated or truncated): call reset() first"
+            )
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (4,):
             raise ValueError(f"action must have shape (4,), got {a.shape}")
@@ -785,6 +792,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             and self.max_episode_steps is not None
             and self.steps >= self.max_episode_steps
         )
+        self._ended = terminated or bool(truncated)
         if self.render_mode == "human":
             self.render()
         return observation, reward, terminated, bool(truncated), info

@@ -373,3 +373,29 @@ def test_batch_workers_are_capped_at_the_cpus(monkeypatch: pytest.MonkeyPatch, c
     monkeypatch.setattr(batch, "run_batch", record)
     cli.main(["batch", "--random", "3", "--workers", "1000"])
     assert engines[0].workers == cli.usable_cpus() < 1000
+
+
+def test_step_after_the_episode_ended_is_an_error() -> None:
+    from forklift_env.env import ForkliftPalletEnv
+
+    numbers: dict[str, Any] = {  # numpy scalars are numbers too
+        "tolerance_position_m": np.float32(0.1),
+        "tolerance_yaw_rad": np.float64(0.1),
+        "collision_reward": np.float32(-5.0),
+    }
+    env = ForkliftPalletEnv(scene="thesis", max_episode_steps=3, **numbers)
+    try:
+        env.reset(seed=0)
+        action = np.array([1.0, 0.0, 0.0, 0.0], dtype=np.float32)
+        for _ in range(3):
+            _, _, terminated, truncated, _ = env.step(action)
+        assert truncated and not terminated
+        where = (env.truck.x_m, env.truck.y_m)
+        with pytest.raises(RuntimeError, match=r"after the episode ended .* call reset\(\)"):
+            env.step(action)
+        assert (env.truck.x_m, env.truck.y_m) == where
+        env.reset(seed=0)
+        env.step(action)  # a new episode steps again
+        assert env.tolerance_position_m == pytest.approx(0.1)
+    finally:
+        env.close()

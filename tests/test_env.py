@@ -69,7 +69,7 @@ def travel(env: ForkliftPalletEnv, distance_m: float, speed_mps: float = 0.5) ->
     n = int(math.floor(abs(distance_m) / (speed_mps * DT_S)))
     out = drive(env, (math.copysign(speed_mps, distance_m), 0.0, 0.0, 0.0), n)
     rest = abs(distance_m) - n * speed_mps * DT_S
-    if rest > 1e-12:
+    if rest > 1e-12 and not (out is not None and (out[2] or out[3])):  # not past the end
         out = drive(env, (math.copysign(rest / DT_S, distance_m), 0.0, 0.0, 0.0), 1)
     return out
 
