@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 from forklift_env.frames import rectangle_union, truck_rectangle, world_aabb
 from forklift_env.kinematics import arc_end
@@ -17,9 +17,15 @@ from forklift_env.scene import Scene
 from forklift_env.world import CONTACT_DISTANCE_M, FORKLIFT_NAME, PALLET_PREFIX, Contact, World
 from planners.poses import Pose, compose, wrap_angle
 
+#: A world-axis box (xmin, ymin, xmax, ymax) in m.
+Box = tuple[float, float, float, float]
+
 #: Conservative advancement never moves less than this (m) between two contact queries;
 #: thinner than any part in the warehouse (the thinnest, a pallet board, is 22 mm).
 MIN_ADVANCE_M = 0.005
+#: How much larger (m, on every side) than a step's swept box the broad phase remembers a
+#: box with nothing near: the next steps inside it need no broad phase.
+FREE_BOX_SLACK_M = 0.5
 #: Links of the truck that may touch the pallet they are engaged in (their blades only).
 FORK_LINKS = frozenset({"fork_left", "fork_right"})
 #: A fork link's contact with the engaged pallet counts when its point lies this far (m)
@@ -27,8 +33,7 @@ FORK_LINKS = frozenset({"fork_left", "fork_right"})
 SHANK_TOLERANCE_M = 0.005
 
 
-@dataclass(frozen=True)
-class MovingState:
+class MovingState(NamedTuple):
     """The bodies that move in one step: truck pose and joints, the carried pallet (its
     pose relative to the truck and the height of its underside), and what may touch."""
 
@@ -64,7 +69,8 @@ class ContactMonitor:
 
     def __init__(self, world: World, scene: Scene, margin_m: float) -> None:
         self.world = world
-        self.margin_m = margin_m
+        self._free_box: Box | None = None  # nothing comes within margin_m of it
+        self._margin_m = margin_m
         self.task_body = PALLET_PREFIX + scene.task.pallet
         self.truck_rect_m = truck_rectangle(scene.forklift.model)
         self.fork_thickness_m = scene.forklift.model.fork_thickness_m
@@ -76,11 +82,21 @@ class ContactMonitor:
                 continue
             lo, hi = world.aabb(name)
             self.static.append((name, float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])))
-        self.all_bodies = tuple(world.body_names)
         self.task_aabb: tuple[float, float, float, float] | None = None
         self.clearance_m = 0.0
-        self._ignore_cache: dict[tuple[bool, tuple[str, ...]], tuple[tuple[str, str], ...]] = {}
+        self._boxes: dict[tuple[Pose, tuple[float, float, float, float]], Box] = {}
         self._synced: MovingState | None = None
+
+    @property
+    def margin_m(self) -> float:
+        """Distance (m) within which the broad phase keeps bodies and the narrow phase
+        measures clearances."""
+        return self._margin_m
+
+    @margin_m.setter
+    def margin_m(self, value: float) -> None:
+        self._margin_m = value
+        self._free_box = None
 
     # ------------------------------------------------------------------ geometry
 
@@ -89,6 +105,7 @@ class ContactMonitor:
         self.world.set_pallet(self.task_body[len(PALLET_PREFIX) :], pose, 0.0)
         hx, hy = self.pallet_half_m
         self.task_aabb = world_aabb(pose, (-hx, hx, -hy, hy))
+        self._free_box = None
 
     def carry_task_pallet(self) -> None:
         """The task pallet is carried: it moves with the truck from now on."""
@@ -106,6 +123,17 @@ class ContactMonitor:
         ]
         return rectangle_union(self.truck_rect_m, corners)
 
+    def box(self, pose: Pose, rect: tuple[float, float, float, float]) -> Box:
+        """World box (xmin, ymin, xmax, ymax) of truck-frame rectangle ``rect`` at ``pose``
+        (the last few are kept: consecutive steps share their poses)."""
+        key = (pose, rect)
+        box = self._boxes.get(key)
+        if box is None:
+            if len(self._boxes) >= 4:
+                self._boxes.clear()
+            box = self._boxes[key] = world_aabb(pose, rect)
+        return box
+
     def candidates(self, boxes: Sequence[tuple[float, float, float, float]]) -> tuple[str, ...]:
         """Bodies whose boxes come within ``margin_m`` of any of ``boxes``."""
         m = self.margin_m
@@ -122,6 +150,25 @@ class ContactMonitor:
         if t is not None and t[0] <= x1 and t[2] >= x0 and t[1] <= y1 and t[3] >= y0:
             out.append(self.task_body)
         return tuple(out)
+
+    def swept_candidates(self, swept: Box) -> tuple[str, ...]:
+        """``candidates((swept,))``, answered without a look at the bodies while ``swept``
+        lies inside a box that was found to have nothing within ``margin_m``."""
+        free = self._free_box
+        if free is not None and (
+            free[0] <= swept[0]
+            and free[1] <= swept[1]
+            and swept[2] <= free[2]
+            and swept[3] <= free[3]
+        ):
+            return ()
+        names = self.candidates((swept,))
+        if not names:  # remember a larger box with nothing within the margin
+            s = FREE_BOX_SLACK_M
+            grown = (swept[0] - s, swept[1] - s, swept[2] + s, swept[3] + s)
+            if not self.candidates((grown,)):
+                self._free_box = grown
+        return names
 
     # ------------------------------------------------------------------ queries
 
@@ -151,24 +198,12 @@ class ContactMonitor:
         """(clearance in m, capped at ``margin_m``; the deepest contact or None) at ``state``."""
         self.sync(state)
         carrying = state.carried is not None
-        key = (carrying, names)
-        ignore = self._ignore_cache.get(key)
-        if ignore is None:
-            moving = (FORKLIFT_NAME, self.task_body) if carrying else (FORKLIFT_NAME,)
-            pairs = [
-                (a, b)
-                for a in moving
-                for b in self.all_bodies
-                if b not in names and b not in moving
-            ]
-            if carrying:
-                pairs.append((FORKLIFT_NAME, self.task_body))
-            ignore = tuple(pairs)
-            self._ignore_cache[key] = ignore
-        bodies = [FORKLIFT_NAME, self.task_body] if carrying else [FORKLIFT_NAME]
+        # the moving bodies against the candidates only (never against each other)
+        moving = (FORKLIFT_NAME, self.task_body) if carrying else (FORKLIFT_NAME,)
+        among = [b for b in names if b not in moving]
         clearance = self.margin_m
         worst: Contact | None = None
-        for c in self.world.contacts(bodies, ignore_pairs=ignore, distance_m=self.margin_m):
+        for c in self.world.contacts(moving, distance_m=self.margin_m, among=among):
             if not self.counts(c, state):
                 continue
             clearance = min(clearance, max(c.distance_m, 0.0))
@@ -208,7 +243,9 @@ class ContactMonitor:
         ``distance_m`` on an arc of ``curvature_per_m``), or None. ``restart`` discards the
         clearance remembered from the previous step (what may touch has changed)."""
         rect_b, rect_a = self.rectangle(before), self.rectangle(after)
-        names = self.candidates((world_aabb(before.pose, rect_b), world_aabb(after.pose, rect_a)))
+        b, a = self.box(before.pose, rect_b), self.box(after.pose, rect_a)
+        swept = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
+        names = self.swept_candidates(swept)
         if not names:
             self.clearance_m = self.margin_m
             return None
@@ -245,8 +282,7 @@ class ContactMonitor:
         x, y, yaw = arc_end(*a.pose, tau * distance_m, curvature_per_m)
         # a pallet picked up in this step rides along from its start; one set down in this
         # step already rests where it was released
-        return replace(
-            b,
+        return b._replace(
             pose=(x, y, yaw),
             lift_m=a.lift_m + tau * (b.lift_m - a.lift_m),
             spread_m=a.spread_m + tau * (b.spread_m - a.spread_m),

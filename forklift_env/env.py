@@ -27,7 +27,7 @@ import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any, SupportsFloat
+from typing import Any, NamedTuple, SupportsFloat, cast
 
 import gymnasium as gym
 import numpy as np
@@ -36,7 +36,6 @@ from gymnasium.utils import EzPickle
 from numpy.typing import NDArray
 
 from forklift_env.contacts import ContactMonitor, MovingState
-from forklift_env.frames import world_aabb
 from forklift_env.kinematics import Truck, TruckLimits
 from forklift_env.models import TRUCKS, ForkliftSpec
 from forklift_env.pockets import VERTICAL_TOLERANCE_M, PocketGeometry
@@ -51,8 +50,9 @@ from forklift_env.tasks import (
     TASK_SPECS,
     TASKS,
     TRUCK_YAW_WEIGHT_M_PER_RAD,
+    GoalErrors,
     Tolerances,
-    goal_errors,
+    goal_distance_m,
     is_success,
     pallet_goal,
     pick_goal,
@@ -119,7 +119,12 @@ def commands_from_action(
     ``a[1] = +1`` asks for ``-max_steer_rad`` at the rear wheels, the tightest left turn
     when driving forwards; ``a[2]``, ``a[3]`` scale the lift and spread rates.
     """
-    a0, a1, a2, a3 = (min(1.0, max(-1.0, float(v))) for v in action)
+    if len(action) != 4:
+        raise ValueError(f"an action has 4 components, got {len(action)}")
+    a0 = min(1.0, max(-1.0, float(action[0])))
+    a1 = min(1.0, max(-1.0, float(action[1])))
+    a2 = min(1.0, max(-1.0, float(action[2])))
+    a3 = min(1.0, max(-1.0, float(action[3])))
     speed = a0 * (limits.max_speed_mps if a0 >= 0.0 else limits.max_reverse_speed_mps)
     return (
         speed,
@@ -531,6 +536,21 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self._previous_goal = self._goal.copy()
         self._previous_stage_m = 0.0
         self._stage_m = 0.0
+        # what each step computes once (``_update_goal``) and what stays until the pallet
+        # moves: the goals, their errors, the grasps in the world
+        self._placed_now = False
+        self._achieved = self._goal.copy()
+        self._achieved_terms = _GoalTerms(
+            _goal_errors(self.task, self._achieved, self._goal), 0.0, False
+        )
+        self._previous_terms = self._achieved_terms
+        self._pallet_errors_cache: tuple[tuple[Pose, float], tuple[float, float, bool]] | None = (
+            None
+        )
+        self._pallet_goal_cache: tuple[tuple[Pose, bool], NDArray[np.float32]] | None = None
+        self._grasps_world: tuple[Pose, list[complex], list[float]] | None = None
+        self._bound_m = 1.0
+        self._state = self._moving_state()
 
     @property
     def horizon(self) -> int:
@@ -619,11 +639,14 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self._collision = None
         self._out_of_bounds = False
         self.forks_in_pockets = self.carried is None and self._in_pockets()
-        state = self._moving_state()
+        state = self._state = self._moving_state()
         self._monitor.check_step(state, state, 0.0, 0.0, restart=True)
         self._stage_m = self._stage_distance()
         self._previous_stage_m = self._stage_m
-        self._previous_goal = self._achieved_goal()
+        self._bound_m = self.step_bound_m
+        self._update_goal()
+        self._previous_goal = self._achieved
+        self._previous_terms = self._achieved_terms
         if self.render_mode == "human":
             self.render()
         return self._observation(), self._info()
@@ -704,6 +727,8 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self.scene = scene
         self.pockets = PocketGeometry(scene.forklift.model, scene.task_pallet.model)
         self._monitor = ContactMonitor(self._world, scene, 1.0)
+        # bodies the lidar passes through: the truck, and the task pallet while carried
+        self._lidar_skip = ((FORKLIFT_NAME,), (FORKLIFT_NAME, self._monitor.task_body))
         self._monitor.margin_m = 1.1 * self._max_step_motion_m(scene, self._monitor) + 0.05
 
     @staticmethod
@@ -754,14 +779,17 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         a = np.asarray(action, dtype=np.float64)
         if a.shape != (4,):
             raise ValueError(f"action must have shape (4,), got {a.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action must be finite, got {a.tolist()}")
-        speed, steer, lift_rate, spread_rate = commands_from_action(a.tolist(), self.limits)
+        values = a.tolist()
+        if not all(map(math.isfinite, values)):
+            raise ValueError(f"action must be finite, got {values}")
+        speed, steer, lift_rate, spread_rate = commands_from_action(values, self.limits)
 
-        self._previous_goal = self._achieved_goal()
+        # the state has not changed since the last step (or reset) computed its goal
+        self._previous_goal = self._achieved
+        self._previous_terms = self._achieved_terms
         self._previous_stage_m = self._stage_m
         truck = self.truck
-        before = self._moving_state()
+        before = self._state  # as the last step (or reset) left it
         odometer = truck.odometer_m
         truck.step(speed, steer, lift_rate, spread_rate, DT_S)
         distance = math.copysign(truck.odometer_m - odometer, speed)
@@ -777,15 +805,15 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         contact = self._monitor.check_step(
             before, after, distance, truck.curvature_per_m, restart=changed
         )
+        self._state = after
         self._collision = contact
         self._out_of_bounds = contact is None and self._outside_bounds(after)
         self._stage_m = self._stage_distance()
+        self._update_goal()
 
         observation = self._observation()
         info = self._info()
-        reward = float(
-            self.compute_reward(observation["achieved_goal"], observation["desired_goal"], info)
-        )
+        reward = self._step_reward(info)
         terminated = bool(info["is_success"] or info["collision"] is not None)
         truncated = (
             not terminated
@@ -799,15 +827,16 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
 
     def _moving_state(self) -> MovingState:
         t = self.truck
+        carried = self.carried
         return MovingState(
-            pose=(t.x_m, t.y_m, t.yaw_rad),
-            lift_m=t.lift_m,
-            spread_m=t.spread_m,
-            steer_rad=t.steer_rad,
-            wheel_angle_rad=t.wheel_angle_rad,
-            carried=self.carried,
-            carried_z_m=self.pallet_z_m if self.carried is not None else 0.0,
-            forks_engaged=self.forks_in_pockets or self.carried is not None,
+            (t.x_m, t.y_m, t.yaw_rad),  # pose
+            t.lift_m,
+            t.spread_m,
+            t.steer_rad,
+            t.wheel_angle_rad,
+            carried,
+            self.pallet_z_m if carried is not None else 0.0,  # carried_z_m
+            self.forks_in_pockets or carried is not None,  # forks_engaged
         )
 
     def _in_pockets(self) -> bool:
@@ -842,6 +871,9 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             else:
                 self.pallet_z_m = z
             return
+        if self.pockets.blades_far(pose, t.spread_m, self.pallet_pose):
+            self.forks_in_pockets = False  # and in no pockets before the lift either
+            return
         self.forks_in_pockets = self._in_pockets()
         rise = t.lift_m > lift_before_m
         if not rise:
@@ -860,7 +892,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
     def _outside_bounds(self, state: MovingState) -> bool:
         assert self.scene is not None
         assert self._monitor is not None
-        x0, y0, x1, y1 = world_aabb(state.pose, self._monitor.rectangle(state))
+        x0, y0, x1, y1 = self._monitor.box(state.pose, self._monitor.rectangle(state))
         bx0, by0, bx1, by1 = self.scene.bounds
         return x0 < bx0 or y0 < by0 or x1 > bx1 or y1 > by1
 
@@ -881,7 +913,44 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             return truck_goal(t.x_m, t.y_m, t.yaw_rad, t.spread_m)
         if self.task == "pick":
             return pick_goal(t.x_m, t.y_m, t.yaw_rad, t.spread_m, self.pallet_z_m)
-        return pallet_goal(*self.pallet_pose, self._placed())
+        placed = self._placed_now
+        key = (self.pallet_pose, placed)
+        cached = self._pallet_goal_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]  # the pallet has not moved
+        goal = pallet_goal(*self.pallet_pose, placed)
+        self._pallet_goal_cache = (key, goal)
+        return goal
+
+    def _update_goal(self) -> None:
+        """The state's ``placed``, achieved goal and its reward terms, once per step (the
+        observation, the info and the reward read them)."""
+        self._placed_now = self._placed()
+        achieved = self._achieved_goal()
+        if achieved is not self._achieved:
+            self._achieved_terms = self._goal_terms(achieved)
+        self._achieved = achieved
+
+    def _goal_terms(self, achieved: NDArray[np.float32]) -> _GoalTerms:
+        errors = _goal_errors(self.task, achieved, self._goal)
+        return _GoalTerms(
+            errors,
+            float(goal_distance_m(self.task, errors)),
+            bool(is_success(self.task, errors, self._tolerances_for_reward())),
+        )
+
+    def _pallet_errors(self) -> tuple[float, float, bool]:
+        """``_errors()`` of deliver and pallet and the success they give with the achieved
+        goal's ``placed``; kept until the pallet moves."""
+        key = (self.pallet_pose, float(self._achieved_terms.errors.placed))
+        cached = self._pallet_errors_cache
+        if cached is not None and cached[0] == key:
+            return cached[1]
+        position, yaw = self._errors()
+        errors = _scalar_errors(position, yaw, 0.0, 0.0, key[1])
+        value = (position, yaw, bool(is_success(self.task, errors, self._tolerances)))
+        self._pallet_errors_cache = (key, value)
+        return value
 
     def _stage_distance(self) -> float:
         """The goal-independent part of the distance-to-go (m; see Rewards): for
@@ -892,15 +961,43 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         position, yaw = self._errors()
         if position <= self.tolerance_position_m and yaw <= self.tolerance_yaw_rad:
             return 0.0
+        grasps, gyaw = self._grasps_in_world()
+        t = self.truck
+        # d_i = hypot(gx_i - x, gy_i - y) + w |angle(exp(i (yaw - gyaw_i)))|, its minimum
+        # exactly as numpy gives it over the array: bounds from math first, then numpy's
+        # hypot and arctan2 (cos and sin are the parts of numpy's complex exp) only for the
+        # grasps the bounds cannot rule out
+        w = TRUCK_YAW_WEIGHT_M_PER_RAD
+        yaw = t.yaw_rad
+        here = complex(t.x_m, t.y_m)
+        # the position terms are exact: abs of a complex number is C's hypot, as numpy's
+        reach = [abs(g - here) for g in grasps]
+        rough = [
+            r + w * abs(math.remainder(yaw - h, _TAU)) for r, h in zip(reach, gyaw, strict=True)
+        ]
+        bound = min(rough) + _ROUNDING_SLACK_M
+        best = math.inf
+        for r, q, h in zip(reach, rough, gyaw, strict=True):
+            if q <= bound:
+                v = yaw - h
+                best = min(best, r + w * abs(float(_arctan2(math.sin(v), math.cos(v)))))
+        return best + PICKUP_STAGE_M
+
+    def _grasps_in_world(self) -> tuple[list[complex], list[float]]:
+        """Positions x + i y (m) and yaws (rad) of the pallet's grasps where the pallet is
+        now (kept until it moves)."""
+        cached = self._grasps_world
+        if cached is not None and cached[0] == self.pallet_pose:
+            return cached[1], cached[2]
         px, py, pyaw = self.pallet_pose
         g = self._grasps_in_pallet
         c, s = math.cos(pyaw), math.sin(pyaw)
         gx = px + c * g[:, 0] - s * g[:, 1]
         gy = py + s * g[:, 0] + c * g[:, 1]
-        t = self.truck
-        dyaw = np.abs(np.angle(np.exp(1j * (t.yaw_rad - (pyaw + g[:, 2])))))
-        d = np.hypot(gx - t.x_m, gy - t.y_m) + TRUCK_YAW_WEIGHT_M_PER_RAD * dyaw
-        return float(d.min()) + PICKUP_STAGE_M
+        positions = [complex(x, y) for x, y in zip(gx.tolist(), gy.tolist(), strict=True)]
+        yaws = (pyaw + g[:, 2]).tolist()
+        self._grasps_world = (self.pallet_pose, positions, yaws)
+        return positions, yaws
 
     def _observation(self) -> dict[str, NDArray[np.float32]]:
         t = self.truck
@@ -921,20 +1018,27 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             math.sin(2.0 * rel[2]),
             self.pallet_z_m,
         ]
-        obs = np.array(values, dtype=np.float32)
         if self.lidar_rays:
-            obs = np.concatenate([obs, self._lidar().astype(np.float32)])
+            values += self._lidar().astype(np.float32).tolist()
         return {
-            "observation": obs,
-            "achieved_goal": self._achieved_goal(),
+            "observation": np.array(values, dtype=np.float32),
+            "achieved_goal": self._achieved.copy(),
             "desired_goal": self._goal.copy(),
         }
 
     def _lidar(self) -> FloatArray:
         """(lidar_rays,) free distances (m) from the bounding rectangle, capped at the range."""
-        assert self._world is not None and self._monitor is not None
-        state = self._moving_state()
-        self._monitor.sync(state)
+        assert self._world is not None
+        # the rays start on the truck's bounding rectangle and pass through the truck and
+        # its load: the bodies pybullet holds for them need not be where the truck is
+        origins, ends = self._lidar_rays()
+        skip = self._lidar_skip[self.carried is not None]
+        return self._world.ray_test_batch(origins, ends, skip) * LIDAR_RANGE_M
+
+    def _lidar_rays(self) -> tuple[FloatArray, FloatArray]:
+        """(lidar_rays, 3) world origins and ends of the lidar's rays (m)."""
+        assert self._monitor is not None
+        state = self._state
         rect = self._monitor.rectangle(state)
         if self._lidar_local is None or self._lidar_rect != rect:
             angles = 2.0 * np.pi * np.arange(self.lidar_rays) / self.lidar_rays
@@ -954,7 +1058,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         origins[:, :2] = start @ rot.T + (x, y)
         ends[:, :2] = end @ rot.T + (x, y)
         origins[:, 2] = ends[:, 2] = LIDAR_HEIGHT_M
-        return self._world.ray_test_batch(origins, ends) * LIDAR_RANGE_M
+        return origins, ends
 
     def _errors(self) -> tuple[float, float]:
         """(position m, yaw rad) errors of the pallet from the goal (yaw modulo pi) for
@@ -968,8 +1072,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         return math.hypot(px - gx, py - gy), dyaw
 
     def _info(self) -> dict[str, Any]:
-        position_error, yaw_error = self._errors()
-        placed = self._placed()
+        placed = self._placed_now
         contact = self._collision
         collision: tuple[str, str] | None = None
         links: tuple[str, str] | None = None
@@ -977,17 +1080,12 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             collision, links = (contact.body_a, contact.body_b), (contact.link_a, contact.link_b)
         elif self._out_of_bounds:
             collision, links = (FORKLIFT_NAME, BOUNDS_NAME), ("chassis", BOUNDS_NAME)
-        achieved = self._achieved_goal()
-        errors = goal_errors(self.task, achieved.astype(np.float64), self._goal)
         if self.task in ("deliver", "pallet"):
-            errors = type(errors)(
-                np.asarray(position_error, dtype=np.float64),
-                np.asarray(yaw_error, dtype=np.float64),
-                errors.spread_m,
-                errors.missing_lift_m,
-                errors.placed,
-            )
-        success = collision is None and bool(is_success(self.task, errors, self._tolerances))
+            position_error, yaw_error, success = self._pallet_errors()
+        else:
+            position_error, yaw_error = self._errors()
+            success = self._achieved_terms.success
+        success = collision is None and success
         return {
             "is_success": bool(success),
             "collision": collision,
@@ -1004,6 +1102,23 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         }
 
     # ------------------------------------------------------------------ reward
+
+    def _step_reward(self, info: Mapping[str, Any]) -> float:
+        """``compute_reward(achieved_goal, desired_goal, info)`` of this step, number for
+        number, from the errors of both achieved goals kept by ``_update_goal`` (the
+        formula of ``forklift_env.tasks.compute_reward`` on scalars)."""
+        terms = self._achieved_terms
+        if self.reward_type == "sparse":
+            reward = 0.0 if terms.success else -1.0
+        elif terms.success:
+            reward = 0.0
+        else:
+            d_now = terms.distance_m + float(info[STAGE_KEY])
+            d_before = self._previous_terms.distance_m + float(info[PREVIOUS_STAGE_KEY])
+            shaped = -0.5 - 0.5 * (d_now - d_before) / self._bound_m
+            reward = min(max(shaped, -1.0), 0.0)
+        collided = 1.0 if info["collision"] is not None else 0.0
+        return reward + self.collision_reward * collided
 
     def compute_reward(
         self, achieved_goal: Any, desired_goal: Any, info: Any = None
@@ -1082,6 +1197,57 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
 
 #: The env class under its task-neutral name.
 ForkliftEnv = ForkliftPalletEnv
+
+
+_TAU = 2.0 * math.pi
+_arctan2 = np.arctan2
+#: Slack (m) between math's and numpy's roundings of a distance when bounds decide which
+#: terms numpy must evaluate (they differ by a few units in the last place).
+_ROUNDING_SLACK_M = 1e-9
+
+
+class _ScalarErrors(NamedTuple):
+    """``GoalErrors`` of one goal pair as floats (``is_success`` and ``goal_distance_m``
+    read them as they read arrays)."""
+
+    position_m: float
+    yaw_rad: float
+    spread_m: float
+    missing_lift_m: float
+    placed: float
+
+
+def _scalar_errors(
+    position_m: float, yaw_rad: float, spread_m: float, missing_lift_m: float, placed: float
+) -> GoalErrors:
+    return cast(GoalErrors, _ScalarErrors(position_m, yaw_rad, spread_m, missing_lift_m, placed))
+
+
+class _GoalTerms(NamedTuple):
+    """What the reward reads of one achieved goal against the desired goal: its errors,
+    its goal distance (m) and whether it is a success (``forklift_env.tasks``)."""
+
+    errors: GoalErrors
+    distance_m: float
+    success: bool
+
+
+def _goal_errors(
+    task: str, achieved: NDArray[np.float32], desired: NDArray[np.float32]
+) -> GoalErrors:
+    """``forklift_env.tasks.goal_errors`` of one pair of goal vectors, number for number:
+    the same float64 operations, numpy's ``hypot`` and ``arctan2`` where its roundings
+    may differ from math's."""
+    a = achieved.tolist()
+    d = desired.tolist()
+    position = float(np.hypot(a[0] - d[0], a[1] - d[1]))
+    dot = a[2] * d[2] + a[3] * d[3]
+    cross = a[2] * d[3] - a[3] * d[2]
+    angle = float(np.arctan2(abs(cross), dot))
+    if TASK_SPECS[task].goal_fields[2] == "cos_2yaw":
+        return _scalar_errors(position, 0.5 * angle, 0.0, 0.0, abs(a[4] - d[4]))
+    lift = max(0.0, d[5] - a[5]) if len(a) > 5 else 0.0
+    return _scalar_errors(position, angle, abs(a[4] - d[4]), lift, 0.0)
 
 
 def _pose_option(value: Any, name: str, sizes: tuple[int, ...]) -> tuple[float, ...]:

@@ -19,6 +19,9 @@ POCKET_DEPTH_FRACTION = 0.5
 VERTICAL_TOLERANCE_M = 1e-3
 #: The forks are withdrawn when no blade comes closer than this to the pallet's footprint (m).
 CLEAR_MARGIN_M = 0.02
+#: Slack (m) of the distance bound that answers ``in_pockets`` and ``clear_of`` without the
+#: edge tests when the blades are far from the pallet: far above the rounding of the poses.
+FAR_SLACK_M = 1e-6
 
 
 @dataclass(frozen=True)
@@ -89,6 +92,32 @@ class PocketGeometry:
         self.tip_x_m = truck.fork_tip_x_m
         self.half_width_m = 0.5 * truck.fork_width_m
         self.thickness_m = truck.fork_thickness_m
+        # every point where the edge tests can answer "in" or "not clear" lies within this
+        # distance of the pallet's centre: the footprint grown by the clear margin, and
+        # each entry's depth by its pockets' lateral extent
+        hx, hy = self.pallet_half_m
+        radii = [math.hypot(hx + CLEAR_MARGIN_M, hy + CLEAR_MARGIN_M)]
+        for e in self.entries.values():
+            lateral = max(abs(v) for channel in e.channels for v in channel)
+            radii.append(math.hypot(e.half_depth_m, max(lateral, e.half_lateral_m)))
+        self._pallet_radius_m = max(radii)
+        self._blade_centre_x_m = 0.5 * (self.heel_x_m + self.tip_x_m)
+        self._blade_half_length_m = 0.5 * abs(self.tip_x_m - self.heel_x_m)
+
+    def blades_far(self, truck_pose: Pose, spread_m: float, pallet_pose: Pose) -> bool:
+        """True when no point of either blade comes near the pallet (the blades' bounding
+        circle and the pallet's are apart by ``FAR_SLACK_M``): then the blades are not in
+        its pockets and are clear of it, without the edge tests."""
+        x, y, yaw = truck_pose
+        cx = self._blade_centre_x_m
+        dx = x + math.cos(yaw) * cx - pallet_pose[0]
+        dy = y + math.sin(yaw) * cx - pallet_pose[1]
+        reach = (
+            math.hypot(self._blade_half_length_m, 0.5 * spread_m + self.half_width_m)
+            + self._pallet_radius_m
+            + FAR_SLACK_M
+        )
+        return dx * dx + dy * dy > reach * reach
 
     def entry_for(self, truck_pose: Pose, pallet_pose: Pose) -> _Entry | None:
         """The side the forks point into (``short`` if they run along the pallet's x), or
@@ -118,6 +147,14 @@ class PocketGeometry:
         self, truck_pose: Pose, lift_m: float, spread_m: float, pallet_pose: Pose
     ) -> bool:
         """Both blades inside the two pockets of the pallet (see the class docstring)."""
+        if self.blades_far(truck_pose, spread_m, pallet_pose):
+            return False
+        return self._edges_in_pockets(truck_pose, lift_m, spread_m, pallet_pose)
+
+    def _edges_in_pockets(
+        self, truck_pose: Pose, lift_m: float, spread_m: float, pallet_pose: Pose
+    ) -> bool:
+        """``in_pockets`` by the edge tests alone."""
         entry = self.entry_for(truck_pose, pallet_pose)
         if entry is None or lift_m < entry.bottom_m - VERTICAL_TOLERANCE_M:
             return False  # no pocket on that face, or below its floor (bottom boards)
@@ -148,6 +185,12 @@ class PocketGeometry:
 
     def clear_of(self, truck_pose: Pose, spread_m: float, pallet_pose: Pose) -> bool:
         """No blade within ``CLEAR_MARGIN_M`` of the pallet's footprint (seen from above)."""
+        if self.blades_far(truck_pose, spread_m, pallet_pose):
+            return True
+        return self._edges_clear_of(truck_pose, spread_m, pallet_pose)
+
+    def _edges_clear_of(self, truck_pose: Pose, spread_m: float, pallet_pose: Pose) -> bool:
+        """``clear_of`` by the edge tests alone."""
         hx, hy = self.pallet_half_m[0] + CLEAR_MARGIN_M, self.pallet_half_m[1] + CLEAR_MARGIN_M
         for edges in self._blade_edges(truck_pose, spread_m, pallet_pose, along_x=True):
             for p0, p1 in edges:

@@ -68,6 +68,11 @@ FLOOR_THICKNESS_M = 0.10
 FLOOR_MARGIN_M = 2.0
 #: Largest number of rays per pybullet ``rayTestBatch`` call.
 RAY_BATCH_SIZE = 8192
+#: Collision filter group of the bodies a ray test passes through (``ray_test_batch``'s
+#: ``skip``). Contact queries ignore filter groups, and every other body's mask keeps this
+#: bit, so only rays tell it apart from pybullet's default groups (1 for a body with mass,
+#: 2 for a static one).
+RAY_SKIP_GROUP = 1 << 7
 #: Largest side of a rendered picture (pixels); the tiny renderer allocates w x h buffers.
 MAX_IMAGE_SIDE_PX = 8192
 #: Slack (m) accepted on the lift and spread limits of ``set_forklift``.
@@ -266,6 +271,7 @@ class World:
         self._inertial: dict[int, tuple[Transform, Transform]] = {}
         self._placed: dict[int, Transform] = {}  # base COM frame last set by _place
         self._pallet_movable: dict[str, bool] = {}
+        self._ray_skipped: frozenset[str] = frozenset()  # bodies now in RAY_SKIP_GROUP
         self.truck: ForkliftSpec = scene.forklift.model
         """The truck model: its limits bound ``set_forklift``."""
         self.max_steer_rad = math.atan(self.truck.wheelbase_m / scene.forklift.min_turn_radius_m)
@@ -707,12 +713,15 @@ class World:
         ignore_pairs: Iterable[tuple[str, str]] = (),
         include_floor: bool = False,
         distance_m: float = CONTACT_DISTANCE_M,
+        among: Iterable[str] | None = None,
     ) -> list[Contact]:
         """Contacts of ``bodies`` (names; default: the truck and every pallet) with every
         other body, closer than ``distance_m`` (default ``CONTACT_DISTANCE_M``).
 
         Pairs in ``ignore_pairs`` (body names, either order) are skipped, and so is the floor
         unless ``include_floor`` (or ``"floor"`` is one of ``bodies``). Obstacles are only checked against the bodies asked for.
+        ``among``: only these other bodies (names) are checked, as if every pair with any
+        other body were in ``ignore_pairs`` (the broad phase's candidates).
         One ``Contact`` per pair of links (the deepest point), sorted by names. A mesh
         obstacle collides as a surface: a body wholly inside a closed mesh does not touch it.
         """
@@ -731,11 +740,14 @@ class World:
                 self.body_id(name)
             ignored.add(frozenset(pair))
         threshold = _finite(distance_m, "distance_m")
+        others = list(self._names.items())
+        if among is not None:
+            others = [(name, self.body_id(name)) for name in among]
         found: dict[tuple[str, str, str, str], Contact] = {}
         done: set[frozenset[str]] = set()
         for name_a in checked:
             body_a = self._names[name_a]
-            for name_b, body_b in self._names.items():
+            for name_b, body_b in others:
                 if name_b == name_a or (name_b == FLOOR_NAME and not include_floor):
                     continue
                 key = frozenset((name_a, name_b))
@@ -765,13 +777,20 @@ class World:
         """Contacts of the truck with every other body (see ``contacts``)."""
         return self.contacts([FORKLIFT_NAME], ignore_pairs, include_floor, distance_m)
 
-    def ray_test_batch(self, origins: Any, ends: Any) -> NDArray[np.float64]:
+    def ray_test_batch(
+        self, origins: Any, ends: Any, skip: Iterable[str] = ()
+    ) -> NDArray[np.float64]:
         """Cast rays from ``origins`` (n, 3) to ``ends`` (n, 3) in world coordinates (m).
 
         Returns (n,) float hit fractions in [0, 1] along each ray to the first body hit,
         1.0 where nothing is hit. A ray starting inside a body does not hit that body.
+        ``skip``: names of bodies the rays pass through (the truck and movable pallets),
+        wherever pybullet holds them.
         """
         self._check_open()
+        skipped = frozenset(skip)
+        if skipped and skipped != self._ray_skipped:
+            self._skip_rays(skipped)
         a = np.asarray(origins, dtype=float)
         b = np.asarray(ends, dtype=float)
         if a.ndim != 2 or a.shape[1] != 3 or a.shape != b.shape:
@@ -783,9 +802,30 @@ class World:
         out = np.ones(len(a))
         for start in range(0, len(a), RAY_BATCH_SIZE):
             stop = min(start + RAY_BATCH_SIZE, len(a))
-            hits = self._bc.rayTestBatch(a[start:stop].tolist(), b[start:stop].tolist())
+            hits = self._bc.rayTestBatch(
+                a[start:stop].tolist(),
+                b[start:stop].tolist(),
+                collisionFilterMask=~RAY_SKIP_GROUP if skipped else -1,
+            )
             out[start:stop] = [h[2] if h[0] >= 0 else 1.0 for h in hits]
         return out
+
+    def _skip_rays(self, names: frozenset[str]) -> None:
+        """Put exactly ``names`` in ``RAY_SKIP_GROUP`` and the others back in pybullet's
+        default group of each link (1 with mass, 2 without), masks unchanged."""
+        for name in names:
+            self.body_id(name)
+            pallet = name[len(PALLET_PREFIX) :] if name.startswith(PALLET_PREFIX) else None
+            if name != FORKLIFT_NAME and not self._pallet_movable.get(pallet or "", False):
+                raise ValueError(f"skip: only the truck and movable pallets, got {name!r}")
+        for name in self._ray_skipped ^ names:
+            body = self._names[name]
+            for link in self._link_names[body]:
+                dynamic = self._bc.getDynamicsInfo(body, link)[0] > 0.0
+                group = RAY_SKIP_GROUP if name in names else (1 if dynamic else 2)
+                mask = -1 if dynamic else ~2
+                self._bc.setCollisionFilterGroupMask(body, link, group, mask)
+        self._ray_skipped = names
 
     def render(
         self,
