@@ -21,6 +21,7 @@ checks, lidar rays and pictures. The pieces, each usable alone:
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import os
 import sys
@@ -51,6 +52,7 @@ from forklift_env.tasks import (
     TASKS,
     TRUCK_YAW_WEIGHT_M_PER_RAD,
     GoalErrors,
+    TaskSpec,
     Tolerances,
     goal_distance_m,
     is_success,
@@ -276,10 +278,17 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
     - ``pallet``: the truck at the scene's ``forklift.pose``, standing, wheels straight,
       lift 0.03 m (``insert_lift_m``), spread 0.30 m; every pallet at its scene pose.
     - ``approach``, ``pick``: the same truck and pallets, the truck drawn from the
-      scene's free C-space with the env's seeded generator: 1–3 m from the pre-grasp pose
-      at any heading (approach), 0.5–2.5 m within 45 degrees of its heading (pick); a
-      pose the exact box test finds free and from which a single Dubins or Reeds–Shepp
-      curve to the pre-grasp pose is free in the planner's C-space.
+      scene's free C-space with the env's seeded generator: 1–3 m from the pre-grasp pose,
+      within 30 degrees of straight behind it (the side the forks come from) and facing
+      its heading within 30 degrees (approach), 0.5–2.5 m at any bearing within 45
+      degrees of its heading (pick); a pose the exact box test finds free and from which
+      a single Dubins or Reeds–Shepp curve to the pre-grasp pose is free in the planner's
+      C-space. Where 400 draws in the cone find no such pose (the space behind the
+      pre-grasp pose blocked), the draws go on at any bearing and heading.
+      ``start_radius_m``, ``start_yaw_spread_rad`` and ``start_bearing_spread_rad``
+      (Arguments) change the distribution: ``start_yaw_spread_rad=math.pi,
+      start_bearing_spread_rad=math.pi`` gives the harder Approach of any heading from
+      any side.
     - ``deliver``: the truck holding the pallet on its forks as the grasp holds it, at
       carrying lift (0.20 m) and the grasp's spread, drawn likewise 1–4 m from the
       placement pose, free with its load, with a free curve to the placement.
@@ -349,6 +358,9 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
       a pure 0/-1 sparse reward).
     - ``camera``: ``"top"`` (default, the whole floor from above) or ``"chase"`` (behind
       the truck); ``render_width``, ``render_height``: picture size in pixels (320 x 240).
+    - ``start_radius_m`` (min, max; m), ``start_yaw_spread_rad``,
+      ``start_bearing_spread_rad`` (in [0, pi]): the drawn starts of approach, pick and
+      deliver (see Starting State; default the task's); ``ValueError`` for ``pallet``.
 
     ``copy.deepcopy(env)`` gives an independent env with its own pybullet world, in the
     state of a fresh one (reset it before stepping): a pybullet client cannot be copied.
@@ -357,6 +369,9 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
 
     - v0: ``ForkliftPallet-v0`` first; the task family, shaped dense reward, drawn starts,
       ``reset`` options and the pocket height check added in the same version.
+    - v0, before its first release: ``ForkliftApproach-v0``'s starts narrowed from any
+      heading at any bearing to the 30-degree cones behind the pre-grasp pose (a goal a
+      few metres ahead in open space, as parking-v0's); the start arguments added.
     """
 
     metadata: dict[str, Any] = {
@@ -378,6 +393,9 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         render_width: int = 320,
         render_height: int = 240,
         task: str = "pallet",
+        start_radius_m: tuple[float, float] | None = None,
+        start_yaw_spread_rad: float | None = None,
+        start_bearing_spread_rad: float | None = None,
     ) -> None:
         EzPickle.__init__(
             self,
@@ -393,6 +411,9 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             render_width=render_width,
             render_height=render_height,
             task=task,
+            start_radius_m=start_radius_m,
+            start_yaw_spread_rad=start_yaw_spread_rad,
+            start_bearing_spread_rad=start_bearing_spread_rad,
         )
         self._world: World | None = None
         if task not in TASKS:
@@ -447,7 +468,9 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
                 raise ValueError(f"{name} must be a positive integer, got {size!r}")
 
         self.task = task
-        self.task_spec = task_spec(task)
+        self.task_spec = _with_starts(
+            task_spec(task), start_radius_m, start_yaw_spread_rad, start_bearing_spread_rad
+        )
         self.render_mode = render_mode
         self.reward_type = reward_type
         self.lidar_rays = int(lidar_rays)
@@ -705,7 +728,12 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             return start
         assert spec.start_radius_m is not None
         return tasks.draw_start(
-            self.task, self.np_random, spec.start_radius_m, spec.start_yaw_spread_rad, target
+            self.task,
+            self.np_random,
+            spec.start_radius_m,
+            spec.start_yaw_spread_rad,
+            target,
+            spec.start_bearing_spread_rad,
         )
 
     def _pallet_grasps(self, scene: Scene) -> FloatArray:
@@ -1291,6 +1319,43 @@ def _parse_options(
                 f"{model.spread_max_m}] m, got {goal[3]}"
             )
     return start, goal
+
+
+def _with_starts(
+    spec: TaskSpec,
+    radius_m: Any,
+    yaw_spread_rad: Any,
+    bearing_spread_rad: Any,
+) -> TaskSpec:
+    """``spec`` with the start distribution's arguments that are not None (``ValueError``
+    on bad values, or on any of them for the pallet task, which keeps the scene's start)."""
+    given = {
+        "start_radius_m": radius_m,
+        "start_yaw_spread_rad": yaw_spread_rad,
+        "start_bearing_spread_rad": bearing_spread_rad,
+    }
+    changes: dict[str, Any] = {}
+    for name, value in given.items():
+        if value is None:
+            continue
+        if spec.start_radius_m is None:
+            raise ValueError(f"{name} is for the drawn starts of approach, pick and deliver")
+        if name == "start_radius_m":
+            try:
+                lo, hi = (float(v) for v in value)
+            except (TypeError, ValueError):
+                raise ValueError(f"start_radius_m must be (min, max) in m, got {value!r}") from None
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi):
+                raise ValueError(
+                    f"start_radius_m must be finite with 0 <= min <= max, got {value!r}"
+                )
+            changes[name] = (lo, hi)
+        else:
+            ok = isinstance(value, (int, float, np.floating)) and not isinstance(value, bool)
+            if not (ok and 0.0 <= float(value) <= math.pi):
+                raise ValueError(f"{name} must be a number in [0, pi] rad, got {value!r}")
+            changes[name] = float(value)
+    return dataclasses.replace(spec, **changes) if changes else spec
 
 
 def _check_start_free(scene: Scene, pose: Pose) -> None:

@@ -210,18 +210,47 @@ class SceneTasks:
         radius_m: tuple[float, float],
         yaw_spread_rad: float,
         target: Pose | None = None,
+        bearing_spread_rad: float = math.pi,
     ) -> Pose:
         """A start for ``task`` (``approach``, ``pick`` or ``deliver``) drawn with ``rng``
         at a distance in ``radius_m`` from ``target`` (default: the task's reference pose)
-        facing its yaw within ``yaw_spread_rad``; free, with a free curve to the target."""
+        facing its yaw within ``yaw_spread_rad``, within ``bearing_spread_rad`` of the
+        bearing straight behind it (pi: any bearing); free, with a free curve to the target.
+        Where ``MAX_START_ATTEMPTS`` draws in that cone find none (a scene with the space
+        behind the target blocked), the draws go on at any bearing and yaw."""
         ref = self.reference
         if target is None:
             target = ref.placement_pose if task == "deliver" else ref.pregrasp_pose
+        cones = [(bearing_spread_rad, yaw_spread_rad)]
+        if bearing_spread_rad < math.pi or yaw_spread_rad < math.pi:
+            cones.append((math.pi, math.pi))
+        for bearing_spread, yaw_spread in cones:
+            q = self._draw_in_cone(task, rng, radius_m, yaw_spread, bearing_spread, target)
+            if q is not None:
+                return q
+        raise NoPlanError(
+            f"scene {self.scene.name!r}: no free {task} start within {radius_m[1]} m of "
+            f"{[round(v, 3) for v in target]} after {MAX_START_ATTEMPTS} draws"
+        )
+
+    def _draw_in_cone(
+        self,
+        task: str,
+        rng: np.random.Generator,
+        radius_m: tuple[float, float],
+        yaw_spread_rad: float,
+        bearing_spread_rad: float,
+        target: Pose,
+    ) -> Pose | None:
         xmin, ymin, xmax, ymax = self.scene.bounds
         fn = self.leg_space(task)
         for _ in range(MAX_START_ATTEMPTS):
             r = float(rng.uniform(*radius_m))
-            bearing = float(rng.uniform(-math.pi, math.pi))
+            if bearing_spread_rad >= math.pi:
+                bearing = float(rng.uniform(-math.pi, math.pi))
+            else:
+                behind = target[2] + math.pi
+                bearing = behind + float(rng.uniform(-bearing_spread_rad, bearing_spread_rad))
             yaw = float(wrap_angle(target[2] + float(rng.uniform(-yaw_spread_rad, yaw_spread_rad))))
             q = (target[0] + r * math.cos(bearing), target[1] + r * math.sin(bearing), yaw)
             if not (xmin < q[0] < xmax and ymin < q[1] < ymax):
@@ -233,10 +262,7 @@ class SceneTasks:
             leg = find_leg(q, [target], fn, self.radius_m, self.scene.bounds, search=False)
             if leg is not None:
                 return q
-        raise NoPlanError(
-            f"scene {self.scene.name!r}: no free {task} start within {radius_m[1]} m of "
-            f"{[round(v, 3) for v in target]} after {MAX_START_ATTEMPTS} draws"
-        )
+        return None
 
     def start_free(self, task: str, pose: Sequence[float]) -> bool:
         """The truck as ``task`` starts (carrying the pallet for ``deliver``) free at ``pose``."""

@@ -74,7 +74,8 @@ class TaskSpec:
     scene's task tolerances); ``tolerance_spread_m``: approach only. ``start_radius_m``:
     (min, max) distance of a drawn start from the task's reference pose, None for the
     scene's start; ``start_yaw_spread_rad``: drawn starts face the reference yaw within
-    this (pi: any yaw).
+    this (pi: any yaw); ``start_bearing_spread_rad``: drawn starts lie within this of the
+    bearing straight behind the reference pose (opposite its heading; pi: any bearing).
     """
 
     name: str
@@ -86,6 +87,7 @@ class TaskSpec:
     tolerance_spread_m: float | None
     start_radius_m: tuple[float, float] | None
     start_yaw_spread_rad: float
+    start_bearing_spread_rad: float = math.pi
 
     @property
     def goal_size(self) -> int:
@@ -105,7 +107,8 @@ TASK_SPECS: dict[str, TaskSpec] = {
         tolerance_yaw_rad=0.10,
         tolerance_spread_m=0.03,
         start_radius_m=(1.0, 3.0),
-        start_yaw_spread_rad=math.pi,
+        start_yaw_spread_rad=math.pi / 6,
+        start_bearing_spread_rad=math.pi / 6,
     ),
     "pick": TaskSpec(
         name="pick",

@@ -80,6 +80,64 @@ def test_seeded_starts_are_free_repeatable_and_varied(env_id: str) -> None:
     env.close()
 
 
+def _start_geometry(
+    raw: ForkliftPalletEnv, target: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """(distance, bearing from straight behind ``target``, yaw off ``target``) of the start."""
+    x, y, yaw = raw.truck.pose
+    behind = target[2] + math.pi
+    bearing = math.atan2(y - target[1], x - target[0]) - behind
+    wrap = lambda a: (a + math.pi) % (2 * math.pi) - math.pi  # noqa: E731
+    return math.hypot(x - target[0], y - target[1]), abs(wrap(bearing)), abs(wrap(yaw - target[2]))
+
+
+def test_approach_starts_lie_behind_the_pregrasp_pose_unless_asked_otherwise() -> None:
+    spec = TASK_SPECS["approach"]
+    assert spec.start_radius_m is not None
+    env = gym.make("ForkliftApproach-v0", scene="thesis")
+    raw = env.unwrapped
+    assert isinstance(raw, ForkliftPalletEnv)
+    anywhere = ForkliftPalletEnv(
+        scene="thesis",
+        task="approach",
+        start_radius_m=(1.0, 3.0),
+        start_yaw_spread_rad=math.pi,
+        start_bearing_spread_rad=math.pi,
+    )
+    spread = []
+    for seed in range(12):
+        env.reset(seed=seed)
+        target = scene_tasks(raw.scene).reference.pregrasp_pose  # type: ignore[arg-type]
+        r, bearing, yaw = _start_geometry(raw, target)
+        assert spec.start_radius_m[0] - 1e-9 <= r <= spec.start_radius_m[1] + 1e-9
+        assert bearing <= spec.start_bearing_spread_rad + 1e-9
+        assert yaw <= spec.start_yaw_spread_rad + 1e-9
+        anywhere.reset(seed=seed)
+        spread.append(_start_geometry(anywhere, target))
+    assert max(b for _, b, _ in spread) > spec.start_bearing_spread_rad
+    assert max(y for _, _, y in spread) > spec.start_yaw_spread_rad
+    assert all(1.0 - 1e-9 <= r <= 3.0 + 1e-9 for r, _, _ in spread)
+    anywhere.close()
+    env.close()
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"start_radius_m": (3.0, 1.0)}, "start_radius_m"),
+        ({"start_radius_m": "far"}, "start_radius_m"),
+        ({"start_yaw_spread_rad": 4.0}, "start_yaw_spread_rad"),
+        ({"start_bearing_spread_rad": float("nan")}, "start_bearing_spread_rad"),
+        ({"start_bearing_spread_rad": True}, "start_bearing_spread_rad"),
+        ({"task": "pallet", "start_radius_m": (1.0, 2.0)}, "drawn starts"),
+    ],
+)
+def test_bad_start_distribution_arguments_are_errors(kwargs: dict[str, Any], match: str) -> None:
+    kwargs = {"task": "approach", **kwargs}
+    with pytest.raises(ValueError, match=match):
+        ForkliftPalletEnv(scene="thesis", **kwargs)
+
+
 def test_the_pallet_task_keeps_the_scenes_start() -> None:
     env = gym.make("ForkliftPallet-v0", scene="thesis")
     raw = env.unwrapped

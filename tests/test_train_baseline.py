@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import importlib.util
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +36,9 @@ def test_sac_her_and_behaviour_cloning_run(
     from forklift_env.record import episode_tasks, record_episode, write_dataset
 
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "datasets"))
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(scratch))  # where SB3's logger would write
     train = _script()
     sac = tmp_path / "sac"
     train.main(
@@ -44,6 +48,7 @@ def test_sac_her_and_behaviour_cloning_run(
     assert "SAC+HER: final success" in capsys.readouterr().out
     assert [int(r["env_steps"]) for r in _curve(sac)] == [120, 240]
     assert (sac / "model.zip").exists()
+    assert not [p for p in scratch.iterdir() if p.name.startswith("SB3-")]  # no logger folder
 
     records = [record_episode(*t) for t in episode_tasks("ForkliftPick-v0", ["thesis"], 2)]
     write_dataset("forklift/smoke-v0", "ForkliftPick-v0", "thesis", records, "smoke test")
