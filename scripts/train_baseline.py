@@ -14,10 +14,28 @@ Needs the ``rl`` extra (stable-baselines3, torch) and, for ``bc``, the ``dataset
     # learning curves (PNG) from the CSV files the runs wrote
     python scripts/train_baseline.py plot out/baseline/approach out/baseline/pick --png docs/curves.png
 
+SAC + HER (``sac``): stable-baselines3's SAC with its ``HerReplayBuffer`` (``future``
+goals), on the registered env with three choices a goal-reaching learner needs here:
+
+- each action is held for ``--repeat`` env steps (4: the learner decides every 0.2 s, as
+  parking-v0's 5 Hz policy; the action sets the speed, so fresh random actions every
+  0.05 s average out and the truck random-walks about a metre in a 300-step episode);
+- ``GoalFrameExtractor`` feeds the networks the goal in the truck's frame beside the
+  scaled observation (positions are metres over a whole warehouse);
+- the training reward is the env's sparse one with a collision penalty of
+  ``-1 / (1 - gamma)`` (-50): under the learner's discount a collision still costs more
+  than never arriving, while the env's default ``-(horizon + 1)`` (the rule for
+  undiscounted returns) puts one Q-target 300 times the step cost away, next to the goal
+  (the pre-grasp pose is 0.30 m from the pallet), and the learner keeps away from it.
+
+``--steps`` and ``--eval-every`` count env steps (``repeat`` per decision).
+
 Evaluation: ``--eval-episodes`` episodes with deterministic actions from reset seeds
 100000, 100001, ... (starts the training never drew), success = ``info["is_success"]`` on
-the last step. Each run writes ``curve.csv`` (env steps, success rate, mean return,
-seconds) and prints a table; the seeds make a run repeatable on one machine.
+the last step; the mean return is the env's own reward summed over the episode (with the
+training's reward type and collision penalty). Each run writes ``curve.csv`` (env steps,
+success rate, mean return, seconds) and prints a table; the seeds make a run repeatable
+on one machine. No logger folders are written (SB3's default makes ``/tmp/SB3-*``).
 """
 
 from __future__ import annotations
