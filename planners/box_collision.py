@@ -8,17 +8,39 @@ the convex hull of their footprint, conservative) and open height intervals.
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from planners.box_overlap import free_poses, pack_solids
 from planners.geometry import Box, FloatArray, Solid
 from planners.poses import BoolArray
 
 #: Safety distance (m) by which the robot's boxes are grown on their sides (a penetration
 #: of 0.1 mm is a contact in the simulator).
 EXACT_CLEARANCE_M = 0.002
+#: Poses a process answers with the numpy test before the compiled one takes over. Loading
+#: numba and the compiled code costs about 0.6 s of CPU once per process; the numpy test
+#: costs about 50 us a pose, the compiled one about 1 us: a plan asks a few hundred poses.
+NUMPY_POSES = 10_000
+#: Batches of more poses than this go to the numpy test solid by solid
+#: (``are_free_reference``), smaller ones triple by triple (``are_free_numpy``).
+_TRIPLES_MAX_POSES = 512
+_numpy_poses = 0
+#: Height intervals must overlap by more than this (m) to count.
+_Z_EPS = 1e-9
+
+
+def _compiled_wanted(k: int) -> bool:
+    """True when the compiled test should answer the next ``k`` poses: numba is already
+    loaded in this process, or the numpy test has answered ``NUMPY_POSES`` poses."""
+    global _numpy_poses
+    if "numba" in sys.modules:
+        return True
+    _numpy_poses += k
+    return _numpy_poses > NUMPY_POSES
 
 
 class BoxCollisionTest:
@@ -59,9 +81,65 @@ class BoxCollisionTest:
             radius = float(np.hypot(*(poly - centre).T).max())
             self._shapes.append((poly, float(s.z_min_m), float(s.z_max_m), centre, radius))
         self._solids = pack_solids(self._shapes, self._radius)
+        verts, starts, z, _, _ = self._solids
+        self._pairs = (self._rz[:, None, 0] < z[None, :, 1] - _Z_EPS) & (
+            self._rz[:, None, 1] > z[None, :, 0] + _Z_EPS
+        )  # (R, S): robot box r and solid j share heights
+        self._padded = _padded_polygons(verts, starts)
 
     def are_free(self, poses: FloatArray) -> BoolArray:
-        """(k,) bool: which poses (k, 3) are free (compiled: ``planners.box_overlap``)."""
+        """(k,) bool: which poses (k, 3) are free. The numpy tests (``are_free_numpy``,
+        ``are_free_reference``) answer the first ``NUMPY_POSES`` poses of a process, the
+        compiled one (``are_free_compiled``) the rest; all give the same answers."""
+        q = np.asarray(poses, dtype=float).reshape(-1, 3)
+        if _compiled_wanted(q.shape[0]):
+            return self.are_free_compiled(q)
+        if q.shape[0] > _TRIPLES_MAX_POSES:
+            return self.are_free_reference(q)
+        return self.are_free_numpy(q)
+
+    def are_free_numpy(self, poses: FloatArray) -> BoolArray:
+        """``are_free`` in numpy, every (pose, solid, robot box) triple at once: the compiled
+        test's arithmetic, term by term, without its early exits."""
+        q = np.asarray(poses, dtype=float).reshape(-1, 3)
+        k = q.shape[0]
+        x, y = q[:, 0], q[:, 1]
+        c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
+        free = np.ones(k, dtype=bool)
+        if self._bounds is not None:
+            b = self._bounds
+            px, py = self._corners[:, 0], self._corners[:, 1]
+            wx = c[:, None] * px - s[:, None] * py + x[:, None]
+            wy = s[:, None] * px + c[:, None] * py + y[:, None]
+            free &= ~((wx < b[0]) | (wx > b[2]) | (wy < b[1]) | (wy > b[3])).any(axis=1)
+        _, _, _, centres, reach = self._solids
+        near = np.hypot(x[:, None] - centres[None, :, 0], y[:, None] - centres[None, :, 1]) < reach
+        near &= free[:, None]
+        i, j, r = np.nonzero(near[:, :, None] & self._pairs.T[None, :, :])
+        if i.size == 0:
+            return free
+        loc = self._local[r]  # (T, 4, 2)
+        ci, si, xi, yi = c[i, None], s[i, None], x[i, None], y[i, None]
+        rx = ci * loc[..., 0] - si * loc[..., 1] + xi  # (T, 4)
+        ry = si * loc[..., 0] + ci * loc[..., 1] + yi
+        px, py, pn, ph = self._padded
+        vx, vy, normals, has_normal = px[j], py[j], pn[j], ph[j]  # (T, V), (T, V, 2), (T, V)
+        sep = _separated(rx, ry, vx, vy, rx[:, 1] - rx[:, 0], ry[:, 1] - ry[:, 0])
+        sep |= _separated(rx, ry, vx, vy, rx[:, 3] - rx[:, 0], ry[:, 3] - ry[:, 0])
+        for e in range(vx.shape[1]):
+            undecided = ~sep & has_normal[:, e]
+            if not undecided.any():
+                continue
+            t = np.flatnonzero(undecided)
+            sep[t] = _separated(rx[t], ry[t], vx[t], vy[t], normals[t, e, 0], normals[t, e, 1])
+        hit = np.zeros(k, dtype=bool)
+        hit[i[~sep]] = True
+        return free & ~hit
+
+    def are_free_compiled(self, poses: FloatArray) -> BoolArray:
+        """``are_free`` compiled (``planners.box_overlap``, numba; imported on first use)."""
+        from planners.box_overlap import free_poses
+
         q = np.asarray(poses, dtype=float).reshape(-1, 3)
         return free_poses(q, self._corners, self._local, self._rz, self._bounds, self._solids)
 
@@ -108,6 +186,64 @@ class BoxCollisionTest:
 
     def __call__(self, poses: FloatArray) -> BoolArray:
         return self.are_free(poses)
+
+
+def pack_solids(
+    shapes: Sequence[tuple[FloatArray, float, float, FloatArray, float]], robot_radius: float
+) -> tuple[Any, ...]:
+    """The solids (polygon (n, 2), z0, z1, centre (2,), radius) as flat arrays for the
+    compiled test: vertices (N, 2), starts (S + 1,), z (S, 2), centres (S, 2), reach (S,)
+    (robot radius + solid radius)."""
+    n = len(shapes)
+    starts = np.zeros(n + 1, dtype=np.int64)
+    for k, (poly, *_rest) in enumerate(shapes):
+        starts[k + 1] = starts[k] + poly.shape[0]
+    verts = np.zeros((int(starts[-1]), 2))
+    z = np.zeros((n, 2))
+    centres = np.zeros((n, 2))
+    reach = np.zeros(n)
+    for k, (poly, z0, z1, centre, radius) in enumerate(shapes):
+        verts[starts[k] : starts[k + 1]] = poly
+        z[k] = (z0, z1)
+        centres[k] = centre
+        reach[k] = robot_radius + radius
+    return verts, starts, z, centres, reach
+
+
+def _padded_polygons(
+    verts: FloatArray, starts: NDArray[np.int64]
+) -> tuple[FloatArray, FloatArray, FloatArray, BoolArray]:
+    """The packed polygons as (S, V) vertex x and y (padded with each polygon's first
+    vertex, which changes no projection's extent), (S, V, 2) edge normals (edge e from
+    vertex e to e + 1, not normalised, as the compiled test) and (S, V) bool: a nonzero
+    normal of a real edge."""
+    counts = np.diff(starts)
+    n_s = counts.size
+    v_max = int(counts.max()) if n_s else 1
+    vx = np.zeros((n_s, v_max))
+    vy = np.zeros((n_s, v_max))
+    normals = np.zeros((n_s, v_max, 2))
+    has = np.zeros((n_s, v_max), dtype=bool)
+    for k in range(n_s):
+        poly = verts[starts[k] : starts[k + 1]]
+        n = poly.shape[0]
+        vx[k], vy[k] = poly[0, 0], poly[0, 1]
+        vx[k, :n], vy[k, :n] = poly[:, 0], poly[:, 1]
+        nxt = np.roll(poly, -1, axis=0)
+        normals[k, :n, 0] = -(nxt[:, 1] - poly[:, 1])
+        normals[k, :n, 1] = nxt[:, 0] - poly[:, 0]
+        has[k, :n] = (normals[k, :n, 0] != 0.0) | (normals[k, :n, 1] != 0.0)
+    return vx, vy, normals, has
+
+
+def _separated(
+    rx: FloatArray, ry: FloatArray, vx: FloatArray, vy: FloatArray, ax: FloatArray, ay: FloatArray
+) -> BoolArray:
+    """(T,) bool: the projections of rectangles (T, 4 corners) and polygons (T, V) on the
+    axes (T,) do not overlap (touching counts as separated)."""
+    pr = rx * ax[:, None] + ry * ay[:, None]
+    pp = vx * ax[:, None] + vy * ay[:, None]
+    return (pr.max(axis=1) <= pp.min(axis=1)) | (pp.max(axis=1) <= pr.min(axis=1))
 
 
 def _cross(a: FloatArray, b: FloatArray) -> float:

@@ -4,7 +4,8 @@
 floor check of the robot's corners, then for every scene solid near enough (bounding
 circles) and every robot box sharing its height interval, the separating-axis test of the
 box's rectangle (grown) against the solid's footprint polygon, stopping at the first
-overlap. The arithmetic is the reference's (``are_free_reference``), term by term.
+overlap. The arithmetic is the reference's (``are_free_reference``), term by term. The
+solids are packed by ``planners.box_collision.pack_solids``.
 """
 
 from __future__ import annotations
@@ -22,28 +23,6 @@ from planners.poses import BoolArray
 _Z_EPS = 1e-9
 
 
-def pack_solids(
-    shapes: Sequence[tuple[FloatArray, float, float, FloatArray, float]], robot_radius: float
-) -> tuple[Any, ...]:
-    """The solids (polygon (n, 2), z0, z1, centre (2,), radius) as flat arrays for
-    ``free_poses``: vertices (N, 2), starts (S + 1,), z (S, 2), centres (S, 2), reach (S,)
-    (robot radius + solid radius)."""
-    n = len(shapes)
-    starts = np.zeros(n + 1, dtype=np.int64)
-    for k, (poly, *_rest) in enumerate(shapes):
-        starts[k + 1] = starts[k] + poly.shape[0]
-    verts = np.zeros((int(starts[-1]), 2))
-    z = np.zeros((n, 2))
-    centres = np.zeros((n, 2))
-    reach = np.zeros(n)
-    for k, (poly, z0, z1, centre, radius) in enumerate(shapes):
-        verts[starts[k] : starts[k + 1]] = poly
-        z[k] = (z0, z1)
-        centres[k] = centre
-        reach[k] = robot_radius + radius
-    return verts, starts, z, centres, reach
-
-
 def free_poses(
     q: FloatArray,
     corners: FloatArray,
@@ -52,7 +31,8 @@ def free_poses(
     bounds: Sequence[float] | None,
     solids: tuple[Any, ...],
 ) -> BoolArray:
-    """(k,) bool free poses q (k, 3): see the module; ``solids`` from ``pack_solids``."""
+    """(k,) bool free poses q (k, 3): see the module; ``solids`` from
+    ``planners.box_collision.pack_solids``."""
     verts, starts, z, centres, reach = solids
     has_bounds = bounds is not None
     b = np.asarray(bounds if bounds is not None else (0.0, 0.0, 0.0, 0.0), dtype=float)

@@ -37,14 +37,24 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from planners.cache import cached, cached_robot_kernels, content_key, robot_parts_key
-from planners.cspace import MAX_BYTES, CSpaceResult, compute_cspace
+from planners.cspace import (
+    MAX_BYTES,
+    CSpaceResult,
+    check_fits,
+    compute_cspace,
+    resolve_mode,
+    stack_bytes,
+)
+from planners.cspace_points import DenseFreeBits, PointwiseFreeBits
 from planners.geometry import FloatArray
 from planners.raster import (
     ALL_HEIGHTS,
     Band,
     BoolArray,
     Grid,
+    RobotKernels,
     RobotMargins,
+    SceneBitmaps,
     SceneSolid,
     SceneWeights,
     Shape,
@@ -64,7 +74,10 @@ class CSpace:
     grid : cells of positions (origin_m, resolution_m, shape (nx, ny)).
     thetas_rad : (M,) orientations θ_m = -π + m 2π/M.
     spreads_m : (P,) spreads (gripper openings) the stack was computed for.
-    free_bits : (P, M, nx, ceil(ny / 8)) uint8, ``np.packbits`` along y of "free".
+    bits : the free bits: a computed stack (``DenseFreeBits``) or the exact pose-by-pose
+        rule (``PointwiseFreeBits``, which computes the stack once asked enough poses);
+        ``free_bits`` is the packed stack, (P, M, nx, ceil(ny / 8)) uint8, ``np.packbits``
+        along y of "free".
     translation_margin_m : growth of the robot in x and y for the position error (m).
     margin_rad : largest orientation error covered (rad), π/M.
     margin_m : largest growth of the robot (m): translation (half a cell diagonal), rotation
@@ -75,7 +88,7 @@ class CSpace:
     grid: Grid
     thetas_rad: NDArray[np.float64]
     spreads_m: NDArray[np.float64]
-    free_bits: NDArray[np.uint8]
+    bits: DenseFreeBits | PointwiseFreeBits
     translation_margin_m: float
     margin_rad: float
     margin_m: float
@@ -94,8 +107,15 @@ class CSpace:
         return int(self.thetas_rad.size)
 
     @property
+    def free_bits(self) -> NDArray[np.uint8]:
+        """(P, M, nx, ceil(ny / 8)) uint8 packed free stack (computed when first read)."""
+        return self.bits.packed
+
+    @property
     def nbytes(self) -> int:
-        return int(self.free_bits.nbytes)
+        """Bytes of the packed free stack."""
+        nx, ny = self.grid.shape
+        return int(self.spreads_m.size * self.thetas_rad.size * nx * math.ceil(ny / 8))
 
     def free_mask(self, m: int, p: int = 0) -> BoolArray:
         """(nx, ny) bool free cells at orientation index m and spread index p."""
@@ -130,8 +150,7 @@ class CSpace:
         if inside.any():
             i, j = ij[inside, 0], ij[inside, 1]
             m = self.theta_index(q[inside, 2])
-            byte = self.free_bits[int(spread_index), m, i, j >> 3]
-            out[inside] = ((byte >> (7 - (j & 7))) & 1).astype(bool)
+            out[inside] = self.bits.lookup(int(spread_index), m, i, j)
         return out
 
     def is_free(self, pose: Sequence[float], spread_index: int = 0) -> bool:
@@ -166,6 +185,7 @@ def build_cspace(
     clearance_m: float = 0.01,
     floor_polygon_m: FloatArray | None = None,
     max_bytes: float = MAX_BYTES,
+    pointwise: bool = True,
 ) -> CSpace:
     """A sound ``CSpace`` of ``robot`` among ``solids`` on ``grid`` for M = n_theta angles.
 
@@ -173,7 +193,10 @@ def build_cspace(
     solids are obstacles); bands : height bands partitioning z; clearance_m : safety distance
     (> 0 also catches faces that only touch); floor_polygon_m : optional convex floor outline
     (cells off it are obstacles). The grid's border ring is an obstacle: the robot may not
-    leave the grid. Raises ValueError for bad input or a stack beyond ``max_bytes``.
+    leave the grid. pointwise : answer the poses asked one by one (exactly: the same bits,
+    ``planners.cspace_points``) until enough are asked to compute the whole stack; False
+    computes the stack at once. Raises ValueError for bad input or a stack beyond
+    ``max_bytes``.
     """
     th = orientations(n_theta)
     if not (math.isfinite(clearance_m) and clearance_m >= 0):
@@ -202,6 +225,8 @@ def build_cspace(
             floor_polygon_m=floor_polygon_m,
             max_bytes=max_bytes,
         )
+        if pointwise:
+            return pointwise_cspace(scene, kernels, margins, max_bytes)
         result = compute_cspace(scene, kernels, with_ace=False, max_bytes=max_bytes)
         return from_result(result, margins, kernels.radius_m)
 
@@ -220,18 +245,49 @@ def build_cspace(
     return cached("cspace", key, build)
 
 
+def pointwise_cspace(
+    scene: SceneBitmaps, kernels: RobotKernels, margins: RobotMargins, max_bytes: float
+) -> CSpace:
+    """The ``CSpace`` of ``kernels`` on ``scene`` (collision only) answered pose by pose
+    (``PointwiseFreeBits``); the checks and errors of ``compute_cspace``."""
+    mode = resolve_mode(scene, kernels, None)
+    check_fits(scene, kernels, mode)
+    need = stack_bytes(kernels, scene.grid, False)
+    if need > max_bytes:
+        raise ValueError(
+            f"the C-space needs {need / 1e9:.2f} GB (> max_bytes={max_bytes / 1e9:.2f} GB); "
+            "use a coarser grid or fewer orientations"
+        )
+    bits = PointwiseFreeBits(
+        scene.e != 0, kernels.occupancy | kernels.fa, kernels.centre, 1 if mode == "pad" else 0
+    )
+    return _wrap(scene.grid, kernels.thetas_rad, kernels.spreads_m, bits, margins, kernels.radius_m)
+
+
 def from_result(result: CSpaceResult, margins: RobotMargins, radius_m: float) -> CSpace:
     """Wrap a computed C-space whose robot was grown by ``margins`` as a ``CSpace``."""
+    bits = DenseFreeBits(result.free_bits)
+    return _wrap(result.grid, result.thetas_rad, result.spreads_m, bits, margins, radius_m)
+
+
+def _wrap(
+    grid: Grid,
+    thetas_rad: NDArray[np.float64],
+    spreads_m: NDArray[np.float64],
+    bits: DenseFreeBits | PointwiseFreeBits,
+    margins: RobotMargins,
+    radius_m: float,
+) -> CSpace:
     margin_m = (
         math.hypot(margins.translation_m, margins.translation_m)
         + 2 * radius_m * math.sin(0.5 * margins.rotation_rad)
         + margins.clearance_m
     )
     return CSpace(
-        result.grid,
-        result.thetas_rad,
-        result.spreads_m,
-        result.free_bits,
+        grid,
+        thetas_rad,
+        spreads_m,
+        bits,
         margins.translation_m,
         margins.rotation_rad,
         margin_m,

@@ -187,7 +187,7 @@ def compute_cspace(
             f"resolution mismatch: scene {grid.resolution_m} m, kernels {kernels.resolution_m} m"
         )
     mode = resolve_mode(scene, kernels, mode)
-    _check_fits(scene, kernels, mode)
+    check_fits(scene, kernels, mode)
     workers = workers or (len(os.sched_getaffinity(0)) or 1)
     sets_apply = not with_ace and not keep_stacks
     if method == "sets" and not sets_apply:
@@ -210,7 +210,7 @@ def compute_cspace(
     raise RuntimeError("FFT round-off exceeded a quarter even in double precision")
 
 
-def _check_fits(scene: SceneBitmaps, kernels: RobotKernels, mode: str) -> None:
+def check_fits(scene: SceneBitmaps, kernels: RobotKernels, mode: str) -> None:
     """ValueError when no pose of the robot can be free on this grid, or the grid is too
     small for mode "valid"."""
     nb, nx, ny = scene.e.shape

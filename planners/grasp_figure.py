@@ -1,6 +1,7 @@
 """Picture of a grasp synthesis (like thesis figs. 5.12-5.13): scene, grasps, grasp boundary.
 
-Drawn with matplotlib's object API on an Agg canvas (no pyplot, no global backend change):
+Drawn with matplotlib's object API on an Agg canvas (no pyplot, no global backend change;
+matplotlib is imported when a picture is drawn):
 the solids' footprints from above (obstacles grey, movable objects green), every grasp as the
 outline of the truck at its pose (the best in red, the others in blue, numbered by rank) and
 the grasp boundary of the best grasp's orientation and spread as points coloured by ACE.
@@ -13,10 +14,6 @@ from collections.abc import Callable, Sequence
 from typing import IO
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.collections import PatchCollection
-from matplotlib.figure import Figure
-from matplotlib.patches import Polygon
 
 from planners.geometry import Box, FloatArray, Mesh, boxes_placed
 from planners.grasps import Grasp
@@ -58,6 +55,13 @@ def draw_grasp_figure(
     boundary : ((n, 2) world points m, (n,) ACE values), e.g. ``PalletGrasps.boundary_points``.
     bounds_m : (xmin, ymin, xmax, ymax) of the view (default: everything drawn).
     """
+    # matplotlib is imported here, not with the module: a plan without a picture never
+    # pays for it
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.collections import PatchCollection
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Polygon
+
     fig = Figure(figsize=(7.5, 7.0), dpi=dpi)
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)

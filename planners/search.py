@@ -34,9 +34,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy import sparse
 from scipy.ndimage import binary_dilation
-from scipy.sparse.csgraph import dijkstra
 
 from planners.paths import Path
 from planners.poses import BoolArray, FloatArray, Pose, wrap_angles
@@ -212,6 +210,9 @@ def holonomic_distance(grid: FreeGrid, goals_xy: FloatArray) -> FloatArray:
     The goal cells count as free; unreachable cells are ``inf``. The grid is dilated by one
     cell first, so that a position free between cell centres is never cut off.
     """
+    from scipy import sparse  # imported by the search only: a plan by single curves
+    from scipy.sparse.csgraph import dijkstra  # never pays for it
+
     free = binary_dilation(grid.free, structure=np.ones((3, 3), dtype=bool))
     gi, gj, inside = grid.cell_of(np.asarray(goals_xy, dtype=float).reshape(-1, 2))
     free[gi[inside], gj[inside]] = True

@@ -1,4 +1,5 @@
-"""The compiled exact box test gives the numpy reference's answer on every pose."""
+"""The compiled exact box test and the numpy triples give the numpy reference's answer on
+every pose."""
 
 from __future__ import annotations
 
@@ -22,10 +23,14 @@ def test_compiled_equals_reference(name: str) -> None:
     poses = np.column_stack(
         [rng.uniform(x0, x1, 4000), rng.uniform(y0, y1, 4000), rng.uniform(-np.pi, np.pi, 4000)]
     )
-    free = test.are_free(poses)
+    free = test.are_free_compiled(poses)
     np.testing.assert_array_equal(free, test.are_free_reference(poses))
+    np.testing.assert_array_equal(free, test.are_free(poses))
+    triples = [test.are_free_numpy(poses[k : k + 100]) for k in range(0, poses.shape[0], 100)]
+    np.testing.assert_array_equal(free, np.concatenate(triples))
     assert 0.05 < free.mean() < 0.95
-    assert test.are_free(poses[:0]).shape == (0,)
+    assert test.are_free_compiled(poses[:0]).shape == (0,)
+    assert test.are_free_reference(poses[:0]).shape == (0,)
 
 
 def test_touching_faces_are_free_and_meshes_use_their_hull() -> None:
@@ -37,5 +42,6 @@ def test_touching_faces_are_free_and_meshes_use_their_hull() -> None:
     )
     test = BoxCollisionTest(robot, [wall, tetra])
     poses = np.array([[0.0, 0.0, 0.0], [1e-6, 0.0, 0.0], [2.5, 0.0, 0.0], [3.5, 1.2, 0.0]])
-    np.testing.assert_array_equal(test.are_free(poses), test.are_free_reference(poses))
+    np.testing.assert_array_equal(test.are_free_compiled(poses), test.are_free_reference(poses))
+    np.testing.assert_array_equal(test.are_free_numpy(poses), test.are_free_reference(poses))
     np.testing.assert_array_equal(test.are_free(poses), [True, False, False, True])

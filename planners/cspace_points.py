@@ -1,0 +1,192 @@
+"""The collision-only C-space (``CE == 0``) answered pose by pose, exactly, in numpy.
+
+A plan asks a navigation C-space a few thousand poses, spread over nearly every orientation;
+computing the whole stack (``planners.bitset_cspace``, compiled) costs little once numba is
+loaded, but loading it costs more than a whole plan. So the kept C-space answers the poses
+it is asked directly, with the bit sets' own rule (thesis eq. 4.6 by sets): pose q of kernel
+s is occupied iff some run of robot cells (band b, kernel row a_x, first column a_y, length
+L) covers an obstacle cell of the padded scene row ``q_x + a_x`` in ``[q_y + a_y, q_y + a_y +
+L)``. With ``P[b, x, y]`` the number of obstacle cells of padded row x before column y, that
+is ``P[b, x, q_y + a_y + L] - P[b, x, q_y + a_y] > 0``: integer arithmetic, so the answer is
+the full stack's bit, exactly (a test compares both).
+
+``PointwiseFreeBits`` answers look-ups this way and, once it has been asked more than
+``MATERIALISE_POSES`` poses (a search's free grid, say), computes the whole stack once and
+looks the bits up from then on. ``DenseFreeBits`` holds a computed stack.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import threading
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from planners.poses import BoolArray
+
+#: Poses answered one by one before the whole stack is computed (about 0.1 s of look-ups).
+MATERIALISE_POSES = 100_000
+#: Poses evaluated per numpy batch (keeps the temporary arrays in the cache).
+_BATCH_POSES = 2048
+
+
+def kernel_runs(occupancy: BoolArray) -> tuple[NDArray[np.int32], NDArray[np.int64]]:
+    """The runs of robot cells along y of every kernel (numpy).
+
+    occupancy : (S, nb, K, K) bool kernels. Returns ``runs`` (R, 4) int32 rows (band, a_x,
+    a_y, length), grouped by kernel (in band, row, column order within a kernel), and
+    ``starts`` (S + 1,) int64: the runs of kernel s are ``runs[starts[s]:starts[s + 1]]``.
+    The same runs as ``planners.bitset_cspace.kernel_runs`` (which orders them by length).
+    """
+    occ = np.asarray(occupancy, dtype=bool)
+    S = occ.shape[0]
+    edges = np.diff(np.pad(occ.view(np.int8), [(0, 0)] * 3 + [(1, 1)]), axis=-1)
+    s, b, x, y0 = np.nonzero(edges == 1)
+    y1 = np.nonzero(edges == -1)[3]
+    runs = np.stack([b, x, y0, y1 - y0], axis=1).astype(np.int32)
+    starts = np.zeros(S + 1, dtype=np.int64)
+    np.cumsum(np.bincount(s, minlength=S), out=starts[1:])
+    return runs, starts
+
+
+def row_prefix_counts(e: BoolArray, centre: int, outside: int) -> NDArray[np.int32]:
+    """(nb, nx + 2c, ny + 2c + 1) int32: obstacle cells of each padded scene row before
+    each column; the scene padded by c = ``centre`` on every side with ``outside`` (0 or 1)."""
+    nb, nx, ny = e.shape
+    c = int(centre)
+    padded = np.full((nb, nx + 2 * c, ny + 2 * c), bool(outside))
+    padded[:, c : c + nx, c : c + ny] = e
+    out = np.zeros((nb, nx + 2 * c, ny + 2 * c + 1), dtype=np.int32)
+    np.cumsum(padded, axis=2, dtype=np.int32, out=out[:, :, 1:])
+    return out
+
+
+def occupied_at(
+    prefix: NDArray[np.int32],
+    runs: NDArray[np.int32],
+    starts: NDArray[np.int64],
+    kernel: NDArray[np.int64],
+    i: NDArray[np.int64],
+    j: NDArray[np.int64],
+) -> BoolArray:
+    """(k,) bool: pose k at grid cell (i[k], j[k]) with kernel index kernel[k] has a robot
+    cell on an obstacle (``prefix`` from ``row_prefix_counts``; runs from ``kernel_runs``)."""
+    k = i.size
+    out = np.zeros(k, dtype=bool)
+    _, rows, cols = prefix.shape
+    flat = prefix.reshape(-1)
+    for a in range(0, k, _BATCH_POSES):
+        sl = slice(a, min(k, a + _BATCH_POSES))
+        first, count = starts[kernel[sl]], starts[kernel[sl] + 1] - starts[kernel[sl]]
+        total = int(count.sum())
+        if total == 0:
+            continue
+        offsets = np.zeros(count.size, dtype=np.int64)
+        np.cumsum(count[:-1], out=offsets[1:])
+        pose = np.repeat(np.arange(count.size), count)
+        r = runs[np.repeat(first - offsets, count) + np.arange(total)]
+        x = i[sl][pose] + r[:, 1]
+        y = j[sl][pose] + r[:, 2]
+        base = (r[:, 0].astype(np.int64) * rows + x) * cols + y
+        hit = flat[base + r[:, 3]] > flat[base]
+        out[sl] = np.bincount(pose[hit], minlength=count.size) > 0
+    return out
+
+
+class DenseFreeBits:
+    """A computed free stack: (P, M, nx, ceil(ny / 8)) uint8, ``np.packbits`` along y."""
+
+    def __init__(self, packed: NDArray[np.uint8]):
+        self.packed = packed
+
+    def lookup(
+        self, p: int, m: NDArray[np.int64], i: NDArray[np.int64], j: NDArray[np.int64]
+    ) -> BoolArray:
+        """(k,) bool free bits of spread p, orientations m, cells (i, j)."""
+        byte = self.packed[p, m, i, j >> 3]
+        return ((byte >> (7 - (j & 7))) & 1).astype(bool)
+
+
+@dataclass(eq=False)
+class PointwiseFreeBits:
+    """The free stack of 0/1 kernels on 0/1 scene bands, answered pose by pose.
+
+    e : (nb, nx, ny) bool obstacles per band; occupancy : (P, M, nb, K, K) bool robot cells,
+    the robot origin at cell (centre, centre); outside : 0 (outside the grid is free) or 1
+    (an obstacle). The whole stack (``planners.bitset_cspace.free_bits_by_sets``) is computed
+    once ``MATERIALISE_POSES`` poses have been asked, or when ``packed`` is read.
+    """
+
+    e: BoolArray
+    occupancy: BoolArray
+    centre: int
+    outside: int
+    asked: int = 0
+    dense: DenseFreeBits | None = None
+    prefix: NDArray[np.int32] = field(init=False, repr=False)
+    runs: NDArray[np.int32] = field(init=False, repr=False)
+    starts: NDArray[np.int64] = field(init=False, repr=False)
+    _lock: threading.Lock = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        P, M, nb, K, _ = self.occupancy.shape
+        self.prefix = row_prefix_counts(self.e, self.centre, self.outside)
+        self.runs, self.starts = kernel_runs(self.occupancy.reshape(P * M, nb, K, K))
+        self._lock = threading.Lock()
+
+    @property
+    def shape(self) -> tuple[int, int, int, int]:
+        """(P, M, nx, ny) of the C-space."""
+        P, M = self.occupancy.shape[:2]
+        return (P, M, self.e.shape[1], self.e.shape[2])
+
+    @property
+    def packed(self) -> NDArray[np.uint8]:
+        """The whole packed stack (computed on first use)."""
+        with self._lock:
+            if self.dense is None:
+                from planners.bitset_cspace import free_bits_by_sets
+
+                workers = len(os.sched_getaffinity(0)) or 1
+                self.dense = DenseFreeBits(
+                    free_bits_by_sets(
+                        self.e,
+                        self.occupancy,
+                        self.centre,
+                        outside=self.outside,
+                        runs=(self.runs, self.starts),
+                        workers=workers,
+                    )
+                )
+            return self.dense.packed
+
+    def lookup(
+        self, p: int, m: NDArray[np.int64], i: NDArray[np.int64], j: NDArray[np.int64]
+    ) -> BoolArray:
+        """(k,) bool free bits of spread p, orientations m, cells (i, j)."""
+        if self.dense is None:
+            self.asked += int(i.size)
+            if self.asked > MATERIALISE_POSES:
+                self.packed  # noqa: B018 -- computes the stack
+        if self.dense is not None:
+            return self.dense.lookup(p, m, i, j)
+        kernel = int(p) * self.shape[1] + np.asarray(m, dtype=np.int64)
+        return ~occupied_at(self.prefix, self.runs, self.starts, kernel, i, j)
+
+    def __getstate__(self) -> dict[str, object]:
+        state = dict(self.__dict__)
+        state.pop("_lock")
+        return state
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+
+
+def packed_shape(shape: tuple[int, int, int, int]) -> tuple[int, int, int, int]:
+    """The shape of the packed stack of a (P, M, nx, ny) C-space."""
+    P, M, nx, ny = shape
+    return (P, M, nx, math.ceil(ny / 8))

@@ -1,0 +1,144 @@
+"""The pose-by-pose C-space gives the bit sets' free stack, bit for bit: random kernels in
+both outside modes, every cell of a real scene's orientations, and after it computes the
+whole stack; a plan is the same JSON either way."""
+
+from __future__ import annotations
+
+import pickle
+import sys
+from typing import Any
+
+import numpy as np
+import pytest
+
+from forklift_env import load_scene
+from forklift_env.scene_planning import (
+    CSPACE_CLEARANCE_M,
+    N_THETA,
+    SceneSpaces,
+    plan_scene,
+    plan_to_dict,
+)
+from planners import cache, collision, cspace_points
+from planners.bitset_cspace import free_bits_by_sets
+from planners.bitset_cspace import kernel_runs as compiled_runs
+from planners.collision import build_cspace
+from planners.cspace_points import (
+    PointwiseFreeBits,
+    kernel_runs,
+    occupied_at,
+    row_prefix_counts,
+)
+from planners.pallet_grasps import forklift_bands
+
+
+@pytest.mark.parametrize("outside", [0, 1])
+@pytest.mark.parametrize(
+    "seed, n, P, M, nb, k", [(0, (30, 41), 1, 5, 1, 3), (2, (37, 70), 2, 3, 3, 6)]
+)
+def test_every_cell_equals_the_bit_sets(seed, n, P, M, nb, k, outside) -> None:
+    rng = np.random.default_rng(seed)
+    e = rng.random((nb, *n)) < 0.1
+    occ = np.cumsum(rng.random((P, M, nb, 2 * k + 1, 2 * k + 1)) < 0.3, axis=-1) % 2 == 1
+    dense = free_bits_by_sets(e, occ, k, outside=outside)
+    runs, starts = kernel_runs(occ.reshape(P * M, nb, 2 * k + 1, 2 * k + 1))
+    prefix = row_prefix_counts(e, k, outside)
+    s, i, j = (a.ravel() for a in np.meshgrid(np.arange(P * M), *map(np.arange, n), indexing="ij"))
+    free = ~occupied_at(prefix, runs, starts, s, i, j)
+    packed = np.packbits(free.reshape(P, M, *n), axis=-1)
+    np.testing.assert_array_equal(packed, dense)
+
+
+def test_runs_are_the_compiled_runs() -> None:
+    occ = np.random.default_rng(5).random((7, 2, 9, 9)) < 0.5
+    mine, starts = kernel_runs(occ)
+    theirs, starts2 = compiled_runs(occ)
+    np.testing.assert_array_equal(starts, starts2)
+    for s in range(7):
+        a = {tuple(r) for r in mine[starts[s] : starts[s + 1]]}
+        assert a == {tuple(r) for r in theirs[starts[s] : starts[s + 1]]}
+
+
+def test_navigation_cspace_pose_by_pose_then_whole(monkeypatch) -> None:
+    scene = load_scene("thesis")
+    spaces = SceneSpaces(scene)
+    truck = spaces.truck
+    parts = truck.parts(truck.insert_lift_m, truck.spread_min_m)
+    solids = spaces.others + spaces.pallet_boxes
+    spread, bands = (truck.spread_min_m,), forklift_bands(parts)
+
+    def build(pointwise: bool) -> collision.CSpace:
+        cache.clear_memory()
+        return build_cspace(
+            parts,
+            solids,
+            spaces.grid,
+            N_THETA,
+            spread,
+            bands,
+            clearance_m=CSPACE_CLEARANCE_M,
+            pointwise=pointwise,
+        )
+
+    dense, lazy = build(False), build(True)
+    assert isinstance(lazy.bits, PointwiseFreeBits)
+    # every cell of a few orientations, and random poses anywhere (some off the grid)
+    nx, ny = spaces.grid.shape
+    m, i, j = (
+        a.ravel() for a in np.meshgrid([0, 37, 128, 255], range(nx), range(ny), indexing="ij")
+    )
+    monkeypatch.setattr(cspace_points, "MATERIALISE_POSES", 10**9)
+    np.testing.assert_array_equal(lazy.bits.lookup(0, m, i, j), dense.bits.lookup(0, m, i, j))
+    rng = np.random.default_rng(0)
+    x0, y0, x1, y1 = scene.bounds
+    q = np.column_stack(
+        [
+            rng.uniform(x0 - 1, x1 + 1, 3000),
+            rng.uniform(y0 - 1, y1 + 1, 3000),
+            rng.uniform(-7, 7, 3000),
+        ]
+    )
+    np.testing.assert_array_equal(lazy.are_free(q), dense.are_free(q))
+    assert lazy.bits.dense is None
+    copy = pickle.loads(pickle.dumps(lazy))  # the disk cache's round trip
+    np.testing.assert_array_equal(copy.are_free(q), dense.are_free(q))
+    # past the threshold the whole stack is computed, and it is the same stack
+    monkeypatch.setattr(cspace_points, "MATERIALISE_POSES", 5000)
+    np.testing.assert_array_equal(lazy.are_free(q), dense.are_free(q))
+    assert lazy.bits.dense is not None
+    np.testing.assert_array_equal(lazy.free_bits, dense.free_bits)
+    assert lazy.nbytes == dense.nbytes == dense.free_bits.nbytes
+
+
+@pytest.mark.parametrize("name", ["thesis"])
+def test_plan_json_is_the_same_with_whole_stacks(name: str, monkeypatch) -> None:
+    scene = load_scene(name)
+
+    def plan_json() -> str:
+        cache.clear_memory()
+        d = plan_to_dict(plan_scene(scene))
+        d.pop("timings_s")
+        return repr(d)
+
+    lazy = plan_json()
+    original = collision.build_cspace
+
+    def whole(*a: Any, **kw: Any) -> collision.CSpace:
+        return original(*a, **kw, pointwise=False)
+
+    monkeypatch.setattr("forklift_env.scene_planning.build_cspace", whole)
+    assert plan_json() == lazy
+
+
+def test_a_plan_loads_no_compiled_code() -> None:
+    import subprocess
+
+    code = (
+        "import sys\n"
+        "from forklift_env import load_scene\n"
+        "from forklift_env.scene_planning import plan_scene\n"
+        "assert plan_scene(load_scene('thesis')).found\n"
+        "print('numba' in sys.modules, 'matplotlib' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "False"]
