@@ -42,7 +42,7 @@ import numpy as np
 from forklift_env.grasping import scene_grasp_synthesis
 from forklift_env.models import ForkliftSpec, PalletModel
 from forklift_env.scene import Scene, SceneError, solids_overlap
-from planners.box_collision import BoxCollisionTest, convex_hull
+from planners.box_collision import convex_hull, kept_box_test
 from planners.collision import CSpace, build_cspace
 from planners.geometry import Box, Mesh, Solid, boxes_placed
 from planners.manipulation import ManipulationTask, PlannerConfig, plan_manipulation
@@ -209,7 +209,7 @@ class SceneSpaces:
 
     def transit(self, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         cs = self.transit_cspace(spread_m)
-        exact = BoxCollisionTest(
+        exact = kept_box_test(
             self.truck.parts(self.truck.insert_lift_m, spread_m),
             self.others + self.pallet_boxes,
             bounds=self.scene.bounds,
@@ -217,7 +217,7 @@ class SceneSpaces:
         return _Refined(cs.are_free, exact.are_free, None, ())
 
     def insertion(self, spread_m: float) -> Callable[[FloatArray], BoolArray]:
-        return BoxCollisionTest(
+        return kept_box_test(
             self.truck.parts(self.truck.insert_lift_m, spread_m),
             self.others + self.pallet_boxes,
             bounds=self.scene.bounds,
@@ -225,7 +225,7 @@ class SceneSpaces:
 
     def transfer(self, pallet_in_truck: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         cs = self.transfer_cspace(pallet_in_truck, spread_m)
-        exact = BoxCollisionTest(
+        exact = kept_box_test(
             carried_parts(self.truck, self.pallet, pallet_in_truck, spread_m),
             self.others,
             bounds=self.scene.bounds,
@@ -242,14 +242,14 @@ class SceneSpaces:
 
     def placement(self, pallet_pose: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         pallet: list[Solid] = list(boxes_placed(self.pallet.boxes(), pallet_pose))
-        return BoxCollisionTest(
+        return kept_box_test(
             self.truck.parts(self.truck.insert_lift_m, spread_m),
             self.others + pallet,
             bounds=self.scene.bounds,
         )
 
     def lifting(self, pallet_in_truck: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
-        return BoxCollisionTest(
+        return kept_box_test(
             lift_sweep_parts(self.truck, self.pallet, pallet_in_truck, spread_m),
             self.others,
             bounds=self.scene.bounds,

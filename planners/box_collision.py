@@ -9,6 +9,8 @@ the convex hull of their footprint, conservative) and open height intervals.
 from __future__ import annotations
 
 import sys
+import threading
+from collections import OrderedDict
 from collections.abc import Sequence
 from typing import Any
 
@@ -31,6 +33,12 @@ _TRIPLES_MAX_POSES = 512
 _numpy_poses = 0
 #: Height intervals must overlap by more than this (m) to count.
 _Z_EPS = 1e-9
+#: Answers a test remembers (then it forgets them all and starts again).
+REMEMBER_POSES = 200_000
+#: Tests ``kept_box_test`` keeps (least recently used dropped).
+KEEP_TESTS = 64
+_kept: OrderedDict[str, BoxCollisionTest] = OrderedDict()
+_kept_lock = threading.Lock()
 
 
 def _compiled_wanted(k: int) -> bool:
@@ -86,12 +94,32 @@ class BoxCollisionTest:
             self._rz[:, None, 1] > z[None, :, 0] + _Z_EPS
         )  # (R, S): robot box r and solid j share heights
         self._padded = _padded_polygons(verts, starts)
+        self._answers: dict[bytes, bool] = {}
 
     def are_free(self, poses: FloatArray) -> BoolArray:
-        """(k,) bool: which poses (k, 3) are free. The numpy tests (``are_free_numpy``,
+        """(k,) bool: which poses (k, 3) are free, remembered per pose (``REMEMBER_POSES``
+        answers at most: a plan asks the same poses again). The numpy tests (``are_free_numpy``,
         ``are_free_reference``) answer the first ``NUMPY_POSES`` poses of a process, the
         compiled one (``are_free_compiled``) the rest; all give the same answers."""
-        q = np.asarray(poses, dtype=float).reshape(-1, 3)
+        q = np.ascontiguousarray(poses, dtype=float).reshape(-1, 3)
+        keys = [row.tobytes() for row in q]
+        out = np.empty(q.shape[0], dtype=bool)
+        ask = []
+        for n, key in enumerate(keys):
+            known = self._answers.get(key)
+            if known is None:
+                ask.append(n)
+            else:
+                out[n] = known
+        if ask:
+            fresh = self._decide(q[ask])
+            out[ask] = fresh
+            if len(self._answers) + len(ask) > REMEMBER_POSES:
+                self._answers.clear()
+            self._answers.update(zip((keys[n] for n in ask), fresh.tolist(), strict=True))
+        return out
+
+    def _decide(self, q: FloatArray) -> BoolArray:
         if _compiled_wanted(q.shape[0]):
             return self.are_free_compiled(q)
         if q.shape[0] > _TRIPLES_MAX_POSES:
@@ -186,6 +214,37 @@ class BoxCollisionTest:
 
     def __call__(self, poses: FloatArray) -> BoolArray:
         return self.are_free(poses)
+
+
+def kept_box_test(
+    robot: Sequence[Box],
+    solids: Sequence[Solid],
+    clearance_m: float = EXACT_CLEARANCE_M,
+    bounds: Sequence[float] | None = None,
+) -> BoxCollisionTest:
+    """``BoxCollisionTest(robot, solids, clearance_m, bounds)``, the same test (and its
+    remembered answers) for the same robot among the same solids: a second plan of a scene
+    asks the same poses (kept in memory, ``KEEP_TESTS`` at most)."""
+    from planners.cache import content_key
+
+    key = content_key(
+        "box_test",
+        list(robot),
+        list(solids),
+        float(clearance_m),
+        None if bounds is None else [float(v) for v in bounds],
+    )
+    with _kept_lock:
+        test = _kept.get(key)
+        if test is not None:
+            _kept.move_to_end(key)
+            return test
+    test = BoxCollisionTest(robot, solids, clearance_m, bounds)
+    with _kept_lock:
+        _kept[key] = test
+        while len(_kept) > KEEP_TESTS:
+            _kept.popitem(last=False)
+    return test
 
 
 def pack_solids(

@@ -74,8 +74,11 @@ def _feed(h: Any, value: Any) -> None:
         h.update(a.tobytes())
     elif isinstance(value, list | tuple):
         h.update(b"(" + str(len(value)).encode() + b":")
-        for v in value:
-            _feed(h, v)
+        if len(value) >= 8 and all(_by_value(v) for v in value):
+            h.update(b"S" + _solids_digest(tuple(value)))  # a scene's solids
+        else:
+            for v in value:
+                _feed(h, v)
         h.update(b")")
     elif isinstance(value, dict):
         h.update(b"{" + str(len(value)).encode() + b":")
@@ -84,12 +87,65 @@ def _feed(h: Any, value: Any) -> None:
             _feed(h, value[k])
         h.update(b"}")
     elif dataclasses.is_dataclass(value) and not isinstance(value, type):
-        h.update(b"D" + type(value).__qualname__.encode() + b":")
-        for field in dataclasses.fields(value):
-            h.update(field.name.encode() + b"=")
-            _feed(h, getattr(value, field.name))
+        h.update(b"D" + _dataclass_digest(value))
     else:
         raise TypeError(f"cannot key a cache on a {type(value).__name__}")
+
+
+def _by_value(value: Any) -> bool:
+    """True for an instance of a frozen dataclass compared by value."""
+    params = getattr(type(value), "__dataclass_params__", None)
+    return params is not None and params.frozen and params.eq and not isinstance(value, type)
+
+
+def _solids_digest(items: tuple[Any, ...]) -> bytes:
+    """SHA-256 of a sequence of dataclass instances compared by value, remembered when
+    they hash."""
+    try:
+        return _digests[("seq", items)]
+    except (KeyError, TypeError):
+        pass
+    h = hashlib.sha256()
+    for v in items:
+        h.update(_dataclass_digest(v))
+    digest = h.digest()
+    try:
+        if len(_digests) >= _DIGESTS_MAX:
+            _digests.clear()
+        _digests[("seq", items)] = digest
+    except TypeError:
+        pass
+    return digest
+
+
+def _dataclass_digest(value: Any) -> bytes:
+    """SHA-256 of a dataclass instance's type name and fields, remembered for instances
+    of frozen dataclasses compared by value whose fields hash (a scene's solids are keyed
+    many times per plan; a field holding an array makes the instance unhashable)."""
+    by_value = _by_value(value)
+    if by_value:
+        try:
+            return _digests[value]
+        except (KeyError, TypeError):
+            pass
+    h = hashlib.sha256(type(value).__qualname__.encode() + b":")
+    for field in dataclasses.fields(value):
+        h.update(field.name.encode() + b"=")
+        _feed(h, getattr(value, field.name))
+    digest = h.digest()
+    if by_value:
+        try:
+            if len(_digests) >= _DIGESTS_MAX:
+                _digests.clear()
+            _digests[value] = digest
+        except TypeError:  # unhashable: fields that are arrays or lists
+            pass
+    return digest
+
+
+#: Digests of hashable dataclass instances (equal instances have equal digests).
+_digests: dict[Any, bytes] = {}
+_DIGESTS_MAX = 100_000
 
 
 def _code_fingerprint() -> bytes:
