@@ -45,3 +45,25 @@ def test_touching_faces_are_free_and_meshes_use_their_hull() -> None:
     np.testing.assert_array_equal(test.are_free_compiled(poses), test.are_free_reference(poses))
     np.testing.assert_array_equal(test.are_free_numpy(poses), test.are_free_reference(poses))
     np.testing.assert_array_equal(test.are_free(poses), [True, False, False, True])
+
+
+def test_kept_tests_remember_their_answers() -> None:
+    from planners.box_collision import kept_box_test
+
+    scene = load_scene("thesis")
+    spaces = SceneSpaces(scene)
+    robot = spaces.truck.parts(spaces.truck.insert_lift_m, spaces.truck.spread_min_m)
+    solids = spaces.others + spaces.pallet_boxes
+    test = kept_box_test(robot, solids, bounds=scene.bounds)
+    again = kept_box_test(list(robot), list(solids), bounds=scene.bounds)
+    assert again is test
+    assert kept_box_test(robot, solids[1:], bounds=scene.bounds) is not test
+    rng = np.random.default_rng(3)
+    x0, y0, x1, y1 = scene.bounds
+    poses = np.column_stack(
+        [rng.uniform(x0, x1, 300), rng.uniform(y0, y1, 300), rng.uniform(-np.pi, np.pi, 300)]
+    )
+    first = test.are_free(poses[:200])
+    both = test.are_free(poses)  # 200 remembered, 100 new
+    np.testing.assert_array_equal(both, test.are_free_reference(poses))
+    np.testing.assert_array_equal(first, both[:200])

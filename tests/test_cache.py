@@ -147,3 +147,16 @@ def test_second_plan_of_a_scene_reuses_spaces_and_grasps(tmp_path: Path) -> None
     third = plan_scene(scene)
     assert cache.cache_stats()["grasps"] == {"memory": 0, "disk": 1, "computed": 0}
     assert _without_timings(plan_to_dict(third)) == _without_timings(plan_to_dict(first))
+
+
+def test_remembered_digests_give_the_same_keys() -> None:
+    from planners import cache as c
+    from planners.geometry import Box
+
+    boxes = [Box((float(k), 0.0, 0.5), (1.0, 1.0, 1.0), name=f"b{k}") for k in range(12)]
+    first = c.content_key("solids", boxes, boxes[0])
+    c._digests.clear()
+    assert c.content_key("solids", list(boxes), boxes[0]) == first
+    assert c.content_key("solids", list(boxes), boxes[0]) == first  # remembered now
+    moved = [*boxes[:-1], Box((11.0, 0.0, 0.5), (1.0, 1.0, 2.0), name="b11")]
+    assert c.content_key("solids", moved, boxes[0]) != first
