@@ -34,6 +34,10 @@ GIF_FRAME_INTERVAL_S = 0.2
 GIF_FPS = 10.0
 #: Size (pixels) of each of the two views of a GIF frame, and of the PNG.
 GIF_VIEW_SIZE = (400, 300)
+#: The chase view of a GIF frame is rendered this many times smaller in each direction and
+#: scaled up (bilinear) to ``GIF_VIEW_SIZE``: the renderer's cost is its pixels, and the
+#: moving perspective view cannot be tiled like the top view.
+GIF_CHASE_SCALE = 2
 PNG_SIZE = (960, 720)
 #: Trail colours (RGB) of the path driven empty and with the pallet, and its width (px).
 TRAIL_EMPTY_RGB = (30, 110, 220)
@@ -172,7 +176,7 @@ def _top_with_trail(
 class _Movie:
     """The GIF's frames: the top view (``TopView``: the static floor drawn once, the moving
     bodies' tiles anew) with the trail drawn on a layer that only grows, beside the chase
-    view."""
+    view (rendered at 1 / ``GIF_CHASE_SCALE`` of the size and scaled up)."""
 
     def __init__(self, env: ForkliftPalletEnv, scene: Scene) -> None:
         from PIL import Image, ImageDraw
@@ -191,8 +195,11 @@ class _Movie:
         """One frame (h, 2 w, 3) uint8: top view with the trail | chase view."""
         from PIL import Image
 
-        chase = self.env.render_view("chase", *GIF_VIEW_SIZE)  # also syncs the bodies
         width, height = GIF_VIEW_SIZE
+        small = self.env.render_view(  # also syncs the bodies
+            "chase", width // GIF_CHASE_SCALE, height // GIF_CHASE_SCALE
+        )
+        chase = Image.fromarray(small).resize((width, height), Image.Resampling.BILINEAR)
         for k in range(self.drawn, len(trail)):
             (x0, y0, _), (x1, y1, loaded) = trail[k - 1], trail[k]
             u0, v0 = top_pixel(self.bounds, width, height, x0, y0)
@@ -202,7 +209,7 @@ class _Movie:
         self.drawn = max(self.drawn, len(trail))
         top = Image.fromarray(self.top.render())
         top.paste(self.layer, (0, 0), self.layer)
-        return np.ascontiguousarray(np.concatenate([np.asarray(top), chase], axis=1))
+        return np.ascontiguousarray(np.concatenate([np.asarray(top), np.asarray(chase)], axis=1))
 
 
 def _write_picture(path: str | Path, image: NDArray[np.uint8]) -> None:

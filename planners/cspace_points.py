@@ -41,12 +41,18 @@ def kernel_runs(occupancy: BoolArray) -> tuple[NDArray[np.int32], NDArray[np.int
     ``starts`` (S + 1,) int64: the runs of kernel s are ``runs[starts[s]:starts[s + 1]]``.
     The same runs as ``planners.bitset_cspace.kernel_runs`` (which orders them by length).
     """
-    occ = np.asarray(occupancy, dtype=bool)
-    S = occ.shape[0]
-    edges = np.diff(np.pad(occ.view(np.int8), [(0, 0)] * 3 + [(1, 1)]), axis=-1)
-    s, b, x, y0 = np.nonzero(edges == 1)
-    y1 = np.nonzero(edges == -1)[3]
-    runs = np.stack([b, x, y0, y1 - y0], axis=1).astype(np.int32)
+    occ = np.ascontiguousarray(occupancy, dtype=bool)
+    S, nb, K, width = occ.shape
+    first = occ.copy()  # a run's first cell: no robot cell before it in its row
+    first[..., 1:] &= ~occ[..., :-1]
+    last = occ.copy()  # and its last
+    last[..., :-1] &= ~occ[..., 1:]
+    start, end = np.flatnonzero(first), np.flatnonzero(last)
+    row, y = np.divmod(start, width)
+    kernel_band, x = np.divmod(row, K)
+    s, b = np.divmod(kernel_band, nb)
+    runs = np.empty((start.size, 4), dtype=np.int32)
+    runs[:, 0], runs[:, 1], runs[:, 2], runs[:, 3] = b, x, y, end - start + 1
     starts = np.zeros(S + 1, dtype=np.int64)
     np.cumsum(np.bincount(s, minlength=S), out=starts[1:])
     return runs, starts

@@ -5,17 +5,22 @@
 For the baseline (``git archive`` of REF into a temporary folder) and this tree, each run is a
 fresh process that imports the package, loads the scene and calls ``plan_scene`` twice:
 
-* ``cold``: the first plan of the process (nothing in memory; compiled code loaded from the
-  on-disk numba cache, which the untimed first run of each tree writes);
+* ``cold``: the first plan of the process (nothing in memory, no disk cache; numba's
+  compiled code, where a tree uses it, loaded from its on-disk cache, which the untimed
+  first run of each tree writes);
 * ``warm``: the same scene planned again in the process (the caches of ``planners.cache``);
-* ``cold, disk cache``: a fresh process whose ``FORKLIFT_ENV_CACHE_DIR`` already holds the
-  scene's kernels, C-spaces and grasps (this tree only);
+* ``cold, kernels on disk`` (this tree): a fresh process whose ``FORKLIFT_ENV_CACHE_DIR``
+  holds only the robot kernels (kind ``kernels``: the truck's bitmaps, empty and carrying
+  the pallet, and those of the grasp synthesis; nothing of the scene's obstacles);
+* ``cold, full disk cache`` (this tree): the folder also holds the scene's C-spaces and
+  grasp synthesis;
 * ``import``: seconds to import the package and its planner.
 
-Runs alternate between the trees; medians of ``--repeat`` are printed with the ratio to the
-baseline. ``--random N`` then plans ``random:0`` … ``random:N-1`` once each in one process
-per tree (the first plan of each scene; the robot kernels are reused across scenes) and
-prints the median and 95th percentile.
+Each column is a median of ``--repeat`` fresh processes (wall seconds, and CPU seconds of
+the plan: ``time.process_time``, every thread), with the ratio to the baseline; runs
+alternate between the set-ups. ``--random N`` then plans ``random:0`` … ``random:N-1``
+once each in one process per tree (the first plan of each scene; kernels are reused across
+scenes in memory) and prints the median and 95th percentile.
 """
 
 from __future__ import annotations
@@ -23,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import shutil
 import statistics
 import subprocess
 import sys
@@ -46,13 +52,15 @@ names = sys.argv[1:]
 out = {"import": t1 - t0, "plans": []}
 for name in names:
     scene = load_scene(name)
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     plan = plan_scene(scene)
-    cold = time.perf_counter() - t
+    cold, cold_cpu = time.perf_counter() - t, time.process_time() - c
     t = time.perf_counter()
     plan_scene(scene) if len(names) == 1 else None
     warm = time.perf_counter() - t
-    out["plans"].append({"scene": name, "cold": cold, "warm": warm, "found": plan.found})
+    out["plans"].append(
+        {"scene": name, "cold": cold, "cold_cpu": cold_cpu, "warm": warm, "found": plan.found}
+    )
 print(json.dumps(out))
 """
 
@@ -98,28 +106,36 @@ def main() -> None:
         base_dir.mkdir()
         trees = {f"baseline {args.baseline}": export(args.repo, args.baseline, base_dir)}
         trees["this tree"] = ROOT
-        disk = Path(tmp) / "cache"
+        full = Path(tmp) / "cache"
+        kernels = Path(tmp) / "kernels"
         for tree in trees.values():
             run(tree, [args.scene])  # numba's on-disk machine code, first imports
-        run(ROOT, [args.scene], disk)  # the disk cache of the scene
-        rows: dict[str, list[dict]] = {name: [] for name in trees}
-        rows["this tree, disk cache"] = []
+        run(ROOT, [args.scene], full)  # the disk cache of the scene
+        shutil.copytree(full / "kernels", kernels / "kernels")  # the robot kernels alone
+        setups: dict[str, tuple[Path, Path | None]] = {n: (t, None) for n, t in trees.items()}
+        setups["this tree, kernels on disk"] = (ROOT, kernels)
+        setups["this tree, full disk cache"] = (ROOT, full)
+        rows: dict[str, list[dict]] = {name: [] for name in setups}
         for _ in range(args.repeat):
-            for name, tree in trees.items():
-                rows[name].append(run(tree, [args.scene]))
-            rows["this tree, disk cache"].append(run(ROOT, [args.scene], disk))
-        print("| code | import (s) | cold plan (s) | warm plan (s) |")
-        print("|---|---|---|---|")
-        med: dict[str, tuple[float, float, float]] = {}
+            for name, (tree, folder) in setups.items():
+                rows[name].append(run(tree, [args.scene], folder))
+        print(f"# load average after the runs {os.getloadavg()[0]:.2f}")
+        print("| code | import (s) | cold plan (s) | cold plan CPU (s) | warm plan (s) |")
+        print("|---|---|---|---|---|")
+        med: dict[str, tuple[float, float, float, float]] = {}
         for name, runs in rows.items():
             med[name] = (
                 statistics.median(r["import"] for r in runs),
                 statistics.median(r["plans"][0]["cold"] for r in runs),
+                statistics.median(r["plans"][0].get("cold_cpu", float("nan")) for r in runs),
                 statistics.median(r["plans"][0]["warm"] for r in runs),
             )
-            print(f"| {name} | {med[name][0]:.2f} | {med[name][1]:.3f} | {med[name][2]:.3f} |")
+            print(
+                f"| {name} | {med[name][0]:.2f} | {med[name][1]:.3f} | {med[name][2]:.3f} "
+                f"| {med[name][3]:.3f} |"
+            )
         base = med[f"baseline {args.baseline}"]
-        for name in ("this tree", "this tree, disk cache"):
+        for name in list(setups)[1:]:
             ratios = " | ".join(f"{m / b:.2f}x" for m, b in zip(med[name], base, strict=True))
             print(f"| ratio {name} / baseline | {ratios} |")
         if args.random:
@@ -133,7 +149,8 @@ def main() -> None:
                 found = sum(p["found"] for p in plans)
                 print(
                     f"| {name} | {statistics.median(cold):.3f} | {pct(cold, 0.95):.3f} "
-                    f"| {found}/{len(plans)} |"
+                    f"| {found}/{len(plans)} |",
+                    flush=True,
                 )
 
 

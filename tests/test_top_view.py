@@ -55,3 +55,24 @@ def test_region_and_hidden_are_checked() -> None:
         assert (empty != world.render("top", 64, 48)).any()  # the truck was left out
     finally:
         env.close()
+
+
+def test_gif_frame_is_the_top_view_beside_the_scaled_up_chase_view() -> None:
+    from PIL import Image
+
+    from forklift_env.episode import GIF_CHASE_SCALE, GIF_VIEW_SIZE, _Movie
+
+    env = ForkliftPalletEnv(scene="thesis", render_mode="rgb_array")
+    try:
+        env.reset(seed=0)
+        assert env.scene is not None
+        movie = _Movie(env, env.scene)
+        trail = [(*env.scene.forklift.pose[:2], False)]
+        frame = movie.frame(trail)
+        width, height = GIF_VIEW_SIZE
+        assert frame.shape == (height, 2 * width, 3)
+        small = env.render_view("chase", width // GIF_CHASE_SCALE, height // GIF_CHASE_SCALE)
+        chase = Image.fromarray(small).resize((width, height), Image.Resampling.BILINEAR)
+        np.testing.assert_array_equal(frame[:, width:], np.asarray(chase))
+    finally:
+        env.close()
