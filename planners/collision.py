@@ -216,14 +216,21 @@ def build_cspace(
         kernels = cached_robot_kernels(
             robot, grid.resolution_m, th, spreads_m, bands, margins=margins, v_grasp=1
         )
-        scene = rasterise_scene(
-            scene_solids,
-            grid,
-            bands,
-            weights=SceneWeights(v_grasp=1),
-            border=True,
-            floor_polygon_m=floor_polygon_m,
-            max_bytes=max_bytes,
+        # the same solids on the same grid and bands (the transfer robots of several
+        # grasps): rasterised once (kept in memory)
+        scene = cached(
+            "scene_bitmaps",
+            content_key("navigation_scene", scene_solids, grid, list(bands), floor_polygon_m),
+            lambda: rasterise_scene(
+                scene_solids,
+                grid,
+                bands,
+                weights=SceneWeights(v_grasp=1),
+                border=True,
+                floor_polygon_m=floor_polygon_m,
+                max_bytes=max_bytes,
+            ),
+            disk=False,
         )
         if pointwise:
             return pointwise_cspace(scene, kernels, margins, max_bytes)
