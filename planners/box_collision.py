@@ -82,18 +82,12 @@ class BoxCollisionTest:
         )  # (R, 4, 2)
         self._rz = np.array([(b.z_min_m, b.z_max_m) for b in robot])
         self._radius = float(np.hypot(self._local[..., 0], self._local[..., 1]).max())
-        self._shapes: list[tuple[FloatArray, float, float, FloatArray, float]] = []
-        for s in solids:
-            poly = s.footprint() if isinstance(s, Box) else convex_hull(s.vertices_m[:, :2])
-            centre = poly.mean(axis=0)
-            radius = float(np.hypot(*(poly - centre).T).max())
-            self._shapes.append((poly, float(s.z_min_m), float(s.z_max_m), centre, radius))
-        self._solids = pack_solids(self._shapes, self._radius)
-        verts, starts, z, _, _ = self._solids
+        self._shapes, packed, self._padded = _solid_tables(solids)
+        verts, starts, z, centres, radii = packed
+        self._solids = (verts, starts, z, centres, self._radius + radii)
         self._pairs = (self._rz[:, None, 0] < z[None, :, 1] - _Z_EPS) & (
             self._rz[:, None, 1] > z[None, :, 0] + _Z_EPS
         )  # (R, S): robot box r and solid j share heights
-        self._padded = _padded_polygons(verts, starts)
         self._answers: dict[bytes, bool] = {}
 
     def are_free(self, poses: FloatArray) -> BoolArray:
@@ -245,6 +239,25 @@ def kept_box_test(
         while len(_kept) > KEEP_TESTS:
             _kept.popitem(last=False)
     return test
+
+
+def _solid_tables(solids: Sequence[Solid]) -> tuple[Any, ...]:
+    """The solids' footprints (polygon, z0, z1, centre, radius), packed (``pack_solids``
+    with a robot radius of 0) and padded (``_padded_polygons``), kept for the same solids
+    (the tests of one scene share them)."""
+    from planners.cache import cached, content_key
+
+    def compute() -> tuple[Any, ...]:
+        shapes: list[tuple[FloatArray, float, float, FloatArray, float]] = []
+        for s in solids:
+            poly = s.footprint() if isinstance(s, Box) else convex_hull(s.vertices_m[:, :2])
+            centre = poly.mean(axis=0)
+            radius = float(np.hypot(*(poly - centre).T).max())
+            shapes.append((poly, float(s.z_min_m), float(s.z_max_m), centre, radius))
+        packed = pack_solids(shapes, 0.0)
+        return shapes, packed, _padded_polygons(packed[0], packed[1])
+
+    return cached("box_solids", content_key("box_solids", list(solids)), compute, disk=False)
 
 
 def pack_solids(
