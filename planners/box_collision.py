@@ -34,7 +34,7 @@ _numpy_poses = 0
 #: Height intervals must overlap by more than this (m) to count.
 _Z_EPS = 1e-9
 #: Answers a test remembers (then it forgets them all and starts again).
-REMEMBER_POSES = 200_000
+REMEMBER_POSES = 20_000
 #: Tests ``kept_box_test`` keeps (least recently used dropped).
 KEEP_TESTS = 64
 _kept: OrderedDict[str, BoxCollisionTest] = OrderedDict()
