@@ -1,16 +1,18 @@
 """Benchmark of vector envs: env-steps/s of one env, gymnasium's AsyncVectorEnv and
 ``forklift_env.vector.BatchedVectorEnv``, timed side by side in one run.
 
-    python scripts/bench_vector.py [--scene thesis] [--steps 3000] [--envs 8] [--repeat 3]
+    python scripts/bench_vector.py [--scene thesis] [--steps 3000] [--envs 8,16,32] [--repeat 3]
 
 Rows (random actions, seeded; the same total number of env steps for every row):
 
 * ``one env``: ``gym.make`` and a plain ``step`` loop in this process (the anchor);
 * ``AsyncVectorEnv, W workers``: gymnasium's, one env per worker process;
-* ``BatchedVectorEnv, W workers x E envs``: blocks of envs stepped per message.
+* ``BatchedVectorEnv, W workers x E envs``: blocks of envs stepped per message (one row
+  per total in ``--envs``).
 
-Each row is timed ``--repeat`` times, interleaved; the best is printed with its ratio to the
-one-env anchor of the same run, and the load average when the run started.
+Wall time (the point is parallelism). Each row is timed ``--repeat`` times, interleaved;
+the best is printed with its ratio to the one-env anchor of the same run, and the load
+average when the run started and ended.
 """
 
 from __future__ import annotations
@@ -68,21 +70,28 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="thesis")
     ap.add_argument("--steps", type=int, default=3000, help="env steps per row")
-    ap.add_argument("--envs", type=int, default=8, help="envs of the batched vector env")
+    ap.add_argument(
+        "--envs", default="8,16,32", help="total envs of the batched rows, comma-separated"
+    )
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
-    w, e = args.workers, args.envs
+    w = args.workers
     rows: dict[str, Callable[[], float]] = {
         "one env": lambda: one_env(args.scene, args.steps),
         f"AsyncVectorEnv, {w} workers": lambda: vector(
             lambda: gym.make_vec(ENV_ID, num_envs=w, vectorization_mode="async", scene=args.scene),
             args.steps,
         ),
-        f"BatchedVectorEnv, {w} workers x {e // w} envs": lambda: vector(
-            lambda: BatchedVectorEnv(ENV_ID, num_envs=e, workers=w, scene=args.scene), args.steps
-        ),
     }
+
+    def batched(e: int) -> Callable[[], float]:
+        return lambda: vector(
+            lambda: BatchedVectorEnv(ENV_ID, num_envs=e, workers=w, scene=args.scene), args.steps
+        )
+
+    for e in (int(v) for v in args.envs.split(",")):
+        rows[f"BatchedVectorEnv, {w} workers x {e // w} envs"] = batched(e)
     print(
         f"# {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
         f"gymnasium {gym.__version__}, load average at start {os.getloadavg()[0]:.2f}; "
@@ -97,6 +106,7 @@ def main() -> None:
     print("|---|---|---|")
     for name, rate in best.items():
         print(f"| {name} | {rate:,.0f} | {rate / anchor:.2f}x |")
+    print(f"# load average at the end {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

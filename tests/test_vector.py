@@ -54,3 +54,40 @@ def test_bad_arguments() -> None:
         BatchedVectorEnv("ForkliftPallet-v0", num_envs=0)
     with pytest.raises(ValueError, match="workers"):
         BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, workers=3)
+
+
+def test_info_batching_equals_add_info() -> None:
+    """Blocks batched by key and merged give what ``VectorEnv._add_info`` gives env by env:
+    missing keys, types that change between envs or blocks, objects, arrays, nested dicts."""
+    import pickle
+
+    from forklift_env import vector
+
+    def merged(infos: list[dict[str, Any]], blocks: list[tuple[int, int]]) -> dict[str, Any]:
+        env = object.__new__(BatchedVectorEnv)
+        env.num_envs, env._blocks = len(infos), blocks
+        replies = []
+        for start, stop in blocks:
+            block = vector._info_block(infos[start:stop])
+            reply = vector._pack_reply({"x": np.zeros((stop - start, 2))}, [], block)
+            replies.append(vector._unpack_reply(pickle.loads(pickle.dumps(reply)))[2])
+        return env._infos(replies)
+
+    def reference(infos: list[dict[str, Any]]) -> dict[str, Any]:
+        env = object.__new__(BatchedVectorEnv)
+        env.num_envs = len(infos)
+        out: dict[str, Any] = {}
+        for k, info in enumerate(infos):
+            out = env._add_info(out, info, k)
+        return out
+
+    flat: list[dict[str, Any]] = [
+        {"f": 1.5, "b": True, "o": None, "a": np.arange(3.0), "i": 2},
+        {"f": 2.5, "b": False, "o": ("x", "y"), "a": np.ones(3), "i": 3},
+        {"f": 3.5, "b": True, "o": None, "a": np.arange(3.0), "i": 4.75, "late": np.float32(1)},
+        {"f": 4.5, "b": np.bool_(True), "o": 7, "a": np.zeros(3), "i": 5},
+        {"f": 5.5, "b": False, "a": np.arange(3.0), "i": 6},
+    ]
+    for infos in (flat, [*flat[:4], {"nested": {"g": 1.0}}]):
+        for blocks in ([(0, 5)], [(0, 2), (2, 5)], [(0, 1), (1, 3), (3, 5)]):
+            assert_same(merged(infos, blocks), reference(infos))
