@@ -1,179 +1,239 @@
-"""Benchmark of ForkliftPallet-v0: step throughput, reset time, a full planner episode.
+"""Benchmark of the env's step: this tree against a baseline commit and a raw pybullet loop.
 
-Rows:
+Rows (CPU time of the loop, ``time.process_time``; resets after an episode end are inside
+the loop, about one in a few thousand steps):
 
-- ``env.step`` headless (no rendering) under uniform random actions, through
-  ``gymnasium.make`` (so with its wrappers), without lidar and with 32 lidar rays; the
-  time of ``step`` calls only (resets on termination are not counted);
-- ``env.step`` while the planner agent delivers the pallet (close to pallets and walls, so
-  the contact check queries pybullet on most steps; the agent's own time excluded);
-- ``reset`` of a fixed scene (the world is kept) and of a new random scene per reset (the
-  world is rebuilt);
-- the wall time of a whole planner episode on the ``thesis`` scene, planning included.
+- ``env.step`` under uniform random actions through ``gymnasium.make`` (with its wrappers),
+  on ``thesis`` and ``aisles``, without lidar and with 32 lidar rays;
+- ``env.step`` along a planner-agent delivery (``thesis``, ``loading``): the agent's actions
+  recorded once, then replayed (close to pallets and walls, so the contact check queries
+  pybullet on most steps; the agent's own time is not counted);
+- ``reset`` of a fixed scene (the world kept) and of a new random scene per reset.
 
-- the anchor: a raw pybullet loop on the same world (the truck moved by
-  ``resetBasePositionAndOrientation`` along the same random poses, then
-  ``performCollisionDetection``), and each step row's ratio to it.
+The anchor of each step row, timed in the same process right after it: a raw pybullet loop
+on the same world, the truck moved by ``resetBasePositionAndOrientation`` to each pose the
+row's steps visited, then ``performCollisionDetection`` — what a step costs with no
+kinematics, contact logic, observation or reward. "vs anchor" is the row's rate over it.
 
-The process is pinned to one CPU core.
+Each measurement process holds one tree: this one, or a ``git archive`` of ``--baseline``
+(default the commit before the step's fast paths); the two alternate, ``--repeats`` times,
+each process pinned to one core; every figure is the best of its repeats.
 
-    python scripts/bench_env.py [--steps 20000] [--repeats 3]
+    python scripts/bench_env.py [--steps 10000] [--repeats 3] [--baseline beb79b3]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
 import sys
+import tarfile
+import tempfile
 import time
+from io import BytesIO
 from pathlib import Path
+from typing import Any
 
-import numpy as np
-
-sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
-
-import gymnasium as gym  # noqa: E402
-
-import forklift_env  # noqa: E402,F401  (registers the env)
-from forklift_env.agents import PlannerAgent  # noqa: E402
-from forklift_env.env import ForkliftPalletEnv  # noqa: E402
-from forklift_env.episode import run_episode  # noqa: E402
-from forklift_env.scene import load_scene  # noqa: E402
+ROOT = Path(__file__).resolve().parent.parent
+#: The commit before the env's step fast paths.
+BASELINE = "beb79b3"
 
 
-def raw_pybullet_steps(scene: str, steps: int, seed: int = 0) -> float:
-    """Steps per second of a bare pybullet loop on the scene's world: move the truck,
-    run the collision detection (the anchor of the step rows)."""
-    from forklift_env.world import FORKLIFT_NAME, World
+# --------------------------------------------------------------------------- measurements
+# (run in a worker process whose sys.path starts with the tree measured)
 
-    world = World(scene)
-    client = world._bc  # the world's own pybullet client
+
+def raw_pybullet_steps(env: Any, poses: list[tuple[float, float, float]]) -> float:
+    """Steps per second (CPU) of a bare pybullet loop on the env's world over ``poses``."""
+    import math
+
+    from forklift_env.world import FORKLIFT_NAME
+
+    world = env.unwrapped.world
+    client = world._bc  # the world's own pybullet client: the anchor bypasses the world
     truck = world.body_id(FORKLIFT_NAME)
-    x0, y0, x1, y1 = world.scene.bounds
-    rng = np.random.default_rng(seed)
-    xy = rng.uniform((x0, y0), (x1, y1), (steps, 2))
-    yaw = rng.uniform(-np.pi, np.pi, steps)
-    poses = [
-        ((x, y, 0.0), (0.0, 0.0, np.sin(0.5 * t), np.cos(0.5 * t)))
-        for (x, y), t in zip(xy, yaw, strict=True)
+    frames = [
+        ((x, y, 0.0), (0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw))) for x, y, yaw in poses
     ]
-    t0 = time.perf_counter()
-    for position, orientation in poses:
-        client.resetBasePositionAndOrientation(truck, position, orientation)
-        client.performCollisionDetection()
-    elapsed = time.perf_counter() - t0
-    world.close()
-    return steps / elapsed
+    reset, detect = client.resetBasePositionAndOrientation, client.performCollisionDetection
+    t0 = time.process_time()
+    for position, orientation in frames:
+        reset(truck, position, orientation)
+        detect()
+    return len(frames) / (time.process_time() - t0)
 
 
-def random_steps(scene: str, lidar_rays: int, steps: int, seed: int = 0) -> float:
-    """Steps per second of ``env.step`` under random actions."""
+def visited(observations: list[Any]) -> list[tuple[float, float, float]]:
+    import math
+
+    return [
+        (float(o[0]), float(o[1]), math.atan2(float(o[3]), float(o[2])))
+        for o in (obs["observation"] for obs in observations)
+    ]
+
+
+def random_steps(scene: str, lidar_rays: int, steps: int, seed: int = 0) -> tuple[float, float]:
+    """(steps per second of ``env.step`` under random actions, the anchor's)."""
+    import gymnasium as gym
+    import numpy as np
+
     env = gym.make("ForkliftPallet-v0", scene=scene, lidar_rays=lidar_rays)
-    rng = np.random.default_rng(seed)
-    actions = rng.uniform(-1.0, 1.0, (steps, 4)).astype(np.float32)
+    actions = np.random.default_rng(seed).uniform(-1.0, 1.0, (steps, 4)).astype(np.float32)
     env.reset(seed=seed)
-    stepping = 0.0
-    step = env.step
+    seen: list[Any] = []
+    step, keep = env.step, seen.append
+    t0 = time.process_time()
     for a in actions:
-        t = time.perf_counter()
-        _, _, terminated, truncated, _ = step(a)
-        stepping += time.perf_counter() - t
+        obs, _, terminated, truncated, _ = step(a)
+        keep(obs)
         if terminated or truncated:
             env.reset()
+    rate = steps / (time.process_time() - t0)
+    anchor = raw_pybullet_steps(env, visited(seen))
     env.close()
-    return steps / stepping
+    return rate, anchor
 
 
-def planner_steps(scene_name: str) -> tuple[float, int]:
-    """(steps per second of ``env.step`` alone, steps) during a planner delivery."""
+def planner_steps(scene_name: str, repeats: int = 3) -> tuple[float, float, int]:
+    """(steps per second of ``env.step`` replaying a planner delivery, the anchor's, steps)."""
+    from forklift_env.agents import PlannerAgent
+    from forklift_env.env import ForkliftPalletEnv
+    from forklift_env.scene import load_scene
+
     scene = load_scene(scene_name)
     agent = PlannerAgent.for_scene(scene)
     env = ForkliftPalletEnv(scene=scene, max_episode_steps=4000)
     obs, _ = env.reset(seed=0)
-    stepping, n = 0.0, 0
+    actions: list[Any] = []
+    seen: list[Any] = []
     while not agent.done:
-        action = agent.act(obs)
-        t = time.perf_counter()
-        obs, _, terminated, truncated, _ = env.step(action)
-        stepping += time.perf_counter() - t
-        n += 1
+        actions.append(agent.act(obs))
+        obs, _, terminated, truncated, _ = env.step(actions[-1])
+        seen.append(obs)
         if terminated or truncated:
             break
+    best = 0.0
+    for _ in range(repeats):
+        env.reset(seed=0)
+        step = env.step
+        t0 = time.process_time()
+        for a in actions:
+            step(a)
+        best = max(best, len(actions) / (time.process_time() - t0))
+    anchor = raw_pybullet_steps(env, visited(seen))
     env.close()
-    return n / stepping, n
+    return best, anchor, len(actions)
 
 
 def reset_ms(scene: str | None, resets: int) -> float:
+    from forklift_env.env import ForkliftPalletEnv
+
     env = ForkliftPalletEnv(scene=scene)
     env.reset(seed=0)
-    t = time.perf_counter()
+    t0 = time.process_time()
     for i in range(resets):
         env.reset(seed=i + 1)
-    elapsed = time.perf_counter() - t
+    elapsed = time.process_time() - t0
     env.close()
     return 1e3 * elapsed / resets
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=20000, help="random steps per row")
-    parser.add_argument("--repeats", type=int, default=3, help="best of this many runs")
-    args = parser.parse_args()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+def measure(steps: int) -> dict[str, list[float]]:
+    """Every row of one tree: name -> [value, anchor] (steps/s) or [value] (ms)."""
+    import forklift_env  # noqa: F401  (registers the ids)
 
-    best = lambda f: max(f() for _ in range(args.repeats))  # noqa: E731
-    rows: list[tuple[str, str, str]] = []
-    anchor = best(lambda: raw_pybullet_steps("thesis", args.steps))
-    rows.append(("raw pybullet loop, thesis (anchor)", f"{anchor:,.0f} steps/s", "1.00x"))
+    rows: dict[str, list[float]] = {}
     for scene in ("thesis", "aisles"):
         for rays in (0, 32):
-            rate = best(lambda s=scene, r=rays: random_steps(s, r, args.steps))
-            rows.append(
-                (
-                    f"env.step, random actions, {scene}, lidar {rays}",
-                    f"{rate:,.0f} steps/s",
-                    f"{rate / anchor:.2f}x",
-                )
+            rows[f"env.step, random actions, {scene}, lidar {rays}"] = list(
+                random_steps(scene, rays, steps)
             )
     for scene in ("thesis", "loading"):
-        rate, n = planner_steps(scene)
-        rows.append(
-            (
-                f"env.step, planner agent, {scene} ({n} steps)",
-                f"{rate:,.0f} steps/s",
-                f"{rate / anchor:.2f}x",
-            )
-        )
-    rows.append(
-        (
-            "reset, fixed scene (thesis)",
-            f"{min(reset_ms('thesis', 200) for _ in range(args.repeats)):.2f} ms",
-            "-",
-        )
-    )
-    rows.append(("reset, new random scene", f"{reset_ms(None, 10):.1f} ms", "-"))
-    timings = []
-    for _ in range(args.repeats):
-        t = time.perf_counter()
-        result = run_episode("thesis", 0)
-        timings.append((time.perf_counter() - t, result))
-    wall, result = min(timings, key=lambda x: x[0])
-    rows.append(
-        (
-            f"planner episode, thesis (plan {result['plan_time_s']:.2f} s, {result['steps']} steps, "
-            f"delivered {result['delivered']})",
-            f"{wall:.2f} s",
-            "-",
-        )
-    )
+        rate, anchor, n = planner_steps(scene)
+        rows[f"env.step, planner agent, {scene} ({n} steps)"] = [rate, anchor]
+    rows["reset, fixed scene (thesis), ms"] = [reset_ms("thesis", 200)]
+    rows["reset, new random scene, ms"] = [reset_ms(None, 5)]
+    return rows
 
-    width = max(len(r[0]) for r in rows)
-    print(f"# load average at start {os.getloadavg()[0]:.2f}; best of {args.repeats}")
-    print(f"| {'measurement'.ljust(width)} | {'measured':>16} | {'vs anchor':>9} |")
-    print(f"|{'-' * (width + 2)}|{'-' * 17}:|{'-' * 10}:|")
-    for name, value, target in rows:
-        print(f"| {name.ljust(width)} | {value:>16} | {target:>9} |")
+
+# --------------------------------------------------------------------------- driver
+
+
+def export(commit: str, into: Path) -> Path:
+    """A ``git archive`` of ``commit`` unpacked under ``into``."""
+    data = subprocess.run(
+        ["git", "archive", "--format=tar", commit], cwd=ROOT, check=True, capture_output=True
+    ).stdout
+    with tarfile.open(fileobj=BytesIO(data)) as tar:
+        tar.extractall(into, filter="data")
+    return into
+
+
+def run_worker(tree: Path, steps: int) -> dict[str, list[float]]:
+    out = subprocess.run(
+        [sys.executable, __file__, "--worker", str(tree), "--steps", str(steps)],
+        check=True,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(tree)},
+    ).stdout
+    result: dict[str, list[float]] = json.loads(out.strip().splitlines()[-1])
+    return result
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=10000, help="random steps per row")
+    parser.add_argument("--repeats", type=int, default=3, help="best of this many processes")
+    parser.add_argument("--baseline", default=BASELINE, help="commit measured side by side")
+    parser.add_argument("--worker", type=Path, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.worker is not None:
+        sys.path.insert(0, str(args.worker))
+        if hasattr(os, "sched_setaffinity"):
+            os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
+        print(json.dumps(measure(args.steps)))
+        return
+
+    start_load = os.getloadavg()[0]
+    best: dict[str, dict[str, list[float]]] = {"baseline": {}, "tree": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        trees = {"baseline": export(args.baseline, Path(tmp)), "tree": ROOT}
+        for _ in range(args.repeats):
+            for which, tree in trees.items():
+                for name, values in run_worker(tree, args.steps).items():
+                    kept = best[which].get(name)
+                    rate = len(values) == 2  # steps/s and its anchor: the most; ms: the least
+                    if kept is None or (values[0] > kept[0] if rate else values[0] < kept[0]):
+                        best[which][name] = values
+    head = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
+    ).stdout.strip()
+    print(
+        f"# 2-core load average {start_load:.2f} at start, {os.getloadavg()[0]:.2f} at end; "
+        f"CPU time, best of {args.repeats} processes per tree, {args.steps} random steps per row"
+    )
+    width = max(len(n) for n in best["tree"])
+    print(
+        f"| {'measurement'.ljust(width)} | baseline {args.baseline} | this tree {head} "
+        "| this / baseline | baseline vs anchor | this vs anchor |"
+    )
+    print(f"|{'-' * (width + 2)}|---:|---:|---:|---:|---:|")
+    for name, values in best["tree"].items():
+        base = best["baseline"].get(name)
+        if len(values) == 2 and base is not None:
+            print(
+                f"| {name.ljust(width)} | {base[0]:,.0f} /s | {values[0]:,.0f} /s "
+                f"| {values[0] / base[0]:.2f}x | {base[0] / base[1]:.2f}x "
+                f"| {values[0] / values[1]:.2f}x |"
+            )
+        elif base is not None:
+            print(
+                f"| {name.ljust(width)} | {base[0]:.2f} | {values[0]:.2f} "
+                f"| {values[0] / base[0]:.2f}x | - | - |"
+            )
 
 
 if __name__ == "__main__":
