@@ -664,10 +664,10 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self.forks_in_pockets = self.carried is None and self._in_pockets()
         state = self._state = self._moving_state()
         self._monitor.check_step(state, state, 0.0, 0.0, restart=True)
-        self._stage_m = self._stage_distance()
-        self._previous_stage_m = self._stage_m
         self._bound_m = self.step_bound_m
         self._update_goal()
+        self._stage_m = self._stage_distance()
+        self._previous_stage_m = self._stage_m
         self._previous_goal = self._achieved
         self._previous_terms = self._achieved_terms
         if self.render_mode == "human":
@@ -836,8 +836,8 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self._state = after
         self._collision = contact
         self._out_of_bounds = contact is None and self._outside_bounds(after)
-        self._stage_m = self._stage_distance()
         self._update_goal()
+        self._stage_m = self._stage_distance()
 
         observation = self._observation()
         info = self._info()
@@ -986,7 +986,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         is neither carried nor on its goal; 0 otherwise."""
         if self.task != "pallet" or self.carried is not None or not len(self._grasps_in_pallet):
             return 0.0
-        position, yaw = self._errors()
+        position, yaw, _ = self._pallet_errors()
         if position <= self.tolerance_position_m and yaw <= self.tolerance_yaw_rad:
             return 0.0
         grasps, gyaw = self._grasps_in_world()
@@ -1029,21 +1029,25 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
 
     def _observation(self) -> dict[str, NDArray[np.float32]]:
         t = self.truck
-        rel = relative((t.x_m, t.y_m, t.yaw_rad), self.pallet_pose)
+        x, y, yaw = t.x_m, t.y_m, t.yaw_rad
+        c, s = math.cos(yaw), math.sin(yaw)
+        px, py, pyaw = self.pallet_pose
+        dx, dy = px - x, py - y  # the pallet in the truck frame, as ``relative`` gives it
+        rel_yaw = 2.0 * wrap_angle(pyaw - yaw)
         values = [
-            t.x_m,
-            t.y_m,
-            math.cos(t.yaw_rad),
-            math.sin(t.yaw_rad),
+            x,
+            y,
+            c,
+            s,
             t.speed_mps,
             t.steer_rad,
             t.lift_m,
             t.spread_m,
             1.0 if self.carried is not None else 0.0,
-            rel[0],
-            rel[1],
-            math.cos(2.0 * rel[2]),
-            math.sin(2.0 * rel[2]),
+            c * dx + s * dy,
+            -s * dx + c * dy,
+            math.cos(rel_yaw),
+            math.sin(rel_yaw),
             self.pallet_z_m,
         ]
         if self.lidar_rays:

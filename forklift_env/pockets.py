@@ -103,11 +103,16 @@ class PocketGeometry:
         self._pallet_radius_m = max(radii)
         self._blade_centre_x_m = 0.5 * (self.heel_x_m + self.tip_x_m)
         self._blade_half_length_m = 0.5 * abs(self.tip_x_m - self.heel_x_m)
+        self._far_key: tuple[Pose, float, Pose] | None = None
+        self._far = False
 
     def blades_far(self, truck_pose: Pose, spread_m: float, pallet_pose: Pose) -> bool:
         """True when no point of either blade comes near the pallet (the blades' bounding
         circle and the pallet's are apart by ``FAR_SLACK_M``): then the blades are not in
         its pockets and are clear of it, without the edge tests."""
+        key = (truck_pose, spread_m, pallet_pose)
+        if key == self._far_key:  # asked again for the same poses (a step asks twice)
+            return self._far
         x, y, yaw = truck_pose
         cx = self._blade_centre_x_m
         dx = x + math.cos(yaw) * cx - pallet_pose[0]
@@ -117,7 +122,8 @@ class PocketGeometry:
             + self._pallet_radius_m
             + FAR_SLACK_M
         )
-        return dx * dx + dy * dy > reach * reach
+        self._far_key, self._far = key, dx * dx + dy * dy > reach * reach
+        return self._far
 
     def entry_for(self, truck_pose: Pose, pallet_pose: Pose) -> _Entry | None:
         """The side the forks point into (``short`` if they run along the pallet's x), or
