@@ -256,6 +256,14 @@ def _run(scene_source: Any, seed: int, json_path: Any, png_path: Any, gif_path: 
     return EXIT_OK if result["delivered"] else EXIT_NOT_ACHIEVED
 
 
+def _at_least(parser: argparse.ArgumentParser, args: argparse.Namespace, **least: int) -> None:
+    """Refuse, naming the option, the first given integer option below its least value."""
+    for name, low in least.items():
+        value = getattr(args, name)
+        if value is not None and value < low:
+            parser.error(f"--{name.replace('_', '-')} must be >= {low}, got {value}")
+
+
 def _engine_options(parser: argparse.ArgumentParser) -> None:
     """``--workers``, ``--ray [ADDRESS]`` and ``--max-retries`` of ``batch`` and ``record``."""
     parser.add_argument(
@@ -308,10 +316,7 @@ def _batch(argv: Sequence[str]) -> int:
         "--json", help="write the batch (every result, retries, failures) as JSON here"
     )
     args = parser.parse_args(argv)
-    if args.random < 0 or args.first < 0 or args.seed < 0 or (args.workers or 1) < 1:
-        parser.error("--random, --first and --seed must be >= 0, --workers >= 1")
-    if args.repeat < 1 or args.max_retries < 0:
-        parser.error("--repeat must be >= 1, --max-retries >= 0")
+    _at_least(parser, args, random=0, first=0, seed=0, workers=1, repeat=1, max_retries=0)
     if not args.scenes and not args.random:
         parser.error("give --scenes and/or --random N")
     episodes = (len(args.scenes) + args.random) * args.repeat
@@ -362,7 +367,7 @@ def _version() -> str:
 
 def record_parser() -> argparse.ArgumentParser:
     """The arguments of ``forklift-env record``."""
-    parser = argparse.ArgumentParser(
+    parser = Parser(
         prog="forklift-env record",
         description="Record expert episodes (PlannerAgent.for_env) of a task as a Minari "
         "dataset (needs the datasets extra: pip install 'forklift-env[datasets]').",
@@ -405,14 +410,7 @@ def _record(argv: Sequence[str]) -> int:
     (``forklift_env.record``). Exit 0 iff every episode succeeded."""
     parser = record_parser()
     args = parser.parse_args(argv)
-    if args.random is not None and args.random < 1:
-        parser.error("--random must be >= 1")
-    if args.first < 0 or args.seed < 0:
-        parser.error("--first and --seed must be >= 0")
-    if args.episodes < 1:
-        parser.error("--episodes must be >= 1")
-    if (args.workers or 1) < 1 or args.max_retries < 0:
-        parser.error("--workers must be >= 1, --max-retries >= 0")
+    _at_least(parser, args, random=1, first=0, seed=0, episodes=1, workers=1, max_retries=0)
     try:
         import minari  # noqa: F401
     except ImportError:

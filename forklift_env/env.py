@@ -447,14 +447,14 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             ("tolerance_yaw_rad", tolerance_yaw_rad),
         ):
             if value is not None and not (
-                isinstance(value, (int, float, np.floating))
+                isinstance(value, (int, float, np.integer, np.floating))
                 and not isinstance(value, bool)
                 and math.isfinite(value)
                 and value > 0
             ):
                 raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
         if collision_reward is not None and not (
-            isinstance(collision_reward, (int, float, np.floating))
+            isinstance(collision_reward, (int, float, np.integer, np.floating))
             and not isinstance(collision_reward, bool)
             and math.isfinite(collision_reward)
         ):
@@ -464,7 +464,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         if camera not in CAMERAS:
             raise ValueError(f"camera must be 'top' or 'chase', got {camera!r}")
         for name, size in (("render_width", render_width), ("render_height", render_height)):
-            if isinstance(size, bool) or not isinstance(size, int) or size < 1:
+            if isinstance(size, bool) or not isinstance(size, (int, np.integer)) or size < 1:
                 raise ValueError(f"{name} must be a positive integer, got {size!r}")
 
         self.task = task
@@ -477,8 +477,10 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self.max_episode_steps = None if max_episode_steps is None else int(max_episode_steps)
         self._collision_reward = None if collision_reward is None else float(collision_reward)
         self.camera = camera
-        self.render_size = (render_width, render_height)
-        self._tolerance_override = (tolerance_position_m, tolerance_yaw_rad)
+        self.render_size = (int(render_width), int(render_height))
+        self._tolerance_override = tuple(
+            None if v is None else float(v) for v in (tolerance_position_m, tolerance_yaw_rad)
+        )
         self._fixed_scene: Scene | None = None
         if scene is not None:
             self._fixed_scene = scene if isinstance(scene, Scene) else load_scene(scene)
@@ -616,6 +618,8 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[dict[str, NDArray[np.float32]], dict[str, Any]]:
         """Start an episode (see Starting State for the start and ``options``)."""
+        if isinstance(seed, np.integer):  # gymnasium's seeding takes Python integers only
+            seed = int(seed)
         super().reset(seed=seed)
         if self._fixed_scene is not None:
             scene = self._fixed_scene

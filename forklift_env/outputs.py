@@ -90,7 +90,8 @@ def check_writable(path: str | Path | None, option: str) -> Path | None:
     parent = target.parent
     if not parent.is_dir():
         raise OutputError(f"{option}: folder {show(str(parent))} does not exist")
-    if not os.access(parent, os.W_OK | os.X_OK):
+    if not (parent.stat().st_mode & 0o222) or not os.access(parent, os.W_OK | os.X_OK):
+        # the mode bits too: a folder marked read-only is refused even to root
         raise OutputError(f"{option}: folder {show(str(parent))} is not writable")
     return target
 

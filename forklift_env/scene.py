@@ -804,13 +804,16 @@ def _list(value: Any, where: str, max_items: int) -> list[Any]:
 
 
 def _text(value: Any, where: str) -> str:
-    """A non-empty string of at most ``MAX_NAME_CHARS`` characters."""
+    """A non-empty string of at most ``MAX_NAME_CHARS`` characters, none of them a control
+    character."""
     if not isinstance(value, str) or not value:
         raise SceneError(f"{where}: expected a non-empty string, got {show(value)}")
     if len(value) > MAX_NAME_CHARS:
         raise SceneError(
             f"{where}: {show(value)} is longer than the {MAX_NAME_CHARS} characters accepted"
         )
+    if any(c < " " or c == "\x7f" for c in value):  # NUL, newlines, escapes: not in a name
+        raise SceneError(f"{where}: {show(value)} contains a control character")
     return value
 
 

@@ -258,10 +258,19 @@ class BatchedVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
 
     def __init__(self, env_id: str, num_envs: int, workers: int = 2, **kwargs: Any) -> None:
-        if not isinstance(num_envs, int) or num_envs < 1:
+        if (
+            isinstance(num_envs, bool)
+            or not isinstance(num_envs, (int, np.integer))
+            or num_envs < 1
+        ):
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
-        if not isinstance(workers, int) or not 1 <= workers <= num_envs:
+        if (
+            isinstance(workers, bool)
+            or not isinstance(workers, (int, np.integer))
+            or not 1 <= workers <= num_envs
+        ):
             raise ValueError(f"workers must be an integer in [1, num_envs], got {workers!r}")
+        num_envs, workers = int(num_envs), int(workers)
         self.num_envs = num_envs
         blocks = np.array_split(np.arange(num_envs), workers)
         self._blocks = [(int(b[0]), int(b[-1]) + 1) for b in blocks]

@@ -851,10 +851,18 @@ class World:
             exactly where they were placed).
         """
         self._check_open()
-        if not isinstance(width, int) or not isinstance(height, int) or width < 1 or height < 1:
+        if (
+            not isinstance(width, (int, np.integer))
+            or not isinstance(height, (int, np.integer))
+            or isinstance(width, bool)
+            or isinstance(height, bool)
+            or width < 1
+            or height < 1
+        ):
             raise ValueError(
                 f"width and height must be positive integers, got {width!r}, {height!r}"
             )
+        width, height = int(width), int(height)
         if width > MAX_IMAGE_SIDE_PX or height > MAX_IMAGE_SIDE_PX:
             raise ValueError(
                 f"width and height must be at most {MAX_IMAGE_SIDE_PX} pixels, got {width}, {height}"

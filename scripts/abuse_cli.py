@@ -2,18 +2,26 @@
 process under a time-out and a memory limit and is judged by what it must do.
 
 Every case either must be refused (exit 2, exactly one line on stderr naming the field or
-option, no traceback) or must run (exit 0 or 1, no traceback); in both, no file the user
-had may be replaced and the run must stay within 60 s and 2 GB of peak resident memory.
-Prints one table row per case and a summary; exits 1 if any case fails.
+option, no traceback) or must run (exit 0 or 1, no traceback, no library warning on
+stderr); in both, no file the user had may be replaced
+and the run must stay within 60 s of CPU time (user and system, the command and its
+processes: what it takes on a core of its own, whatever the machine's load) and 2 GB of
+peak resident memory, summed over the command's process tree; a run still going after
+300 s of wall time is killed and fails (a blocked read uses no CPU time). Prints one table
+row per case (exit status, stderr lines, wall and CPU seconds, peak MB, most processes at
+once, verdict, first stderr line) and a summary with the load average; exits 1 if any case
+fails.
 
-    python scripts/abuse_cli.py            # every case (a few minutes on 2 cores)
-    python scripts/abuse_cli.py --quick    # the refusals only (seconds)
-    python scripts/abuse_cli.py --memory   # peak memory of `plan` against floor cells
+    python scripts/abuse_cli.py            # every case (several minutes on 2 cores)
+    python scripts/abuse_cli.py --quick    # the refusals only (a minute or two)
+    python scripts/abuse_cli.py --only mesh --only sigterm   # cases whose name has a word
+    python scripts/abuse_cli.py --memory   # peak memory of `plan` against the estimate
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import subprocess
@@ -27,7 +35,12 @@ from pathlib import Path
 import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
-TIME_LIMIT_S = 60.0
+#: Scene files of the test suite that are refused (shared with ``tests/test_bad_input.py``).
+BAD_SCENES = ROOT / "tests" / "bad_scenes"
+TIME_LIMIT_S = 60.0  # CPU seconds
+#: Wall time after which a case is killed (and fails), so a blocked command cannot hang
+#: the run; far above ``TIME_LIMIT_S`` so that a busy machine does not fail a case.
+WALL_LIMIT_S = 300.0
 MEMORY_LIMIT_BYTES = 2 << 30
 #: Address-space limit of each child: above the 2 GB judged, so an overrun is measured
 #: rather than hidden, and below what would hurt the machine.
@@ -43,23 +56,59 @@ class Case:
     refuse: bool  # True: exit 2 with one line; False: a normal run (exit 0 or 1)
     names: str = ""  # the field or option a refusal must name
     guarded: list[Path] = field(default_factory=list)  # files that must stay as they were
-    check: Callable[[], str] | None = None  # extra check: "" when fine, else what is wrong
-    signal_after_s: float | None = None  # send SIGTERM (or SIGINT) this long after start
+    check: Callable[[Outcome], str] | None = None  # extra check: "" when fine, else what
+    #: send ``signal_number`` this long after the start (or after what the callable says,
+    #: asked when the case starts)
+    signal_after_s: float | Callable[[], float] | None = None
     signal_number: int = signal.SIGTERM
-    expect_code: int | None = None
+    expect_codes: tuple[int, ...] | None = None  # instead of refuse's 2 or a run's 0 or 1
 
 
 @dataclass
 class Outcome:
     code: int
-    seconds: float
-    peak_bytes: int
+    seconds: float  # wall time
+    peak_bytes: int  # resident memory of the process tree at its peak
     stderr: str
     stdout: str
+    processes: int = 1  # most processes of the tree at one time
+    cpu_seconds: float = 0.0  # user + system time of the command and its reaped children
+    killed: bool = False  # still running at WALL_LIMIT_S
+
+
+_PAGE_BYTES = os.sysconf("SC_PAGE_SIZE")
+
+
+def _tree(root: int) -> list[int]:
+    """``root`` and its living descendants (from ``/proc/<pid>/task/<tid>/children``)."""
+    found, todo = [], [root]
+    while todo:
+        pid = todo.pop()
+        found.append(pid)
+        try:
+            for task in os.listdir(f"/proc/{pid}/task"):
+                with open(f"/proc/{pid}/task/{task}/children") as f:
+                    todo.extend(int(child) for child in f.read().split())
+        except OSError:  # the process has just ended
+            continue
+    return found
+
+
+def _resident_bytes(pids: list[int]) -> int:
+    total = 0
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/statm") as f:
+                total += int(f.read().split()[1]) * _PAGE_BYTES
+        except (OSError, IndexError, ValueError):
+            continue
+    return total
 
 
 def run(case: Case) -> Outcome:
-    """Run ``case`` in a child process with the limits; its exit code, time and peak RSS."""
+    """Run ``case`` in a child process with the limits: its exit status, time, the peak
+    resident memory of its process tree (sampled every 20 ms, and at least the largest
+    single process's own peak) and the most processes it had at once."""
 
     def limits() -> None:
         import resource
@@ -69,6 +118,8 @@ def run(case: Case) -> Outcome:
         )
 
     env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONWARNINGS="default")
+    env.pop("FORKLIFT_ENV_CACHE_DIR", None)  # every case plans from scratch
+    signal_after = case.signal_after_s() if callable(case.signal_after_s) else case.signal_after_s
     t0 = time.perf_counter()
     with (
         tempfile.TemporaryFile() as out,
@@ -83,18 +134,23 @@ def run(case: Case) -> Outcome:
             stdin=subprocess.DEVNULL,
             preexec_fn=limits,
         )
-        deadline = t0 + TIME_LIMIT_S + 5.0
-        signalled = False
+        deadline = t0 + WALL_LIMIT_S
+        signalled = killed = False
+        peak = processes = 0
         while True:
             pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
             if pid:
                 break
+            tree = _tree(proc.pid)
+            peak = max(peak, _resident_bytes(tree))
+            processes = max(processes, len(tree))
             now = time.perf_counter()
-            if case.signal_after_s is not None and not signalled and now - t0 > case.signal_after_s:
+            if signal_after is not None and not signalled and now - t0 > signal_after:
                 proc.send_signal(case.signal_number)
                 signalled = True
-            if now > deadline:
+            if now > deadline and not killed:
                 proc.kill()
+                killed = True
             time.sleep(0.02)
         seconds = time.perf_counter() - t0
         proc.returncode = os.waitstatus_to_exitcode(status)
@@ -103,9 +159,12 @@ def run(case: Case) -> Outcome:
         return Outcome(
             proc.returncode,
             seconds,
-            usage.ru_maxrss * 1024,
+            max(peak, usage.ru_maxrss * 1024),
             err.read().decode(errors="replace"),
             out.read().decode(errors="replace"),
+            max(processes, 1),
+            usage.ru_utime + usage.ru_stime,
+            killed,
         )
 
 
@@ -115,13 +174,16 @@ def judge(case: Case, outcome: Outcome, before: dict[Path, bytes | None]) -> lis
     lines = [line for line in outcome.stderr.splitlines() if line.strip()]
     if "Traceback" in outcome.stderr:
         problems.append("traceback")
-    if outcome.seconds > TIME_LIMIT_S:
-        problems.append(f"{outcome.seconds:.0f} s")
+    if outcome.killed:
+        problems.append(f"killed after {WALL_LIMIT_S:.0f} s")
+    if outcome.cpu_seconds > TIME_LIMIT_S:
+        problems.append(f"{outcome.cpu_seconds:.0f} CPU s")
     if outcome.peak_bytes > MEMORY_LIMIT_BYTES:
         problems.append(f"{outcome.peak_bytes / 2**30:.1f} GB")
-    if case.expect_code is not None:
-        if outcome.code != case.expect_code:
-            problems.append(f"exit {outcome.code}, expected {case.expect_code}")
+    if case.expect_codes is not None:
+        if outcome.code not in case.expect_codes:
+            expected = " or ".join(map(str, case.expect_codes))
+            problems.append(f"exit {outcome.code}, expected {expected}")
     elif case.refuse:
         if outcome.code != 2:
             problems.append(f"exit {outcome.code}, expected 2")
@@ -131,11 +193,15 @@ def judge(case: Case, outcome: Outcome, before: dict[Path, bytes | None]) -> lis
             problems.append(f"does not name {case.names}")
     elif outcome.code not in (0, 1):
         problems.append(f"exit {outcome.code}")
+    if not case.refuse:  # a run's stderr: the command's own lines (e.g. progress) only
+        leaked = [line for line in lines if "warn" in line.lower() or line.startswith("  File ")]
+        if leaked:
+            problems.append(f"{len(leaked)} warning lines")
     for path, content in before.items():
         if _content(path) != content:
             problems.append(f"{path.name} changed")
     if case.check is not None:
-        problem = case.check()
+        problem = case.check(outcome)
         if problem:
             problems.append(problem)
     return problems
@@ -200,6 +266,14 @@ def cases(folder: Path, quick: bool) -> list[Case]:
     bad("alias_bomb_bounds", laughs + "\n" + yaml.safe_dump(no_bounds) + "bounds: *a8\n", "scene")
     bad("nested_3000", "name: [" * 1 + "[" * 3000 + "]" * 3001 + "\n", "scene")
     bad("duplicate_key", thesis_text + "bounds: [0, 0, 1, 1]\n", "duplicate key")
+    bad("nested_200000", "name: " + "[" * 200_000 + "]" * 200_000 + "\n", "scene")
+    deep = (
+        "name: thesis\n"
+        + "".join(" " * (2 * i) + f"k{i}:\n" for i in range(20))
+        + "  " * 20
+        + "v\n"
+    )
+    bad("nested_mappings_20", deep + thesis_text.replace("name: thesis\n", ""), "scene")
     bad("sexagesimal_yaw", text_with("1:30", task__goal=[6.0, 2.5, "PLACEHOLDER"]), "task.goal[2]")
     bad("yes_for_bool", text_with("yes", pallets__0__movable="PLACEHOLDER"), "pallets[0].movable")
     bad(
@@ -215,6 +289,13 @@ def cases(folder: Path, quick: bool) -> list[Case]:
     bad_raw("huge_int", thesis_with(bounds=[-(10**400), -12, 12, 12]), "bounds[0]")
     bad("int_3000_digits", text_with("9" * 3000, bounds=["PLACEHOLDER", -12, 12, 12]), "bounds[0]")
     bad("int_5000_digits", text_with("9" * 5000, bounds=["PLACEHOLDER", -12, 12, 12]), "scene")
+    bad("float_1e400", text_with("1e400", bounds=["PLACEHOLDER", -12, 12, 12]), "bounds[0]")
+    bad(
+        "float_nan",
+        text_with(".nan", forklift__pose=[-8.0, "PLACEHOLDER", 1.5]),
+        "forklift.pose[1]",
+    )
+    bad("name_nul_byte", thesis_text.replace("name: thesis", 'name: "a\\0b"'), "name")
     bad_raw(
         "box_1e308_high",
         thesis_with(obstacles=[{"kind": "box", "center": [0, -9], "size": [1, 1, 1e308]}]),
@@ -237,15 +318,10 @@ def cases(folder: Path, quick: bool) -> list[Case]:
         for i in range(20000)
     ]
     bad_raw("20000_obstacles", thesis_with(obstacles=many), "obstacles")
-    long_floor = {
-        "bounds": [-1400, -6, 1400, 6],
-        "resolution": 0.25,
-        "forklift": {"pose": [0, -4, 0]},
-        "pallets": [{"id": "P", "pose": [10, -4, 0]}],
-        "obstacles": [{"kind": "rack", "center": [0, 4], "size": [2790, 1.2, 6], "levels": 20}],
-        "task": {"pallet": "P", "goal": [20, -4, 0]},
-    }
-    bad_raw("rack_2790_m_20_levels", long_floor, "obstacles[0].size")
+    rack = BAD_SCENES / "rack_2790_m_20_levels.yaml"
+    out.append(
+        Case("rack_2790_m_20_levels", ["plan", "--scene", str(rack)], True, "obstacles[0].size")
+    )
     bad_raw("name_1mb", thesis_with(name="n" * 500_000), "name")
     bad_raw("pallet_id_list", thesis_with(pallets__0__id=[1, 2]), "pallets[0].id")
     bad_raw("pose_strings", thesis_with(forklift__pose=["a", "b", "c"]), "forklift.pose[0]")
@@ -294,6 +370,20 @@ def cases(folder: Path, quick: bool) -> list[Case]:
         f.write(b"\0" * 80 + (1_000_000).to_bytes(4, "little"))
         f.truncate(84 + 50 * 1000)
     mesh_case("mesh_stl_claims_1m", str(stl))
+    ply = d / "million.ply"
+    ply.write_text(
+        "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\n"
+        "property float z\nelement face 1000000\nproperty list uchar int vertex_indices\n"
+        "end_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n"
+    )
+    mesh_case("mesh_ply_claims_1m", str(ply))
+    off = d / "million.off"
+    off.write_text("OFF\n3 1000000 0\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n")
+    mesh_case("mesh_off_claims_1m", str(off))
+    full = d / "full_40mb.stl"
+    with open(full, "wb") as f:
+        f.write(b"\0" * 80 + (800_000).to_bytes(4, "little") + b"\0" * (50 * 800_000))
+    mesh_case("mesh_stl_40mb", str(full))
     mesh_fifo = d / "mesh_fifo.obj"
     os.mkfifo(mesh_fifo)
     mesh_case("mesh_fifo", str(mesh_fifo))
@@ -322,36 +412,71 @@ def cases(folder: Path, quick: bool) -> list[Case]:
         ("json_missing_folder", ["plan", "--json", str(d / "nope" / "p.json")], "--json"),
         ("json_folder", ["plan", "--json", str(d)], "--json"),
         ("json_dev_null", ["plan", "--json", "/dev/null"], "--json"),
-        ("json_dev_stdout", ["plan", "--json", "/dev/stdout"], "--json"),
         ("two_stdouts", ["run", "--json", "-", "--png", "-"], "--png"),
         ("batch_random_1e8", ["batch", "--random", "100000000"], "--random"),
+        ("batch_random_100001", ["batch", "--random", "100001"], "--random"),
+        ("batch_workers_0", ["batch", "--random", "2", "--workers", "0"], "--workers"),
+        ("batch_workers_text", ["batch", "--random", "2", "--workers", "many"], "--workers"),
+        ("record_missing_options", ["record", "--env", "ForkliftPick-v0"], "--dataset-id"),
+        (
+            "record_workers_0",
+            ["record", "--env", "ForkliftPick-v0", "--dataset-id", "f/p-v0", "--random", "2"]
+            + ["--episodes", "1", "--workers", "0"],
+            "--workers",
+        ),
+        ("json_in_read_only_folder", ["plan", "--json", str(d / "ro" / "p.json")], "--json"),
+        ("gif_fifo", ["run", "--gif", str(d / "fifo.yaml")], "--gif"),
+        ("png_symlink_loop", ["render", "--png", str(d / "loop_a.yaml")], "--png"),
         ("batch_unknown", ["batch", "--nope"], "--nope"),
         ("batch_nothing", ["batch"], "batch"),
     ]:
         out.append(Case(name, args, True, field_name))
+    (d / "ro").mkdir()
+    (d / "ro").chmod(0o555)
     readonly = d / "readonly.json"
     readonly.write_text("{}\n")
     readonly.chmod(0o444)
     out.append(
         Case("json_read_only", ["plan", "--json", str(readonly)], True, "--json", [readonly])
     )
+
+    def dev_stdout_kept(outcome: Outcome) -> str:
+        return "" if os.path.islink("/dev/stdout") else "/dev/stdout is no longer a link"
+
+    out.append(
+        Case(
+            "json_dev_stdout_kept",
+            ["plan", "--json", "/dev/stdout"],
+            True,
+            "--json",
+            check=dev_stdout_kept,
+        )
+    )
     if quick:
         return out
 
-    # runs that must work and write through links, atomically
-    linked = d / "target.json"
-    linked.write_text("old\n")
-    link = d / "link.json"
-    link.symlink_to(linked)
-
-    def link_kept() -> str:
-        if not link.is_symlink():
-            return "the link was replaced"
-        return "" if linked.read_text().startswith("{") else "the target was not written"
-
-    out.append(Case("json_through_symlink", ["plan", "--json", str(link)], False, check=link_kept))
-    out.append(Case("json_to_stdout", ["plan", "--json", "-"], False))
-    out.append(Case("json_control_char_runs", ["plan", "--json", str(d / "x\x01y.json")], False))
+    # at the limits: accepted, and within the time and memory
+    columns = [
+        {"kind": "column", "center": [9.6 + 0.12 * (i % 19), -11.8 + 0.225 * (i // 19)]}
+        | {"size": [0.05, 0.05], "height": 1.0}
+        for i in range(2000)
+    ]
+    at_limit = d / "obstacles_2000.yaml"
+    at_limit.write_text(yaml.safe_dump(thesis_with(obstacles=THESIS["obstacles"] + columns[:1997])))
+    out.append(Case("obstacles_2000_runs", ["plan", "--scene", str(at_limit)], False))
+    grid = d / "faces_100k.obj"
+    grid.write_text(_grid_obj(0.8, 0.8, 0.5, 223))  # 2 x 223 x 223 = 99,458 faces
+    mesh_scene = thesis_with(
+        obstacles=THESIS["obstacles"]
+        + [{"kind": "mesh", "file": str(grid), "pose": [5.0, -8.0, 0]}]
+    )
+    out.append(
+        Case(
+            "mesh_99458_faces_runs",
+            ["plan", "--scene", str(scene_file(d, "mesh_99458.yaml", yaml.safe_dump(mesh_scene)))],
+            False,
+        )
+    )
     out.append(
         Case(
             "resolution_0.03_runs",
@@ -364,94 +489,226 @@ def cases(folder: Path, quick: bool) -> list[Case]:
         )
     )
     out.append(Case("random_1e26_seed_runs", ["plan", "--scene", "random:" + "1" * 26], False))
+    cpus = len(os.sched_getaffinity(0))
+
+    def capped(outcome: Outcome) -> str:
+        # the command, its pool's workers and the pool's helper process
+        most = cpus + 2
+        return "" if outcome.processes <= most else f"{outcome.processes} processes"
+
     out.append(
         Case(
-            "batch_workers_1000_capped_runs", ["batch", "--random", "2", "--workers", "1000"], False
+            "batch_workers_1000_capped_runs",
+            ["batch", "--random", "4", "--workers", "1000"],
+            False,
+            check=capped,
         )
     )
 
-    # signals: no output of the set is left
+    # outputs that must be written through links, atomically, or to standard output
+    linked = d / "target.json"
+    linked.write_text("old\n")
+    linked.chmod(0o640)
+    link = d / "link.json"
+    link.symlink_to(linked)
+    old_inode = linked.stat().st_ino
+
+    def link_kept(outcome: Outcome) -> str:
+        if not link.is_symlink() or os.readlink(link) != str(linked):
+            return "the link was replaced"
+        if not linked.read_text().startswith("{"):
+            return "the target was not written"
+        if linked.stat().st_ino == old_inode:
+            return "the target was rewritten in place, not replaced whole"
+        if linked.stat().st_mode & 0o777 != 0o640:
+            return "the target lost its mode"
+        leftovers = sorted(p.name for p in d.iterdir() if p.name.startswith(".target.json"))
+        return f"left {leftovers}" if leftovers else ""
+
+    out.append(Case("json_through_symlink", ["plan", "--json", str(link)], False, check=link_kept))
+
+    def json_on_stdout(outcome: Outcome) -> str:
+        try:
+            data = json.loads(outcome.stdout)
+        except ValueError:
+            return "standard output is not the JSON alone"
+        return "" if "transit" in data else "the JSON is not the plan"
+
+    out.append(Case("json_to_stdout", ["plan", "--json", "-"], False, check=json_on_stdout))
+
+    out.append(Case("json_control_char_runs", ["plan", "--json", str(d / "x\x01y.json")], False))
+
+    # signals: the set of outputs is complete, or none of it is left
     outputs = [d / "sig.json", d / "sig.png", d / "sig.gif"]
-
-    def none_left() -> str:
-        left = [p.name for p in outputs if p.exists()]
-        return f"left {', '.join(left)}" if left else ""
-
     args = ["run", "--json", str(outputs[0]), "--png", str(outputs[1]), "--gif", str(outputs[2])]
-    for after in (3.0, 8.0, 14.0):
+    whole_run: list[float] = []
+
+    def complete(outcome: Outcome) -> str:
+        whole_run.append(outcome.seconds)
+        missing = [p.name for p in outputs if not p.is_file()]
+        for p in outputs:
+            p.unlink(missing_ok=True)
+        return f"missing {', '.join(missing)}" if missing else ""
+
+    def all_or_none(outcome: Outcome) -> str:
+        left = [p.name for p in outputs if p.exists()]
+        for p in outputs:
+            p.unlink(missing_ok=True)
+        if outcome.code == 0 and len(left) == len(outputs):
+            return ""  # the run ended before the signal
+        if outcome.code in (143, -signal.SIGTERM) and not left:
+            return ""
+        return f"exit {outcome.code} and left {', '.join(left) or 'nothing'}"
+
+    out.append(Case("run_json_png_gif", args, False, check=complete))
+    for fraction in (0.1, 0.4, 0.7, 0.9):
         out.append(
             Case(
-                f"sigterm_at_{after:g}s",
+                f"sigterm_at_{fraction:g}_of_the_run",
                 args,
                 False,
-                check=none_left,
-                signal_after_s=after,
-                expect_code=143,
+                check=all_or_none,
+                signal_after_s=_share_of(fraction, whole_run, 20.0),
+                expect_codes=(0, 143, -signal.SIGTERM),
             )
         )
-    out.append(
-        Case(
-            "ctrl_c_at_3s",
-            ["plan"],
-            False,
-            signal_after_s=3.0,
-            signal_number=signal.SIGINT,
-            expect_code=130,
+    plan_run: list[float] = []
+
+    def timed(outcome: Outcome) -> str:
+        plan_run.append(outcome.seconds)
+        return ""
+
+    def interrupted(outcome: Outcome) -> str:
+        lines = outcome.stderr.splitlines()
+        return "" if lines == ["forklift-env: interrupted"] else f"stderr {outcome.stderr[:80]!r}"
+
+    out.append(Case("plan_thesis", ["plan"], False, check=timed))
+    for fraction in (0.3, 0.7):
+        out.append(
+            Case(
+                f"ctrl_c_at_{fraction:g}_of_plan",
+                ["plan"],
+                False,
+                check=interrupted,
+                signal_after_s=_share_of(fraction, plan_run, 10.0),
+                signal_number=signal.SIGINT,
+                expect_codes=(130,),
+            )
         )
-    )
     return out
 
 
-def memory_table() -> None:
-    """Peak resident memory of ``plan`` on the thesis floor at several resolutions."""
-    from forklift_env.limits import NAVIGATION_ORIENTATIONS, planning_bytes
+def _share_of(fraction: float, measured: list[float], default: float) -> Callable[[], float]:
+    """``fraction`` of the first time in ``measured`` (filled by an earlier case), asked
+    when the case starts."""
+    return lambda: fraction * (measured[0] if measured else default)
 
-    print("| resolution (m) | cells | peak RSS (MB) | estimate (MB) | estimate / peak | s |")
-    print("| --- | --- | --- | --- | --- | --- |")
+
+def _grid_obj(size_x: float, size_y: float, height: float, n: int) -> str:
+    """An OBJ height field of ``2 n²`` triangles over ``size_x`` x ``size_y`` m: a dome of
+    ``height`` m on the floor."""
+    lines = []
+    for j in range(n + 1):
+        for i in range(n + 1):
+            u, v = i / n - 0.5, j / n - 0.5
+            z = height * max(0.0, 1.0 - 4.0 * (u * u + v * v)) + 0.01
+            lines.append(f"v {u * size_x:.5f} {v * size_y:.5f} {z:.5f}")
+    for j in range(n):
+        for i in range(n):
+            a = j * (n + 1) + i + 1
+            b, c, e = a + 1, a + n + 1, a + n + 2
+            lines.append(f"f {a} {b} {e}")
+            lines.append(f"f {a} {e} {c}")
+    return "\n".join(lines) + "\n"
+
+
+def memory_table() -> int:
+    """Peak resident memory of ``plan`` on the thesis floor at several resolutions against
+    the estimate of ``forklift_env.limits`` (its current constants); 1 if a peak is above
+    its estimate or a run above the time limit."""
+    from forklift_env.limits import (
+        MAX_PLANNING_BYTES,
+        NAVIGATION_ORIENTATIONS,
+        PLANNING_BASE_BYTES,
+        PLANNING_BYTES_PER_CELL_ORIENTATION,
+        planning_bytes,
+    )
+
+    print(
+        f"estimate = {PLANNING_BASE_BYTES / 1e6:g} MB + {PLANNING_BYTES_PER_CELL_ORIENTATION:g} B"
+        f" x cells x {NAVIGATION_ORIENTATIONS} orientations, at most {MAX_PLANNING_BYTES / 1e9:g} GB"
+    )
+    print(
+        "| resolution (m) | cells | peak RSS (MB) | estimate (MB) | estimate / peak | s | verdict |"
+    )
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    failed = 0
     with tempfile.TemporaryDirectory() as tmp:
-        for resolution in (0.1, 0.05, 0.035):
+        for resolution in (0.1, 0.05, 0.035, 0.03):
             path = scene_file(
                 Path(tmp), f"r{resolution}.yaml", yaml.safe_dump(thesis_with(resolution=resolution))
             )
             cells = round(24 / resolution) ** 2
-            case = Case("memory", ["plan", "--scene", str(path)], False)
-            outcome = run(case)
+            outcome = run(Case("memory", ["plan", "--scene", str(path)], False))
             estimate = planning_bytes(cells, NAVIGATION_ORIENTATIONS)
+            ok = (
+                outcome.code in (0, 1)
+                and estimate >= outcome.peak_bytes
+                and outcome.cpu_seconds <= TIME_LIMIT_S
+            )
+            failed += not ok
             print(
                 f"| {resolution:g} | {cells} | {outcome.peak_bytes / 1e6:.0f} | {estimate / 1e6:.0f} "
-                f"| {estimate / outcome.peak_bytes:.2f} | {outcome.seconds:.1f} |"
+                f"| {estimate / outcome.peak_bytes:.2f} | {outcome.seconds:.1f} "
+                f"| {outcome.cpu_seconds:.1f} "
+                f"| {'ok' if ok else 'FAIL (exit ' + str(outcome.code) + ')'} |",
+                flush=True,
             )
+    return 1 if failed else 0
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="the refusals only")
+    parser.add_argument(
+        "--only", action="append", default=[], metavar="WORD", help="cases whose name has WORD"
+    )
     parser.add_argument("--memory", action="store_true", help="the planning memory table")
     args = parser.parse_args()
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())} on {os.cpu_count()} CPUs")
     if args.memory:
-        memory_table()
-        return 0
-    failed = total = 0
-    print("| case | exit | s | peak MB | stderr lines | verdict | first stderr line |")
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+        return memory_table()
+    failed = total = tracebacks = 0
+    slowest = largest = 0.0
+    print("| case | exit | lines | s | CPU s | peak MB | procs | verdict | first stderr line |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     with tempfile.TemporaryDirectory() as tmp:
         for case in cases(Path(tmp), args.quick):
+            if args.only and not any(word in case.name for word in args.only):
+                continue
             before = {p: _content(p) for p in case.guarded}
             outcome = run(case)
             problems = judge(case, outcome, before)
             failed += bool(problems)
             total += 1
+            tracebacks += "Traceback" in outcome.stderr
+            slowest = max(slowest, outcome.cpu_seconds)
+            largest = max(largest, outcome.peak_bytes)
             lines = [line for line in outcome.stderr.splitlines() if line.strip()]
             first = (lines[0] if lines else "").replace("|", "/")
             if len(first) > 110:
                 first = first[:107] + "..."
             verdict = "ok" if not problems else "FAIL: " + "; ".join(problems)
             print(
-                f"| {case.name} | {outcome.code} | {outcome.seconds:.1f} | "
-                f"{outcome.peak_bytes / 2**20:.0f} | {len(lines)} | {verdict} | {first} |",
+                f"| {case.name} | {outcome.code} | {len(lines)} | {outcome.seconds:.1f} | "
+                f"{outcome.cpu_seconds:.1f} | {outcome.peak_bytes / 2**20:.0f} | {outcome.processes} | {verdict} | {first} |",
                 flush=True,
             )
-    print(f"\n{total - failed}/{total} cases as required; {failed} failed")
+    print(
+        f"\n{total - failed}/{total} cases as required; {failed} failed; {tracebacks} tracebacks;"
+        f" most CPU {slowest:.1f} s; largest {largest / 2**20:.0f} MB"
+    )
+    print(f"load average {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 1 if failed else 0
 
 

@@ -200,6 +200,8 @@ def test_mesh_files_are_checked_before_they_are_loaded(tmp_path: Path, alarm: No
             f"5000 items, more than the {MAX_OBSTACLES} accepted",
         ),
         ({"pallets": "P"}, "pallets", "expected a list"),
+        ({"name": "a\0b"}, "name", "contains a control character"),
+        ({"name": "two\nlines"}, "name", "contains a control character"),
     ],
 )
 def test_values_are_range_checked_before_use(
@@ -229,16 +231,9 @@ def test_the_planning_estimate_counts_the_planner_orientations() -> None:
 
 
 def test_a_rack_too_long_for_one_body_is_refused_by_its_size() -> None:
-    raw = {
-        "bounds": [-1400, -6, 1400, 6],
-        "resolution": 0.25,
-        "forklift": {"pose": [0, -4, 0]},
-        "pallets": [{"id": "P", "pose": [10, -4, 0]}],
-        "obstacles": [{"kind": "rack", "center": [0, 4], "size": [2790, 1.2, 6], "levels": 20}],
-        "task": {"pallet": "P", "goal": [20, -4, 0]},
-    }
+    path = ROOT / "tests" / "bad_scenes" / "rack_2790_m_20_levels.yaml"
     with pytest.raises(SceneError, match=r"^obstacles\[0\]\.size: .* 2055 parts, more than"):
-        load_scene(raw)
+        load_scene(path)
 
 
 # --------------------------------------------------------------------------- outputs
@@ -310,7 +305,15 @@ def test_an_output_set_is_complete_or_absent(tmp_path: Path, stop: BaseException
 
 @pytest.mark.parametrize(
     "argv",
-    [[], ["fly"], ["plan", "--bogus"], ["run", "--seed", "9" * 5000], ["render"]],
+    [
+        [],
+        ["fly"],
+        ["plan", "--bogus"],
+        ["run", "--seed", "9" * 5000],
+        ["render"],
+        ["batch", "--workers", "x"],
+        ["record", "--env", "ForkliftPick-v0"],
+    ],
 )
 def test_argparse_errors_are_one_line(argv: list[str], capsys: Any) -> None:
     with pytest.raises(SystemExit) as info:
@@ -361,6 +364,28 @@ def test_batch_refuses_huge_batches_in_one_line(capsys: Any) -> None:
     assert len(err) == 1 and err[0].startswith("forklift-env batch: error: --random: 100000000")
 
 
+RECORD = ["--env", "ForkliftPick-v0", "--dataset-id", "forklift/pick-v0"]
+
+
+@pytest.mark.parametrize(
+    ("argv", "option"),
+    [
+        (["batch", "--random", "2", "--workers", "0"], "--workers"),
+        (["batch", "--random", "2", "--first", "-1"], "--first"),
+        (["record", *RECORD, "--random", "2", "--episodes", "1", "--workers", "0"], "--workers"),
+        (["record", *RECORD, "--random", "0", "--episodes", "1"], "--random"),
+    ],
+)
+def test_engine_options_below_their_least_are_refused_by_name(
+    argv: list[str], option: str, capsys: Any
+) -> None:
+    with pytest.raises(SystemExit) as info:
+        cli.main(argv)
+    assert info.value.code == 2
+    err = capsys.readouterr().err.splitlines()
+    assert len(err) == 1 and f"error: {option} must be >= " in err[0]
+
+
 def test_batch_workers_are_capped_at_the_cpus(monkeypatch: pytest.MonkeyPatch, capsys: Any) -> None:
     import forklift_env.batch as batch
 
@@ -399,3 +424,43 @@ def test_step_after_the_episode_ended_is_an_error() -> None:
         assert env.tolerance_position_m == pytest.approx(0.1)
     finally:
         env.close()
+
+
+def test_numpy_scalars_are_accepted_wherever_a_number_is() -> None:
+    from forklift_env.env import ForkliftPalletEnv
+    from forklift_env.vector import BatchedVectorEnv
+
+    scalar: Any = np  # numpy scalars where the signatures say int or float
+    numbers: dict[str, Any] = {
+        "lidar_rays": np.int32(8),
+        "max_episode_steps": np.int64(5),
+        "tolerance_position_m": np.int64(1),
+        "tolerance_yaw_rad": np.float16(0.5),
+        "collision_reward": np.int64(-5),
+        "render_width": np.int64(48),
+        "render_height": np.int32(32),
+    }
+    env = ForkliftPalletEnv(scene="thesis", render_mode="rgb_array", **numbers)
+    try:
+        env.reset(seed=scalar.int64(3))
+        assert type(env.tolerance_position_m) is float and env.tolerance_position_m == 1.0
+        image = env.render()
+        assert image is not None and image.shape == (32, 48, 3)
+        world = env.world
+        assert world is not None
+        assert world.render("top", scalar.int64(24), scalar.uint16(16)).shape == (16, 24, 3)
+        spread = scalar.float32(0.5 * (world.truck.spread_min_m + world.truck.spread_max_m))
+        pose = scalar.array([-8.0, -8.0, 1.5], dtype=np.float32)
+        world.set_forklift(pose, scalar.float32(0.1), spread)
+        assert world.forklift_pose()[0] == pytest.approx(-8.0)
+    finally:
+        env.close()
+    bad: Any
+    for bad in (True, np.float64(2.0), 0):
+        with pytest.raises(ValueError, match="render_width must be a positive integer"):
+            ForkliftPalletEnv(scene="thesis", render_width=bad)
+    envs = BatchedVectorEnv("ForkliftApproach-v0", scalar.int64(1), workers=scalar.int64(1))
+    try:
+        assert envs.num_envs == 1 and type(envs.num_envs) is int
+    finally:
+        envs.close()
