@@ -30,18 +30,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from forklift_env.limits import show
-from forklift_env.scene_file import InputError, check_path, describe_os_error
+from forklift_env.scene_file import FILE_KINDS, InputError, check_path, describe_os_error
 
 #: The path that stands for standard output.
 STDOUT = "-"
-
-_KINDS = (
-    (stat.S_ISDIR, "a directory"),
-    (stat.S_ISCHR, "a character device"),
-    (stat.S_ISBLK, "a block device"),
-    (stat.S_ISFIFO, "a FIFO"),
-    (stat.S_ISSOCK, "a socket"),
-)
 
 
 class OutputError(ValueError):
@@ -81,7 +73,7 @@ def check_writable(path: str | Path | None, option: str) -> Path | None:
                 f"{option}: {show(text)} is not a file path that can be replaced; "
                 "use - for standard output"
             )
-        for test, kind in _KINDS:
+        for test, kind in FILE_KINDS:
             if test(info.st_mode):
                 hint = "; use - for standard output" if kind.endswith("device") else ""
                 raise OutputError(f"{option}: {show(text)} is {kind}, not a regular file{hint}")

@@ -34,7 +34,8 @@ class InputError(ValueError):
     """Input that cannot be read; the message starts with the field or option."""
 
 
-_KINDS = (
+#: The kinds of file that are not regular files: (test of ``st_mode``, name), for messages.
+FILE_KINDS = (
     (stat.S_ISDIR, "a folder"),
     (stat.S_ISFIFO, "a FIFO"),
     (stat.S_ISCHR, "a character device"),
@@ -84,7 +85,7 @@ def open_regular(
         raise InputError(f"{field}: cannot open {show(text)}: {describe_os_error(exc)}") from None
     try:
         info = os.fstat(fd)
-        for test, kind in _KINDS:
+        for test, kind in FILE_KINDS:
             if test(info.st_mode):
                 raise InputError(f"{field}: {noun} {show(text)} is {kind}, not a regular file")
         if not stat.S_ISREG(info.st_mode):

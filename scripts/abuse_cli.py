@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -35,6 +37,7 @@ from pathlib import Path
 import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))  # this tree's forklift_env, as in the child processes
 #: Scene files of the test suite that are refused (shared with ``tests/test_bad_input.py``).
 BAD_SCENES = ROOT / "tests" / "bad_scenes"
 TIME_LIMIT_S = 60.0  # CPU seconds
@@ -57,9 +60,10 @@ class Case:
     names: str = ""  # the field or option a refusal must name
     guarded: list[Path] = field(default_factory=list)  # files that must stay as they were
     check: Callable[[Outcome], str] | None = None  # extra check: "" when fine, else what
-    #: send ``signal_number`` this long after the start (or after what the callable says,
-    #: asked when the case starts)
-    signal_after_s: float | Callable[[], float] | None = None
+    #: send ``signal_number`` once the command has used this much CPU time (s; or what the
+    #: callable says, asked when the case starts): the same point of its work whatever the
+    #: machine's load
+    signal_after_cpu_s: float | Callable[[], float] | None = None
     signal_number: int = signal.SIGTERM
     expect_codes: tuple[int, ...] | None = None  # instead of refuse's 2 or a run's 0 or 1
 
@@ -94,6 +98,22 @@ def _tree(root: int) -> list[int]:
     return found
 
 
+_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+
+
+def _cpu_seconds(pids: list[int]) -> float:
+    """User and system time of the living processes ``pids`` (s)."""
+    total = 0
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+            total += int(fields[11]) + int(fields[12])  # utime, stime (fields 14 and 15)
+        except (OSError, IndexError, ValueError):
+            continue
+    return total * _TICK_S
+
+
 def _resident_bytes(pids: list[int]) -> int:
     total = 0
     for pid in pids:
@@ -119,7 +139,8 @@ def run(case: Case) -> Outcome:
 
     env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONWARNINGS="default")
     env.pop("FORKLIFT_ENV_CACHE_DIR", None)  # every case plans from scratch
-    signal_after = case.signal_after_s() if callable(case.signal_after_s) else case.signal_after_s
+    after = case.signal_after_cpu_s
+    signal_after = after() if callable(after) else after
     t0 = time.perf_counter()
     with (
         tempfile.TemporaryFile() as out,
@@ -145,7 +166,7 @@ def run(case: Case) -> Outcome:
             peak = max(peak, _resident_bytes(tree))
             processes = max(processes, len(tree))
             now = time.perf_counter()
-            if signal_after is not None and not signalled and now - t0 > signal_after:
+            if signal_after is not None and not signalled and _cpu_seconds(tree) > signal_after:
                 proc.send_signal(case.signal_number)
                 signalled = True
             if now > deadline and not killed:
@@ -189,8 +210,8 @@ def judge(case: Case, outcome: Outcome, before: dict[Path, bytes | None]) -> lis
             problems.append(f"exit {outcome.code}, expected 2")
         if len(lines) != 1:
             problems.append(f"{len(lines)} stderr lines")
-        elif case.names and case.names not in lines[0]:
-            problems.append(f"does not name {case.names}")
+        elif case.names and case.names not in re.sub(r"'(?:[^'\\]|\\.)*'", "''", lines[0]):
+            problems.append(f"does not name {case.names}")  # (quoted values do not count)
     elif outcome.code not in (0, 1):
         problems.append(f"exit {outcome.code}")
     if not case.refuse:  # a run's stderr: the command's own lines (e.g. progress) only
@@ -313,11 +334,9 @@ def cases(folder: Path, quick: bool) -> list[Case]:
     bad_raw("resolution_0.005", thesis_with(resolution=0.005), "resolution")
     bad_raw("resolution_0", thesis_with(resolution=0), "resolution")
     bad_raw("resolution_1e-300", thesis_with(resolution=1e-300), "resolution")
-    many = [
-        {"kind": "column", "center": [-11.5 + 0.5 * (i % 40), 11.5], "size": [0.1, 0.1]}
-        for i in range(20000)
-    ]
-    bad_raw("20000_obstacles", thesis_with(obstacles=many), "obstacles")
+    no_obstacles = yaml.safe_dump({k: v for k, v in THESIS.items() if k != "obstacles"})
+    column = "- {kind: column, center: [0, 0], size: [1, 1]}\n"  # 20,000 of them fit in 1 MiB
+    bad("20000_obstacles", no_obstacles + "obstacles:\n" + column * 20000, "obstacles")
     rack = BAD_SCENES / "rack_2790_m_20_levels.yaml"
     out.append(
         Case("rack_2790_m_20_levels", ["plan", "--scene", str(rack)], True, "obstacles[0].size")
@@ -403,7 +422,7 @@ def cases(folder: Path, quick: bool) -> list[Case]:
     for name, args, field_name in [
         ("unknown_option", ["plan", "--bogus"], "--bogus"),
         ("no_command", [], "required"),
-        ("bad_command", ["fly"], "fly"),
+        ("bad_command", ["fly"], "command"),
         ("seed_text", ["run", "--seed", "x"], "--seed"),
         ("seed_5000_digits", ["run", "--seed", "9" * 5000], "--seed"),
         ("seed_negative", ["run", "--seed", "-1"], "--seed"),
@@ -428,6 +447,8 @@ def cases(folder: Path, quick: bool) -> list[Case]:
         ("gif_fifo", ["run", "--gif", str(d / "fifo.yaml")], "--gif"),
         ("png_symlink_loop", ["render", "--png", str(d / "loop_a.yaml")], "--png"),
         ("batch_unknown", ["batch", "--nope"], "--nope"),
+        ("batch_scene_5000_chars", ["batch", "--scenes", "x" * 5000], "scene"),
+        ("batch_scene_dev_zero", ["batch", "--scenes", "thesis", "/dev/zero"], "scene"),
         ("batch_nothing", ["batch"], "batch"),
     ]:
         out.append(Case(name, args, True, field_name))
@@ -544,7 +565,7 @@ def cases(folder: Path, quick: bool) -> list[Case]:
     whole_run: list[float] = []
 
     def complete(outcome: Outcome) -> str:
-        whole_run.append(outcome.seconds)
+        whole_run.append(outcome.cpu_seconds)
         missing = [p.name for p in outputs if not p.is_file()]
         for p in outputs:
             p.unlink(missing_ok=True)
@@ -554,10 +575,8 @@ def cases(folder: Path, quick: bool) -> list[Case]:
         left = [p.name for p in outputs if p.exists()]
         for p in outputs:
             p.unlink(missing_ok=True)
-        if outcome.code == 0 and len(left) == len(outputs):
-            return ""  # the run ended before the signal
-        if outcome.code in (143, -signal.SIGTERM) and not left:
-            return ""
+        if len(left) == len(outputs) or (outcome.code != 0 and not left):
+            return ""  # all (the signal came after the outputs were in place) or none
         return f"exit {outcome.code} and left {', '.join(left) or 'nothing'}"
 
     out.append(Case("run_json_png_gif", args, False, check=complete))
@@ -568,17 +587,19 @@ def cases(folder: Path, quick: bool) -> list[Case]:
                 args,
                 False,
                 check=all_or_none,
-                signal_after_s=_share_of(fraction, whole_run, 20.0),
+                signal_after_cpu_s=_share_of(fraction, whole_run, 10.0),
                 expect_codes=(0, 143, -signal.SIGTERM),
             )
         )
     plan_run: list[float] = []
 
     def timed(outcome: Outcome) -> str:
-        plan_run.append(outcome.seconds)
+        plan_run.append(outcome.cpu_seconds)
         return ""
 
     def interrupted(outcome: Outcome) -> str:
+        if outcome.code != 130:  # the plan was over: its summary must be whole
+            return json_on_stdout(outcome)
         lines = outcome.stderr.splitlines()
         return "" if lines == ["forklift-env: interrupted"] else f"stderr {outcome.stderr[:80]!r}"
 
@@ -590,16 +611,16 @@ def cases(folder: Path, quick: bool) -> list[Case]:
                 ["plan"],
                 False,
                 check=interrupted,
-                signal_after_s=_share_of(fraction, plan_run, 10.0),
+                signal_after_cpu_s=_share_of(fraction, plan_run, 5.0),
                 signal_number=signal.SIGINT,
-                expect_codes=(130,),
+                expect_codes=(130, 0, -signal.SIGINT),
             )
         )
     return out
 
 
 def _share_of(fraction: float, measured: list[float], default: float) -> Callable[[], float]:
-    """``fraction`` of the first time in ``measured`` (filled by an earlier case), asked
+    """``fraction`` of the first CPU time in ``measured`` (filled by an earlier case), asked
     when the case starts."""
     return lambda: fraction * (measured[0] if measured else default)
 
@@ -623,9 +644,9 @@ def _grid_obj(size_x: float, size_y: float, height: float, n: int) -> str:
 
 
 def memory_table() -> int:
-    """Peak resident memory of ``plan`` on the thesis floor at several resolutions against
-    the estimate of ``forklift_env.limits`` (its current constants); 1 if a peak is above
-    its estimate or a run above the time limit."""
+    """Peak resident memory of ``plan`` on the thesis and aisles floors at fine resolutions
+    against the estimate of ``forklift_env.limits`` (its current constants); 1 if a peak is
+    above its estimate or a run above the time limit."""
     from forklift_env.limits import (
         MAX_PLANNING_BYTES,
         NAVIGATION_ORIENTATIONS,
@@ -639,16 +660,24 @@ def memory_table() -> int:
         f" x cells x {NAVIGATION_ORIENTATIONS} orientations, at most {MAX_PLANNING_BYTES / 1e9:g} GB"
     )
     print(
-        "| resolution (m) | cells | peak RSS (MB) | estimate (MB) | estimate / peak | s | verdict |"
+        "| scene | resolution (m) | cells | peak RSS (MB) | estimate (MB) | estimate / peak | s | CPU s "
+        "| verdict |"
     )
-    print("| --- | --- | --- | --- | --- | --- | --- |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     failed = 0
     with tempfile.TemporaryDirectory() as tmp:
-        for resolution in (0.1, 0.05, 0.035, 0.03):
+        aisles = yaml.safe_load((ROOT / "forklift_env" / "scenes" / "aisles.yaml").read_text())
+        for name, raw, resolution in [
+            *(("thesis", THESIS, r) for r in (0.1, 0.05, 0.035, 0.03)),
+            ("aisles", aisles, 0.03),
+        ]:
             path = scene_file(
-                Path(tmp), f"r{resolution}.yaml", yaml.safe_dump(thesis_with(resolution=resolution))
+                Path(tmp),
+                f"{name}_{resolution}.yaml",
+                yaml.safe_dump(dict(raw, resolution=resolution)),
             )
-            cells = round(24 / resolution) ** 2
+            x0, y0, x1, y1 = raw["bounds"]
+            cells = math.ceil((x1 - x0) / resolution) * math.ceil((y1 - y0) / resolution)
             outcome = run(Case("memory", ["plan", "--scene", str(path)], False))
             estimate = planning_bytes(cells, NAVIGATION_ORIENTATIONS)
             ok = (
@@ -658,7 +687,7 @@ def memory_table() -> int:
             )
             failed += not ok
             print(
-                f"| {resolution:g} | {cells} | {outcome.peak_bytes / 1e6:.0f} | {estimate / 1e6:.0f} "
+                f"| {name} | {resolution:g} | {cells} | {outcome.peak_bytes / 1e6:.0f} | {estimate / 1e6:.0f} "
                 f"| {estimate / outcome.peak_bytes:.2f} | {outcome.seconds:.1f} "
                 f"| {outcome.cpu_seconds:.1f} "
                 f"| {'ok' if ok else 'FAIL (exit ' + str(outcome.code) + ')'} |",
