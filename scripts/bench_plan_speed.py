@@ -111,13 +111,15 @@ def main() -> None:
         for tree in trees.values():
             run(tree, [args.scene])  # numba's on-disk machine code, first imports
         run(ROOT, [args.scene], full)  # the disk cache of the scene
-        shutil.copytree(full / "kernels", kernels / "kernels")  # the robot kernels alone
         setups: dict[str, tuple[Path, Path | None]] = {n: (t, None) for n, t in trees.items()}
         setups["this tree, kernels on disk"] = (ROOT, kernels)
         setups["this tree, full disk cache"] = (ROOT, full)
         rows: dict[str, list[dict]] = {name: [] for name in setups}
         for _ in range(args.repeat):
             for name, (tree, folder) in setups.items():
+                if folder == kernels:  # the robot kernels alone, anew (a run adds the rest)
+                    shutil.rmtree(kernels, ignore_errors=True)
+                    shutil.copytree(full / "kernels", kernels / "kernels")
                 rows[name].append(run(tree, [args.scene], folder))
         print(f"# load average after the runs {os.getloadavg()[0]:.2f}")
         print("| code | import (s) | cold plan (s) | cold plan CPU (s) | warm plan (s) |")
