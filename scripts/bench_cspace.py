@@ -177,7 +177,8 @@ def bench_grasps(repeat: int) -> tuple[float, float, int, dict[str, float]]:
 def bench_navigation(repeat: int) -> dict[str, float]:
     """Seconds of the navigation C-space (N = M = 256, 3 bands, CE only): the free stack by
     FFT and by bit sets on the same bitmaps, and ``build_cspace`` whole (kernels drawn,
-    scene rasterised; caches emptied before each run)."""
+    scene rasterised, the whole stack computed: ``pointwise=False``; caches emptied before
+    each run)."""
     parts = truck(SPREAD)
     grid = Grid.covering(FLOOR, 20.0 / 256)
     solids = thesis_obstacles() + boxes_placed(PALLET.boxes(), MOVABLE_POSE)
@@ -195,7 +196,7 @@ def bench_navigation(repeat: int) -> dict[str, float]:
 
     def build() -> None:
         cache.clear_memory()
-        build_cspace(parts, solids, grid, 256, bands=bands)
+        build_cspace(parts, solids, grid, 256, bands=bands, pointwise=False)
 
     build()
     return {
