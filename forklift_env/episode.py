@@ -35,8 +35,8 @@ GIF_FPS = 10.0
 #: Size (pixels) of each of the two views of a GIF frame, and of the PNG.
 GIF_VIEW_SIZE = (400, 300)
 #: The chase view of a GIF frame is rendered this many times smaller in each direction and
-#: scaled up (bilinear) to ``GIF_VIEW_SIZE``: the renderer's cost is its pixels, and the
-#: moving perspective view cannot be tiled like the top view.
+#: scaled up (each pixel as a square) to ``GIF_VIEW_SIZE``: the renderer's cost is its
+#: pixels, and the moving perspective view cannot be tiled like the top view.
 GIF_CHASE_SCALE = 2
 PNG_SIZE = (960, 720)
 #: Trail colours (RGB) of the path driven empty and with the pallet, and its width (px).
@@ -199,7 +199,7 @@ class _Movie:
         small = self.env.render_view(  # also syncs the bodies
             "chase", width // GIF_CHASE_SCALE, height // GIF_CHASE_SCALE
         )
-        chase = Image.fromarray(small).resize((width, height), Image.Resampling.BILINEAR)
+        chase = Image.fromarray(small).resize((width, height), Image.Resampling.NEAREST)
         for k in range(self.drawn, len(trail)):
             (x0, y0, _), (x1, y1, loaded) = trail[k - 1], trail[k]
             u0, v0 = top_pixel(self.bounds, width, height, x0, y0)

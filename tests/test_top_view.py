@@ -72,7 +72,7 @@ def test_gif_frame_is_the_top_view_beside_the_scaled_up_chase_view() -> None:
         width, height = GIF_VIEW_SIZE
         assert frame.shape == (height, 2 * width, 3)
         small = env.render_view("chase", width // GIF_CHASE_SCALE, height // GIF_CHASE_SCALE)
-        chase = Image.fromarray(small).resize((width, height), Image.Resampling.BILINEAR)
+        chase = Image.fromarray(small).resize((width, height), Image.Resampling.NEAREST)
         np.testing.assert_array_equal(frame[:, width:], np.asarray(chase))
     finally:
         env.close()
