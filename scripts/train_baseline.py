@@ -23,10 +23,11 @@ goals), on the registered env with three choices a goal-reaching learner needs h
 - ``GoalFrameExtractor`` feeds the networks the goal in the truck's frame beside the
   scaled observation (positions are metres over a whole warehouse);
 - the training reward is the env's sparse one with a collision penalty of
-  ``-1 / (1 - gamma)`` (-50): under the learner's discount a collision still costs more
-  than never arriving, while the env's default ``-(horizon + 1)`` (the rule for
-  undiscounted returns) puts one Q-target 300 times the step cost away, next to the goal
-  (the pre-grasp pose is 0.30 m from the pallet), and the learner keeps away from it.
+  ``-1 / (1 - gamma)`` (-20 with the default gamma of 0.95): under the learner's discount
+  a collision still costs more than never arriving, while the env's default
+  ``-(horizon + 1)`` (the rule for undiscounted returns) puts one Q-target 300 times the
+  step cost away, next to the goal (the pre-grasp pose is 0.30 m from the pallet), and
+  the learner keeps away from it.
 
 ``--steps`` and ``--eval-every`` count env steps (``repeat`` per decision).
 
@@ -489,7 +490,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--train-freq", type=int, default=1, help="env steps per training round")
     s.add_argument("--gradient-steps", type=int, default=1, help="gradient steps per round")
     s.add_argument("--lr", type=float, default=1e-3)
-    s.add_argument("--gamma", type=float, default=0.98)
+    s.add_argument("--gamma", type=float, default=0.95)
     s.add_argument("--tau", type=float, default=0.05)
     s.add_argument("--her-goals", type=int, default=4, help="relabelled goals per transition")
     s.add_argument("--features", choices=("goal-frame", "flat"), default="goal-frame")
