@@ -50,6 +50,7 @@ from planners.pallet_grasps import forklift_bands
 from planners.plan_records import Plan, Segment, Trial
 from planners.poses import BoolArray, FloatArray, Pose, compose, relative, wrap_angle
 from planners.raster import Grid
+from planners.swept import CellLattice
 
 #: Orientations of the navigation C-spaces (θ_m = -π + m 2π/M), the thesis's M = 256: with
 #: 128 the sound margins make about 11 % of the poses called occupied actually free, with
@@ -214,7 +215,7 @@ class SceneSpaces:
             self.others + self.pallet_boxes,
             bounds=self.scene.bounds,
         )
-        return _Refined(cs.are_free, exact.are_free, None, ())
+        return _Refined(cs.are_free, exact.are_free, None, (), cells=cs.cells)
 
     def insertion(self, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         return kept_box_test(
@@ -238,7 +239,7 @@ class SceneSpaces:
         for flip in (0.0, math.pi):
             place = compose((goal[0], goal[1], goal[2] + flip), inverse)
             sites.append(_Site((place[0], place[1]), SITE_RADIUS_M))
-        return _Refined(cs.are_free, exact.are_free, None, tuple(sites))
+        return _Refined(cs.are_free, exact.are_free, None, tuple(sites), cells=cs.cells)
 
     def placement(self, pallet_pose: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         pallet: list[Solid] = list(boxes_placed(self.pallet.boxes(), pallet_pose))
@@ -275,6 +276,8 @@ class _Refined:
     settles every doubtful sample, for many paths at once). ``primitives``
     is the cheaper test the search's motion primitives use (exact only within
     ``primitive_sites``; analytic curves, single curves and shortcuts use the full test).
+    ``cells`` is the C-space's lattice, so that the planner also checks the cells a path
+    passes through between its samples (``planners.swept``).
     """
 
     coarse: Callable[[FloatArray], BoolArray]
@@ -282,6 +285,7 @@ class _Refined:
     sites: Sequence[_Site] | None
     primitive_sites: Sequence[_Site] = ()
     one_path: bool = True
+    cells: CellLattice | None = None
 
     def __call__(self, poses: FloatArray) -> BoolArray:
         q = np.asarray(poses, dtype=float).reshape(-1, 3)
@@ -307,9 +311,9 @@ class _Refined:
     def primitives(self) -> Callable[[FloatArray], BoolArray]:
         """The test for the search's motion primitives: the C-space, refined only near the
         ``primitive_sites`` (the exact test costs about a millisecond a pose)."""
-        if not self.primitive_sites:
-            return self.coarse
-        return _Refined(self.coarse, self.exact, tuple(self.primitive_sites), one_path=False)
+        return _Refined(
+            self.coarse, self.exact, tuple(self.primitive_sites), one_path=False, cells=self.cells
+        )
 
 
 # --------------------------------------------------------------------------- planning

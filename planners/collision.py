@@ -61,6 +61,7 @@ from planners.raster import (
     orientations,
     rasterise_scene,
 )
+from planners.swept import CellLattice
 
 #: Relative slack added to the margins so that poses exactly on a cell or angle limit are
 #: covered despite rounding.
@@ -110,6 +111,12 @@ class CSpace:
     def free_bits(self) -> NDArray[np.uint8]:
         """(P, M, nx, ceil(ny / 8)) uint8 packed free stack (computed when first read)."""
         return self.bits.packed
+
+    @property
+    def cells(self) -> CellLattice:
+        """The lattice of the stack's cells (for checks between a path's samples)."""
+        o = self.grid.origin_m
+        return CellLattice((float(o[0]), float(o[1])), float(self.resolution_m), self.n_theta)
 
     @property
     def nbytes(self) -> int:

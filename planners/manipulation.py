@@ -47,6 +47,7 @@ from planners.paths import Path
 from planners.plan_records import Plan, Segment, Trial
 from planners.poses import BoolArray, FloatArray, Pose, compose, relative, wrap_angle
 from planners.search import SearchConfig, SearchResult, hybrid_astar
+from planners.swept import free_along, lattice_of
 
 CollisionFn = Callable[[FloatArray], BoolArray]
 
@@ -290,8 +291,11 @@ def curve_candidates(
 
 
 def first_collision(collision_fn: CollisionFn, poses: FloatArray) -> int | None:
-    """Index of the first colliding pose of ``poses`` (k, 3), or None if all are free."""
-    free = np.asarray(collision_fn(poses), dtype=bool)
+    """Index of the first colliding pose of the path ``poses`` (k, 3), or None if all are
+    free. For a test with a cell lattice (a C-space), a pose also collides when the motion
+    into it from the previous pose crosses a cell the C-space calls occupied."""
+    q = np.asarray(poses, dtype=float).reshape(-1, 3)
+    free = free_along(collision_fn, q[None], lattice_of(collision_fn))[0]
     if free.all():
         return None
     return int(np.argmin(free))

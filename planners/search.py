@@ -38,6 +38,7 @@ from scipy.ndimage import binary_dilation
 
 from planners.paths import Path
 from planners.poses import BoolArray, FloatArray, Pose, wrap_angles
+from planners.swept import CellLattice, free_along, lattice_of
 
 CollisionFn = Callable[[FloatArray], BoolArray]
 
@@ -389,7 +390,8 @@ def hybrid_astar(
         return free
 
     curve_fn = bounded(collision_fn)
-    free_fn = bounded(getattr(collision_fn, "primitives", collision_fn))
+    primitive_test = getattr(collision_fn, "primitives", collision_fn)
+    free_fn = bounded(primitive_test)
 
     def failure(reason: str, expanded: int = 0, stored: int = 0) -> SearchResult:
         return SearchResult(
@@ -425,6 +427,8 @@ def hybrid_astar(
         (xmin, ymin, xmax, ymax),
         free_fn,
         curve_fn,
+        lattice_of(primitive_test),
+        lattice_of(collision_fn),
         candidates_fn,
         lengths_fn,
         grid,
@@ -484,6 +488,8 @@ class _Shared:
     bounds: tuple[float, float, float, float]
     free_fn: CollisionFn
     curve_fn: CollisionFn
+    free_cells: CellLattice | None
+    curve_cells: CellLattice | None
     candidates_fn: Callable[[Pose, Pose, float], list[Path]]
     lengths_fn: Callable[[ArrayLike, ArrayLike, float], FloatArray]
     grid: FreeGrid
@@ -580,7 +586,7 @@ def _search_level(
                 # a coarse pass first: most curves that collide do so at one of these
                 if not bool(sh.free_fn(samples[::_ANALYTIC_STRIDE]).all()):
                     continue
-                if bool(sh.free_fn(samples).all()):
+                if bool(free_along(sh.free_fn, samples[None], sh.free_cells).all()):
                     best_cost = cost
                     best = (node, path, int(gi))
                     break
@@ -622,7 +628,7 @@ def _search_level(
         py = np.asarray([nodes.y[b] for b in batch])
         pt = np.asarray([nodes.t[b] for b in batch])
         world = _transform_many(px, py, pt, prim_local)  # (B, P, m, 3)
-        ok = sh.free_fn(world.reshape(-1, 3)).reshape(len(batch), n_prim, m_samples).all(axis=2)
+        ok = _primitives_free(sh, world, px, py, pt)
         bi, pi = np.nonzero(ok)
         if bi.size == 0:
             continue
@@ -674,6 +680,22 @@ def _search_level(
     return _Level(
         best, best_cost, reason, expanded, len(nodes.x), nodes, prim_local, prim_dir, prim_len
     )
+
+
+def _primitives_free(
+    sh: _Shared, world: FloatArray, px: FloatArray, py: FloatArray, pt: FloatArray
+) -> BoolArray:
+    """(B, P) bool: which primitives (world samples (B, P, m, 3) from the B poses ``px``,
+    ``py``, ``pt``) are free, the cells between their samples (and between the start
+    pose and the first sample) included."""
+    b, n_prim, m = world.shape[:3]
+    if sh.free_cells is None:
+        flat = np.asarray(sh.free_fn(world.reshape(-1, 3)), dtype=bool)
+        return np.asarray(flat.reshape(b, n_prim, m).all(axis=2), dtype=bool)
+    starts = np.broadcast_to(np.stack([px, py, pt], axis=-1)[:, None, None, :], (b, n_prim, 1, 3))
+    paths = np.concatenate([starts, world], axis=2).reshape(b * n_prim, m + 1, 3)
+    free = free_along(sh.free_fn, paths, sh.free_cells)
+    return np.asarray(free[:, 1:].reshape(b, n_prim, m).all(axis=2), dtype=bool)
 
 
 def _transform_many(

@@ -2,6 +2,7 @@
 
     nice -n 10 python scripts/bench_planning.py [--scenes thesis aisles ...] [--random 10]
         [--first 0] [--ompl-time 1.0] [--rrtstar-time 10.0] [--budget-s 900]
+        [--ompl-planners RRTConnect+simplify RRT* BIT*] [--workers 1]
 
 The queries are the legs of the project's own plans: for each scene, the transit (the
 start to the chosen pre-grasp pose, the empty truck's C-space) and the transfer (the grasp
@@ -13,7 +14,9 @@ C-space is unsure). Each planner answers each query on that same collision test:
   ``planners.manipulation.shortcut``), the configuration the planner ships with;
 - ``RRTConnect+simplify`` (``--ompl-time`` s, then OMPL's path simplifier), ``RRT*``
   (``--rrtstar-time`` s) and ``BIT*`` (``--ompl-time`` s), OMPL's Reeds–Shepp state
-  space at the same turning radius, states checked at the same 5 cm spacing.
+  space at the same turning radius, states checked at the same 5 cm spacing. Their time
+  limits are CPU seconds of this process (``time.process_time``), so a busy machine gives
+  them the same effort as a quiet one.
 
 Every path found is re-checked here by sampling it every 2 cm against the collision test;
 a path that fails the re-check counts as a failure. Printed per planner: queries solved,
@@ -28,11 +31,12 @@ from __future__ import annotations
 
 import argparse
 import math
+import multiprocessing
 import os
 import statistics
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -56,6 +60,7 @@ from planners.search import hybrid_astar  # noqa: E402
 FloatArray = NDArray[np.float64]
 CollisionFn = Callable[[FloatArray], NDArray[np.bool_]]
 RECHECK_STEP_M = 0.02
+OMPL_PLANNERS = ("RRTConnect+simplify", "RRT*", "BIT*")
 
 
 @dataclass(frozen=True)
@@ -183,7 +188,9 @@ def ompl_planner(kind: str, seconds: float) -> Callable[[Query], Answer]:
         ](si)
         ss.setPlanner(planner)
         t0 = time.perf_counter()
-        ss.solve(seconds)
+        c0 = time.process_time()
+        # CPU seconds, not wall seconds: the same search effort on a busy machine
+        ss.solve(ob.PlannerTerminationCondition(lambda: time.process_time() - c0 >= seconds))
         if not ss.haveExactSolutionPath():
             return Answer(False, time.perf_counter() - t0, math.inf, np.empty((0, 3)))
         if kind == "RRTConnect+simplify":
@@ -257,6 +264,43 @@ def thesis_check() -> None:
     )
 
 
+@dataclass(frozen=True)
+class LegResult:
+    """One query's answers: planner name -> (solved, seconds, driven length m)."""
+
+    scene: str
+    leg: str
+    answers: dict[str, tuple[bool, float, float]]
+
+
+def scene_results(
+    name: str, ompl_kinds: Sequence[str], ompl_time_s: float, rrtstar_time_s: float, seed: int
+) -> list[LegResult]:
+    """Every planner on the legs of scene ``name``, each path re-checked (a path that fails
+    the re-check is a failure). OMPL is seeded with ``seed`` before its first sampling."""
+    cfg = PlannerConfig()
+    planners: dict[str, Callable[[Query], Answer]] = {"project": lambda q: project_planner(q, cfg)}
+    if ompl_kinds:
+        from ompl import util as ou
+
+        ou.RNG.setSeed(seed)  # once per process, before any sampling (OMPL's seed is global)
+        for kind in ompl_kinds:
+            planners[kind] = ompl_planner(kind, rrtstar_time_s if kind == "RRT*" else ompl_time_s)
+    out = []
+    for q in queries_of(name):
+        answers = {}
+        for key, solve in planners.items():
+            a = solve(q)
+            ok = a.solved and recheck(q, a.poses)
+            answers[key] = (ok, a.time_s, a.length_m if ok else math.inf)
+        out.append(LegResult(q.scene, q.leg, answers))
+    return out
+
+
+def _scene_job(job: tuple[str, Sequence[str], float, float, int]) -> list[LegResult]:
+    return scene_results(*job)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", nargs="*", default=["thesis", "aisles", "loading"])
@@ -266,80 +310,85 @@ def main() -> None:
     ap.add_argument("--rrtstar-time", type=float, default=10.0)
     ap.add_argument("--budget-s", type=float, default=900.0)
     ap.add_argument("--no-ompl", action="store_true")
+    ap.add_argument(
+        "--ompl-planners",
+        nargs="*",
+        default=list(OMPL_PLANNERS),
+        choices=list(OMPL_PLANNERS),
+        help="the OMPL planners to run (default: all)",
+    )
+    ap.add_argument(
+        "--workers", type=int, default=1, help="scenes run in this many processes at once"
+    )
     ap.add_argument("--thesis", action="store_true", help="the thesis comparison only")
     args = ap.parse_args()
     if args.thesis:
         thesis_check()
         sys.stdout.flush()
         os._exit(0)
+    if args.workers < 1:
+        ap.error(f"--workers must be >= 1, got {args.workers}")
     t_begin = time.perf_counter()
     names = list(args.scenes) + [f"random:{args.first + i}" for i in range(args.random)]
-    cfg = PlannerConfig()
-    planners: dict[str, Callable[[Query], Answer]] = {"project": lambda q: project_planner(q, cfg)}
+    kinds: list[str] = []
     if not args.no_ompl:
         try:
             import ompl  # noqa: F401
         except ImportError:
             print("ompl not installed (pip install '.[bench]'): the project's planner only")
         else:
-            from ompl import util as ou
-
-            ou.RNG.setSeed(1)  # once, before any sampling (OMPL's seed is process-wide)
-            planners["RRTConnect+simplify"] = ompl_planner("RRTConnect+simplify", args.ompl_time)
-            planners["RRT*"] = ompl_planner("RRT*", args.rrtstar_time)
-            planners["BIT*"] = ompl_planner("BIT*", args.ompl_time)
-    results: dict[str, list[Answer]] = {k: [] for k in planners}
-    queries: list[Query] = []
+            kinds = list(args.ompl_planners)
+    keys = ["project", *kinds]
+    # one fresh process per scene, OMPL seeded by the scene's place in the list: the
+    # answers do not depend on --workers or on which process ran which scene
+    jobs = [(n, kinds, args.ompl_time, args.rrtstar_time, 1 + k) for k, n in enumerate(names)]
+    legs: list[LegResult] = []
     not_run = 0
-    for name in names:
-        if time.perf_counter() - t_begin > args.budget_s:
-            not_run += 1
-            continue
-        for q in queries_of(name):
-            queries.append(q)
-            for key, solve in planners.items():
-                a = solve(q)
-                if a.solved and not recheck(q, a.poses):
-                    a = Answer(False, a.time_s, math.inf, a.poses)
-                results[key].append(a)
-            row = "  ".join(
-                f"{k} {a.length_m:7.2f}" if a.solved else f"{k}    fail"
-                for k, a in ((k, results[k][-1]) for k in planners)
-            )
-            print(f"{q.scene:>12} {q.leg:8} {row}", flush=True)
-    best = [
-        min((results[k][i].length_m for k in planners if results[k][i].solved), default=math.inf)
-        for i in range(len(queries))
-    ]
+    ctx = multiprocessing.get_context("spawn")
+    with ctx.Pool(args.workers, maxtasksperchild=1) as pool:
+        for done, rows in enumerate(pool.imap(_scene_job, jobs)):
+            if time.perf_counter() - t_begin > args.budget_s:
+                not_run = len(names) - done
+                break
+            for r in rows:
+                legs.append(r)
+                row = "  ".join(
+                    f"{k} {r.answers[k][2]:7.2f}" if r.answers[k][0] else f"{k}    fail"
+                    for k in keys
+                )
+                print(f"{r.scene:>12} {r.leg:8} {row}", flush=True)
+        if not_run:
+            pool.terminate()
+        else:
+            pool.close()
+        pool.join()
+    best = [min((r.answers[k][2] for k in keys), default=math.inf) for r in legs]
     solvable = [i for i, b in enumerate(best) if math.isfinite(b)]
     print()
-    print(f"{len(queries)} queries on {len(names) - not_run} scenes ({not_run} not run: budget)")
+    print(f"{len(legs)} queries on {len(names) - not_run} scenes ({not_run} not run: budget)")
     print(
         f"{'planner':<22}{'solved':>10}{'median s':>10}{'median len/best':>17}{'total len/best':>16}"
     )
-    for key in planners:
-        ans = results[key]
-        solved = [i for i in solvable if ans[i].solved]
-        times = [ans[i].time_s for i in range(len(queries))]
-        ratios = [ans[i].length_m / best[i] for i in solved]
+    for key in keys:
+        ans = [r.answers[key] for r in legs]
+        solved = [i for i in solvable if ans[i][0]]
+        times = [a[1] for a in ans]
+        ratios = [ans[i][2] / best[i] for i in solved]
         common = sum(best[i] for i in solved)
-        total = sum(ans[i].length_m for i in solved) / common if common else math.nan
+        total = sum(ans[i][2] for i in solved) / common if common else math.nan
         med_ratio = statistics.median(ratios) if ratios else math.nan
         print(
             f"{key:<22}{len(solved):>5}/{len(solvable):<4}{statistics.median(times) if times else math.nan:>10.3f}"
             f"{med_ratio:>17.3f}{total:>16.3f}"
         )
-    proj = results["project"]
-    if all(proj[i].solved for i in solvable) and solvable:
-        total_p = sum(proj[i].length_m for i in solvable)
+    proj = [r.answers["project"] for r in legs]
+    if solvable and all(proj[i][0] for i in solvable):
+        total_p = sum(proj[i][2] for i in solvable)
         total_b = sum(best[i] for i in solvable)
         print(
             f"project total driven length {total_p:.1f} m vs best known {total_b:.1f} m: "
             f"{100.0 * (total_p / total_b - 1.0):+.2f} %"
         )
-    sys.stdout.flush()
-    # OMPL's bindings report leaked references at interpreter exit: end without them
-    os._exit(0)
 
 
 if __name__ == "__main__":

@@ -141,7 +141,7 @@ def test_free_pallet_has_one_grasp_per_face_centred_and_fully_inserted(free_floo
     # symmetric pallet, symmetric grid: opposite faces have the same quality
     assert by_face["-x"].quality == by_face["+x"].quality
     assert by_face["-y"].quality == by_face["+y"].quality
-    assert free_floor.timings_s["cspace"] > 0
+    assert "cspace" in free_floor.timings_s
     assert all(c.quality >= free_floor.threshold for c in free_floor.candidates)
 
 

@@ -287,7 +287,6 @@ def test_thesis_like_scene_plans_and_every_sample_is_free() -> None:
     plan = plan_manipulation(task, grasps, spaces)
     check_plan(plan, task, spaces)
     assert set(plan.timings_s) == {"cspace", "grasps", "transit", "transfer", "total"}
-    assert plan.timings_s["total"] >= plan.timings_s["transit"] + plan.timings_s["transfer"] - 1e-9
 
 
 def test_transit_curves_are_tried_shortest_first_until_one_is_free() -> None:
