@@ -8,7 +8,10 @@ the loop, about one in a few thousand steps):
 - ``env.step`` along a planner-agent delivery (``thesis``, ``loading``): the agent's actions
   recorded once, then replayed (close to pallets and walls, so the contact check queries
   pybullet on most steps; the agent's own time is not counted);
-- ``reset`` of a fixed scene (the world kept) and of a new random scene per reset.
+- ``reset`` of a fixed scene (the world kept) and of a new random scene per reset;
+- a whole planner episode on ``thesis`` (``run_episode``: planning and execution, no
+  pictures; after the planner row of the same scene, so planning reuses the kept kernels,
+  C-spaces and grasps).
 
 The anchor of each step row, timed in the same process right after it: a raw pybullet loop
 on the same world, the truck moved by ``resetBasePositionAndOrientation`` to each pose the
@@ -155,6 +158,12 @@ def measure(steps: int) -> dict[str, list[float]]:
         rows[f"env.step, planner agent, {scene} ({n} steps)"] = [rate, anchor]
     rows["reset, fixed scene (thesis), ms"] = [reset_ms("thesis", 200)]
     rows["reset, new random scene, ms"] = [reset_ms(None, 5)]
+    from forklift_env.episode import run_episode
+
+    t0 = time.process_time()
+    result = run_episode("thesis", 0)
+    name = f"planner episode, thesis ({result['steps']} steps, delivered {result['delivered']}), s"
+    rows[name] = [time.process_time() - t0]
     return rows
 
 
