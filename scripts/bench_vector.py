@@ -10,7 +10,8 @@ Rows (random actions, seeded; the same total number of env steps for every row):
 * ``BatchedVectorEnv, W workers x E envs``: blocks of envs stepped per message (one row
   per total in ``--envs``).
 
-Wall time (the point is parallelism). Each row is timed ``--repeat`` times, interleaved;
+Wall time (the point is parallelism); the CPU time of the main process and of the worker
+processes per env-step says where it goes. Each row is timed ``--repeat`` times, interleaved;
 the best is printed with its ratio to the one-env anchor of the same run, and the load
 average when the run started and ended.
 """
@@ -36,34 +37,54 @@ from forklift_env.vector import BatchedVectorEnv  # noqa: E402
 ENV_ID = "ForkliftPallet-v0"
 
 
-def one_env(scene: str, steps: int) -> float:
+#: A row's (env-steps/s, parent CPU us per env-step, workers' CPU us per env-step).
+Row = tuple[float, float, float]
+
+
+def one_env(scene: str, steps: int) -> Row:
     env = gym.make(ENV_ID, scene=scene)
     env.action_space.seed(0)
     env.reset(seed=0)
     actions = [env.action_space.sample() for _ in range(steps)]
-    t0 = time.perf_counter()
+    cpu0, t0 = time.process_time(), time.perf_counter()
     for a in actions:
         _, _, term, trunc, _ = env.step(a)
         if term or trunc:
             env.reset()
     elapsed = time.perf_counter() - t0
+    cpu = (time.process_time() - cpu0) / steps * 1e6
     env.close()
-    return steps / elapsed
+    return steps / elapsed, cpu, 0.0
 
 
-def vector(make: Callable[[], gym.vector.VectorEnv], steps: int) -> float:
+def cpu_s(pid: int) -> float:
+    """CPU time (s) process ``pid`` has used (Linux ``/proc``; nan elsewhere)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return float("nan")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def vector(make: Callable[[], gym.vector.VectorEnv], steps: int) -> Row:
+    """(env-steps/s, parent CPU per env-step in us, workers' CPU per env-step in us)."""
     envs = make()
     envs.action_space.seed(0)
     envs.reset(seed=0)
     n = envs.num_envs
     actions = [envs.action_space.sample() for _ in range(max(1, steps // n))]
     envs.step(actions[0])  # the workers' first step (imports, first contact query) untimed
-    t0 = time.perf_counter()
+    pids = [p.pid for p in getattr(envs, "_procs", getattr(envs, "processes", []))]
+    workers0 = sum(cpu_s(p) for p in pids)
+    parent0, t0 = time.process_time(), time.perf_counter()
     for a in actions:
         envs.step(a)
     elapsed = time.perf_counter() - t0
+    env_steps = len(actions) * n
+    parent = (time.process_time() - parent0) / env_steps * 1e6
+    workers = (sum(cpu_s(p) for p in pids) - workers0) / env_steps * 1e6
     envs.close()
-    return len(actions) * n / elapsed
+    return env_steps / elapsed, parent, workers
 
 
 def main() -> None:
@@ -77,7 +98,7 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     w = args.workers
-    rows: dict[str, Callable[[], float]] = {
+    rows: dict[str, Callable[[], Row]] = {
         "one env": lambda: one_env(args.scene, args.steps),
         f"AsyncVectorEnv, {w} workers": lambda: vector(
             lambda: gym.make_vec(ENV_ID, num_envs=w, vectorization_mode="async", scene=args.scene),
@@ -85,7 +106,7 @@ def main() -> None:
         ),
     }
 
-    def batched(e: int) -> Callable[[], float]:
+    def batched(e: int) -> Callable[[], Row]:
         return lambda: vector(
             lambda: BatchedVectorEnv(ENV_ID, num_envs=e, workers=w, scene=args.scene), args.steps
         )
@@ -97,15 +118,20 @@ def main() -> None:
         f"gymnasium {gym.__version__}, load average at start {os.getloadavg()[0]:.2f}; "
         f"scene {args.scene}, random actions, best of {args.repeat}"
     )
-    best = {name: 0.0 for name in rows}
+    best: dict[str, Row] = {name: (0.0, 0.0, 0.0) for name in rows}
     for _ in range(args.repeat):
         for name, run in rows.items():
             best[name] = max(best[name], run())
-    anchor = best["one env"]
-    print("| vector env | env-steps/s | ratio to one env |")
-    print("|---|---|---|")
-    for name, rate in best.items():
-        print(f"| {name} | {rate:,.0f} | {rate / anchor:.2f}x |")
+    anchor = best["one env"][0]
+    print(
+        "| vector env | env-steps/s | ratio to one env "
+        "| main process CPU per env-step | workers' CPU per env-step |"
+    )
+    print("|---|---|---|---|---|")
+    for name, (rate, parent, workers) in best.items():
+        print(
+            f"| {name} | {rate:,.0f} | {rate / anchor:.2f}x | {parent:.1f} us | {workers:.1f} us |"
+        )
     print(f"# load average at the end {os.getloadavg()[0]:.2f}")
 
 
