@@ -44,13 +44,13 @@ MAX_BATCH_EPISODES = 100_000
 #: Orientations of the navigation C-spaces the planner builds for a scene.
 NAVIGATION_ORIENTATIONS = 256
 #: Planning memory: a fixed part and bytes per floor cell and orientation, an upper bound
-#: (by 13-26 %) of the peak resident memory of ``forklift-env plan`` on the thesis floor at
-#: 0.1, 0.05, 0.035 and 0.03 m per cell and on the aisles floor at 0.03 m
+#: (by 27 % or more) of the peak resident memory of ``forklift-env plan`` on the thesis
+#: floor at 0.1, 0.05, 0.035 and 0.03 m per cell and on the aisles floor at 0.03 m
 #: (``python scripts/abuse_cli.py --memory`` prints the comparison).
 PLANNING_BASE_BYTES = 300e6
 PLANNING_BYTES_PER_CELL_ORIENTATION = 4.0
 #: Largest planning estimate accepted (bytes): about 680,000 floor cells, e.g. 80 x 80 m at
-#: 0.1 m or 24 x 24 m at 0.03 m per cell; such a plan peaks below 1 GB and takes about 20 s
+#: 0.1 m or 24 x 24 m at 0.03 m per cell; such a plan peaks below 1 GB and takes 10-20 s
 #: of CPU time.
 MAX_PLANNING_BYTES = 1.0e9
 
