@@ -150,6 +150,10 @@ class PlannerConfig:
         that joins two of its poses at less cost replaces the stretch between them.
     shortcut_keep_m : the first and last metres of a search result that the shortcut pass
         leaves as they are (where the leg leaves the pick-up or enters the placement).
+    detour_ratio : a chosen leg whose free curve is longer than this factor times the
+        obstacle-free shortest curve between its ends is also searched (the search and its
+        shortcut pass, within the phase's budget), and the cheaper of the two is driven
+        (``inf``: never).
     tabulate_all : also check every remaining curve of every grasp (and the transfers of
         one grasp per grasp group) after the plan is found, as in tables 5.2/5.3; the plan
         is the same.
@@ -170,6 +174,7 @@ class PlannerConfig:
     compare_grasps: int = 3
     shortcut_curves: int = 60
     shortcut_keep_m: float = 1.5
+    detour_ratio: float = 1.05
     tabulate_all: bool = False
     trial_pose_stride: int = 4
 
@@ -496,6 +501,71 @@ def shortcut(
     new_dirs = np.concatenate([moving, moving[-1:]]).astype(np.int8)
     # the stretches kept are measured by their chords (0.05 m samples: within 1e-4)
     return _Leg(new_poses, new_dirs, length, leg.word, leg.goal_index)
+
+
+def improve_by_search(
+    leg: _Leg,
+    fn: CollisionFn,
+    radius_m: float,
+    bounds: Sequence[float],
+    cfg: PlannerConfig,
+    max_expansions: int,
+) -> tuple[_Leg, SearchResult | None]:
+    """``leg`` (a free curve), or a searched and shortcut path between its ends where that
+    costs less (length + cusp cost). The search runs only where the curve is longer than
+    ``cfg.detour_ratio`` times the obstacle-free shortest curve between the ends (a way
+    round the obstacles may then be shorter), within ``max_expansions``. Returns the leg
+    driven and the search's result (None where it did not run)."""
+    if cfg.search is None or max_expansions < 1 or not math.isfinite(cfg.detour_ratio):
+        return leg, None
+    start, goal = as_pose(leg.poses[0]), as_pose(leg.poses[-1])
+    candidates = curve_candidates(start, goal, radius_m, cfg.families)
+    lower = min((p.length for _f, p in candidates), default=math.inf)
+    if not leg.length_m > cfg.detour_ratio * lower:
+        return leg, None
+    scfg = replace(
+        cfg.search,
+        reverse="reeds_shepp" in cfg.families,
+        max_expansions=min(cfg.search.max_expansions, max_expansions),
+    )
+    result = hybrid_astar(start, [goal], radius_m, bounds, fn, scfg)
+    if not result.found:
+        return leg, result
+    searched = shortcut(
+        _Leg(result.poses, result.directions, result.length_m, "search", leg.goal_index),
+        fn,
+        radius_m,
+        cfg.families,
+        cfg,
+    )
+    if searched.cost(cfg.cusp_cost_m) < leg.cost(cfg.cusp_cost_m) - 1e-9:
+        return searched, result
+    return leg, result
+
+
+def _improved(run: _Run, phase: str, gi: int, leg: _Leg, fn: CollisionFn) -> _Leg:
+    """``improve_by_search`` within the phase's search budget, the search recorded."""
+    left = run.cfg.search_budget_expansions - run.search_used.get(phase, 0)
+    out, result = improve_by_search(leg, fn, run.task.turn_radius_m, run.task.bounds, run.cfg, left)
+    if result is not None:
+        run.search_used[phase] = run.search_used.get(phase, 0) + result.nodes_expanded
+        note = (
+            f"detour {result.reason}: {result.nodes_expanded} expansions"
+            f"{', driven' if out is not leg else ''}"
+        )
+        run.record(
+            f"{phase}_search",
+            gi,
+            "search",
+            "search",
+            as_pose(leg.poses[0]),
+            as_pose(leg.poses[-1]),
+            out.length_m if out is not leg else result.length_m,
+            out.poses if out is not leg else result.poses,
+            None,
+            note,
+        )
+    return out
 
 
 def _grasp_pose(g: GraspLike) -> Pose:
@@ -879,6 +949,13 @@ def _plan_with_curves(run: _Run) -> tuple[Plan | None, list[_Reached]]:
     if not complete:
         return None, reached
     _, gi, leg, insert_poses, d, transfer = min(complete, key=lambda c: (c[0], c[1]))
+    g = run.grasps[gi]
+    with _phase(run, "transit"):
+        leg = _improved(run, "transit", gi, leg, run.space(run.spaces.transit, float(g.spread_m)))
+    with _phase(run, "transfer"):
+        t_leg, place, pit = transfer
+        fn = run.space(run.spaces.transfer, pit, float(g.spread_m))
+        transfer = (_improved(run, "transfer", gi, t_leg, fn), place, pit)
     return _assemble(run, gi, leg, insert_poses, d, transfer), reached
 
 

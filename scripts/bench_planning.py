@@ -10,7 +10,8 @@ to the placement, the loaded truck's C-space, refined by the exact box test wher
 C-space is unsure). Each planner answers each query on that same collision test:
 
 - ``project``: the project's leg planner — the free Reeds–Shepp / Dubins curve of least
-  cost, else the multi-resolution hybrid A* and its shortcut pass (``planners.search``,
+  cost (also searched where it is a long detour: ``improve_by_search``), else the
+  multi-resolution hybrid A* and its shortcut pass (``planners.search``,
   ``planners.manipulation.shortcut``), the configuration the planner ships with;
 - ``RRTConnect+simplify`` (``--ompl-time`` s, then OMPL's path simplifier), ``RRT*``
   (``--rrtstar-time`` s) and ``BIT*`` (``--ompl-time`` s), OMPL's Reeds–Shepp state
@@ -53,6 +54,7 @@ from planners.manipulation import (  # noqa: E402
     _Leg,
     curve_candidates,
     first_collision,
+    improve_by_search,
     shortcut,
 )
 from planners.search import hybrid_astar  # noqa: E402
@@ -146,6 +148,10 @@ def project_planner(q: Query, cfg: PlannerConfig) -> Answer:
         if r.found:
             leg = _Leg(r.poses, r.directions, r.length_m, "search", 0)
             best = shortcut(leg, q.fn, q.radius_m, cfg.families, cfg)
+    elif best is not None:
+        best, _ = improve_by_search(
+            best, q.fn, q.radius_m, q.bounds, cfg, cfg.search_budget_expansions
+        )
     dt = time.perf_counter() - t0
     if best is None:
         return Answer(False, dt, math.inf, np.empty((0, 3)))
