@@ -26,18 +26,16 @@ scenes in memory) and prints the median and 95th percentile.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import shutil
 import statistics
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_run import BASELINE_REF, ROOT, export  # noqa: E402
+from bench_run import BASELINE_REF, ROOT, export, run_driver  # noqa: E402
 
 DRIVER = r"""
 import json, sys, time
@@ -68,20 +66,8 @@ print(json.dumps(out))
 def run(tree: Path, names: list[str], cache_dir: Path | None = None) -> dict:
     """The driver's JSON, run on the code in ``tree`` (from an empty folder, so that the
     current directory does not shadow it)."""
-    env = {**os.environ, "PYTHONPATH": str(tree)}
-    env.pop("FORKLIFT_ENV_CACHE_DIR", None)
-    if cache_dir is not None:
-        env["FORKLIFT_ENV_CACHE_DIR"] = str(cache_dir)
-    with tempfile.TemporaryDirectory() as empty:
-        out = subprocess.run(
-            [sys.executable, "-c", DRIVER, *names],
-            env=env,
-            cwd=empty,
-            check=True,
-            capture_output=True,
-            text=True,
-        )
-    return json.loads(out.stdout.strip().splitlines()[-1])
+    result: dict = run_driver(tree, DRIVER, names, cache_dir)
+    return result
 
 
 def pct(values: list[float], q: float) -> float:

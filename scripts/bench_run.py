@@ -14,6 +14,7 @@ first (compiled caches written).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import resource
 import statistics
@@ -22,6 +23,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 #: The commit whose ``run --gif`` the README's first figure was measured against.
@@ -35,6 +37,26 @@ def export(repo: Path, ref: str, folder: Path) -> Path:
     ).stdout
     subprocess.run(["tar", "x", "-C", str(folder)], input=archive, check=True)
     return folder
+
+
+def run_driver(tree: Path, driver: str, args: list[str], cache_dir: Path | None = None) -> Any:
+    """The JSON on the last line that ``python -c driver args`` prints, run on the code in
+    ``tree`` from an empty folder (so that the current directory does not shadow it), with
+    the plan cache in ``cache_dir`` (None: no disk cache)."""
+    env = {**os.environ, "PYTHONPATH": str(tree)}
+    env.pop("FORKLIFT_ENV_CACHE_DIR", None)
+    if cache_dir is not None:
+        env["FORKLIFT_ENV_CACHE_DIR"] = str(cache_dir)
+    with tempfile.TemporaryDirectory() as empty:
+        out = subprocess.run(
+            [sys.executable, "-c", driver, *args],
+            env=env,
+            cwd=empty,
+            check=True,
+            capture_output=True,
+            text=True,
+        )
+    return json.loads(out.stdout.strip().splitlines()[-1])
 
 
 def run_once(tree: Path, scene: str, gif: bool, out: Path) -> tuple[float, float]:

@@ -12,16 +12,13 @@ left out) is compared too. Prints one line per scene and exits 1 if any differs.
 from __future__ import annotations
 
 import argparse
-import json
-import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_run import ROOT, export  # noqa: E402
+from bench_run import ROOT, export, run_driver  # noqa: E402
 
 DRIVER = r"""
 import json, sys
@@ -42,18 +39,7 @@ print(json.dumps(out))
 
 def plans(tree: Path, names: list[str]) -> dict[str, dict[str, str]]:
     """Per scene, the plan and grasp JSON (timings left out) of the code in ``tree``."""
-    env = {**os.environ, "PYTHONPATH": str(tree)}
-    env.pop("FORKLIFT_ENV_CACHE_DIR", None)
-    with tempfile.TemporaryDirectory() as empty:
-        out = subprocess.run(
-            [sys.executable, "-c", DRIVER, *names],
-            env=env,
-            cwd=empty,
-            check=True,
-            capture_output=True,
-            text=True,
-        )
-    result: dict[str, dict[str, str]] = json.loads(out.stdout.strip().splitlines()[-1])
+    result: dict[str, dict[str, str]] = run_driver(tree, DRIVER, names)
     return result
 
 
