@@ -24,6 +24,7 @@ next to this module, or in ``NUMBA_CACHE_DIR``, after the first process).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 import numba
@@ -138,30 +139,44 @@ def _occupied_rows(
     kernels: NDArray[np.int64],
     words: int,
     out: NDArray[np.uint64],
+    window: NDArray[np.int64],
 ) -> None:
     """OR of the shifted run dilations of each listed kernel s into ``out[s]``.
 
     dil : (nl, nb, (rows + 1) * words) from ``_run_dilations``; out : (S, nx * words), the
     packed rows of the grid with the same row length as ``dil`` (only the first
-    ``ceil(ny / 64)`` of its ``words`` are meaningful). Every run is one pass over a
-    contiguous block: run (b, a_x, a_y, L) reads the rows from a_x on, a_y bits further.
+    ``ceil(ny / 64)`` of its ``words`` are meaningful); window : (r0, r1, w0, w1), the
+    grid rows and words computed (the others are left as they are). Every run is one pass
+    over a block: run (b, a_x, a_y, L) reads the rows from a_x on, a_y bits further.
     """
-    n = out.shape[1]
+    r0, r1, w0, w1 = window[0], window[1], window[2], window[3]
+    full = w0 == 0 and w1 == words
     for s in kernels:
         o = out[s]
         for r in range(starts[s], starts[s + 1]):
             d = dil[length_index[runs[r, 3]], runs[r, 0]]
             ay = runs[r, 2]
-            base = runs[r, 1] * words + (ay >> 6)
-            sh = ay & 63
-            if sh == 0:
-                for i in range(n):
-                    o[i] |= d[base + i]
+            shift = runs[r, 1] * words + (ay >> 6)
+            if full:  # the rows one after the other: one block
+                _or_shifted(o, d, shift, r0 * words, r1 * words, ay & 63)
             else:
-                lo = np.uint64(sh)
-                hi = np.uint64(64 - sh)
-                for i in range(n):
-                    o[i] |= (d[base + i] >> lo) | (d[base + i + 1] << hi)
+                for x in range(r0, r1):
+                    _or_shifted(o, d, shift, x * words + w0, x * words + w1, ay & 63)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _or_shifted(
+    o: NDArray[np.uint64], d: NDArray[np.uint64], shift: int, i0: int, i1: int, sh: int
+) -> None:
+    """``o[i] |= (d >> sh)[shift + i]`` for i in [i0, i1), d read as one bit string."""
+    if sh == 0:
+        for i in range(i0, i1):
+            o[i] |= d[shift + i]
+    else:
+        lo = np.uint64(sh)
+        hi = np.uint64(64 - sh)
+        for i in range(i0, i1):
+            o[i] |= (d[shift + i] >> lo) | (d[shift + i + 1] << hi)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -236,11 +251,14 @@ def free_bits_by_sets(
     threads = max(1, min(int(workers), P * M))
     parts = np.array_split(order, threads)
     args = (dil, length_index, run_list, starts)
+    full = np.array([0, nx, 0, words], dtype=np.int64)
     if threads == 1:
-        _occupied_rows(*args, order, words, occupied)
+        _occupied_rows(*args, order, words, occupied, full)
     else:
         with ThreadPoolExecutor(max_workers=threads) as pool:
-            jobs = [pool.submit(_occupied_rows, *args, part, words, occupied) for part in parts]
+            jobs = [
+                pool.submit(_occupied_rows, *args, part, words, occupied, full) for part in parts
+            ]
             for job in jobs:
                 job.result()
     return _free_packbits(occupied, nx, words, ny).reshape(P, M, nx, math.ceil(ny / 8))
@@ -253,3 +271,311 @@ def work_bytes(nb: int, nx: int, ny: int, centre: int, kernels: int) -> float:
     rows = nx + 2 * centre + 1
     lengths = 2 * centre + 1
     return float(8 * words * (rows * nb * (lengths + 2) + nx * kernels))
+
+
+def row_taps(
+    occupancy: BoolArray,
+    fa: BoolArray,
+    v_grasp: int,
+    levels: tuple[tuple[int, BoolArray], ...] = (),
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The weighted kernels A* as taps on row prefix sums (summation by parts along y).
+
+    With ``Q[b, x, y]`` the sum of scene row x of band b before column y, a kernel row w
+    gives ``Σ_y w[y] · S[x, q + y] = Σ_{y=0..K} (w[y-1] - w[y]) · Q[x, q + y]`` (w = 0 outside
+    the row): one tap per change of weight along the row, integer and exact.
+
+    occupancy, fa : (S, nb, K, K) bool robot and FA cells; A* = 1 on the robot, ``v_grasp``
+    on FA and, where a level's mask is set, at least that level's weight (``levels``: (V,
+    mask) pairs as ``RobotKernels.fa_levels``). Returns ``taps`` (T, 4) int64 rows (band,
+    kernel row x, column y, coefficient), grouped by kernel, and ``starts`` (S + 1,) int64:
+    the taps of kernel s are ``taps[starts[s]:starts[s + 1]]``.
+    """
+    occ = np.ascontiguousarray(occupancy, dtype=bool).view(np.uint8)
+    fa_u8 = np.ascontiguousarray(fa, dtype=bool).view(np.uint8)
+    shape = occ.shape
+    masks = np.zeros((len(levels), *shape), dtype=np.uint8)
+    values = np.zeros(len(levels), dtype=np.int64)
+    for n, (v, mask) in enumerate(levels):
+        masks[n] = np.asarray(mask, dtype=bool).reshape(shape)
+        values[n] = int(v)
+    return _row_taps(occ, fa_u8, np.int64(v_grasp), masks, values)
+
+
+@numba.njit(cache=True, nogil=True)
+def _row_taps(
+    occ: NDArray[np.uint8],
+    fa: NDArray[np.uint8],
+    v_grasp: np.int64,
+    masks: NDArray[np.uint8],
+    values: NDArray[np.int64],
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    S, nb, K, _ = occ.shape
+    w = np.zeros(K + 2, dtype=np.int64)  # one kernel row, w[0] = w[K + 1] = 0
+    for_count = True
+    taps = np.empty((0, 4), dtype=np.int64)
+    starts = np.zeros(S + 1, dtype=np.int64)
+    for _ in range(2):  # count, then fill
+        n = 0
+        for s in range(S):
+            for b in range(nb):
+                for x in range(K):
+                    for y in range(K):  # as RobotKernels.band_weights
+                        w[y + 1] = v_grasp if fa[s, b, x, y] else np.int64(occ[s, b, x, y])
+                    for k in range(values.size):
+                        for y in range(K):
+                            if masks[k, s, b, x, y] and values[k] > w[y + 1]:
+                                w[y + 1] = values[k]
+                    for y in range(K + 1):
+                        if w[y] != w[y + 1]:
+                            if not for_count:
+                                taps[n, 0], taps[n, 1], taps[n, 2] = b, x, y
+                                taps[n, 3] = w[y] - w[y + 1]
+                            n += 1
+            starts[s + 1] = n
+        if for_count:
+            taps = np.empty((n, 4), dtype=np.int64)
+            for_count = False
+    return taps, starts
+
+
+@numba.njit(cache=True, nogil=True)
+def _row_cells(
+    e_row: NDArray[np.uint64], t_row: NDArray[np.uint64], c0: int, c1: int, out: NDArray[np.int64]
+) -> int:
+    """Columns y in [c0, c1) with the bit of ``~e_row & t_row`` set, into ``out``; their
+    number."""
+    n = 0
+    for w in range(c0 >> 6, ((c1 - 1) >> 6) + 1):
+        word = ~e_row[w] & t_row[w]
+        y = w << 6
+        while word:
+            if word & np.uint64(0xFF) == 0:
+                word >>= np.uint64(8)
+                y += 8
+                continue
+            if word & np.uint64(1) and c0 <= y < c1:
+                out[n] = y
+                n += 1
+            word >>= np.uint64(1)
+            y += 1
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
+def _boundary_counts(
+    occ_e: NDArray[np.uint64],
+    occ_t: NDArray[np.uint64],
+    kernels: NDArray[np.int64],
+    words: int,
+    window: NDArray[np.int64],
+    out: NDArray[np.int64],
+) -> None:
+    """out[s]: cells of the window free of E but touching T (``~occ_e & occ_t``)."""
+    r0, r1, c0, c1 = window[0], window[1], window[2], window[3]
+    ys = np.empty(max(c1 - c0, 1), dtype=np.int64)
+    for s in kernels:
+        n = 0
+        for x in range(r0, r1):
+            row = slice(x * words, (x + 1) * words)
+            n += _row_cells(occ_e[s, row], occ_t[s, row], c0, c1, ys)
+        out[s] = n
+
+
+@numba.njit(cache=True, nogil=True)
+def _boundary_values(
+    occ_e: NDArray[np.uint64],
+    occ_t: NDArray[np.uint64],
+    kernels: NDArray[np.int64],
+    words: int,
+    window: NDArray[np.int64],
+    first: NDArray[np.int64],
+    prefix: NDArray[np.int32],
+    row_length: int,
+    offsets: NDArray[np.int64],
+    coefs: NDArray[np.int64],
+    tap_starts: NDArray[np.int64],
+    out_i: NDArray[np.int32],
+    out_j: NDArray[np.int32],
+    out_v: NDArray[np.int64],
+) -> None:
+    """The boundary cells of each listed kernel s (from index ``first[s]``, in row, column
+    order) and their values: the kernel's taps on the prefix sums, a tap at a time over
+    every cell of the kernel."""
+    r0, r1, c0, c1 = window[0], window[1], window[2], window[3]
+    ys = np.empty(max(c1 - c0, 1), dtype=np.int64)
+    for s in kernels:
+        n0 = first[s]
+        n = n0
+        for x in range(r0, r1):
+            row = slice(x * words, (x + 1) * words)
+            k = _row_cells(occ_e[s, row], occ_t[s, row], c0, c1, ys)
+            for q in range(k):
+                out_i[n] = x
+                out_j[n] = ys[q]
+                n += 1
+        cells = n - n0
+        if cells == 0:
+            continue
+        base = np.empty(cells, dtype=np.int64)
+        for q in range(cells):
+            base[q] = out_i[n0 + q] * row_length + out_j[n0 + q]
+        acc = np.zeros(cells, dtype=np.int64)
+        for t in range(tap_starts[s], tap_starts[s + 1]):
+            o = offsets[t]
+            cf = coefs[t]
+            for q in range(cells):
+                acc[q] += cf * np.int64(prefix[base[q] + o])
+        out_v[n0:n] = acc
+
+
+def _occupied(
+    scene: BoolArray,
+    outside: int,
+    centre: int,
+    run_list: NDArray[np.int32],
+    starts: NDArray[np.int64],
+    words: int,
+    S: int,
+    window: NDArray[np.int64],
+    workers: int,
+) -> NDArray[np.uint64]:
+    """(S, nx * words) packed rows of the poses where the kernels' runs meet ``scene``
+    (the rows and words of ``window`` only, 0 elsewhere)."""
+    nb, nx, ny = scene.shape
+    c = int(centre)
+    padded = np.full((nb, nx + 2 * c, ny + 2 * c), bool(outside))
+    padded[:, c : c + nx, c : c + ny] = scene
+    packed = pack_rows(padded, words)
+    lengths = np.unique(run_list[:, 3]).astype(np.int64) if run_list.size else np.ones(1, np.int64)
+    length_index = np.zeros(2 * c + 2, dtype=np.int64)
+    length_index[lengths] = np.arange(lengths.size)
+    dil = _run_dilations(packed, lengths)
+    occupied = np.zeros((S, nx * words), dtype=np.uint64)
+    _in_threads(
+        lambda part: _occupied_rows(
+            dil, length_index, run_list, starts, part, words, occupied, window
+        ),
+        S,
+        workers,
+    )
+    return occupied
+
+
+def _in_threads(fn: Callable[[NDArray[np.int64]], None], S: int, workers: int) -> None:
+    """``fn`` on the kernels 0 .. S-1, split into ``workers`` contiguous parts in threads."""
+    threads = max(1, min(int(workers), S))
+    parts = np.array_split(np.arange(S, dtype=np.int64), threads)
+    if threads == 1:
+        fn(parts[0])
+        return
+    with ThreadPoolExecutor(max_workers=threads) as pool:
+        for job in [pool.submit(fn, part) for part in parts]:
+            job.result()
+
+
+def boundary_by_sets(
+    e: BoolArray,
+    ae: NDArray[np.integer],
+    occupancy: BoolArray,
+    fa: BoolArray,
+    v_grasp: int,
+    centre: int,
+    *,
+    levels: tuple[tuple[int, BoolArray], ...] = (),
+    outside: int = 0,
+    window: tuple[int, int, int, int] | None = None,
+    workers: int = 1,
+) -> tuple[NDArray[np.uint8], tuple[NDArray[np.int32], ...], NDArray[np.int64]]:
+    """The free stack and the grasp boundary ``CE = 0 ∧ ACE > 0`` with ACE, exactly.
+
+    CE = Σ A*·E is 0 iff no robot cell (weight > 0) meets an obstacle, and ACE = Σ A*·AE*
+    is > 0 iff some robot cell meets a cell with AE* > 0 (non-negative weights): both are
+    bit-set questions. ACE itself is needed on the boundary cells only: the kernel's taps
+    (``row_taps``) on the row prefix sums of AE*, integer arithmetic.
+
+    e : (nb, nx, ny) bool obstacles; ae : (nb, nx, ny) non-negative integer AE*;
+    occupancy, fa : (P, M, nb, K, K) bool robot and FA cells, v_grasp and levels their
+    weights (``row_taps``, V >= 1); centre : c (K = 2c + 1); outside : 0 or 1,
+    the value of E* and AE* outside the grid; window : (r0, r1, c0, c1), the poses
+    evaluated (default: every cell; poses outside it are not free); workers : threads.
+    Returns the packed free stack (P, M, nx, ceil(ny / 8)) uint8, the boundary's (p, m, i,
+    j) int32 arrays in (p, m, i, j) order and its ACE (n,) int64.
+    """
+    occ = np.asarray(occupancy, dtype=bool)
+    P, M, nb, K, _ = occ.shape
+    S = P * M
+    nb_e, nx, ny = e.shape
+    if nb_e != nb or ae.shape != e.shape:
+        raise ValueError(f"scene has {nb_e} bands and AE* {ae.shape}, kernels {nb} bands")
+    if outside not in (0, 1):
+        raise ValueError(f"outside must be 0 or 1, got {outside!r}")
+    if int(v_grasp) < 1 or any(int(v) < 1 for v, _ in levels) or (ae < 0).any():
+        raise ValueError("the weights must be >= 1 and AE* non-negative")
+    c = int(centre)
+    if K != 2 * c + 1:
+        raise ValueError(f"kernels of {K} cells need centre {(K - 1) // 2}, got {centre}")
+    r0, r1, c0, c1 = window if window is not None else (0, nx, 0, ny)
+    if not (0 <= r0 < r1 <= nx and 0 <= c0 < c1 <= ny):
+        raise ValueError(f"window {window} is not inside the {nx} x {ny} grid")
+    words = math.ceil((ny + 2 * c) / _WORD)
+    shape = (S, nb, K, K)
+    fa_b = np.asarray(fa, dtype=bool).reshape(shape)
+    occ = occ.reshape(shape)
+    robot = occ | fa_b
+    for _, mask in levels:
+        robot |= np.asarray(mask, dtype=bool).reshape(shape)
+    run_list, starts = kernel_runs(robot)
+    win_words = np.array([r0, r1, c0 // _WORD, (c1 - 1) // _WORD + 1], dtype=np.int64)
+    occ_e = _occupied(e, outside, c, run_list, starts, words, S, win_words, workers)
+    occ_t = _occupied(ae > 0, outside, c, run_list, starts, words, S, win_words, workers)
+    # row prefix sums of the padded AE* (int32 while no row sum can overflow it)
+    rows, row_length = nx + 2 * c, ny + 2 * c + 1
+    top = max(int(ae.max(initial=0)), outside) * (ny + 2 * c)
+    if top >= 2**31:
+        raise ValueError("AE* is too large for 32-bit row sums")
+    padded = np.full((nb, rows, ny + 2 * c), outside, dtype=np.int32)
+    padded[:, c : c + nx, c : c + ny] = ae
+    prefix = np.zeros((nb, rows, row_length), dtype=np.int32)
+    np.cumsum(padded, axis=2, out=prefix[:, :, 1:])
+    taps, tap_starts = row_taps(occ, fa_b, v_grasp, levels)
+    offsets = (taps[:, 0] * rows + taps[:, 1]) * row_length + taps[:, 2]
+    coefs = np.ascontiguousarray(taps[:, 3])
+    win = np.array([r0, r1, c0, c1], dtype=np.int64)
+    counts = np.zeros(S, dtype=np.int64)
+    _in_threads(lambda part: _boundary_counts(occ_e, occ_t, part, words, win, counts), S, workers)
+    first = np.zeros(S + 1, dtype=np.int64)
+    np.cumsum(counts, out=first[1:])
+    total = int(first[-1])
+    out_i = np.empty(total, dtype=np.int32)
+    out_j = np.empty(total, dtype=np.int32)
+    out_v = np.empty(total, dtype=np.int64)
+    pf = prefix.reshape(-1)
+    _in_threads(
+        lambda part: _boundary_values(
+            occ_e,
+            occ_t,
+            part,
+            words,
+            win,
+            first,
+            pf,
+            row_length,
+            offsets,
+            coefs,
+            tap_starts,
+            out_i,
+            out_j,
+            out_v,
+        ),
+        S,
+        workers,
+    )
+    kernel = np.repeat(np.arange(S, dtype=np.int32), counts)
+    out_p, out_m = np.divmod(kernel, np.int32(M))
+    free_bits = _free_packbits(occ_e, nx, words, ny).reshape(P, M, nx, math.ceil(ny / 8))
+    if window is not None:
+        inside = np.zeros((nx, ny), dtype=bool)
+        inside[r0:r1, c0:c1] = True
+        free_bits &= np.packbits(inside, axis=-1)
+    return free_bits, (out_p, out_m, out_i, out_j), out_v

@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
@@ -189,13 +190,10 @@ def compute_cspace(
     mode = resolve_mode(scene, kernels, mode)
     check_fits(scene, kernels, mode)
     workers = workers or (len(os.sched_getaffinity(0)) or 1)
-    sets_apply = not with_ace and not keep_stacks
-    if method == "sets" and not sets_apply:
-        raise ValueError(
-            "method='sets' computes the free stack only: with_ace and keep_stacks False"
-        )
-    if method == "sets" or (method == "auto" and sets_apply):
-        return _sets_cspace(scene, kernels, mode, workers, max_bytes, runs)
+    if method == "sets" and keep_stacks:
+        raise ValueError("method='sets' keeps no CE / ACE stacks: keep_stacks must be False")
+    if method == "sets" or (method == "auto" and _sets_preferred(with_ace, keep_stacks)):
+        return _sets_cspace(scene, kernels, mode, workers, max_bytes, runs, with_ace)
     fft_shape = _fft_shape(scene, kernels, mode)
     dts = _precisions(scene, kernels, with_ace)
     for attempt in (0, 1):
@@ -230,6 +228,15 @@ def check_fits(scene: SceneBitmaps, kernels: RobotKernels, mode: str) -> None:
         raise ValueError(f"mode='valid' needs a grid of at least {K} x {K} cells")
 
 
+def _sets_preferred(with_ace: bool, keep_stacks: bool) -> bool:
+    """Method "auto": the bit sets for the free stack alone; with ACE too once numba is
+    loaded in the process (loading it costs about as much CPU as the FFT C-space of a
+    grasp window, which the bit sets compute some times faster)."""
+    if keep_stacks:
+        return False
+    return not with_ace or "numba" in sys.modules
+
+
 def _sets_cspace(
     scene: SceneBitmaps,
     kernels: RobotKernels,
@@ -237,20 +244,28 @@ def _sets_cspace(
     workers: int,
     max_bytes: float,
     runs: tuple[NDArray[np.int32], NDArray[np.int64]] | None,
+    with_ace: bool = False,
 ) -> CSpaceResult:
-    """The free stack by exact bit sets (``planners.bitset_cspace``), no ACE."""
+    """The free stack by exact bit sets (``planners.bitset_cspace``), and with ACE the
+    grasp boundary with its exact values."""
     from planners.bitset_cspace import free_bits_by_sets, work_bytes
 
     nb, nx, ny = scene.e.shape
     c = kernels.centre
     P, M = kernels.occupancy.shape[:2]
     need = stack_bytes(kernels, scene.grid, False) + work_bytes(nb, nx, ny, c, P * M)
+    if with_ace:  # a second occupied stack, the prefix sums and the weights
+        need += work_bytes(nb, nx, ny, c, P * M) + 8 * (
+            nb * (nx + 2 * c) * (ny + 2 * c + 1) + P * M * nb * (2 * c + 1) ** 2
+        )
     if need > max_bytes:
         raise ValueError(
             f"the C-space needs {need / 1e9:.2f} GB (> max_bytes={max_bytes / 1e9:.2f} GB) for "
             f"{P} spreads x {M} orientations on {nx} x {ny} cells; use a coarser grid or fewer "
             "orientations"
         )
+    if with_ace:
+        return _sets_boundary(scene, kernels, mode, workers)
     # CE = 0 iff no robot cell (weight 1 or V_A) lies on an obstacle cell: a 0/1 question
     robot = kernels.occupancy | kernels.fa
     free_bits = free_bits_by_sets(
@@ -277,6 +292,41 @@ def _sets_cspace(
         None,
         None,
         ("sets", "none"),
+    )
+
+
+def _sets_boundary(
+    scene: SceneBitmaps, kernels: RobotKernels, mode: str, workers: int
+) -> CSpaceResult:
+    """Free stack and grasp boundary by bit sets and integer taps
+    (``bitset_cspace.boundary_by_sets``)."""
+    from planners.bitset_cspace import boundary_by_sets
+
+    nb, nx, ny = scene.e.shape
+    c = kernels.centre
+    window = (c, nx - c, c, ny - c) if mode == "valid" else None
+    free_bits, (p, m, i, j), ace = boundary_by_sets(
+        scene.e != 0,
+        scene.ae,
+        kernels.occupancy,
+        kernels.fa,
+        kernels.v_grasp,
+        c,
+        levels=kernels.fa_levels,
+        outside=1 if mode == "pad" else 0,
+        window=window,
+        workers=workers,
+    )
+    return CSpaceResult(
+        scene.grid,
+        kernels.thetas_rad,
+        kernels.spreads_m,
+        mode,
+        free_bits,
+        GraspBoundary(p, m, i, j, ace),
+        None,
+        None,
+        ("sets", "int64"),
     )
 
 
@@ -588,12 +638,16 @@ def _collect_orientations(
                 into.ace[:, m][..., wi, wj] = ace_r[:, n_m].astype(np.int64)
 
 
-def _boundary_of(parts: list[tuple[NDArray[Any], ...]]) -> GraspBoundary:
-    """The grasp boundary from the chunks' parts, in orientation order (chunks finish in
-    any order: sorting makes the result independent of the threads)."""
+def _boundary_of(parts: list[tuple[NDArray[Any], ...]], P: int, M: int) -> GraspBoundary:
+    """The grasp boundary from the chunks' parts in (p, m, i, j) order (chunks finish in
+    any order: sorting makes the result independent of the threads; the bit sets give the
+    same order)."""
     parts = sorted(parts, key=lambda q: int(q[0][0]))
     empty = tuple(np.zeros(0, np.int32) for _ in range(4)) + (np.zeros(0, np.int64),)
     cat = [np.concatenate([q[k] for q in parts] + [empty[k - 1]]) for k in range(1, 6)]
+    if P > 1:  # a chunk holds every spread of its orientations, each in (i, j) order
+        order = np.argsort(cat[0].astype(np.int64) * M + cat[1], kind="stable")
+        cat = [a[order] for a in cat]
     return GraspBoundary(cat[0], cat[1], cat[2], cat[3], cat[4])
 
 
@@ -660,7 +714,7 @@ def _fft_cspace(
         kernels.spreads_m,
         mode,
         into.free_bits,
-        _boundary_of(into.parts),
+        _boundary_of(into.parts, P, M),
         into.ce,
         into.ace,
         (np.dtype(dt_ce).name, np.dtype(dt_a).name if dt_ace is not None else "none"),

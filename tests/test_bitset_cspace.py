@@ -7,11 +7,13 @@ import numpy as np
 import pytest
 
 from forklift_env import load_scene
+from forklift_env.grasping import grasp_obstacles
 from forklift_env.scene_planning import CSPACE_CLEARANCE_M, SceneSpaces, carried_parts
-from planners.bitset_cspace import free_bits_by_sets, kernel_runs
+from planners.bitset_cspace import free_bits_by_sets, kernel_runs, row_taps
 from planners.collision import soundness_margins
 from planners.cspace import compute_cspace, correlate_direct
-from planners.pallet_grasps import forklift_bands
+from planners.geometry import Box
+from planners.pallet_grasps import forklift_bands, synthesise_pallet_grasps
 from planners.raster import (
     Band,
     Grid,
@@ -123,9 +125,123 @@ def test_navigation_cspaces_identical_to_fft(name: str) -> None:
         assert 0 < np.unpackbits(sets.free_bits).sum() < sets.free_bits.size * 8
 
 
-def test_method_sets_refuses_ace() -> None:
+def test_method_sets_keeps_no_stacks() -> None:
     scene, kern = blobs(0, (20, 20), 1, 2, 1, 2)
-    with pytest.raises(ValueError, match="free stack only"):
-        compute_cspace(scene, kern, method="sets")
+    with pytest.raises(ValueError, match="keep_stacks"):
+        compute_cspace(scene, kern, method="sets", keep_stacks=True)
     with pytest.raises(ValueError, match="method"):
         compute_cspace(scene, kern, method="bits")
+
+
+def weighted_case(seed: int, n: tuple[int, int], P: int, M: int, nb: int, k: int, levels: bool):
+    """Random E, AE (0 .. 3000, so that the FFT needs double precision) and kernels with FA
+    (and a further FA level)."""
+    rng = np.random.default_rng(seed)
+    e = rng.random((nb, *n)) < 0.01
+    ae = (rng.integers(1, 3001, size=e.shape) * (e | (rng.random(e.shape) < 0.2))).astype(np.int64)
+    bands = tuple(Band(float(b), float(b + 1)) for b in range(nb))
+    zero = np.zeros(e.shape, bool)
+    scene = SceneBitmaps(Grid((0.0, 0.0), 1.0, n), bands, e.astype(np.uint8), ae, zero, zero, 9)
+    size = 2 * k + 1
+    occ = np.cumsum(rng.random((P, M, nb, size, size)) < 0.3, axis=-1) % 2 == 1
+    fa = occ & (rng.random(occ.shape) < 0.3)
+    extra = ((57, fa & (rng.random(occ.shape) < 0.5)),) if levels else ()
+    kern = RobotKernels(
+        1.0,
+        orientations(M),
+        np.arange(P, dtype=float),
+        bands,
+        occ,
+        fa,
+        k,
+        23,
+        RobotMargins(),
+        k,
+        extra,
+    )
+    return scene, kern
+
+
+@pytest.mark.parametrize("mode", ["pad", "valid"])  # "border": the drawn robot below
+@pytest.mark.parametrize(
+    "seed, n, P, M, nb, k, levels",
+    [
+        (0, (30, 30), 1, 4, 1, 3, False),
+        (1, (37, 70), 2, 6, 2, 4, True),
+        (2, (45, 131), 1, 3, 3, 7, False),
+    ],
+)
+def test_sets_boundary_equals_fft_and_direct(seed, n, P, M, nb, k, levels, mode) -> None:
+    scene, kern = weighted_case(seed, n, P, M, nb, k, levels)
+    fft = compute_cspace(scene, kern, mode=mode, method="fft")
+    sets = compute_cspace(scene, kern, mode=mode, method="sets")
+    assert sets.dtypes == ("sets", "int64")
+    np.testing.assert_array_equal(sets.free_bits, fft.free_bits)
+    for name in ("p", "m", "i", "j", "ace"):  # the same cells in the same order
+        np.testing.assert_array_equal(getattr(sets.boundary, name), getattr(fft.boundary, name))
+    assert len(sets.boundary) > 0
+    if mode == "pad":  # and the direct correlation's
+        for p in range(P):
+            for m in range(M):
+                w = kern.weights(p, m)
+                ce = sum(correlate_direct(scene.e[b], w[b], mode) for b in range(nb))
+                ace = sum(correlate_direct(scene.ae[b], w[b], mode) for b in range(nb))
+                bnd = np.where((ce == 0) & (ace > 0), ace, 0)
+                np.testing.assert_array_equal(sets.boundary.slice_values(p, m, n), bnd)
+
+
+def test_row_taps_rebuild_the_weights() -> None:
+    _, kern = weighted_case(4, (20, 20), 2, 3, 2, 3, True)
+    occ = kern.occupancy.reshape(6, 2, 7, 7)
+    fa = kern.fa.reshape(occ.shape)
+    levels = tuple((v, m.reshape(occ.shape)) for v, m in kern.fa_levels)
+    taps, starts = row_taps(occ, fa, kern.v_grasp, levels)
+    for s in range(6):
+        rebuilt = np.zeros((2, 7, 8), dtype=np.int64)  # w[y - 1] - w[y] summed back
+        for b, x, y, coef in taps[starts[s] : starts[s + 1]]:
+            rebuilt[b, x, y] = coef
+        w = -np.cumsum(rebuilt, axis=-1)[..., :7]
+        np.testing.assert_array_equal(w, kern.weights(*divmod(s, 3)))
+
+
+def test_border_mode_boundary_equals_fft() -> None:
+    grid = Grid((0.0, 0.0), 0.1, (60, 50))
+    solids = [
+        SceneSolid(Box((2.0, 2.0, 0.5), (1.0, 0.6, 1.0), 0.4), "movable"),
+        SceneSolid(Box((4.2, 3.4, 0.5), (0.3, 1.6, 1.0), -0.2)),
+    ]
+    scene = rasterise_scene(solids, grid, border=True)
+    robot = [
+        Box((0.0, 0.0, 0.5), (0.9, 0.3, 1.0)),
+        Box((0.5, 0.2, 0.5), (0.3, 0.1, 1.0), grasp_faces=("-y",)),
+        Box((0.5, -0.2, 0.5), (0.3, 0.1, 1.0), grasp_faces=("+y",)),
+    ]
+    kern = robot_kernels(robot, 0.1, orientations(12))
+    fft = compute_cspace(scene, kern, method="fft")
+    sets = compute_cspace(scene, kern, method="sets")
+    assert fft.mode == sets.mode == "border"
+    np.testing.assert_array_equal(sets.free_bits, fft.free_bits)
+    for name in ("p", "m", "i", "j", "ace"):  # the same cells in the same order
+        np.testing.assert_array_equal(getattr(sets.boundary, name), getattr(fft.boundary, name))
+    assert len(sets.boundary) > 0
+
+
+def test_grasp_window_identical_to_fft() -> None:
+    scene = load_scene("thesis")
+    truck = scene.forklift.model
+    res = synthesise_pallet_grasps(
+        lambda s: truck.parts(truck.insert_lift_m, s),
+        scene.task_pallet.boxes(),
+        scene.task_pallet.pose,
+        grasp_obstacles(scene),
+        floor_bounds_m=scene.bounds,
+        spread_limits_m=(truck.spread_min_m, truck.spread_max_m),
+        n_theta=8,
+    )
+    fft = compute_cspace(res.scene, res.kernels, mode="valid", method="fft")
+    sets = compute_cspace(res.scene, res.kernels, mode="valid", method="sets")
+    assert fft.dtypes[1] == "float64"  # the thesis weights: ACE beyond single precision
+    np.testing.assert_array_equal(sets.free_bits, fft.free_bits)
+    for name in ("p", "m", "i", "j", "ace"):  # the same cells in the same order
+        np.testing.assert_array_equal(getattr(sets.boundary, name), getattr(fft.boundary, name))
+    assert len(sets.boundary) > 0

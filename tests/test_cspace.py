@@ -86,8 +86,12 @@ def test_fft_equals_direct_correlation_exactly(seed, n, P, M, nb, k, vmax, symme
 
 
 def test_precision_is_chosen_from_the_error_bound() -> None:
-    small = compute_cspace(*random_case(4, (32, 32), 1, 2, 1, 2, 3, False), mode="pad")
-    large = compute_cspace(*random_case(2, (32, 32), 2, 5, 3, 2, 3000, False), mode="pad")
+    small = compute_cspace(
+        *random_case(4, (32, 32), 1, 2, 1, 2, 3, False), mode="pad", method="fft"
+    )
+    large = compute_cspace(
+        *random_case(2, (32, 32), 2, 5, 3, 2, 3000, False), mode="pad", method="fft"
+    )
     assert small.dtypes == ("float32", "float32")
     assert large.dtypes[1] == "float64"
 
@@ -185,9 +189,9 @@ def test_single_precision_failure_falls_back_to_double(monkeypatch) -> None:
 
 def test_threaded_chunks_give_identical_results() -> None:
     scene, kern = blocky_scene(border=True)
-    one = compute_cspace(scene, kern, workers=1, chunk=1)
+    one = compute_cspace(scene, kern, workers=1, chunk=1, method="fft")
     for _ in range(3):
-        two = compute_cspace(scene, kern, workers=2, chunk=1)
+        two = compute_cspace(scene, kern, workers=2, chunk=1, method="fft")
         np.testing.assert_array_equal(one.free_bits, two.free_bits)
         for name in ("p", "m", "i", "j", "ace"):
             np.testing.assert_array_equal(getattr(one.boundary, name), getattr(two.boundary, name))
