@@ -462,6 +462,45 @@ def _occupied(
     return occupied
 
 
+def _touch_within_dilation(e: BoolArray, ae: NDArray[np.integer], outside: int) -> bool:
+    """True when every cell with AE* > 0 is an obstacle of its band or next to one (8
+    neighbours; outside the grid is ``outside``), as ``rasterise_scene`` makes AE*."""
+    nb, nx, ny = e.shape
+    grown = np.full((nb, nx + 2, ny + 2), bool(outside))
+    grown[:, 1:-1, 1:-1] = e
+    near = np.zeros((nb, nx, ny), dtype=bool)
+    for dx in range(3):
+        for dy in range(3):
+            near |= grown[:, dx : dx + nx, dy : dy + ny]
+    return not bool(((ae > 0) & ~near).any())
+
+
+@numba.njit(cache=True, nogil=True)
+def _own_and_near(
+    occ_x: NDArray[np.uint64],
+    kernels: NDArray[np.int64],
+    words: int,
+    window: NDArray[np.int64],
+    own: NDArray[np.uint64],
+    near: NDArray[np.uint64],
+) -> None:
+    """From the occupied rows of the grid grown by one cell (pose (x, y) of the grid at
+    (x + 1, y + 1)): ``own`` each grid pose's bit, ``near`` the OR over its 3 x 3
+    neighbours, in the grid's rows and words of ``window`` (r0, r1, w0, w1)."""
+    r0, r1, w0, w1 = window[0], window[1], window[2], window[3]
+    for s in kernels:
+        for x in range(r0, r1):
+            mid = occ_x[s, (x + 1) * words : (x + 2) * words]
+            for w in range(w0, w1):
+                acc = np.uint64(0)
+                for dx in range(3):
+                    row = occ_x[s, (x + dx) * words : (x + dx + 1) * words]
+                    for dy in range(3):
+                        acc |= _shifted_word(row, w, dy)
+                own[s, x * words + w] = _shifted_word(mid, w, 1)
+                near[s, x * words + w] = acc
+
+
 def _in_threads(fn: Callable[[NDArray[np.int64]], None], S: int, workers: int) -> None:
     """``fn`` on the kernels 0 .. S-1, split into ``workers`` contiguous parts in threads."""
     threads = max(1, min(int(workers), S))
@@ -518,7 +557,7 @@ def boundary_by_sets(
     r0, r1, c0, c1 = window if window is not None else (0, nx, 0, ny)
     if not (0 <= r0 < r1 <= nx and 0 <= c0 < c1 <= ny):
         raise ValueError(f"window {window} is not inside the {nx} x {ny} grid")
-    words = math.ceil((ny + 2 * c) / _WORD)
+    words = math.ceil((ny + 2 + 2 * c) / _WORD)  # rows of the grid grown by one cell
     shape = (S, nb, K, K)
     fa_b = np.asarray(fa, dtype=bool).reshape(shape)
     occ = occ.reshape(shape)
@@ -526,9 +565,24 @@ def boundary_by_sets(
     for _, mask in levels:
         robot |= np.asarray(mask, dtype=bool).reshape(shape)
     run_list, starts = kernel_runs(robot)
-    win_words = np.array([r0, r1, c0 // _WORD, (c1 - 1) // _WORD + 1], dtype=np.int64)
-    occ_e = _occupied(e, outside, c, run_list, starts, words, S, win_words, workers)
-    occ_t = _occupied(ae > 0, outside, c, run_list, starts, words, S, win_words, workers)
+    if _touch_within_dilation(e, ae, outside):
+        # AE* > 0 only where E* is or next to it: a pose touches it only if a neighbouring
+        # pose meets E*. The poses of the grid grown by one cell against E* (padded by a
+        # cell of `outside`), then each pose's own bit and the OR of its 3 x 3 neighbours.
+        grown = np.full((nb, nx + 2, ny + 2), bool(outside))
+        grown[:, 1:-1, 1:-1] = e
+        win_x = np.array([r0, r1 + 2, c0 // _WORD, min(words, (c1 + 1) // _WORD + 1)])
+        occ_x = _occupied(grown, outside, c, run_list, starts, words, S, win_x, workers)
+        occ_e = np.zeros((S, nx * words), dtype=np.uint64)
+        occ_t = np.zeros((S, nx * words), dtype=np.uint64)
+        win_g = np.array([r0, r1, c0 // _WORD, (c1 - 1) // _WORD + 1], dtype=np.int64)
+        _in_threads(lambda part: _own_and_near(occ_x, part, words, win_g, occ_e, occ_t), S, workers)
+        exact_touch = False
+    else:
+        win_words = np.array([r0, r1, c0 // _WORD, (c1 - 1) // _WORD + 1], dtype=np.int64)
+        occ_e = _occupied(e, outside, c, run_list, starts, words, S, win_words, workers)
+        occ_t = _occupied(ae > 0, outside, c, run_list, starts, words, S, win_words, workers)
+        exact_touch = True
     # row prefix sums of the padded AE* (int32 while no row sum can overflow it)
     rows, row_length = nx + 2 * c, ny + 2 * c + 1
     top = max(int(ae.max(initial=0)), outside) * (ny + 2 * c)
@@ -572,6 +626,9 @@ def boundary_by_sets(
         workers,
     )
     kernel = np.repeat(np.arange(S, dtype=np.int32), counts)
+    if not exact_touch:  # the neighbours' test is wider: keep the cells with ACE > 0
+        keep = out_v > 0
+        kernel, out_i, out_j, out_v = kernel[keep], out_i[keep], out_j[keep], out_v[keep]
     out_p, out_m = np.divmod(kernel, np.int32(M))
     free_bits = _free_packbits(occ_e, nx, words, ny).reshape(P, M, nx, math.ceil(ny / 8))
     if window is not None:
