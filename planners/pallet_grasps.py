@@ -254,6 +254,7 @@ def synthesise_pallet_grasps(
     clearance_m: float = 0.005,
     relative_threshold: float = 0.6,
     k: float = 2.0,
+    cspace_method: str = "auto",
 ) -> PalletGrasps:
     """Grasps of a forklift on one pallet among obstacles (thesis algorithm 4.4, §5.3.3).
 
@@ -268,6 +269,7 @@ def synthesise_pallet_grasps(
     resolution_m : cell side of the local grid; n_theta : orientations relative to the pallet.
     clearance_m : the truck's parts are inflated by this (m), a safety distance.
     relative_threshold : u as a fraction of the best ACE.
+    cspace_method : ``compute_cspace``'s method ("fft", "sets" or "auto"; the same result).
     Returns the grasps, best first (empty when no face can be reached).
     """
     import time
@@ -329,7 +331,7 @@ def synthesise_pallet_grasps(
         solids, grid, bands, weights=SceneWeights(k=k), border=False, floor_polygon_m=floor_poly
     )
     t1 = time.perf_counter()
-    cs = compute_cspace(scene, kernels, mode="valid")
+    cs = compute_cspace(scene, kernels, mode="valid", method=cspace_method)
     t2 = time.perf_counter()
     candidates, grasps, u = _group_grasps(cs, frame, relative_threshold)
     # a maximum of the grasp boundary is a grasp only if the forks are in the pallet: in a

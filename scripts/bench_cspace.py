@@ -13,8 +13,10 @@ run and side by side:
 with their ratio and the peak memory of the FFT run (tracemalloc), for a one-band footprint
 of the truck (every part in one band) and for the three height bands. It then times the
 whole grasp synthesis on the thesis scene (``synthesise_pallet_grasps``: rasterisation,
-local 2 cm C-space, grasp selection) and the navigation collision test (``build_cspace``,
-N = 256 at 0.1 m, M = 256, three bands).
+local 2 cm C-space, grasp selection; its window's C-space by FFT and by bit sets), CE + ACE
+by FFT against the bit sets with integer taps (``method="sets"``: the same free stack and
+grasp boundary, checked) on the three-band N = M = 256 row and on the grasp window, and the
+navigation collision test (``build_cspace``, N = 256 at 0.1 m, M = 256, three bands).
 
 Usage: ``python scripts/bench_cspace.py [--quick] [--repeat R] [--only N,M]``. Times are the
 best of R runs (wall clock and CPU seconds of the process: on a machine shared with other
@@ -24,12 +26,14 @@ work the wall time of the threaded FFT approaches its CPU time).
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import platform
 import sys
 import time
 import tracemalloc
 from collections.abc import Callable
+from typing import cast
 
 import numpy as np
 import scipy
@@ -39,7 +43,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 from forklift_env.models import pallet_model, truck_model  # noqa: E402
 from planners import cache  # noqa: E402
 from planners.collision import build_cspace, soundness_margins  # noqa: E402
-from planners.cspace import compute_cspace, correlate_direct  # noqa: E402
+from planners.cspace import CSpaceResult, compute_cspace, correlate_direct  # noqa: E402
 from planners.geometry import Box, boxes_placed  # noqa: E402
 from planners.pallet_grasps import (  # noqa: E402
     PalletGrasps,
@@ -50,6 +54,8 @@ from planners.pallet_grasps import (  # noqa: E402
 from planners.raster import (  # noqa: E402
     ALL_HEIGHTS,
     Grid,
+    RobotKernels,
+    SceneBitmaps,
     SceneSolid,
     SceneWeights,
     orientations,
@@ -114,7 +120,7 @@ def bench_row(n: int, m: int, banded: bool, repeat: int, direct_angles: int) -> 
 
     def fft_run() -> None:
         k = robot_kernels(parts, r, th, (SPREAD,), bands)
-        compute_cspace(scene, k)
+        compute_cspace(scene, k, method="fft")
 
     fft_run()  # warm-up (FFT plans, caches)
     t_fft, cpu_fft = best_of_both(fft_run, repeat)
@@ -147,9 +153,10 @@ def bench_row(n: int, m: int, banded: bool, repeat: int, direct_angles: int) -> 
     }
 
 
-def bench_grasps(repeat: int) -> tuple[float, float, int, dict[str, float]]:
+def bench_grasps(repeat: int, method: str) -> tuple[float, float, int, dict[str, float]]:
     """(cold s, warm s, grasps, stages): cold with the kernel cache emptied before each run,
-    warm with the truck's kernels kept (``planners.cache``)."""
+    warm with the truck's kernels kept (``planners.cache``); the window's C-space by
+    ``method`` ("fft" or "sets")."""
     pallet = boxes_placed(PALLET.boxes(), MOVABLE_POSE)
     limits = (TRUCK.spread_min_m, TRUCK.spread_max_m)
 
@@ -161,6 +168,7 @@ def bench_grasps(repeat: int) -> tuple[float, float, int, dict[str, float]]:
             thesis_obstacles(),
             floor_bounds_m=FLOOR,
             spread_limits_m=limits,
+            cspace_method=method,
         )
 
     def cold() -> PalletGrasps:
@@ -172,6 +180,85 @@ def bench_grasps(repeat: int) -> tuple[float, float, int, dict[str, float]]:
     run()
     t_warm = best_of(run, repeat)
     return t_cold, t_warm, len(res.grasps), res.timings_s
+
+
+def same_cspace(a: CSpaceResult, b: CSpaceResult) -> bool:
+    """The same free stack and grasp boundary (cells, order and ACE)."""
+    return (
+        bool(np.array_equal(a.free_bits, b.free_bits))
+        and all(np.array_equal(getattr(a.boundary, k), getattr(b.boundary, k)) for k in "pmij")
+        and bool(np.array_equal(a.boundary.ace, b.boundary.ace))
+    )
+
+
+def _ce_ace(
+    scene: SceneBitmaps,
+    kernels: Callable[[], RobotKernels],
+    mode: str | None,
+    workers: int | None,
+    method: str,
+) -> CSpaceResult:
+    return compute_cspace(scene, kernels(), mode=mode, method=method, workers=workers)
+
+
+def bench_ce_ace(repeat: int) -> list[dict[str, object]]:
+    """CE + ACE (free stack and grasp boundary) by FFT and by bit sets with integer taps,
+    side by side on the same bitmaps and kernels, one thread and every core: the thesis
+    scene at 0.1 m (N = M = 256, three bands, as the table's 3-band row; with and without
+    drawing the kernels) and the grasp synthesis's window of the thesis scene (2 cm)."""
+    r, n, m = 0.1, 256, 256
+    grid = Grid((-0.5 * n * r, -0.5 * n * r), r, (n, n))
+    parts = truck(SPREAD)
+    bands = forklift_bands(parts)
+    floor = np.array(
+        [[FLOOR[0], FLOOR[1]], [FLOOR[2], FLOOR[1]], [FLOOR[2], FLOOR[3]], [FLOOR[0], FLOOR[3]]]
+    )
+    scene = rasterise_scene(scene_solids(), grid, bands, floor_polygon_m=floor)
+    th = orientations(m)
+    kern = robot_kernels(parts, r, th, (SPREAD,), bands)
+    pallet = boxes_placed(PALLET.boxes(), MOVABLE_POSE)
+    limits = (TRUCK.spread_min_m, TRUCK.spread_max_m)
+    window = synthesise_pallet_grasps(
+        truck,
+        pallet,
+        MOVABLE_POSE,
+        thesis_obstacles(),
+        floor_bounds_m=FLOOR,
+        spread_limits_m=limits,
+    )
+    cases: list[tuple[str, SceneBitmaps, Callable[[], RobotKernels], str | None]] = [
+        ("N = M = 256, 3 bands", scene, lambda: kern, None),
+        (
+            "N = M = 256, 3 bands, kernels drawn",
+            scene,
+            lambda: robot_kernels(parts, r, th, (SPREAD,), bands),
+            None,
+        ),
+        (
+            f"grasp window {window.scene.grid.shape[0]}² at 2 cm, "
+            f"{window.kernels.occupancy.shape[0]} x {window.kernels.occupancy.shape[1]}",
+            window.scene,
+            lambda: window.kernels,
+            "valid",
+        ),
+    ]
+    rows: list[dict[str, object]] = []
+    for name, sc, kernels, mode in cases:
+        for workers in (1, None):
+            run = functools.partial(_ce_ace, sc, kernels, mode, workers)
+            if not same_cspace(run("fft"), run("sets")):
+                raise AssertionError(f"{name}: the bit sets differ from the FFT")
+            rows.append(
+                {
+                    "case": name,
+                    "threads": 1 if workers == 1 else os.cpu_count(),
+                    "fft": best_of_both(lambda: run("fft"), repeat),  # noqa: B023
+                    "sets": best_of_both(lambda: run("sets"), repeat),  # noqa: B023
+                    "dtypes": "/".join(run("fft").dtypes),
+                    "boundary": len(run("sets").boundary),
+                }
+            )
+    return rows
 
 
 def bench_navigation(repeat: int) -> dict[str, float]:
@@ -238,12 +325,32 @@ def main() -> None:
                     f"| {row['direct']:.2f} | {row['ratio']:.0f}x | {row['peak_mb']:.0f} |",
                     flush=True,
                 )
-    t_cold, t_warm, count, stages = bench_grasps(args.repeat)
-    parts = ", ".join(f"{k} {v:.3f} s" for k, v in stages.items())
+    for method in ("fft", "sets"):
+        t_cold, t_warm, count, stages = bench_grasps(args.repeat, method)
+        parts = ", ".join(f"{k} {v:.3f} s" for k, v in stages.items())
+        print(
+            f"\ngrasp synthesis, thesis scene, window C-space by {method}: {t_cold:.3f} s cold, "
+            f"{t_warm:.3f} s with the truck's kernels kept ({t_warm / t_cold:.2f}x; {count} "
+            f"grasps; stages of a cold run: {parts})"
+        )
     print(
-        f"\ngrasp synthesis, thesis scene: {t_cold:.3f} s cold, {t_warm:.3f} s with the truck's "
-        f"kernels kept ({t_warm / t_cold:.2f}x; {count} grasps; stages of a cold run: {parts})"
+        "\nCE + ACE (free stack and grasp boundary), FFT against bit sets with integer taps "
+        "(identical results, checked):"
     )
+    print(
+        "| case | threads | FFT (s) | FFT CPU (s) | sets (s) | sets CPU (s) | ratio | ratio CPU "
+        "| FFT precision | boundary cells |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for ce_row in bench_ce_ace(args.repeat):
+        fw, fc = cast(tuple[float, float], ce_row["fft"])
+        sw, scpu = cast(tuple[float, float], ce_row["sets"])
+        print(
+            f"| {ce_row['case']} | {ce_row['threads']} | {fw:.3f} | {fc:.3f} | {sw:.3f} "
+            f"| {scpu:.3f} | {sw / fw:.2f}x | {scpu / fc:.2f}x | {ce_row['dtypes']} "
+            f"| {ce_row['boundary']} |",
+            flush=True,
+        )
     nav = bench_navigation(args.repeat)
     print(
         f"navigation C-space (N = 256, M = 256, 3 bands, CE only): FFT {nav['fft']:.3f} s, "
