@@ -175,8 +175,9 @@ def bench_grasps(repeat: int, method: str) -> tuple[float, float, int, dict[str,
         cache.clear_memory()
         return run()
 
-    res = cold()
+    cold()  # first use: compiled code loaded (or compiled)
     t_cold = best_of(cold, repeat)
+    res = cold()  # the stages of a cold run
     run()
     t_warm = best_of(run, repeat)
     return t_cold, t_warm, len(res.grasps), res.timings_s
