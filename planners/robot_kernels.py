@@ -247,7 +247,7 @@ def robot_kernels(
     mirror = _half_turn_symmetric(th)
     th_draw = th[: th.size // 2] if mirror else th
     items = _polygon_jobs(uniq, users, th, kgrid, bands, margins, occ)
-    drawn = _draw_polygons(items, th_draw, kgrid, mirror)
+    drawn = _draw_polygons(items, th_draw, kgrid, mirror, len(bands))
     levels = _accumulate(uniq, users, drawn, bands, occ, fa)
     if not occ.any(axis=(2, 3, 4)).all():
         raise ValueError("parts: the robot has no cell in any band at some orientation")
@@ -402,45 +402,51 @@ def _polygon_jobs(
 
 
 def _draw_polygons(
-    items: list[_Job], th_draw: FloatArray, kgrid: Grid, mirror: bool
-) -> dict[tuple[int, int], BoolArray]:
-    """(M, K, K) cells of every job's polygon at every orientation, each drawn in its
-    window, in threads (numpy releases the GIL); with ``mirror`` the second half of the
-    orientations is the point reflection of the first."""
+    items: list[_Job], th_draw: FloatArray, kgrid: Grid, mirror: bool, nb: int
+) -> dict[tuple[int, int], IntArray]:
+    """The cells of every job's polygon at every orientation, each drawn in its window, in
+    threads (numpy releases the GIL); with ``mirror`` the second half of the orientations
+    is the point reflection of the first.
+
+    Returns per job the flat indices ``(m * nb * K + i) * K + j`` of its cells (i, j) at
+    orientation m: with a spread p and band b added (``(p * M * nb + b) * K * K``) they
+    index the (P, M, nb, K, K) stacks.
+    """
     r = kgrid.resolution_m
     size = kgrid.shape[0]
     rots = np.stack([rotation_2d(float(t)) for t in th_draw])  # (M', 2, 2)
     mdraw = th_draw.size
+    stride_m = nb * size * size
 
-    def draw(loc: FloatArray, dil: float) -> BoolArray:
+    def draw(loc: FloatArray, dil: float) -> IntArray:
         polys = np.einsum("kd,med->mke", loc, rots)  # (M', k, 2)
         lo = np.floor((polys.min(axis=1) - dil - kgrid.origin_m[0]) / r).astype(np.int64) - 1
         hi = np.ceil((polys.max(axis=1) + dil - kgrid.origin_m[0]) / r).astype(np.int64) + 1
         w = int(min(size, (hi - lo).max() + 1))
         first = np.clip(lo, 0, size - w)
         win = rasterise_convex_batch(polys, kgrid, dilate_m=dil, windows=(first, (w, w)))
-        full = np.zeros((mdraw, size, size), dtype=bool)
-        rows = first[:, :1] + np.arange(w)  # (M', w)
-        cols = first[:, 1:] + np.arange(w)
-        full[np.arange(mdraw)[:, None, None], rows[:, :, None], cols[:, None, :]] = win
-        return full
+        m, wi, wj = np.nonzero(win)
+        i = first[m, 0] + wi
+        j = first[m, 1] + wj
+        cells = m * stride_m + i * size + j
+        if not mirror:
+            return cells
+        back = (m + mdraw) * stride_m + (size - 1 - i) * size + (size - 1 - j)
+        return np.concatenate([cells, back])
 
-    drawn: dict[tuple[int, int], BoolArray] = {}
+    drawn: dict[tuple[int, int], IntArray] = {}
     threads = max(1, len(os.sched_getaffinity(0)))
     with ThreadPoolExecutor(max_workers=threads) as pool:
         futures = [pool.submit(draw, loc, dil) for _, _, loc, dil in items]
         for (u, n_s, _, _), f in zip(items, futures, strict=True):
-            cells = f.result()
-            if mirror:
-                cells = np.concatenate([cells, cells[:, ::-1, ::-1]], axis=0)
-            drawn[(u, n_s)] = cells
+            drawn[(u, n_s)] = f.result()
     return drawn
 
 
 def _accumulate(
     uniq: list[Shape],
     users: list[list[int]],
-    drawn: dict[tuple[int, int], BoolArray],
+    drawn: dict[tuple[int, int], IntArray],
     bands: Sequence[Band],
     occ: BoolArray,
     fa: BoolArray,
@@ -448,24 +454,36 @@ def _accumulate(
     """OR every drawn part into the occupancy of its bands and spreads; its cells under its
     grasp segments into FA. Returns, per ``grasp_weight`` other than 1, the FA cells of the
     parts of that weight (shaped like ``fa``)."""
+    P, M, nb, K, _ = occ.shape
+    kk = K * K
+    occ_flat = occ.reshape(-1)  # views: the stacks are contiguous
+    fa_flat = fa.reshape(-1)
+    marks = np.zeros(M * nb * kk, dtype=bool)  # one spread's stack, for intersections
     levels: dict[float, BoolArray] = {}
     for u, s in enumerate(uniq):
         if (u, -1) not in drawn:
             continue
         cells = drawn[(u, -1)]
         hits = [drawn[key] for key in drawn if key[0] == u and key[1] >= 0]
-        fa_cells = cells & np.logical_or.reduce(hits) if hits else None
+        fa_cells = None
+        if hits:
+            for h in hits:
+                marks[h] = True
+            fa_cells = cells[marks[cells]]
+            for h in hits:
+                marks[h] = False
         in_bands = [b for b, band in enumerate(bands) if band.overlaps(*z_range(s))]
         weight = float(getattr(s, "grasp_weight", 1.0))
         if fa_cells is not None and weight != 1.0 and weight not in levels:
             levels[weight] = np.zeros_like(fa)
         for p in users[u]:
             for b in in_bands:
-                occ[p, :, b] |= cells
+                shift = (p * M * nb + b) * kk
+                occ_flat[cells + shift] = True
                 if fa_cells is not None:
-                    fa[p, :, b] |= fa_cells
+                    fa_flat[fa_cells + shift] = True
                     if weight != 1.0:
-                        levels[weight][p, :, b] |= fa_cells
+                        levels[weight].reshape(-1)[fa_cells + shift] = True
     return levels
 
 
