@@ -7,6 +7,8 @@ For each tree a fresh process plans every scene (``plan_scene``, then ``plan_to_
 prints the JSON with the timings left out (they are the only part of a plan allowed to
 differ); the grasp synthesis JSON of the ``grasps`` command (``grasps_to_dict``, timings
 left out) is compared too. Prints one line per scene and exits 1 if any differs.
+``--sets``: this tree's process loads numba first, so that the grasp windows' C-spaces are
+computed by bit sets (``compute_cspace`` method "auto") instead of FFT.
 """
 
 from __future__ import annotations
@@ -37,9 +39,11 @@ print(json.dumps(out))
 """
 
 
-def plans(tree: Path, names: list[str]) -> dict[str, dict[str, str]]:
-    """Per scene, the plan and grasp JSON (timings left out) of the code in ``tree``."""
-    result: dict[str, dict[str, str]] = run_driver(tree, DRIVER, names)
+def plans(tree: Path, names: list[str], sets: bool = False) -> dict[str, dict[str, str]]:
+    """Per scene, the plan and grasp JSON (timings left out) of the code in ``tree``
+    (``sets``: with numba loaded first)."""
+    driver = "import numba\n" + DRIVER if sets else DRIVER
+    result: dict[str, dict[str, str]] = run_driver(tree, driver, names)
     return result
 
 
@@ -49,20 +53,22 @@ def main() -> None:
     ap.add_argument("--repo", type=Path, default=ROOT)
     ap.add_argument("--scenes", default="thesis,aisles,loading")
     ap.add_argument("--random", type=int, default=5, help="also random:0 .. random:N-1")
+    ap.add_argument("--sets", action="store_true", help="this tree with numba loaded first")
     args = ap.parse_args()
     names = [s for s in args.scenes.split(",") if s]
     names += [f"random:{k}" for k in range(args.random)]
     with tempfile.TemporaryDirectory() as tmp:
         base = export(args.repo, args.baseline, Path(tmp))
         before = plans(base, names)
-        after = plans(ROOT, names)
+        after = plans(ROOT, names, args.sets)
     bad = 0
     for name in names:
         same = {k: before[name][k] == after[name][k] for k in ("plan", "grasps")}
         bad += not all(same.values())
         words = ", ".join(f"{k} {'identical' if v else 'DIFFERENT'}" for k, v in same.items())
         print(f"{name}: {words} ({len(after[name]['plan'])} bytes of plan JSON)")
-    print(f"{len(names) - bad} of {len(names)} scenes identical to {args.baseline}")
+    how = " (this tree with numba loaded: grasp windows by bit sets)" if args.sets else ""
+    print(f"{len(names) - bad} of {len(names)} scenes identical to {args.baseline}{how}")
     sys.exit(1 if bad else 0)
 
 
