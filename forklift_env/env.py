@@ -802,6 +802,31 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         """Advance ``DT_S`` seconds under ``action`` (see Action Space). Once an episode
         has ended (terminated or truncated) ``step`` raises ``RuntimeError`` and moves
         nothing until ``reset()``."""
+        values, achieved, desired, reward, terminated, truncated, row = self.step_row(action)
+        observation = {
+            "observation": np.array(values, dtype=np.float32),
+            "achieved_goal": achieved.copy(),
+            "desired_goal": desired.copy(),
+        }
+        info = dict(zip(INFO_KEYS, row, strict=True))
+        info[PREVIOUS_GOAL_KEY] = row[_PREVIOUS_GOAL_AT].copy()
+        return observation, reward, terminated, truncated, info
+
+    def step_row(
+        self, action: Any
+    ) -> tuple[
+        list[float],
+        NDArray[np.float32],
+        NDArray[np.float32],
+        float,
+        bool,
+        bool,
+        tuple[Any, ...],
+    ]:
+        """``step`` without its dicts, for batching many envs: (the observation vector's
+        values, the achieved goal and the desired goal as the env holds them (copy before
+        keeping), reward, terminated, truncated, the info's values in ``INFO_KEYS`` order
+        (the previous goal not copied)). The same numbers as ``step``."""
         if self._world is None or self._monitor is None or self.scene is None:
             raise RuntimeError("call reset() before step() (or the env is closed)")
         if self._ended:
@@ -843,10 +868,11 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self._update_goal()
         self._stage_m = self._stage_distance()
 
-        observation = self._observation()
-        info = self._info()
-        reward = self._step_reward(info)
-        terminated = bool(info["is_success"] or info["collision"] is not None)
+        observation = self._observation_values()
+        row = self._info_row()
+        collided = row[_COLLISION_AT] is not None
+        reward = self._step_reward(collided)
+        terminated = bool(row[_SUCCESS_AT] or collided)
         truncated = (
             not terminated
             and self.max_episode_steps is not None
@@ -855,7 +881,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self._ended = terminated or bool(truncated)
         if self.render_mode == "human":
             self.render()
-        return observation, reward, terminated, bool(truncated), info
+        return observation, self._achieved, self._goal, reward, terminated, bool(truncated), row
 
     def _moving_state(self) -> MovingState:
         t = self.truck
@@ -1032,6 +1058,14 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         return positions, yaws
 
     def _observation(self) -> dict[str, NDArray[np.float32]]:
+        return {
+            "observation": np.array(self._observation_values(), dtype=np.float32),
+            "achieved_goal": self._achieved.copy(),
+            "desired_goal": self._goal.copy(),
+        }
+
+    def _observation_values(self) -> list[float]:
+        """The observation vector's values (see Observation Space), as float64."""
         t = self.truck
         x, y, yaw = t.x_m, t.y_m, t.yaw_rad
         c, s = math.cos(yaw), math.sin(yaw)
@@ -1056,11 +1090,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         ]
         if self.lidar_rays:
             values += self._lidar().astype(np.float32).tolist()
-        return {
-            "observation": np.array(values, dtype=np.float32),
-            "achieved_goal": self._achieved.copy(),
-            "desired_goal": self._goal.copy(),
-        }
+        return values
 
     def _lidar(self) -> FloatArray:
         """(lidar_rays,) free distances (m) from the bounding rectangle, capped at the range."""
@@ -1108,6 +1138,12 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         return math.hypot(px - gx, py - gy), dyaw
 
     def _info(self) -> dict[str, Any]:
+        info = dict(zip(INFO_KEYS, self._info_row(), strict=True))
+        info[PREVIOUS_GOAL_KEY] = self._previous_goal.copy()
+        return info
+
+    def _info_row(self) -> tuple[Any, ...]:
+        """The info's values in ``INFO_KEYS`` order (the previous goal not copied)."""
         placed = self._placed_now
         contact = self._collision
         collision: tuple[str, str] | None = None
@@ -1122,39 +1158,39 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             position_error, yaw_error = self._errors()
             success = self._achieved_terms.success
         success = collision is None and success
-        return {
-            "is_success": bool(success),
-            "collision": collision,
-            "collision_links": links,
-            "attached": self.carried is not None,
-            "forks_in_pockets": bool(self.forks_in_pockets),
-            "placed": bool(placed),
-            "position_error_m": position_error,
-            "yaw_error_rad": yaw_error,
-            "pallet_pose": (*self.pallet_pose, self.pallet_z_m),
-            PREVIOUS_GOAL_KEY: self._previous_goal.copy(),
-            STAGE_KEY: self._stage_m,
-            PREVIOUS_STAGE_KEY: self._previous_stage_m,
-        }
+        return (
+            bool(success),
+            collision,
+            links,
+            self.carried is not None,
+            bool(self.forks_in_pockets),
+            bool(placed),
+            position_error,
+            yaw_error,
+            (*self.pallet_pose, self.pallet_z_m),
+            self._previous_goal,
+            self._stage_m,
+            self._previous_stage_m,
+        )
 
     # ------------------------------------------------------------------ reward
 
-    def _step_reward(self, info: Mapping[str, Any]) -> float:
+    def _step_reward(self, collided: bool) -> float:
         """``compute_reward(achieved_goal, desired_goal, info)`` of this step, number for
-        number, from the errors of both achieved goals kept by ``_update_goal`` (the
-        formula of ``forklift_env.tasks.compute_reward`` on scalars)."""
+        number, from the errors of both achieved goals kept by ``_update_goal`` and the
+        stage distances of the info (the formula of ``forklift_env.tasks.compute_reward``
+        on scalars)."""
         terms = self._achieved_terms
         if self.reward_type == "sparse":
             reward = 0.0 if terms.success else -1.0
         elif terms.success:
             reward = 0.0
         else:
-            d_now = terms.distance_m + float(info[STAGE_KEY])
-            d_before = self._previous_terms.distance_m + float(info[PREVIOUS_STAGE_KEY])
+            d_now = terms.distance_m + float(self._stage_m)
+            d_before = self._previous_terms.distance_m + float(self._previous_stage_m)
             shaped = -0.5 - 0.5 * (d_now - d_before) / self._bound_m
             reward = min(max(shaped, -1.0), 0.0)
-        collided = 1.0 if info["collision"] is not None else 0.0
-        return reward + self.collision_reward * collided
+        return reward + self.collision_reward * (1.0 if collided else 0.0)
 
     def compute_reward(
         self, achieved_goal: Any, desired_goal: Any, info: Any = None
@@ -1233,6 +1269,25 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
 
 #: The env class under its task-neutral name.
 ForkliftEnv = ForkliftPalletEnv
+
+#: The keys of the info of ``step`` and ``reset`` (see Info), in order.
+INFO_KEYS = (
+    "is_success",
+    "collision",
+    "collision_links",
+    "attached",
+    "forks_in_pockets",
+    "placed",
+    "position_error_m",
+    "yaw_error_rad",
+    "pallet_pose",
+    PREVIOUS_GOAL_KEY,
+    STAGE_KEY,
+    PREVIOUS_STAGE_KEY,
+)
+_SUCCESS_AT = INFO_KEYS.index("is_success")
+_COLLISION_AT = INFO_KEYS.index("collision")
+_PREVIOUS_GOAL_AT = INFO_KEYS.index(PREVIOUS_GOAL_KEY)
 
 
 _TAU = 2.0 * math.pi

@@ -4,10 +4,12 @@ Gymnasium's ``AsyncVectorEnv`` sends one message per env and step; a forklift st
 less than that message, so two workers were slower than one env in a loop. ``BatchedVectorEnv``
 gives each of ``workers`` processes a block of the ``num_envs`` envs: one message carries
 the block's actions, the worker steps its envs in a loop and answers with the block already
-batched: observations stacked into arrays, rewards and flags as arrays, infos by key (one
-list of values per key). The parent only copies blocks into place and turns each info key
-into its array once per step, however many envs there are, so the message and batching cost
-is shared by the block.
+batched: observations stacked into arrays, rewards and flags as arrays, infos by key (an
+array per key when its values allow, else a list). Each env's results go into the block's
+arrays as soon as it has stepped; a ``ForkliftPalletEnv`` made by ``gym.make`` is stepped by
+its ``step_row`` (its step's numbers without the observation and info dicts), the block
+doing the work of the wrappers. The parent only joins the blocks' arrays, however many envs
+there are, so the message and batching cost is shared by the block.
 
 It is a ``gymnasium.vector.VectorEnv`` with the same semantics as ``SyncVectorEnv``
 (autoreset on the next step, infos as dicts of arrays with ``_key`` masks, fresh arrays
@@ -48,6 +50,24 @@ def _numeric(value: Any) -> bool:
 
 def _info_block(infos: Sequence[dict[str, Any]]) -> InfoBlock:
     """The infos of a block's envs, by key."""
+    first = infos[0]
+    if "final_obs" in first:
+        return ("raw", list(infos))
+    keys = first.keys()
+    if not all(info.keys() == keys for info in infos):
+        return _partial_info_block(infos)
+    block: dict[str, tuple[Any, list[int] | None]] = {}
+    for key in keys:  # every env has every key: one column per key, transposed at once
+        values = [info[key] for info in infos]
+        kinds = set(map(type, values))
+        if any(issubclass(kind, dict) for kind in kinds):
+            return ("raw", list(infos))
+        block[key] = (_uniform_array(values, kinds), None)
+    return ("columns", block)
+
+
+def _partial_info_block(infos: Sequence[dict[str, Any]]) -> InfoBlock:
+    """``_info_block`` of envs whose infos have different keys."""
     columns: dict[str, tuple[list[Any], list[int]]] = {}
     for k, info in enumerate(infos):
         for key, value in info.items():
@@ -61,17 +81,21 @@ def _info_block(infos: Sequence[dict[str, Any]]) -> InfoBlock:
     n = len(infos)
     block: dict[str, tuple[Any, list[int] | None]] = {}
     for key, (values, at) in columns.items():
-        block[key] = (values, at) if len(at) < n else (_uniform_array(values), None)
+        if len(at) < n:
+            block[key] = (values, at)
+        else:
+            block[key] = (_uniform_array(values, set(map(type, values))), None)
     return ("columns", block)
 
 
-def _uniform_array(values: list[Any]) -> Any:
-    """``values`` as the array ``VectorEnv._add_info`` would build of them when they share
-    one numeric type (or are arrays of one dtype and shape), else the list itself."""
+def _uniform_array(values: list[Any], kinds: set[type]) -> Any:
+    """``values`` (of the types ``kinds``) as the array ``VectorEnv._add_info`` would build
+    of them when they share one numeric type (or are arrays of one dtype and shape), else
+    the list itself."""
+    if len(kinds) != 1:
+        return values
     first = values[0]
     kind = type(first)
-    if not all(type(v) is kind for v in values):
-        return values
     if _numeric(first):
         return np.array(values, dtype=kind)
     if kind is np.ndarray and all(
@@ -96,10 +120,11 @@ def _info_array(values: list[Any], n: int, at: list[int] | slice) -> Any:
         array: Any = np.zeros(n, dtype=type(first))
     elif isinstance(first, np.ndarray):
         array = np.zeros((n, *first.shape), dtype=first.dtype)
+    elif isinstance(at, slice):  # every env: the values are the elements, whatever they are
+        return np.fromiter(values, dtype=object, count=n)
     else:
         array = np.full(n, fill_value=None, dtype=object)
-        indices = range(n)[at] if isinstance(at, slice) else at
-        for i, value in zip(indices, values, strict=True):
+        for i, value in zip(at, values, strict=True):
             array[i] = value
         return array
     array[at] = values
@@ -192,6 +217,20 @@ def _empty(space: gym.Space[Any], n: int) -> Any:
     return create_empty_array(space, n=n, fn=np.zeros)
 
 
+def _batch(space: gym.Space[Any], items: Sequence[Any], out: Any) -> Any:
+    """``concatenate(space, items, out)``; a Box's (or a Dict of Boxes') arrays of its
+    dtype and shape stacked at once (the same array)."""
+    if isinstance(space, gym.spaces.Dict):
+        return {
+            key: _batch(sub, [item[key] for item in items], out[key]) for key, sub in space.items()
+        }
+    if isinstance(space, gym.spaces.Box):
+        stacked = np.array(items)
+        if stacked.dtype == space.dtype and stacked.shape == out.shape:
+            return stacked
+    return concatenate(space, items, out)
+
+
 def _write(out: Any, block: Any, start: int, stop: int) -> None:
     """Copy a block of batched observations into rows ``start:stop`` of ``out``."""
     if isinstance(out, dict):
@@ -204,40 +243,206 @@ def _write(out: Any, block: Any, start: int, stop: int) -> None:
         out[start:stop] = block
 
 
+def _rows(space: gym.Space[Any], out: Any) -> list[tuple[str | None, np.ndarray]] | None:
+    """(key, array) of each Box of a Dict of Boxes, or [(None, out)] for a Box: the arrays
+    an env's observation is written into row by row; None for other spaces."""
+    if isinstance(space, gym.spaces.Box):
+        return [(None, out)]
+    if isinstance(space, gym.spaces.Dict) and all(
+        isinstance(sub, gym.spaces.Box) for sub in space.values()
+    ):
+        return [(key, out[key]) for key in space]
+    return None
+
+
+def _direct_step(env: gym.Env[Any, Any]) -> Any:
+    """``step_row`` of a ``ForkliftPalletEnv`` under no other wrappers than those
+    ``gym.make`` adds (``TimeLimit``, ``OrderEnforcing``, ``PassiveEnvChecker``), which
+    ``_Block`` then does the work of; None for any other env."""
+    from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
+
+    from forklift_env.env import ForkliftPalletEnv
+
+    inner = env
+    while isinstance(inner, gym.Wrapper):
+        if type(inner) not in (TimeLimit, OrderEnforcing, PassiveEnvChecker):
+            return None
+        inner = inner.env
+    return inner.step_row if type(inner) is ForkliftPalletEnv else None
+
+
+def _wrappers_idle(env: gym.Env[Any, Any]) -> bool:
+    """Whether ``env``'s ``OrderEnforcing`` and ``PassiveEnvChecker`` only pass a step on
+    (reset done, first steps checked): from then on they always do."""
+    from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker
+
+    inner = env
+    while isinstance(inner, gym.Wrapper):
+        if isinstance(inner, OrderEnforcing) and not inner.has_reset:
+            return False
+        if isinstance(inner, PassiveEnvChecker) and not (
+            inner.checked_step and inner.checked_data_reuse
+        ):
+            return False
+        inner = inner.env
+    return True
+
+
+def _time_limit(env: gym.Env[Any, Any]) -> Any:
+    """The ``TimeLimit`` wrapper of ``env``, or None."""
+    from gymnasium.wrappers import TimeLimit
+
+    inner = env
+    while isinstance(inner, gym.Wrapper):
+        if isinstance(inner, TimeLimit):
+            return inner
+        inner = inner.env
+    return None
+
+
+class _Block:
+    """A worker's envs, stepped together: each env's observation and info are taken into
+    the block's arrays and columns as soon as it has stepped, while they are in the cache.
+
+    A ``ForkliftPalletEnv`` made by ``gym.make`` is stepped by its ``step_row`` (the same
+    numbers as ``step`` without building its dicts), the wrappers' work done here: the
+    time limit counted and applied as ``TimeLimit`` does, once ``OrderEnforcing`` and
+    ``PassiveEnvChecker`` have nothing left to check (the first steps go through them)."""
+
+    def __init__(self, envs: Sequence[gym.Env[Any, Any]]) -> None:
+        from forklift_env.env import INFO_KEYS
+
+        self.envs = envs
+        self.steps = [env.step for env in envs]
+        self.resets = [env.reset for env in envs]
+        self.space = envs[0].observation_space
+        self.out = _empty(self.space, len(envs))  # packed (copied) into each reply
+        self.rows = _rows(self.space, self.out)
+        self.ended = [False] * len(envs)
+        goal_keys = ("observation", "achieved_goal", "desired_goal")
+        direct = self.rows is not None and {k for k, _ in self.rows} == set(goal_keys)
+        self.direct = [_direct_step(env) if direct else None for env in envs]
+        self.limits = [_time_limit(env) for env in envs]
+        self.idle = [False] * len(envs)
+        self.info_keys = INFO_KEYS
+        if direct:
+            self.goal_rows = tuple(self.out[k] for k in goal_keys)
+
+    def reset(self, seeds: Sequence[int | None], options: Any) -> tuple[Any, InfoBlock]:
+        first = [
+            env.reset(seed=s, options=options) for env, s in zip(self.envs, seeds, strict=True)
+        ]
+        self.ended = [False] * len(self.envs)
+        return _batch(self.space, [o for o, _ in first], self.out), _info_block(
+            [i for _, i in first]
+        )
+
+    def step(self, actions: Any) -> tuple[Any, list[np.ndarray], InfoBlock]:
+        """Step every env with its row of ``actions``; an env that ended at the last step
+        is reset instead (next-step autoreset, as ``SyncVectorEnv``: reward 0, not
+        terminated, not truncated). Returns the observations, [rewards, terminations,
+        truncations] and the infos."""
+        n = len(self.steps)
+        rewards: list[Any] = [0.0] * n
+        terms, truncs = [False] * n, [False] * n
+        rows, ended, resets, idle = self.rows, self.ended, self.resets, self.idle
+        items: list[Any] = []
+        infos: list[dict[str, Any] | tuple[Any, ...]] = []
+        values: list[tuple[Any, ...]] = []
+        keys: tuple[str, ...] | None = None
+        for k, step in enumerate(self.steps):
+            if not ended[k]:
+                direct = self.direct[k]
+                if direct is not None and (idle[k] or self._check_idle(k)):
+                    vector, achieved, desired, rewards[k], terms[k], truncated, row = direct(
+                        actions[k]
+                    )
+                    limit = self.limits[k]
+                    if limit is not None:  # as TimeLimit.step
+                        limit._elapsed_steps += 1
+                        if limit._elapsed_steps >= limit._max_episode_steps:
+                            truncated = True
+                    truncs[k] = truncated
+                    observation, achieved_goal, desired_goal = self.goal_rows
+                    observation[k] = vector
+                    achieved_goal[k] = achieved
+                    desired_goal[k] = desired
+                    infos.append(row)
+                    if keys is None:
+                        keys = self.info_keys
+                    if len(values) == k and keys == self.info_keys:
+                        values.append(row)
+                    continue
+                o, rewards[k], terms[k], truncs[k], info = step(actions[k])
+            else:
+                o, info = resets[k]()
+            if rows is None:
+                items.append(o)
+            else:
+                for key, array in rows:
+                    array[k] = o if key is None else o[key]
+            infos.append(info)
+            if keys is None:
+                keys = tuple(info)
+            if len(values) == k and tuple(info) == keys:
+                values.append(tuple(info.values()))
+        terminations = np.array(terms, dtype=np.bool_)
+        truncations = np.array(truncs, dtype=np.bool_)
+        self.ended = (terminations | truncations).tolist()
+        obs = self.out if rows is not None else _batch(self.space, items, self.out)
+        flags = [np.array(rewards, dtype=np.float64), terminations, truncations]
+        if keys is not None and len(values) == n and "final_obs" not in keys:
+            return obs, flags, _columns(keys, values)
+        return obs, flags, _info_block(self._infos(infos))
+
+    def _check_idle(self, k: int) -> bool:
+        self.idle[k] = _wrappers_idle(self.envs[k])
+        return self.idle[k]
+
+    def _infos(self, infos: list[dict[str, Any] | tuple[Any, ...]]) -> list[dict[str, Any]]:
+        """The infos as dicts (those of the envs stepped by ``step_row`` made of its rows,
+        as its ``step`` makes them)."""
+        out = []
+        at = _previous_goal_at(self.info_keys)
+        for info in infos:
+            if isinstance(info, tuple):
+                info = dict(zip(self.info_keys, info, strict=True))
+                info[self.info_keys[at]] = info[self.info_keys[at]].copy()
+            out.append(info)
+        return out
+
+
+def _previous_goal_at(keys: tuple[str, ...]) -> int:
+    from forklift_env.tasks import PREVIOUS_GOAL_KEY
+
+    return keys.index(PREVIOUS_GOAL_KEY)
+
+
+def _columns(keys: tuple[str, ...], values: list[tuple[Any, ...]]) -> InfoBlock:
+    """The info block of infos that all have ``keys``, given as rows of ``values``."""
+    block: dict[str, tuple[Any, list[int] | None]] = {}
+    for key, column in zip(keys, zip(*values, strict=True), strict=True):
+        kinds = set(map(type, column))
+        if any(issubclass(kind, dict) for kind in kinds):
+            return ("raw", [dict(zip(keys, row, strict=True)) for row in values])
+        block[key] = (_uniform_array(list(column), kinds), None)
+    return ("columns", block)
+
+
 def _worker(conn: Connection, env_id: str, count: int, kwargs: dict[str, Any]) -> None:
     """Hold ``count`` envs and answer the parent's messages until ``close``."""
     import forklift_env  # noqa: F401  (registers the ids)
 
     envs = [gym.make(env_id, **kwargs) for _ in range(count)]
-    space = envs[0].observation_space
-    ended = [False] * count
+    block = _Block(envs)
     try:
         while True:
             command, payload = conn.recv()
             if command == "reset":
-                seeds, options = payload
-                out = [
-                    env.reset(seed=s, options=options) for env, s in zip(envs, seeds, strict=True)
-                ]
-                ended = [False] * count
-                obs = concatenate(space, [o for o, _ in out], _empty(space, count))
-                conn.send(_pack_reply(obs, [], _info_block([i for _, i in out])))
+                obs, info = block.reset(*payload)
+                conn.send(_pack_reply(obs, [], info))
             elif command == "step":
-                observations, infos = [], []
-                rewards = np.zeros(count, dtype=np.float64)
-                terms = np.zeros(count, dtype=np.bool_)
-                truncs = np.zeros(count, dtype=np.bool_)
-                for k, (env, action) in enumerate(zip(envs, payload, strict=True)):
-                    if ended[k]:  # next-step autoreset, as SyncVectorEnv does
-                        o, info = env.reset()
-                    else:
-                        o, r, te, tr, info = env.step(action)
-                        rewards[k], terms[k], truncs[k] = r, te, tr
-                    ended[k] = bool(terms[k] or truncs[k])
-                    observations.append(o)
-                    infos.append(info)
-                obs = concatenate(space, observations, _empty(space, count))
-                conn.send(_pack_reply(obs, [rewards, terms, truncs], _info_block(infos)))
+                conn.send(_pack_reply(*block.step(payload)))
             elif command == "spaces":
                 conn.send((envs[0].observation_space, envs[0].action_space, envs[0].metadata))
             elif command == "close":

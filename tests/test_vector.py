@@ -12,7 +12,7 @@ import pytest
 import forklift_env  # noqa: F401
 from forklift_env.vector import BatchedVectorEnv
 
-KWARGS: dict[str, Any] = {"scene": "thesis", "max_episode_steps": 12}
+KWARGS: dict[str, Any] = {"scene": "thesis", "max_episode_steps": 30}
 
 
 def assert_same(a: Any, b: Any, path: str = "") -> None:
@@ -29,23 +29,77 @@ def assert_same(a: Any, b: Any, path: str = "") -> None:
         np.testing.assert_array_equal(x, y, err_msg=path)
 
 
+def actions(steps: int, n: int) -> np.ndarray:
+    """A fixed action sequence for ``n`` envs: env 0 backs into the floor's bounds (a
+    collision ends its episodes after about 20 steps), env 1 drives forward turning (into
+    the bounds after about 37 steps), the others act at random (their episodes end at the
+    time limit); every env autoresets at least once."""
+    rng = np.random.default_rng(2)
+    out = rng.uniform(-1.0, 1.0, (steps, n, 4)).astype(np.float32)
+    out[:, 0] = (-1.0, 0.0, 0.0, 0.0)
+    out[:, 1] = (1.0, 1.0, 0.0, 0.0)
+    return out
+
+
+def sync_env(n: int) -> gym.vector.SyncVectorEnv:
+    return gym.vector.SyncVectorEnv([lambda: gym.make("ForkliftPallet-v0", **KWARGS)] * n)
+
+
 def test_batched_equals_sync_vector_env() -> None:
     batched = BatchedVectorEnv("ForkliftPallet-v0", num_envs=3, workers=2, **KWARGS)
-    sync = gym.vector.SyncVectorEnv(
-        [lambda: gym.make("ForkliftPallet-v0", **KWARGS) for _ in range(3)]
-    )
+    sync = sync_env(3)
     try:
         assert batched.observation_space == sync.observation_space
         assert batched.action_space == sync.action_space
         for x, y in zip(batched.reset(seed=7), sync.reset(seed=7), strict=True):
             assert_same(x, y)
-        batched.action_space.seed(2)
-        for _ in range(30):  # 12-step episodes: two autoresets per env
-            action = batched.action_space.sample()
-            for x, y in zip(batched.step(action), sync.step(action), strict=True):
+        ended = np.zeros(3, dtype=np.int64)
+        for action in actions(70, 3):
+            out = batched.step(action)
+            for x, y in zip(out, sync.step(action), strict=True):
                 assert_same(x, y)
+            ended += out[2] + 2 * out[3]
+        assert ended[0] >= 2 and ended[1] >= 1 and ended[2] >= 4  # collisions, time limits
     finally:
         batched.close()
+        sync.close()
+
+
+def test_block_steps_rows_like_sync_vector_env() -> None:
+    """A worker's block of envs, stepped by ``step_row`` with the wrappers' work done by
+    the block, gives what ``SyncVectorEnv`` gives (in this process, env by env)."""
+    import pickle
+
+    from forklift_env import vector
+
+    n = 3
+    envs = [gym.make("ForkliftPallet-v0", **KWARGS) for _ in range(n)]
+    block = vector._Block(envs)
+    assert all(step is not None for step in block.direct)
+    parent = object.__new__(BatchedVectorEnv)
+    parent.num_envs, parent._blocks = n, [(0, n)]
+    parent.single_observation_space = envs[0].observation_space
+    sync = sync_env(n)
+
+    def merged(reply: tuple[Any, ...]) -> tuple[Any, ...]:
+        obs, flags, info = vector._unpack_reply(pickle.loads(pickle.dumps(reply)))
+        return (parent._observations([obs]), *flags, parent._infos([info]))
+
+    try:
+        obs, info = block.reset(list(range(n)), None)
+        first = merged(vector._pack_reply(obs, [], info))
+        for x, y in zip(first, sync.reset(seed=0), strict=True):
+            assert_same(x, y)
+        direct = 0
+        for action in actions(70, n):
+            reply = vector._pack_reply(*block.step(action))
+            direct += sum(block.idle) - sum(block.ended)
+            for x, y in zip(merged(reply), sync.step(action), strict=True):
+                assert_same(x, y)
+        assert direct > 150  # most steps were made by rows
+    finally:
+        for env in envs:
+            env.close()
         sync.close()
 
 
