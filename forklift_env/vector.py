@@ -516,6 +516,9 @@ class BatchedVectorEnv(VectorEnv):
                 for k, info in enumerate(raw):
                     infos = self._add_info(infos, info, start + k)
             return infos
+        joined = self._joined([data for _, data in blocks])
+        if joined is not None:
+            return joined
         keys: dict[str, None] = {}  # in the order of first appearance, as _add_info
         for _, data in blocks:
             keys.update(dict.fromkeys(data))
@@ -541,6 +544,36 @@ class BatchedVectorEnv(VectorEnv):
             mask = np.zeros(n, dtype=np.bool_)
             mask[where] = True
             infos[f"_{key}"] = mask
+        return infos
+
+    def _joined(self, blocks: Sequence[dict[str, tuple[Any, Any]]]) -> dict[str, Any] | None:
+        """``_infos`` when every env has every key and each key's columns are arrays of one
+        dtype or lists (the common case, joined block after block); None otherwise."""
+        first = blocks[0]
+        if not all(data.keys() == first.keys() for data in blocks):
+            return None
+        n = self.num_envs
+        ones = np.ones(n, dtype=np.bool_)
+        infos: dict[str, Any] = {}
+        for key, (column, _) in first.items():
+            parts = [data[key] for data in blocks]
+            if any(part[1] is not None for part in parts):
+                return None
+            columns = [part[0] for part in parts]
+            if type(column) is np.ndarray:
+                if not all(
+                    type(c) is np.ndarray
+                    and c.dtype == column.dtype
+                    and c.shape[1:] == column.shape[1:]
+                    for c in columns
+                ):
+                    return None
+                infos[key] = np.concatenate(columns)
+            elif all(type(c) is list for c in columns):
+                infos[key] = _info_array([v for c in columns for v in c], n, slice(None))
+            else:
+                return None
+            infos[f"_{key}"] = ones.copy()
         return infos
 
     def reset(
