@@ -4,7 +4,8 @@ Rows (CPU time of the loop, ``time.process_time``; resets after an episode end a
 the loop, about one in a few thousand steps):
 
 - ``env.step`` under uniform random actions through ``gymnasium.make`` (with its wrappers),
-  on ``thesis`` and ``aisles``, without lidar and with 32 lidar rays;
+  on ``thesis`` and ``aisles``, without lidar and with 32 lidar rays; and on ``thesis``
+  without lidar, the env's own ``step`` (``env.unwrapped.step``: what the wrappers cost);
 - ``env.step`` along a planner-agent delivery (``thesis``, ``loading``): the agent's actions
   recorded once, then replayed (close to pallets and walls, so the contact check queries
   pybullet on most steps; the agent's own time is not counted);
@@ -17,6 +18,9 @@ The anchor of each step row, timed in the same process right after it: a raw pyb
 on the same world, the truck moved by ``resetBasePositionAndOrientation`` to each pose the
 row's steps visited, then ``performCollisionDetection`` — what a step costs with no
 kinematics, contact logic, observation or reward. "vs anchor" is the row's rate over it.
+For comparison, not an anchor: the same raw loop over poses drawn uniformly on the whole
+floor of ``thesis`` (where the truck touches shelves and pallets; random actions keep it
+near its start).
 
 Each measurement process holds one tree: this one, or a ``git archive`` of ``--baseline``
 (default the commit before the step's fast paths); the two alternate, ``--repeats`` times,
@@ -68,6 +72,26 @@ def raw_pybullet_steps(env: Any, poses: list[tuple[float, float, float]]) -> flo
     return len(frames) / (time.process_time() - t0)
 
 
+def floor_steps(steps: int, seed: int = 0) -> float:
+    """Steps per second (CPU) of the raw loop on ``thesis`` over poses drawn uniformly on
+    the whole floor (yaw too): not what random actions visit (they stay near the start,
+    in free space), so no row's anchor; shown for comparison."""
+    import math
+
+    import gymnasium as gym
+    import numpy as np
+
+    env = gym.make("ForkliftPallet-v0", scene="thesis")
+    env.reset(seed=seed)
+    x0, y0, x1, y1 = env.unwrapped.world.scene.bounds  # type: ignore[attr-defined]
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform((x0, y0), (x1, y1), (steps, 2)).tolist()
+    yaw = rng.uniform(-math.pi, math.pi, steps).tolist()
+    rate = raw_pybullet_steps(env, [(x, y, t) for (x, y), t in zip(xy, yaw, strict=True)])
+    env.close()
+    return rate
+
+
 def visited(observations: list[Any]) -> list[tuple[float, float, float]]:
     import math
 
@@ -77,8 +101,11 @@ def visited(observations: list[Any]) -> list[tuple[float, float, float]]:
     ]
 
 
-def random_steps(scene: str, lidar_rays: int, steps: int, seed: int = 0) -> tuple[float, float]:
-    """(steps per second of ``env.step`` under random actions, the anchor's)."""
+def random_steps(
+    scene: str, lidar_rays: int, steps: int, seed: int = 0, wrapped: bool = True
+) -> tuple[float, float]:
+    """(steps per second of ``env.step`` under random actions, the anchor's); the step of
+    ``gym.make``'s env (with its wrappers) or of the env itself (``wrapped=False``)."""
     import gymnasium as gym
     import numpy as np
 
@@ -86,7 +113,7 @@ def random_steps(scene: str, lidar_rays: int, steps: int, seed: int = 0) -> tupl
     actions = np.random.default_rng(seed).uniform(-1.0, 1.0, (steps, 4)).astype(np.float32)
     env.reset(seed=seed)
     seen: list[Any] = []
-    step, keep = env.step, seen.append
+    step, keep = (env.step if wrapped else env.unwrapped.step), seen.append
     t0 = time.process_time()
     for a in actions:
         obs, _, terminated, truncated, _ = step(a)
@@ -153,6 +180,10 @@ def measure(steps: int) -> dict[str, list[float]]:
             rows[f"env.step, random actions, {scene}, lidar {rays}"] = list(
                 random_steps(scene, rays, steps)
             )
+    rows["env.step, random actions, thesis, lidar 0, no wrappers"] = list(
+        random_steps("thesis", 0, steps, wrapped=False)
+    )
+    rows["raw pybullet loop, thesis, uniform poses over the floor, steps/s"] = [floor_steps(steps)]
     for scene in ("thesis", "loading"):
         rate, anchor, n = planner_steps(scene)
         rows[f"env.step, planner agent, {scene} ({n} steps)"] = [rate, anchor]
@@ -214,7 +245,8 @@ def main() -> None:
             for which, tree in trees.items():
                 for name, values in run_worker(tree, args.steps).items():
                     kept = best[which].get(name)
-                    rate = len(values) == 2  # steps/s and its anchor: the most; ms: the least
+                    # steps/s (with its anchor or alone): the most; ms and s: the least
+                    rate = len(values) == 2 or name.endswith("steps/s")
                     if kept is None or (values[0] > kept[0] if rate else values[0] < kept[0]):
                         best[which][name] = values
     head = subprocess.run(
@@ -237,6 +269,11 @@ def main() -> None:
                 f"| {name.ljust(width)} | {base[0]:,.0f} /s | {values[0]:,.0f} /s "
                 f"| {values[0] / base[0]:.2f}x | {base[0] / base[1]:.2f}x "
                 f"| {values[0] / values[1]:.2f}x |"
+            )
+        elif base is not None and name.endswith("steps/s"):
+            print(
+                f"| {name.ljust(width)} | {base[0]:,.0f} /s | {values[0]:,.0f} /s "
+                f"| {values[0] / base[0]:.2f}x | - | - |"
             )
         elif base is not None:
             print(

@@ -11,7 +11,9 @@ Rows (random actions, seeded; the same total number of env steps for every row):
   per total in ``--envs``).
 
 Wall time (the point is parallelism); the CPU time of the main process and of the worker
-processes per env-step says where it goes. Each row is timed ``--repeat`` times, interleaved;
+processes per env-step says where it goes, and env-steps per CPU-second (all processes
+together) what the vector env costs against one env whatever else runs on the machine: two
+workers on two free cores make at most twice that ratio, minus the rounds' waits. Each row is timed ``--repeat`` times, interleaved;
 the best is printed with its ratio to the one-env anchor of the same run, and the load
 average when the run started and ended.
 """
@@ -123,14 +125,18 @@ def main() -> None:
         for name, run in rows.items():
             best[name] = max(best[name], run())
     anchor = best["one env"][0]
+    per_cpu = 1e6 / (best["one env"][1] + best["one env"][2])
     print(
         "| vector env | env-steps/s | ratio to one env "
-        "| main process CPU per env-step | workers' CPU per env-step |"
+        "| main process CPU per env-step | workers' CPU per env-step "
+        "| env-steps per CPU-second | ratio to one env |"
     )
-    print("|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|")
     for name, (rate, parent, workers) in best.items():
+        cpu_rate = 1e6 / (parent + workers)
         print(
-            f"| {name} | {rate:,.0f} | {rate / anchor:.2f}x | {parent:.1f} us | {workers:.1f} us |"
+            f"| {name} | {rate:,.0f} | {rate / anchor:.2f}x | {parent:.1f} us | {workers:.1f} us "
+            f"| {cpu_rate:,.0f} | {cpu_rate / per_cpu:.2f}x |"
         )
     print(f"# load average at the end {os.getloadavg()[0]:.2f}")
 
