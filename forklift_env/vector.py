@@ -98,10 +98,16 @@ def _uniform_array(values: list[Any], kinds: set[type]) -> Any:
     kind = type(first)
     if _numeric(first):
         return np.array(values, dtype=kind)
-    if kind is np.ndarray and all(
-        v.dtype == first.dtype and v.shape == first.shape for v in values
-    ):
-        return np.stack(values)
+    if kind is np.ndarray:
+        try:
+            stacked = np.array(values)
+        except ValueError:  # of several shapes
+            return values
+        # the first's dtype and shape for all (arrays of other dtypes of the same shape
+        # would make the result another dtype unless they convert into the first's, as
+        # ``_add_info`` converts them)
+        if stacked.dtype == first.dtype and stacked.shape == (len(values), *first.shape):
+            return stacked
     return values
 
 
@@ -301,13 +307,15 @@ def _time_limit(env: gym.Env[Any, Any]) -> Any:
 
 
 class _Block:
-    """A worker's envs, stepped together: each env's observation and info are taken into
-    the block's arrays and columns as soon as it has stepped, while they are in the cache.
+    """A worker's envs, stepped together.
 
-    A ``ForkliftPalletEnv`` made by ``gym.make`` is stepped by its ``step_row`` (the same
-    numbers as ``step`` without building its dicts), the wrappers' work done here: the
-    time limit counted and applied as ``TimeLimit`` does, once ``OrderEnforcing`` and
-    ``PassiveEnvChecker`` have nothing left to check (the first steps go through them)."""
+    When every env is a ``ForkliftPalletEnv`` made by ``gym.make``, each is stepped by its
+    ``step_row`` (the same numbers as ``step`` without building its dicts), the wrappers'
+    work done here: the time limit counted and applied as ``TimeLimit`` does, once
+    ``OrderEnforcing`` and ``PassiveEnvChecker`` have nothing left to check (the first
+    steps go through them); the rows of the block are then turned into arrays and info
+    columns at once. Other envs are stepped by ``step``, each observation written into the
+    block's arrays as soon as it is made."""
 
     def __init__(self, envs: Sequence[gym.Env[Any, Any]]) -> None:
         from forklift_env.env import INFO_KEYS
@@ -319,14 +327,16 @@ class _Block:
         self.out = _empty(self.space, len(envs))  # packed (copied) into each reply
         self.rows = _rows(self.space, self.out)
         self.ended = [False] * len(envs)
-        goal_keys = ("observation", "achieved_goal", "desired_goal")
-        direct = self.rows is not None and {k for k, _ in self.rows} == set(goal_keys)
-        self.direct = [_direct_step(env) if direct else None for env in envs]
+        self.direct = [_direct_step(env) for env in envs]
         self.limits = [_time_limit(env) for env in envs]
         self.idle = [False] * len(envs)
         self.info_keys = INFO_KEYS
-        if direct:
-            self.goal_rows = tuple(self.out[k] for k in goal_keys)
+        self.by_rows = (
+            isinstance(self.space, gym.spaces.Dict)
+            and set(self.space.keys()) == set(GOAL_KEYS)
+            and all(isinstance(self.space[key], gym.spaces.Box) for key in GOAL_KEYS)
+            and all(step is not None for step in self.direct)
+        )
 
     def reset(self, seeds: Sequence[int | None], options: Any) -> tuple[Any, InfoBlock]:
         first = [
@@ -342,40 +352,60 @@ class _Block:
         is reset instead (next-step autoreset, as ``SyncVectorEnv``: reward 0, not
         terminated, not truncated). Returns the observations, [rewards, terminations,
         truncations] and the infos."""
+        if self.by_rows:
+            return self._step_rows(actions)
+        return self._step_envs(actions)
+
+    def _step_rows(self, actions: Any) -> tuple[Any, list[np.ndarray], InfoBlock]:
+        ended, idle, direct, limits = self.ended, self.idle, self.direct, self.limits
+        rows: list[tuple[Any, ...]] = []
+        limited: list[int] = []  # envs truncated by the time limit
+        for k, step in enumerate(self.steps):
+            if ended[k]:
+                o, info = self.resets[k]()
+                rows.append((*(o[key] for key in GOAL_KEYS), 0.0, False, False, info))
+            elif idle[k] or self._check_idle(k):
+                rows.append(direct[k](actions[k]))  # type: ignore[misc]
+                limit = limits[k]
+                if limit is not None:  # as TimeLimit.step
+                    limit._elapsed_steps += 1
+                    if limit._elapsed_steps >= limit._max_episode_steps:
+                        limited.append(k)
+            else:
+                o, r, te, tr, info = step(actions[k])
+                rows.append((*(o[key] for key in GOAL_KEYS), r, te, tr, info))
+        vectors, achieved, desired, rewards, terms, truncs, infos = zip(*rows, strict=True)
+        obs = {}
+        for key, values in zip(GOAL_KEYS, (vectors, achieved, desired), strict=True):
+            box = self.space[key]
+            obs[key] = np.array(values, dtype=box.dtype)
+            if obs[key].shape != (len(rows), *box.shape):
+                raise ValueError(f"observation {key!r} of shape {obs[key].shape[1:]}")
+        terminations = np.array(terms, dtype=np.bool_)
+        truncations = np.array(truncs, dtype=np.bool_)
+        truncations[limited] = True
+        self.ended = (terminations | truncations).tolist()
+        flags = [np.array(rewards, dtype=np.float64), terminations, truncations]
+        keys = self.info_keys
+        values = [i if type(i) is tuple else _row(i, keys) for i in infos]
+        if all(v is not None for v in values):
+            return obs, flags, _columns(keys, values)  # type: ignore[arg-type]
+        return obs, flags, _info_block(self._infos(list(infos)))
+
+    def _step_envs(self, actions: Any) -> tuple[Any, list[np.ndarray], InfoBlock]:
         n = len(self.steps)
         rewards: list[Any] = [0.0] * n
         terms, truncs = [False] * n, [False] * n
-        rows, ended, resets, idle = self.rows, self.ended, self.resets, self.idle
+        rows, ended, resets = self.rows, self.ended, self.resets
         items: list[Any] = []
-        infos: list[dict[str, Any] | tuple[Any, ...]] = []
+        infos: list[dict[str, Any]] = []
         values: list[tuple[Any, ...]] = []
         keys: tuple[str, ...] | None = None
         for k, step in enumerate(self.steps):
-            if not ended[k]:
-                direct = self.direct[k]
-                if direct is not None and (idle[k] or self._check_idle(k)):
-                    vector, achieved, desired, rewards[k], terms[k], truncated, row = direct(
-                        actions[k]
-                    )
-                    limit = self.limits[k]
-                    if limit is not None:  # as TimeLimit.step
-                        limit._elapsed_steps += 1
-                        if limit._elapsed_steps >= limit._max_episode_steps:
-                            truncated = True
-                    truncs[k] = truncated
-                    observation, achieved_goal, desired_goal = self.goal_rows
-                    observation[k] = vector
-                    achieved_goal[k] = achieved
-                    desired_goal[k] = desired
-                    infos.append(row)
-                    if keys is None:
-                        keys = self.info_keys
-                    if len(values) == k and keys == self.info_keys:
-                        values.append(row)
-                    continue
-                o, rewards[k], terms[k], truncs[k], info = step(actions[k])
-            else:
+            if ended[k]:
                 o, info = resets[k]()
+            else:
+                o, rewards[k], terms[k], truncs[k], info = step(actions[k])
             if rows is None:
                 items.append(o)
             else:
@@ -393,7 +423,7 @@ class _Block:
         flags = [np.array(rewards, dtype=np.float64), terminations, truncations]
         if keys is not None and len(values) == n and "final_obs" not in keys:
             return obs, flags, _columns(keys, values)
-        return obs, flags, _info_block(self._infos(infos))
+        return obs, flags, _info_block(infos)
 
     def _check_idle(self, k: int) -> bool:
         self.idle[k] = _wrappers_idle(self.envs[k])
@@ -410,6 +440,15 @@ class _Block:
                 info[self.info_keys[at]] = info[self.info_keys[at]].copy()
             out.append(info)
         return out
+
+
+#: The keys of the observation of ``ForkliftPalletEnv``, in ``step_row``'s order.
+GOAL_KEYS = ("observation", "achieved_goal", "desired_goal")
+
+
+def _row(info: dict[str, Any], keys: tuple[str, ...]) -> tuple[Any, ...] | None:
+    """The values of ``info`` if it has exactly ``keys`` in that order, else None."""
+    return tuple(info.values()) if tuple(info) == keys else None
 
 
 def _previous_goal_at(keys: tuple[str, ...]) -> int:
