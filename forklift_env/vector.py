@@ -28,7 +28,7 @@ from __future__ import annotations
 import multiprocessing
 from collections.abc import Sequence
 from multiprocessing.connection import Connection
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -190,7 +190,14 @@ def _put_tree(tree: Any, arrays: list[np.ndarray]) -> Any:
 
 def _pack_reply(obs: Any, flags: Sequence[np.ndarray], info: InfoBlock) -> tuple[Any, ...]:
     """A worker's answer: observations, rewards and flags and the info columns that are
-    arrays in one buffer; the rest (lists of objects, raw infos) pickled as they are."""
+    arrays in one buffer; the rest (lists of objects, raw infos) pickled as they are.
+
+    When the observations are arrays (or a dict of them) and every env has every info
+    key, the arrays are the fields of one record per env (``_record_reply``), which the
+    parent joins block after block in one pass; otherwise each array has its place."""
+    record = _record_reply(obs, flags, info)
+    if record is not None:
+        return record
     arrays = _Arrays()
     obs_layout = _take_tree(obs, arrays)
     flag_places = [arrays.take(f) for f in flags]
@@ -201,11 +208,68 @@ def _pack_reply(obs: Any, flags: Sequence[np.ndarray], info: InfoBlock) -> tuple
             for key, (col, at) in data.items()
         }
     header, blob = arrays.packed()
-    return obs_layout, flag_places, (kind, data), header, blob
+    return "parts", obs_layout, flag_places, (kind, data), header, blob
+
+
+#: A record reply: ("record", the fields' (name, dtype, shape), the records' bytes, the
+#: observation's keys (None: one array), the number of flags, and per info key its field
+#: (an int) or its values (a list)).
+RecordReply = tuple[str, tuple[Any, ...], bytes, Any, int, tuple[tuple[str, Any], ...]]
+
+
+def _record_dtype(fields: tuple[Any, ...]) -> np.dtype[Any]:
+    """The record dtype of ``fields`` (kept: every step of a worker has the same)."""
+    dtype = _RECORD_DTYPES.get(fields)
+    if dtype is None:
+        dtype = _RECORD_DTYPES[fields] = np.dtype(list(fields))
+    return dtype
+
+
+_RECORD_DTYPES: dict[tuple[Any, ...], np.dtype[Any]] = {}
+
+
+def _record_reply(obs: Any, flags: Sequence[np.ndarray], info: InfoBlock) -> RecordReply | None:
+    """The record form of a reply (see ``_pack_reply``), or None when it does not apply."""
+    kind, data = info
+    if kind != "columns" or any(at is not None for _, at in data.values()):
+        return None
+    keys = tuple(obs) if isinstance(obs, dict) else None
+    arrays = [obs[k] for k in keys] if keys is not None else [obs]
+    if not all(isinstance(a, np.ndarray) and a.dtype != object for a in arrays):
+        return None
+    arrays += flags
+    columns: list[tuple[str, Any]] = []
+    for key, (column, _) in data.items():
+        if isinstance(column, np.ndarray):
+            columns.append((key, len(arrays)))
+            arrays.append(column)
+        else:
+            columns.append((key, column))
+    n = len(arrays[0])
+    fields = tuple((f"f{i}", a.dtype.str, a.shape[1:]) for i, a in enumerate(arrays))
+    records = np.empty(n, dtype=_record_dtype(fields))
+    for (name, _, _), a in zip(fields, arrays, strict=True):
+        records[name] = a
+    return "record", fields, records.tobytes(), keys, len(flags), tuple(columns)
+
+
+def _record_parts(reply: RecordReply) -> tuple[Any, list[np.ndarray], InfoBlock]:
+    """A record reply as ``_unpack_reply`` gives a reply of parts."""
+    _, fields, blob, keys, n_flags, columns = reply
+    records = np.frombuffer(blob, dtype=_record_dtype(fields))
+    arrays = [records[name] for name, _, _ in fields]
+    n_obs = 1 if keys is None else len(keys)
+    obs = arrays[0] if keys is None else dict(zip(keys, arrays[:n_obs], strict=True))
+    data = {
+        key: (arrays[place] if isinstance(place, int) else place, None) for key, place in columns
+    }
+    return obs, arrays[n_obs : n_obs + n_flags], ("columns", data)
 
 
 def _unpack_reply(reply: tuple[Any, ...]) -> tuple[Any, list[np.ndarray], InfoBlock]:
-    obs_layout, flag_places, (kind, data), header, blob = reply
+    if reply[0] == "record":
+        return _record_parts(reply)
+    _, obs_layout, flag_places, (kind, data), header, blob = reply
     arrays = _unpacked(header, blob)
     if kind == "columns":
         data = {
@@ -365,7 +429,7 @@ class _Block:
                 o, info = self.resets[k]()
                 rows.append((*(o[key] for key in GOAL_KEYS), 0.0, False, False, info))
             elif idle[k] or self._check_idle(k):
-                rows.append(direct[k](actions[k]))  # type: ignore[misc]
+                rows.append(direct[k](actions[k]))
                 limit = limits[k]
                 if limit is not None:  # as TimeLimit.step
                     limit._elapsed_steps += 1
@@ -376,9 +440,10 @@ class _Block:
                 rows.append((*(o[key] for key in GOAL_KEYS), r, te, tr, info))
         vectors, achieved, desired, rewards, terms, truncs, infos = zip(*rows, strict=True)
         obs = {}
-        for key, values in zip(GOAL_KEYS, (vectors, achieved, desired), strict=True):
-            box = self.space[key]
-            obs[key] = np.array(values, dtype=box.dtype)
+        space: Any = self.space
+        for key, column in zip(GOAL_KEYS, (vectors, achieved, desired), strict=True):
+            box = space[key]
+            obs[key] = np.array(column, dtype=box.dtype)
             if obs[key].shape != (len(rows), *box.shape):
                 raise ValueError(f"observation {key!r} of shape {obs[key].shape[1:]}")
         terminations = np.array(terms, dtype=np.bool_)
@@ -389,7 +454,7 @@ class _Block:
         keys = self.info_keys
         values = [i if type(i) is tuple else _row(i, keys) for i in infos]
         if all(v is not None for v in values):
-            return obs, flags, _columns(keys, values)  # type: ignore[arg-type]
+            return obs, flags, _columns(keys, cast(list[tuple[Any, ...]], values))
         return obs, flags, _info_block(self._infos(list(infos)))
 
     def _step_envs(self, actions: Any) -> tuple[Any, list[np.ndarray], InfoBlock]:
@@ -585,6 +650,45 @@ class BatchedVectorEnv(VectorEnv):
             infos[f"_{key}"] = mask
         return infos
 
+    def _joined_records(
+        self, replies: Sequence[tuple[Any, ...]]
+    ) -> tuple[Any, list[np.ndarray], dict[str, Any]] | None:
+        """(observations, flags, infos) of record replies of one layout, each field joined
+        block after block; None for other replies (then joined part by part)."""
+        first = replies[0]
+        if first[0] != "record" or not all(
+            r[0] == "record"
+            and r[1] == first[1]
+            and r[3] == first[3]
+            and r[4] == first[4]
+            and [k for k, _ in r[5]] == [k for k, _ in first[5]]
+            for r in replies[1:]
+        ):
+            return None
+        dtype = _record_dtype(first[1])
+        records = [np.frombuffer(r[2], dtype=dtype) for r in replies]
+        if len(records) == 1:
+            fields = [records[0][name].copy() for name, _, _ in first[1]]
+        else:
+            fields = [np.concatenate([r[name] for r in records]) for name, _, _ in first[1]]
+        keys, n_flags, columns = first[3], first[4], first[5]
+        n_obs = 1 if keys is None else len(keys)
+        obs = fields[0] if keys is None else dict(zip(keys, fields[:n_obs], strict=True))
+        n = self.num_envs
+        ones = np.ones(n, dtype=np.bool_)
+        infos: dict[str, Any] = {}
+        for i, (key, place) in enumerate(columns):
+            if isinstance(place, int):
+                if not all(isinstance(r[5][i][1], int) for r in replies):
+                    return None
+                infos[key] = fields[place]
+            else:
+                if not all(isinstance(r[5][i][1], list) for r in replies):
+                    return None
+                infos[key] = _info_array([v for r in replies for v in r[5][i][1]], n, slice(None))
+            infos[f"_{key}"] = ones.copy()
+        return obs, fields[n_obs : n_obs + n_flags], infos
+
     def _joined(self, blocks: Sequence[dict[str, tuple[Any, Any]]]) -> dict[str, Any] | None:
         """``_infos`` when every env has every key and each key's columns are arrays of one
         dtype or lists (the common case, joined block after block); None otherwise."""
@@ -630,7 +734,11 @@ class BatchedVectorEnv(VectorEnv):
                 raise ValueError(f"seed must have {self.num_envs} entries, got {len(seeds)}")
         for conn, (start, stop) in zip(self._conns, self._blocks, strict=True):
             conn.send(("reset", (seeds[start:stop], options)))
-        replies = [_unpack_reply(conn.recv()) for conn in self._conns]
+        raw = [conn.recv() for conn in self._conns]
+        joined = self._joined_records(raw)
+        if joined is not None:
+            return joined[0], joined[2]
+        replies = [_unpack_reply(r) for r in raw]
         return self._observations([r[0] for r in replies]), self._infos([r[2] for r in replies])
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
@@ -638,7 +746,12 @@ class BatchedVectorEnv(VectorEnv):
         acts = np.asarray(actions)
         for conn, (start, stop) in zip(self._conns, self._blocks, strict=True):
             conn.send(("step", acts[start:stop]))
-        replies = [_unpack_reply(conn.recv()) for conn in self._conns]
+        raw = [conn.recv() for conn in self._conns]
+        joined = self._joined_records(raw)
+        if joined is not None:
+            obs, flags, infos = joined
+            return obs, flags[0], flags[1], flags[2], infos
+        replies = [_unpack_reply(r) for r in raw]
         return (
             self._observations([r[0] for r in replies]),
             np.concatenate([r[1][0] for r in replies]),

@@ -145,3 +145,38 @@ def test_info_batching_equals_add_info() -> None:
     for infos in (flat, [*flat[:4], {"nested": {"g": 1.0}}]):
         for blocks in ([(0, 5)], [(0, 2), (2, 5)], [(0, 1), (1, 3), (3, 5)]):
             assert_same(merged(infos, blocks), reference(infos))
+
+
+def test_block_of_other_envs_steps_like_sync_vector_env() -> None:
+    """Envs under another wrapper are stepped by their ``step`` (the block's generic
+    loop) and still give what ``SyncVectorEnv`` gives."""
+    import pickle
+
+    from forklift_env import vector
+
+    def make() -> gym.Env[Any, Any]:
+        return gym.wrappers.TransformReward(
+            gym.make("ForkliftPallet-v0", **KWARGS), lambda r: 2.0 * float(r)
+        )
+
+    n = 3
+    envs = [make() for _ in range(n)]
+    block = vector._Block(envs)
+    assert not block.by_rows
+    parent = object.__new__(BatchedVectorEnv)
+    parent.num_envs, parent._blocks = n, [(0, n)]
+    parent.single_observation_space = envs[0].observation_space
+    sync = gym.vector.SyncVectorEnv([make] * n)
+    try:
+        block.reset(list(range(n)), None)
+        sync.reset(seed=0)
+        for action in actions(70, n):
+            reply = pickle.loads(pickle.dumps(vector._pack_reply(*block.step(action))))
+            obs, flags, info = vector._unpack_reply(reply)
+            got = (parent._observations([obs]), *flags, parent._infos([info]))
+            for x, y in zip(got, sync.step(action), strict=True):
+                assert_same(x, y)
+    finally:
+        for env in envs:
+            env.close()
+        sync.close()
