@@ -132,6 +132,10 @@ class PointwiseFreeBits:
     outside: int
     asked: int = 0
     dense: DenseFreeBits | None = None
+    #: the answers so far: (P * M, nx, ceil(ny / 8)) packed bits of the poses answered and
+    #: of those found free (a plan asks many poses again; not pickled)
+    known: NDArray[np.uint8] | None = field(default=None, repr=False)
+    found_free: NDArray[np.uint8] | None = field(default=None, repr=False)
     prefix: NDArray[np.int32] = field(init=False, repr=False)
     runs: NDArray[np.int32] = field(init=False, repr=False)
     starts: NDArray[np.int64] = field(init=False, repr=False)
@@ -180,11 +184,30 @@ class PointwiseFreeBits:
         if self.dense is not None:
             return self.dense.lookup(p, m, i, j)
         kernel = int(p) * self.shape[1] + np.asarray(m, dtype=np.int64)
-        return ~occupied_at(self.prefix, self.runs, self.starts, kernel, i, j)
+        with self._lock:
+            if self.known is None or self.found_free is None:
+                P, M, nx, ny = self.shape
+                self.known = np.zeros((P * M, nx, math.ceil(ny / 8)), dtype=np.uint8)
+                self.found_free = np.zeros_like(self.known)
+            known, found = self.known, self.found_free
+            byte = (kernel * known.shape[1] + i) * known.shape[2] + (j >> 3)
+            bit = (np.uint8(1) << (7 - (j & 7)).astype(np.uint8)).astype(np.uint8)
+            was_known = (known.reshape(-1)[byte] & bit) != 0
+            free = (found.reshape(-1)[byte] & bit) != 0
+            new = np.flatnonzero(~was_known)
+            if new.size:
+                occupied = occupied_at(
+                    self.prefix, self.runs, self.starts, kernel[new], i[new], j[new]
+                )
+                free[new] = ~occupied
+                np.bitwise_or.at(known.reshape(-1), byte[new], bit[new])
+                np.bitwise_or.at(found.reshape(-1), byte[new][~occupied], bit[new][~occupied])
+        return free
 
     def __getstate__(self) -> dict[str, object]:
         state = dict(self.__dict__)
         state.pop("_lock")
+        state["known"] = state["found_free"] = None  # the answers are recomputed
         return state
 
     def __setstate__(self, state: dict[str, object]) -> None:

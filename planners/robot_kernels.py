@@ -348,6 +348,9 @@ def _half_turn_symmetric(th: FloatArray) -> bool:
     )
 
 
+#: Cells (orientations x window cells) rasterised per call when jobs are batched.
+_BATCH_CELLS = 2_000_000
+
 #: A polygon to draw: (part index, grasp-segment index or -1 for the part itself, (k, 2)
 #: polygon in the robot frame, dilation m).
 _Job = tuple[int, int, FloatArray, float]
@@ -418,28 +421,56 @@ def _draw_polygons(
     mdraw = th_draw.size
     stride_m = nb * size * size
 
-    def draw(loc: FloatArray, dil: float) -> IntArray:
+    # every job's polygon at every orientation and its window (first cell, side)
+    prepared = []
+    for n, (_, _, loc, dil) in enumerate(items):
         polys = np.einsum("kd,med->mke", loc, rots)  # (M', k, 2)
         lo = np.floor((polys.min(axis=1) - dil - kgrid.origin_m[0]) / r).astype(np.int64) - 1
         hi = np.ceil((polys.max(axis=1) + dil - kgrid.origin_m[0]) / r).astype(np.int64) + 1
         w = int(min(size, (hi - lo).max() + 1))
-        first = np.clip(lo, 0, size - w)
-        win = rasterise_convex_batch(polys, kgrid, dilate_m=dil, windows=(first, (w, w)))
-        m, wi, wj = np.nonzero(win)
-        i = first[m, 0] + wi
-        j = first[m, 1] + wj
-        cells = m * stride_m + i * size + j
-        if not mirror:
-            return cells
-        back = (m + mdraw) * stride_m + (size - 1 - i) * size + (size - 1 - j)
-        return np.concatenate([cells, back])
+        prepared.append((polys.shape[1], dil, w, n, polys, lo))
+    # batches of jobs with the same vertex count and dilation, similar windows: one
+    # rasterisation each (a window larger than a polygon's marks the same cells)
+    prepared.sort(key=lambda q: (q[0], q[1], q[2]))
+    batches: list[list[tuple[int, float, int, int, FloatArray, IntArray]]] = []
+    for q in prepared:
+        last = batches[-1] if batches else None
+        if (
+            last is not None
+            and last[0][:2] == q[:2]
+            and q[2] <= 1.15 * last[0][2]
+            and (len(last) + 1) * mdraw * q[2] ** 2 <= _BATCH_CELLS
+        ):
+            last.append(q)
+        else:
+            batches.append([q])
+
+    def draw(batch: list[tuple[int, float, int, int, FloatArray, IntArray]]) -> list[IntArray]:
+        w = max(q[2] for q in batch)
+        polys = np.concatenate([q[4] for q in batch])  # (n M', k, 2)
+        first = np.clip(np.concatenate([q[5] for q in batch]), 0, size - w)
+        win = rasterise_convex_batch(polys, kgrid, dilate_m=batch[0][1], windows=(first, (w, w)))
+        out = []
+        for n in range(len(batch)):
+            part = slice(n * mdraw, (n + 1) * mdraw)
+            m, wi, wj = np.nonzero(win[part])
+            i = first[part][m, 0] + wi
+            j = first[part][m, 1] + wj
+            cells = m * stride_m + i * size + j
+            if mirror:
+                back = (m + mdraw) * stride_m + (size - 1 - i) * size + (size - 1 - j)
+                cells = np.concatenate([cells, back])
+            out.append(cells)
+        return out
 
     drawn: dict[tuple[int, int], IntArray] = {}
-    threads = max(1, len(os.sched_getaffinity(0)))
+    threads = max(1, min(len(batches), len(os.sched_getaffinity(0))))
     with ThreadPoolExecutor(max_workers=threads) as pool:
-        futures = [pool.submit(draw, loc, dil) for _, _, loc, dil in items]
-        for (u, n_s, _, _), f in zip(items, futures, strict=True):
-            drawn[(u, n_s)] = f.result()
+        futures = [pool.submit(draw, batch) for batch in batches]
+        for batch, f in zip(batches, futures, strict=True):
+            for q, cells in zip(batch, f.result(), strict=True):
+                u, n_s = items[q[3]][:2]
+                drawn[(u, n_s)] = cells
     return drawn
 
 
