@@ -168,15 +168,20 @@ def _occupied_rows(
 def _or_shifted(
     o: NDArray[np.uint64], d: NDArray[np.uint64], shift: int, i0: int, i1: int, sh: int
 ) -> None:
-    """``o[i] |= (d >> sh)[shift + i]`` for i in [i0, i1), d read as one bit string."""
+    """``o[i] |= (d >> sh)[shift + i]`` for i in [i0, i1), d read as one bit string.
+    (Loops over slices from 0: indices the compiler knows are not negative vectorise.)"""
+    n = i1 - i0
+    ov = o[i0:i1]
     if sh == 0:
-        for i in range(i0, i1):
-            o[i] |= d[shift + i]
+        dv = d[shift + i0 : shift + i1]
+        for k in range(n):
+            ov[k] |= dv[k]
     else:
         lo = np.uint64(sh)
         hi = np.uint64(64 - sh)
-        for i in range(i0, i1):
-            o[i] |= (d[shift + i] >> lo) | (d[shift + i + 1] << hi)
+        dv = d[shift + i0 : shift + i1 + 1]
+        for k in range(n):
+            ov[k] |= (dv[k] >> lo) | (dv[k + 1] << hi)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -417,15 +422,16 @@ def _boundary_values(
         cells = n - n0
         if cells == 0:
             continue
-        base = np.empty(cells, dtype=np.int64)
+        # unsigned indices from 0: no check for negative indices in the inner loop
+        base = np.empty(cells, dtype=np.uint64)
         for q in range(cells):
-            base[q] = out_i[n0 + q] * row_length + out_j[n0 + q]
+            base[q] = np.uint64(out_i[n0 + q] * row_length + out_j[n0 + q])
         acc = np.zeros(cells, dtype=np.int64)
         for t in range(tap_starts[s], tap_starts[s + 1]):
-            o = offsets[t]
+            pv = prefix[offsets[t] :]
             cf = coefs[t]
             for q in range(cells):
-                acc[q] += cf * np.int64(prefix[base[q] + o])
+                acc[q] += cf * np.int64(pv[base[q]])
         out_v[n0:n] = acc
 
 
