@@ -16,9 +16,10 @@ fresh process that imports the package, loads the scene and calls ``plan_scene``
   grasp synthesis;
 * ``import``: seconds to import the package and its planner.
 
-Each column is a median of ``--repeat`` fresh processes (wall seconds, and CPU seconds of
-the plan: ``time.process_time``, every thread), with the ratio to the baseline; runs
-alternate between the set-ups. ``--random N`` then plans ``random:0`` … ``random:N-1``
+Each row says what its process starts with; each column is a median of ``--repeat`` fresh
+processes (wall seconds, and CPU seconds of the plan: ``time.process_time``, every thread;
+on a busy machine the wall time of a process is its CPU time stretched by the other work),
+with the ratio to the baseline; runs alternate between the set-ups. ``--random N`` then plans ``random:0`` … ``random:N-1``
 once each in one process per tree (the first plan of each scene; kernels are reused across
 scenes in memory) and prints the median and 95th percentile.
 """
@@ -53,11 +54,12 @@ for name in names:
     t, c = time.perf_counter(), time.process_time()
     plan = plan_scene(scene)
     cold, cold_cpu = time.perf_counter() - t, time.process_time() - c
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     plan_scene(scene) if len(names) == 1 else None
-    warm = time.perf_counter() - t
+    warm, warm_cpu = time.perf_counter() - t, time.process_time() - c
     out["plans"].append(
-        {"scene": name, "cold": cold, "cold_cpu": cold_cpu, "warm": warm, "found": plan.found}
+        {"scene": name, "cold": cold, "cold_cpu": cold_cpu, "warm": warm, "warm_cpu": warm_cpu,
+         "found": plan.found}
     )
 print(json.dumps(out))
 """
@@ -97,9 +99,12 @@ def main() -> None:
         for tree in trees.values():
             run(tree, [args.scene])  # numba's on-disk machine code, first imports
         run(ROOT, [args.scene], full)  # the disk cache of the scene
-        setups: dict[str, tuple[Path, Path | None]] = {n: (t, None) for n, t in trees.items()}
-        setups["this tree, kernels on disk"] = (ROOT, kernels)
-        setups["this tree, full disk cache"] = (ROOT, full)
+        fresh = "fresh process, no cache"
+        setups: dict[str, tuple[Path, Path | None]] = {
+            f"{n} ({fresh})": (t, None) for n, t in trees.items()
+        }
+        setups["this tree (fresh process, robot kernels on disk)"] = (ROOT, kernels)
+        setups["this tree (fresh process, full disk cache)"] = (ROOT, full)
         rows: dict[str, list[dict]] = {name: [] for name in setups}
         for _ in range(args.repeat):
             for name, (tree, folder) in setups.items():
@@ -108,38 +113,39 @@ def main() -> None:
                     shutil.copytree(full / "kernels", kernels / "kernels")
                 rows[name].append(run(tree, [args.scene], folder))
         print(f"# load average after the runs {os.getloadavg()[0]:.2f}")
-        print("| code | import (s) | cold plan (s) | cold plan CPU (s) | warm plan (s) |")
-        print("|---|---|---|---|---|")
-        med: dict[str, tuple[float, float, float, float]] = {}
+        print(
+            "| code | import wall (s) | cold plan wall (s) | cold plan CPU (s) "
+            "| warm plan wall (s) | warm plan CPU (s) |"
+        )
+        print("|---|---|---|---|---|---|")
+        med: dict[str, tuple[float, ...]] = {}
+        keys = ("cold", "cold_cpu", "warm", "warm_cpu")
         for name, runs in rows.items():
-            med[name] = (
-                statistics.median(r["import"] for r in runs),
-                statistics.median(r["plans"][0]["cold"] for r in runs),
-                statistics.median(r["plans"][0].get("cold_cpu", float("nan")) for r in runs),
-                statistics.median(r["plans"][0]["warm"] for r in runs),
+            med[name] = (statistics.median(r["import"] for r in runs),) + tuple(
+                statistics.median(r["plans"][0].get(k, float("nan")) for r in runs) for k in keys
             )
-            print(
-                f"| {name} | {med[name][0]:.2f} | {med[name][1]:.3f} | {med[name][2]:.3f} "
-                f"| {med[name][3]:.3f} |"
-            )
-        base = med[f"baseline {args.baseline}"]
+            print(f"| {name} | " + " | ".join(f"{v:.3f}" for v in med[name]) + " |")
+        base = med[f"baseline {args.baseline} ({fresh})"]
         for name in list(setups)[1:]:
             ratios = " | ".join(f"{m / b:.2f}x" for m, b in zip(med[name], base, strict=True))
             print(f"| ratio {name} / baseline | {ratios} |")
         if args.random:
             names = [f"random:{k}" for k in range(args.random)]
             print(f"\nrandom:0 … random:{args.random - 1}, first plan of each scene, one process")
-            print("| code | median (s) | p95 (s) | found |")
-            print("|---|---|---|---|")
+            print("| code | median (s) | p95 (s) | median CPU (s) | p95 CPU (s) | found |")
+            print("|---|---|---|---|---|---|")
             for name, tree in trees.items():
                 plans = run(tree, names)["plans"]
                 cold = [p["cold"] for p in plans]
+                cpu = [p.get("cold_cpu", float("nan")) for p in plans]
                 found = sum(p["found"] for p in plans)
                 print(
                     f"| {name} | {statistics.median(cold):.3f} | {pct(cold, 0.95):.3f} "
+                    f"| {statistics.median(cpu):.3f} | {pct(cpu, 0.95):.3f} "
                     f"| {found}/{len(plans)} |",
                     flush=True,
                 )
+            print(f"# load average at the end {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":
