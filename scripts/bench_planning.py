@@ -31,6 +31,7 @@ extra (``pip install ".[bench]"``); without it only the project's planner runs.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import math
 import multiprocessing
 import os
@@ -38,6 +39,8 @@ import statistics
 import sys
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -303,8 +306,50 @@ def scene_results(
     return out
 
 
-def _scene_job(job: tuple[str, Sequence[str], float, float, int]) -> list[LegResult]:
+Job = tuple[str, Sequence[str], float, float, int]
+
+
+def _scene_job(job: Job) -> list[LegResult]:
+    faulthandler.enable()  # a crash inside OMPL prints the Python stack before the process dies
     return scene_results(*job)
+
+
+def _in_fresh_process(job: Job) -> list[LegResult] | None:
+    """``scene_results(*job)`` in a fresh spawned process; None when the process dies."""
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as ex:
+        try:
+            return ex.submit(_scene_job, job).result()
+        except BrokenProcessPool:
+            return None
+
+
+def run_scene(job: Job, attempts: int = 3) -> tuple[list[LegResult], int]:
+    """The legs of one scene, each scene in its own process, and the number of processes
+    that died on the way. OMPL 2.0.1 ends a process by a segmentation fault on rare
+    queries (not repeatably: its time limits are CPU seconds), so a scene whose process
+    dies is run again, up to ``attempts`` times; after that each OMPL planner runs in its
+    own process, and one that still dies counts as failing the scene's queries."""
+    crashes = 0
+    for _ in range(attempts):
+        rows = _in_fresh_process(job)
+        if rows is not None:
+            return rows, crashes
+        crashes += 1
+    name, kinds, ompl_time_s, rrtstar_time_s, seed = job
+    base = _in_fresh_process((name, [], ompl_time_s, rrtstar_time_s, seed))
+    if base is None:
+        raise RuntimeError(f"{name}: the project's planner alone ended its process")
+    merged = [dict(r.answers) for r in base]
+    for kind in kinds:
+        rows = None
+        for _ in range(attempts):
+            rows = _in_fresh_process((name, [kind], ompl_time_s, rrtstar_time_s, seed))
+            if rows is not None:
+                break
+            crashes += 1
+        for i, answers in enumerate(merged):
+            answers[kind] = rows[i].answers[kind] if rows else (False, math.nan, math.inf)
+    return [LegResult(r.scene, r.leg, a) for r, a in zip(base, merged, strict=True)], crashes
 
 
 def main() -> None:
@@ -350,28 +395,28 @@ def main() -> None:
     jobs = [(n, kinds, args.ompl_time, args.rrtstar_time, 1 + k) for k, n in enumerate(names)]
     legs: list[LegResult] = []
     not_run = 0
-    ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(args.workers, maxtasksperchild=1) as pool:
-        for done, rows in enumerate(pool.imap(_scene_job, jobs)):
-            if time.perf_counter() - t_begin > args.budget_s:
-                not_run = len(names) - done
-                break
-            for r in rows:
-                legs.append(r)
-                row = "  ".join(
-                    f"{k} {r.answers[k][2]:7.2f}" if r.answers[k][0] else f"{k}    fail"
-                    for k in keys
-                )
-                print(f"{r.scene:>12} {r.leg:8} {row}", flush=True)
-        if not_run:
-            pool.terminate()
-        else:
-            pool.close()
-        pool.join()
+    crashes = 0
+    pool = ThreadPoolExecutor(args.workers)
+    futures = [pool.submit(run_scene, job) for job in jobs]
+    for done, fut in enumerate(futures):
+        if time.perf_counter() - t_begin > args.budget_s:
+            not_run = len(names) - done
+            break
+        rows, died = fut.result()
+        crashes += died
+        for r in rows:
+            legs.append(r)
+            row = "  ".join(
+                f"{k} {r.answers[k][2]:7.2f}" if r.answers[k][0] else f"{k}    fail" for k in keys
+            )
+            print(f"{r.scene:>12} {r.leg:8} {row}", flush=True)
+    pool.shutdown(wait=not_run == 0, cancel_futures=True)
     best = [min((r.answers[k][2] for k in keys), default=math.inf) for r in legs]
     solvable = [i for i, b in enumerate(best) if math.isfinite(b)]
     print()
     print(f"{len(legs)} queries on {len(names) - not_run} scenes ({not_run} not run: budget)")
+    if crashes:
+        print(f"{crashes} scene processes died inside OMPL and were run again")
     print(
         f"{'planner':<22}{'solved':>10}{'median s':>10}{'median len/best':>17}{'total len/best':>16}"
     )
