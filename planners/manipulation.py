@@ -153,7 +153,12 @@ class PlannerConfig:
     detour_ratio : a chosen leg whose free curve is longer than this factor times the
         obstacle-free shortest curve between its ends is also searched (the search and its
         shortcut pass, within the phase's budget), and the cheaper of the two is driven
-        (``inf``: never).
+        (``inf``: never). That search prices what the legs are compared by (length, and
+        ``cusp_cost_m`` per change of direction; no extra cost for reversing or steering),
+        its heuristic unweighted (a lower bound of that cost), so the first path it finds
+        is the cheapest at its resolution unless an analytic expansion closed it early;
+        it goes on for ``detour_improve_expansions`` more expansions, or until no open
+        node can beat the best path.
     tabulate_all : also check every remaining curve of every grasp (and the transfers of
         one grasp per grasp group) after the plan is found, as in tables 5.2/5.3; the plan
         is the same.
@@ -175,6 +180,7 @@ class PlannerConfig:
     shortcut_curves: int = 60
     shortcut_keep_m: float = 1.5
     detour_ratio: float = 1.05
+    detour_improve_expansions: int = 1_000
     tabulate_all: bool = False
     trial_pose_stride: int = 4
 
@@ -187,6 +193,11 @@ class PlannerConfig:
             raise ValueError(
                 "PlannerConfig.search_budget_expansions must be >= 1, "
                 f"got {self.search_budget_expansions!r}"
+            )
+        if self.detour_improve_expansions < 0:
+            raise ValueError(
+                "PlannerConfig.detour_improve_expansions must be >= 0, "
+                f"got {self.detour_improve_expansions!r}"
             )
         for name in ("curve_step_m", "straight_step_m"):
             v = getattr(self, name)
@@ -527,6 +538,11 @@ def improve_by_search(
         cfg.search,
         reverse="reeds_shepp" in cfg.families,
         max_expansions=min(cfg.search.max_expansions, max_expansions),
+        reverse_cost=1.0,
+        switch_cost_m=cfg.cusp_cost_m,
+        steer_cost=0.0,
+        heuristic_weight=1.0,
+        improve_expansions=cfg.detour_improve_expansions,
     )
     result = hybrid_astar(start, [goal], radius_m, bounds, fn, scfg)
     if not result.found:
