@@ -481,13 +481,23 @@ def shortcut(
             if used >= budget:
                 break
             j = joints[j_pos]
-            leg_cost = float(s[j] - s[i]) + cfg.cusp_cost_m * count_cusps(dirs[i:j])
+            # the changes of direction where the stretch joins what comes before (as driven
+            # so far) and after it count too: a curve that starts or ends the other way
+            # than its neighbours adds a cusp there
+            before = out_dirs[-1][-1:] if out_dirs else dirs[:0]
+            after = dirs[j : j + 1] if j < n - 1 else dirs[:0]
+            leg_cost = float(s[j] - s[i]) + cfg.cusp_cost_m * count_cusps(
+                np.concatenate([before, dirs[i:j], after])
+            )
             q0, q1 = as_pose(poses[i]), as_pose(poses[j])
             for _family, path in curve_candidates(q0, q1, radius_m, families)[:2]:
                 if path.length + cfg.cusp_cost_m * path.n_cusps >= leg_cost - 1e-6:
                     continue
                 used += 1
                 samples, sdirs = path.sample_with_direction(cfg.curve_step_m)
+                joined = np.concatenate([before, sdirs[:-1].astype(np.int8), after])
+                if path.length + cfg.cusp_cost_m * count_cusps(joined) >= leg_cost - 1e-6:
+                    continue
                 if first_collision(fn, samples) is None:
                     out_poses.append(samples[1:])
                     out_dirs.append(sdirs[:-1].astype(np.int8))
