@@ -43,6 +43,7 @@ from forklift_env.scene_planning import (
 from planners.box_collision import BoxCollisionTest
 from planners.geometry import Solid
 from planners.manipulation import (
+    Leg,
     curve_candidates,
     first_collision,
     placement_poses,
@@ -99,16 +100,6 @@ class NoPlanError(ValueError):
     """The planner finds no plan for a task from a state; the message says why."""
 
 
-@dataclass(frozen=True)
-class Leg:
-    """A driven path: (k, 3) poses, (k,) directions, its length (m) and word."""
-
-    poses: FloatArray
-    directions: NDArray[np.int8]
-    length_m: float
-    word: str
-
-
 def find_leg(
     start: Sequence[float],
     goals: Sequence[Sequence[float]],
@@ -129,7 +120,7 @@ def find_leg(
     for _, _, gi, path in merged:
         poses, dirs = path.sample_with_direction(CURVE_STEP_M)
         if first_collision(collision_fn, poses) is None:
-            return Leg(poses, dirs.astype(np.int8), path.length, path.word), gi
+            return Leg(poses, dirs.astype(np.int8), path.length, path.word, gi), gi
     if not search:
         return None
     result = hybrid_astar(
@@ -137,7 +128,13 @@ def find_leg(
     )
     if not result.found:
         return None
-    leg = Leg(result.poses, result.directions.astype(np.int8), result.length_m, "search")
+    leg = Leg(
+        result.poses,
+        result.directions.astype(np.int8),
+        result.length_m,
+        "search",
+        int(result.goal_index),
+    )
     return leg, int(result.goal_index)
 
 

@@ -395,8 +395,11 @@ class _Run:
 
 
 @dataclass(frozen=True)
-class _Leg:
-    """A chosen transit or transfer: sampled poses, directions, length and word."""
+class Leg:
+    """A driven path between two poses: sampled poses (k, 3) (m, m, rad), the motion
+    direction leaving each pose (k,) (+1 forward, -1 reverse; the last repeats), its
+    length (m), its word (a curve's, or ``"search"``) and the index of the goal it ends
+    at (among the goals it was planned to)."""
 
     poses: FloatArray
     directions: NDArray[np.int8]
@@ -420,11 +423,11 @@ def count_cusps(directions: NDArray[np.int8]) -> int:
     return int(np.count_nonzero(moving[1:] != moving[:-1])) if moving.size > 1 else 0
 
 
-def _leg_from_search(result: SearchResult) -> _Leg:
-    return _Leg(result.poses, result.directions, result.length_m, "search", result.goal_index)
+def _leg_from_search(result: SearchResult) -> Leg:
+    return Leg(result.poses, result.directions, result.length_m, "search", result.goal_index)
 
 
-def _searched_leg(run: _Run, result: SearchResult, fn: CollisionFn) -> _Leg:
+def _searched_leg(run: _Run, result: SearchResult, fn: CollisionFn) -> Leg:
     """The leg of a search result, shortened by ``shortcut``."""
     return shortcut(_leg_from_search(result), fn, run.task.turn_radius_m, run.cfg.families, run.cfg)
 
@@ -436,12 +439,12 @@ def _path_length(poses: FloatArray) -> FloatArray:
 
 
 def shortcut(
-    leg: _Leg,
+    leg: Leg,
     fn: CollisionFn,
     radius_m: float,
     families: Sequence[str],
     cfg: PlannerConfig,
-) -> _Leg:
+) -> Leg:
     """Shorten a sampled leg: from each kept pose, the farthest later pose that a free curve
     reaches at less cost (length + cusp cost) than the stretch it replaces, greedily from
     the start; at most ``cfg.shortcut_curves`` curves are checked. Returns the new leg (or
@@ -521,17 +524,17 @@ def shortcut(
     moving = np.concatenate(out_dirs).astype(np.int8)
     new_dirs = np.concatenate([moving, moving[-1:]]).astype(np.int8)
     # the stretches kept are measured by their chords (0.05 m samples: within 1e-4)
-    return _Leg(new_poses, new_dirs, length, leg.word, leg.goal_index)
+    return Leg(new_poses, new_dirs, length, leg.word, leg.goal_index)
 
 
 def improve_by_search(
-    leg: _Leg,
+    leg: Leg,
     fn: CollisionFn,
     radius_m: float,
     bounds: Sequence[float],
     cfg: PlannerConfig,
     max_expansions: int,
-) -> tuple[_Leg, SearchResult | None]:
+) -> tuple[Leg, SearchResult | None]:
     """``leg`` (a free curve), or a searched and shortcut path between its ends where that
     costs less (length + cusp cost). The search runs only where the curve is longer than
     ``cfg.detour_ratio`` times the obstacle-free shortest curve between the ends (a way
@@ -558,7 +561,7 @@ def improve_by_search(
     if not result.found:
         return leg, result
     searched = shortcut(
-        _Leg(result.poses, result.directions, result.length_m, "search", leg.goal_index),
+        Leg(result.poses, result.directions, result.length_m, "search", leg.goal_index),
         fn,
         radius_m,
         cfg.families,
@@ -569,7 +572,7 @@ def improve_by_search(
     return leg, result
 
 
-def _improved(run: _Run, phase: str, gi: int, leg: _Leg, fn: CollisionFn) -> _Leg:
+def _improved(run: _Run, phase: str, gi: int, leg: Leg, fn: CollisionFn) -> Leg:
     """``improve_by_search`` within the phase's search budget, the search recorded."""
     left = run.cfg.search_budget_expansions - run.search_used.get(phase, 0)
     out, result = improve_by_search(leg, fn, run.task.turn_radius_m, run.task.bounds, run.cfg, left)
@@ -643,7 +646,7 @@ def _curves(
     goal_ids: Sequence[int],
     fn: CollisionFn,
     exhaustive: bool,
-) -> _Leg | None:
+) -> Leg | None:
     """Check the candidate curves from ``start`` to any of ``goals`` shortest first; return
     the free one of least cost (length + ``cusp_cost_m`` per cusp): curves are checked
     until the next is longer than the cheapest free one found (all of them are checked
@@ -656,7 +659,7 @@ def _curves(
         ):
             merged.append((path.length, k, family, path, gid))
     merged.sort(key=lambda m: (round(m[0], 9), m[1]))
-    chosen: _Leg | None = None
+    chosen: Leg | None = None
     best = math.inf
     for _, _, family, path, gid in merged:
         if not exhaustive and path.length >= best:
@@ -666,7 +669,7 @@ def _curves(
         run.record(phase, gi, path.word, family, start, path.q1, path.length, poses, hit)
         cost = path.length + cfg.cusp_cost_m * path.n_cusps
         if hit is None and cost < best:
-            chosen = _Leg(poses, dirs.astype(np.int8), path.length, path.word, gid)
+            chosen = Leg(poses, dirs.astype(np.int8), path.length, path.word, gid)
             best = cost
     return chosen
 
@@ -785,7 +788,7 @@ def _placements(run: _Run, gi: int) -> list[_Placement]:
 
 def _transfer(
     run: _Run, gi: int, exhaustive: bool, use_curves: bool = True, use_search: bool = False
-) -> tuple[_Leg, _Placement, Pose] | None:
+) -> tuple[Leg, _Placement, Pose] | None:
     """The transfer from grasp ``gi``: (leg, placement, pallet pose in the truck) or None.
     The placements (lowering and reverse-out) are checked first (once per grasp); then the
     curves (``use_curves``) and the fallback search (``use_search``) to them."""
@@ -813,10 +816,10 @@ def _transfer(
 def _assemble(
     run: _Run,
     gi: int,
-    transit: _Leg,
+    transit: Leg,
     insert_poses: FloatArray,
     standoff: float,
-    transfer: tuple[_Leg, _Placement, Pose],
+    transfer: tuple[Leg, _Placement, Pose],
 ) -> Plan:
     t = run.task
     g = run.grasps[gi]
@@ -929,7 +932,7 @@ def _phase(run: _Run, name: str) -> Iterator[None]:
     )
 
 
-_Reached = tuple[int, "_Leg", FloatArray, float]
+_Reached = tuple[int, "Leg", FloatArray, float]
 
 
 def _plan_with_curves(run: _Run) -> tuple[Plan | None, list[_Reached]]:
@@ -939,7 +942,7 @@ def _plan_with_curves(run: _Run) -> tuple[Plan | None, list[_Reached]]:
     cusp cost of both legs) wins. The grasps reached are returned for the fallback search."""
     cfg = run.cfg
     reached: list[_Reached] = []
-    complete: list[tuple[float, int, _Leg, FloatArray, float, tuple[_Leg, _Placement, Pose]]] = []
+    complete: list[tuple[float, int, Leg, FloatArray, float, tuple[Leg, _Placement, Pose]]] = []
     for gi in range(len(run.grasps)):
         if len(complete) >= cfg.compare_grasps:
             break

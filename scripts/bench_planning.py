@@ -53,8 +53,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from forklift_env import load_scene  # noqa: E402
 from forklift_env.scene_planning import SceneSpaces, manipulation_task, plan_scene  # noqa: E402
 from planners.manipulation import (  # noqa: E402
+    Leg,
     PlannerConfig,
-    _Leg,
     curve_candidates,
     first_collision,
     improve_by_search,
@@ -136,7 +136,7 @@ def recheck(q: Query, poses: FloatArray) -> bool:
 
 def project_planner(q: Query, cfg: PlannerConfig) -> Answer:
     t0 = time.perf_counter()
-    best: _Leg | None = None
+    best: Leg | None = None
     best_cost = math.inf
     for _family, path in curve_candidates(q.start, q.goal, q.radius_m, cfg.families):
         if path.length >= best_cost:
@@ -144,12 +144,12 @@ def project_planner(q: Query, cfg: PlannerConfig) -> Answer:
         poses, dirs = path.sample_with_direction(cfg.curve_step_m)
         cost = path.length + cfg.cusp_cost_m * path.n_cusps
         if first_collision(q.fn, poses) is None and cost < best_cost:
-            best = _Leg(poses, dirs.astype(np.int8), path.length, path.word, 0)
+            best = Leg(poses, dirs.astype(np.int8), path.length, path.word, 0)
             best_cost = cost
     if best is None and cfg.search is not None:
         r = hybrid_astar(q.start, [q.goal], q.radius_m, q.bounds, q.fn, cfg.search)
         if r.found:
-            leg = _Leg(r.poses, r.directions, r.length_m, "search", 0)
+            leg = Leg(r.poses, r.directions, r.length_m, "search", 0)
             best = shortcut(leg, q.fn, q.radius_m, cfg.families, cfg)
     elif best is not None:
         best, _ = improve_by_search(

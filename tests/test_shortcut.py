@@ -13,13 +13,13 @@ import numpy as np
 import pytest
 
 from planners import reeds_shepp
-from planners.manipulation import PlannerConfig, _Leg, count_cusps, shortcut
+from planners.manipulation import Leg, PlannerConfig, count_cusps, shortcut
 
 RADIUS_M = 1.8
 CFG = PlannerConfig()
 
 
-def _chain(rng: np.random.Generator, n_curves: int) -> _Leg:
+def _chain(rng: np.random.Generator, n_curves: int) -> Leg:
     """A leg through ``n_curves + 1`` random poses, each pair joined by the shortest
     Reeds–Shepp curve, sampled at the planner's curve step."""
     poses = [np.array([0.0, 0.0, 0.0])]
@@ -39,10 +39,10 @@ def _chain(rng: np.random.Generator, n_curves: int) -> _Leg:
         length += path.length
         q = (float(samples[-1, 0]), float(samples[-1, 1]), float(samples[-1, 2]))
     moving = np.concatenate(dirs)
-    return _Leg(np.vstack(poses), np.concatenate([moving, moving[-1:]]), length, "search", 0)
+    return Leg(np.vstack(poses), np.concatenate([moving, moving[-1:]]), length, "search", 0)
 
 
-def _driven_cost(leg: _Leg) -> float:
+def _driven_cost(leg: Leg) -> float:
     """Length from the samples (chords) + cusp cost from the directions: what is driven."""
     chords = float(np.hypot(*np.diff(leg.poses[:, :2], axis=0).T).sum())
     return chords + CFG.cusp_cost_m * count_cusps(leg.directions)
