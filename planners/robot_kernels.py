@@ -173,13 +173,15 @@ class RobotKernels:
         return float((occ_n + (float(top) - 1.0) * fa_n).sum(axis=2).max())
 
     def union_connected(self) -> bool:
-        """True when, for every spread and orientation, the union over bands is 8-connected."""
-        for p in range(self.occupancy.shape[0]):
-            for m in range(self.occupancy.shape[1]):
-                u = self.occupancy[p, m].any(axis=0)
-                if u.any() and ndimage.label(u, structure=EIGHT)[1] != 1:
-                    return False
-        return True
+        """True when, for every spread and orientation, the union over bands is 8-connected.
+
+        One labelling of the whole (P, M, K, K) stack, 8-connected within a slice only: the
+        components are as many as the non-empty slices iff each of those has one."""
+        union = self.occupancy.any(axis=2)  # (P, M, K, K)
+        structure = np.zeros((3, 3, 3, 3), dtype=bool)
+        structure[1, 1] = EIGHT
+        count = ndimage.label(union, structure=structure)[1]
+        return int(count) == int(union.any(axis=(2, 3)).sum())
 
 
 def _draw_part(
