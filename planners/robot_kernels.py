@@ -177,7 +177,7 @@ class RobotKernels:
 
         One labelling of the whole (P, M, K, K) stack, 8-connected within a slice only: the
         components are as many as the non-empty slices iff each of those has one."""
-        union = self.occupancy.any(axis=2)  # (P, M, K, K)
+        union: BoolArray = np.asarray(self.occupancy.any(axis=2), dtype=bool)  # (P, M, K, K)
         structure = np.zeros((3, 3, 3, 3), dtype=bool)
         structure[1, 1] = EIGHT
         count = ndimage.label(union, structure=structure)[1]
