@@ -54,3 +54,23 @@ def test_hard_scene_is_delivered(
     assert not any(t.feasible for t in plan.trials(leg)), f"a single {leg} curve is free"
     if reverses:
         assert (segment.directions < 0).any() and (segment.directions > 0).any()
+
+
+def test_a_goal_in_a_closed_room_is_reported_at_once(tmp_path: Path) -> None:
+    """Infeasible, and known to be at once: the transfer search ends ``exhausted`` before
+    its first expansion (nothing connects the grasp to the room in 2-D), where a search
+    without that check would spend its whole budget."""
+    from forklift_env import load_scene
+
+    plan = planning.plan_scene(load_scene(str(SCENES / "closed_room.yaml")))
+    assert not plan.found and plan.reason == "no_transfer"
+    searches = plan.trials("transfer_search")
+    assert searches and all(t.note.startswith("exhausted: 0 expansions") for t in searches)
+    assert any(t.feasible for t in plan.trials("transit"))
+    # the room is not too small for the task: with a 1.9 m door in its east wall it plans
+    text = (SCENES / "closed_room.yaml").read_text()
+    wall = "start: [-1.0, -2.0], end: [-1.0, 5.8]"
+    assert wall in text
+    door = tmp_path / "door.yaml"
+    door.write_text(text.replace(wall, "start: [-1.0, -2.0], end: [-1.0, 3.9]"))
+    assert planning.plan_scene(load_scene(str(door))).found
