@@ -114,12 +114,18 @@ def random_steps(
     env.reset(seed=seed)
     seen: list[Any] = []
     step, keep = (env.step if wrapped else env.unwrapped.step), seen.append
+    # without the wrappers the episodes end at the same time limit (counted here)
+    limit = steps + 1 if wrapped or env.spec is None else env.spec.max_episode_steps
+    assert limit is not None
+    count = 0
     t0 = time.process_time()
     for a in actions:
         obs, _, terminated, truncated, _ = step(a)
         keep(obs)
-        if terminated or truncated:
+        count += 1
+        if terminated or truncated or count >= limit:
             env.reset()
+            count = 0
     rate = steps / (time.process_time() - t0)
     anchor = raw_pybullet_steps(env, visited(seen))
     env.close()
@@ -186,15 +192,17 @@ def measure(steps: int) -> dict[str, list[float]]:
     rows["raw pybullet loop, thesis, uniform poses over the floor, steps/s"] = [floor_steps(steps)]
     for scene in ("thesis", "loading"):
         rate, anchor, n = planner_steps(scene)
-        rows[f"env.step, planner agent, {scene} ({n} steps)"] = [rate, anchor]
+        rows[f"env.step, planner agent, {scene}"] = [rate, anchor]
+        rows[f"steps of the planner agent's delivery, {scene}"] = [float(n)]
     rows["reset, fixed scene (thesis), ms"] = [reset_ms("thesis", 200)]
     rows["reset, new random scene, ms"] = [reset_ms(None, 5)]
     from forklift_env.episode import run_episode
 
     t0 = time.process_time()
     result = run_episode("thesis", 0)
-    name = f"planner episode, thesis ({result['steps']} steps, delivered {result['delivered']}), s"
-    rows[name] = [time.process_time() - t0]
+    rows["planner episode, thesis, s"] = [time.process_time() - t0]
+    delivered = float(result["steps"]) if result["delivered"] else 0.0
+    rows["steps of the planner episode, thesis (0: not delivered)"] = [delivered]
     return rows
 
 
@@ -270,6 +278,8 @@ def main() -> None:
                 f"| {values[0] / base[0]:.2f}x | {base[0] / base[1]:.2f}x "
                 f"| {values[0] / values[1]:.2f}x |"
             )
+        elif base is not None and name.startswith("steps of"):
+            print(f"| {name.ljust(width)} | {base[0]:.0f} | {values[0]:.0f} | - | - | - |")
         elif base is not None and name.endswith("steps/s"):
             print(
                 f"| {name.ljust(width)} | {base[0]:,.0f} /s | {values[0]:,.0f} /s "
