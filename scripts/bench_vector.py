@@ -8,7 +8,9 @@ Rows (random actions, seeded; the same total number of env steps for every row):
 * ``one env``: ``gym.make`` and a plain ``step`` loop in this process (the anchor);
 * ``AsyncVectorEnv, W workers``: gymnasium's, one env per worker process;
 * ``BatchedVectorEnv, W workers x E envs``: blocks of envs stepped per message (one row
-  per total in ``--envs``).
+  per total in ``--envs``);
+* a worker's block of the largest E envs stepped in this process (what the workers do
+  without the messages and the waits between them; its CPU in the main-process column).
 
 Wall time (the point is parallelism); the CPU time of the main process and of the worker
 processes per env-step says where it goes, and env-steps per CPU-second (all processes
@@ -30,6 +32,7 @@ from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.vector.utils import batch_space
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -89,6 +92,27 @@ def vector(make: Callable[[], gym.vector.VectorEnv], steps: int) -> Row:
     return env_steps / elapsed, parent, workers
 
 
+def block_here(scene: str, steps: int, envs: int) -> Row:
+    """A worker's block of ``envs`` envs (``forklift_env.vector._Block``) stepped in this
+    process: the workers' stepping and batching without messages or waits."""
+    from forklift_env.vector import _Block
+
+    block = _Block([gym.make(ENV_ID, scene=scene) for _ in range(envs)])
+    block.reset(list(range(envs)), None)
+    space = batch_space(block.envs[0].action_space, envs)
+    space.seed(0)
+    actions = [space.sample() for _ in range(max(1, steps // envs))]
+    cpu0, t0 = time.process_time(), time.perf_counter()
+    for a in actions:
+        block.step(a)
+    elapsed = time.perf_counter() - t0
+    env_steps = len(actions) * envs
+    cpu = (time.process_time() - cpu0) / env_steps * 1e6
+    for env in block.envs:
+        env.close()
+    return env_steps / elapsed, cpu, 0.0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="thesis")
@@ -113,8 +137,13 @@ def main() -> None:
             lambda: BatchedVectorEnv(ENV_ID, num_envs=e, workers=w, scene=args.scene), args.steps
         )
 
-    for e in (int(v) for v in args.envs.split(",")):
+    totals = [int(v) for v in args.envs.split(",")]
+    for e in totals:
         rows[f"BatchedVectorEnv, {w} workers x {e // w} envs"] = batched(e)
+    largest = max(totals) // w
+    rows[f"a worker's block of {largest} envs stepped in this process, no messages"] = lambda: (
+        block_here(args.scene, args.steps, largest)
+    )
     print(
         f"# {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
         f"gymnasium {gym.__version__}, load average at start {os.getloadavg()[0]:.2f}; "
