@@ -575,6 +575,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self._pallet_goal_cache: tuple[tuple[Pose, bool], NDArray[np.float32]] | None = None
         self._grasps_world: tuple[Pose, list[complex], list[float]] | None = None
         self._bound_m = 1.0
+        self._collision_value = 0.0
         self._state = self._moving_state()
 
     @property
@@ -669,6 +670,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         state = self._state = self._moving_state()
         self._monitor.check_step(state, state, 0.0, 0.0, restart=True)
         self._bound_m = self.step_bound_m
+        self._collision_value = self.collision_reward
         self._update_goal()
         self._stage_m = self._stage_distance()
         self._previous_stage_m = self._stage_m
@@ -1029,13 +1031,14 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         yaw = t.yaw_rad
         here = complex(t.x_m, t.y_m)
         # the position terms are exact: abs of a complex number is C's hypot, as numpy's
-        reach = [abs(g - here) for g in grasps]
-        rough = [
-            r + w * abs(math.remainder(yaw - h, _TAU)) for r, h in zip(reach, gyaw, strict=True)
+        remainder = math.remainder
+        terms = [
+            (r, r + w * abs(remainder(yaw - h, _TAU)), h)
+            for r, h in zip([abs(g - here) for g in grasps], gyaw, strict=True)
         ]
-        bound = min(rough) + _ROUNDING_SLACK_M
+        bound = min([q for _, q, _ in terms]) + _ROUNDING_SLACK_M
         best = math.inf
-        for r, q, h in zip(reach, rough, gyaw, strict=True):
+        for r, q, h in terms:
             if q <= bound:
                 v = yaw - h
                 best = min(best, r + w * abs(float(_arctan2(math.sin(v), math.cos(v)))))
@@ -1190,7 +1193,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             d_before = self._previous_terms.distance_m + float(self._previous_stage_m)
             shaped = -0.5 - 0.5 * (d_now - d_before) / self._bound_m
             reward = min(max(shaped, -1.0), 0.0)
-        return reward + self.collision_reward * (1.0 if collided else 0.0)
+        return reward + self._collision_value * (1.0 if collided else 0.0)
 
     def compute_reward(
         self, achieved_goal: Any, desired_goal: Any, info: Any = None
