@@ -315,7 +315,20 @@ def _separated(
     axes (T,) do not overlap (touching counts as separated)."""
     pr = rx * ax[:, None] + ry * ay[:, None]
     pp = vx * ax[:, None] + vy * ay[:, None]
-    return (pr.max(axis=1) <= pp.min(axis=1)) | (pp.max(axis=1) <= pr.min(axis=1))
+    r_lo, r_hi = _column_extremes(pr)
+    p_lo, p_hi = _column_extremes(pp)
+    return (r_hi <= p_lo) | (p_hi <= r_lo)
+
+
+def _column_extremes(a: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(T,) minimum and maximum of the rows of a (T, n) array, column by column (exact:
+    the same values as ``min``/``max`` along axis 1, faster for a few columns)."""
+    lo = a[:, 0].copy()
+    hi = lo.copy()
+    for k in range(1, a.shape[1]):
+        np.minimum(lo, a[:, k], out=lo)
+        np.maximum(hi, a[:, k], out=hi)
+    return lo, hi
 
 
 def _cross(a: FloatArray, b: FloatArray) -> float:
