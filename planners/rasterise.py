@@ -228,22 +228,30 @@ def rasterise_convex_batch(
     slope = (by - ay) * inv
 
     def crossing(lines: FloatArray) -> tuple[FloatArray, FloatArray]:
-        X = lines[:, None, :]  # (B, 1, L)
-        t = (X - ax) * inv
-        yi = ay + (X - ax) * slope
-        ok = (t >= 0.0) & (t <= 1.0) & ~vertical
-        lo = np.where(ok, yi, np.inf).min(axis=1)
-        hi = np.where(ok, yi, -np.inf).max(axis=1)
-        vert = vertical & (np.abs(X - ax) <= 1e-12)
-        lo = np.minimum(lo, np.where(vert, np.minimum(ay, by), np.inf).min(axis=1))
-        hi = np.maximum(hi, np.where(vert, np.maximum(ay, by), -np.inf).max(axis=1))
+        # edge by edge: (B, L) arrays, extremes taken as they come (min / max are exact)
+        lo = np.full(lines.shape, np.inf)
+        hi = np.full(lines.shape, -np.inf)
+        for e in range(k):
+            d = lines - ax[:, e]  # (B, L)
+            t = d * inv[:, e]
+            yi = ay[:, e] + d * slope[:, e]
+            ok = (t >= 0.0) & (t <= 1.0) & ~vertical[:, e]
+            np.minimum(lo, np.where(ok, yi, np.inf), out=lo)
+            np.maximum(hi, np.where(ok, yi, -np.inf), out=hi)
+            vert = vertical[:, e] & (np.abs(d) <= 1e-12)
+            if vert.any():
+                np.minimum(lo, np.where(vert, np.minimum(ay[:, e], by[:, e]), np.inf), out=lo)
+                np.maximum(hi, np.where(vert, np.maximum(ay[:, e], by[:, e]), -np.inf), out=hi)
         return lo, hi  # (B, L)
 
     lo_a, hi_a = crossing(xa)
     lo_b, hi_b = crossing(xb)
-    inside = (px[:, :, None] >= xa[:, None, :]) & (px[:, :, None] <= xb[:, None, :])
-    lo_v = np.where(inside, py[:, :, None], np.inf).min(axis=1)
-    hi_v = np.where(inside, py[:, :, None], -np.inf).max(axis=1)
+    lo_v = np.full(xa.shape, np.inf)  # the vertices inside each strip
+    hi_v = np.full(xa.shape, -np.inf)
+    for e in range(k):
+        inside = (px[:, e, None] >= xa) & (px[:, e, None] <= xb)
+        np.minimum(lo_v, np.where(inside, py[:, e, None], np.inf), out=lo_v)
+        np.maximum(hi_v, np.where(inside, py[:, e, None], -np.inf), out=hi_v)
     lo = np.minimum(np.minimum(lo_a, lo_b), lo_v)  # (B, nx)
     hi = np.maximum(np.maximum(hi_a, hi_b), hi_v)
     reach = (px.max(axis=1)[:, None] > xa + tol) & (px.min(axis=1)[:, None] < xb - tol)
