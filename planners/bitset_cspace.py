@@ -589,16 +589,18 @@ def boundary_by_sets(
         occ_e = _occupied(e, outside, c, run_list, starts, words, S, win_words, workers)
         occ_t = _occupied(ae > 0, outside, c, run_list, starts, words, S, win_words, workers)
         exact_touch = True
-    # row prefix sums of the padded AE* (int32 while no row sum can overflow it)
+    # row prefix sums of the padded AE* (int32 while no row sum can overflow it, else int64)
     rows, row_length = nx + 2 * c, ny + 2 * c + 1
     top = max(int(ae.max(initial=0)), outside) * (ny + 2 * c)
-    if top >= 2**31:
-        raise ValueError("AE* is too large for 32-bit row sums")
-    padded = np.full((nb, rows, ny + 2 * c), outside, dtype=np.int32)
+    sums_dtype = np.int32 if top < 2**31 else np.int64
+    padded = np.full((nb, rows, ny + 2 * c), outside, dtype=sums_dtype)
     padded[:, c : c + nx, c : c + ny] = ae
-    prefix = np.zeros((nb, rows, row_length), dtype=np.int32)
+    prefix = np.zeros((nb, rows, row_length), dtype=sums_dtype)
     np.cumsum(padded, axis=2, out=prefix[:, :, 1:])
     taps, tap_starts = row_taps(occ, fa_b, v_grasp, levels)
+    # each ACE value is a sum of taps x prefix sums: bounded by sum|tap| x the largest sum
+    if int(np.abs(taps[:, 3]).astype(object).sum()) * top >= 2**63:
+        raise ValueError("AE* and the kernel weights are too large for 64-bit ACE values")
     offsets = (taps[:, 0] * rows + taps[:, 1]) * row_length + taps[:, 2]
     coefs = np.ascontiguousarray(taps[:, 3])
     win = np.array([r0, r1, c0, c1], dtype=np.int64)

@@ -140,10 +140,19 @@ def resolve_mode(scene: SceneBitmaps, kernels: RobotKernels, mode: str | None) -
             raise ValueError(f"mode must be one of {MODES}, got {mode!r}")
         if mode == "border" and not kernels.union_connected():
             raise ValueError("mode='border' needs an 8-connected robot bitmap; use 'pad'")
+        if mode == "border" and not _has_border(scene):
+            raise ValueError(
+                "mode='border' needs a scene with a one-cell obstacle border "
+                "(rasterise_scene(..., border=True)); use 'pad'"
+            )
         return mode
+    return "border" if _has_border(scene) and kernels.union_connected() else "pad"
+
+
+def _has_border(scene: SceneBitmaps) -> bool:
+    """Whether every cell of the grid's outer ring is an obstacle in some band."""
     e: BoolArray = np.asarray(scene.e.any(axis=0), dtype=bool)
-    has_border = bool(e[0, :].all() and e[-1, :].all() and e[:, 0].all() and e[:, -1].all())
-    return "border" if has_border and kernels.union_connected() else "pad"
+    return bool(e[0, :].all() and e[-1, :].all() and e[:, 0].all() and e[:, -1].all())
 
 
 METHODS = ("auto", "fft", "sets")
@@ -172,9 +181,11 @@ def compute_cspace(
     workers : threads (default: every core).
     max_bytes : refuse (ValueError) before allocating if the kept stacks and the working
         spectra would exceed this many bytes.
-    method : "fft" (the thesis's correlation by FFT), "sets" (the free stack by exact bit
-        sets, ``planners.bitset_cspace``: only without ACE and stacks), or "auto" ("sets"
-        where it applies, else "fft"). Both give the same free stack, bit for bit.
+    method : "fft" (the thesis's correlation by FFT), "sets" (exact bit sets,
+        ``planners.bitset_cspace``: the free stack, and with ACE the grasp boundary with its
+        exact values; no stacks), or "auto" ("sets" for a free stack alone, and with ACE
+        once numba is loaded in the process; else "fft"). Both give the same free stack
+        and boundary, bit for bit, in every mode this function accepts.
     runs : ``bitset_cspace.kernel_runs`` of the kernels' occupancy, if already known.
     Returns a ``CSpaceResult`` with the packed free stack and the grasp boundary.
     """

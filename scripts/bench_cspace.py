@@ -18,7 +18,11 @@ by FFT against the bit sets with integer taps (``method="sets"``: the same free 
 grasp boundary, checked) on the three-band N = M = 256 row and on the grasp window, and the
 navigation collision test (``build_cspace``, N = 256 at 0.1 m, M = 256, three bands).
 
-Usage: ``python scripts/bench_cspace.py [--quick] [--repeat R] [--only N,M]``. Times are the
+``--numba-start`` prints only what starting numba costs a fresh process (the reason a cold
+plan keeps the FFT for the grasp window) and the taps per kernel of the bit sets' ACE.
+
+Usage: ``python scripts/bench_cspace.py [--quick] [--repeat R] [--only N,M] [--numba-start]``.
+Times are the
 best of R runs (wall clock and CPU seconds of the process: on a machine shared with other
 work the wall time of the threaded FFT approaches its CPU time).
 """
@@ -294,13 +298,63 @@ def bench_navigation(repeat: int) -> dict[str, float]:
     }
 
 
+def numba_start(repeat: int) -> None:
+    """CPU and wall seconds of importing the bit sets (numba with them) and the first call
+    of a compiled loop (machine code from numba's disk cache) in fresh processes that have
+    numpy loaded already, the median of
+    ``repeat``; then the taps per kernel of the 256-row truck (0.1 m, 3 bands)."""
+    import statistics
+    import subprocess
+
+    probe = (
+        "import time, numpy as np; c, w = time.process_time(), time.perf_counter(); "
+        "from planners.bitset_cspace import kernel_runs; "
+        "kernel_runs(np.ones((1, 1, 3, 3), bool)); "
+        "print(time.process_time() - c, time.perf_counter() - w)"
+    )
+    root = os.path.join(os.path.dirname(os.path.abspath(__file__)), "..")
+    env = dict(os.environ, PYTHONPATH=root)
+    cpu, wall = [], []
+    for _ in range(max(1, repeat) + 1):  # the first run fills numba's disk cache
+        out = subprocess.run(
+            [sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True
+        ).stdout.split()
+        cpu.append(float(out[0]))
+        wall.append(float(out[1]))
+    print(
+        f"numba start in a fresh process with numpy loaded (import of the bit sets and a first "
+        f"compiled call from the disk cache), median of {len(cpu) - 1}: {statistics.median(cpu[1:]):.3f} s CPU, "
+        f"{statistics.median(wall[1:]):.3f} s wall"
+    )
+    from planners.bitset_cspace import row_taps
+
+    r, n = 0.1, 256
+    parts = truck(SPREAD)
+    bands = forklift_bands(parts)
+    kern = robot_kernels(parts, r, orientations(n), (SPREAD,), bands)
+    P, M, nb, K, _ = kern.occupancy.shape
+    shape = (P * M, nb, K, K)
+    taps, starts = row_taps(
+        kern.occupancy.reshape(shape), kern.fa.reshape(shape), kern.v_grasp, kern.fa_levels
+    )
+    per = np.diff(starts)
+    print(
+        f"taps per kernel (truck, 0.1 m, {n} orientations, 3 bands): median "
+        f"{int(np.median(per))}, range {int(per.min())}-{int(per.max())}"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="N = 128, 256 and M = 64, 256 only")
     ap.add_argument("--repeat", type=int, default=3, help="best of R runs (default 3)")
     ap.add_argument("--direct-angles", type=int, default=3, help="orientations timed directly")
     ap.add_argument("--only", help="one row, e.g. 256,256 (N,M); both band set-ups")
+    ap.add_argument("--numba-start", action="store_true", help="numba's start cost only")
     args = ap.parse_args()
+    if args.numba_start:
+        numba_start(args.repeat)
+        return
     ns: tuple[int, ...] = (128, 256) if args.quick else (128, 256, 512)
     ms: tuple[int, ...] = (64, 256) if args.quick else (64, 128, 256)
     if args.only:

@@ -245,3 +245,42 @@ def test_grasp_window_identical_to_fft() -> None:
     for name in ("p", "m", "i", "j", "ace"):  # the same cells in the same order
         np.testing.assert_array_equal(getattr(sets.boundary, name), getattr(fft.boundary, name))
     assert len(sets.boundary) > 0
+
+
+def _heavy_scene() -> tuple[SceneBitmaps, RobotKernels]:
+    """AE* weights of 10^7 on a 300-cell-wide grid: a row sum of AE* exceeds 2^31."""
+    nx, ny = 40, 300
+    e = np.zeros((1, nx, ny), np.uint8)
+    e[0, 20, 100:110] = 1
+    ae = np.zeros(e.shape, np.int64)
+    ae[0, 19:22, 99:111] = 10_000_000
+    ae[0][e[0] == 1] = 1
+    zero = np.zeros(e.shape, bool)
+    bands = (Band(0.0, 1.0),)
+    scene = SceneBitmaps(Grid((0.0, 0.0), 1.0, (nx, ny)), bands, e, ae, zero, zero, 10_000_000)
+    occ = np.zeros((1, 2, 1, 5, 5), bool)
+    occ[..., 1:4, 1:4] = True
+    kern = RobotKernels(
+        1.0, orientations(2), np.zeros(1), bands, occ, occ & False, 2, 3, RobotMargins(), 2.0
+    )
+    return scene, kern
+
+
+def test_sets_boundary_with_row_sums_beyond_32_bits_equals_fft() -> None:
+    scene, kern = _heavy_scene()
+    assert int(scene.ae.max()) * (scene.grid.shape[1] + 4) >= 2**31
+    fft = compute_cspace(scene, kern, mode="pad", method="fft")
+    sets = compute_cspace(scene, kern, mode="pad", method="sets")
+    assert len(fft.boundary) > 0 and int(fft.boundary.ace.max()) > 2**24
+    np.testing.assert_array_equal(sets.free_bits, fft.free_bits)
+    for name in ("p", "m", "i", "j", "ace"):
+        np.testing.assert_array_equal(getattr(sets.boundary, name), getattr(fft.boundary, name))
+
+
+def test_border_mode_is_refused_without_the_obstacle_ring() -> None:
+    # circular correlation (FFT) and free-outside bit sets differ there: neither is asked
+    scene, kern = _heavy_scene()  # an 8-connected robot, a grid without the ring
+    assert kern.union_connected()
+    for method in ("fft", "sets"):
+        with pytest.raises(ValueError, match="one-cell obstacle border"):
+            compute_cspace(scene, kern, mode="border", method=method)
