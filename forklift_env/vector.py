@@ -25,7 +25,9 @@ compares them). Env k is seeded ``seed + k`` on reset, whatever worker holds it.
 
 from __future__ import annotations
 
+import math
 import multiprocessing
+import time
 from collections.abc import Sequence
 from multiprocessing.connection import Connection
 from typing import Any, cast
@@ -533,7 +535,20 @@ def _columns(keys: tuple[str, ...], values: list[tuple[Any, ...]]) -> InfoBlock:
     return ("columns", block)
 
 
-def _worker(conn: Connection, env_id: str, count: int, kwargs: dict[str, Any]) -> None:
+def _receive(conn: Connection, spin_s: float) -> Any:
+    """The parent's next message, polled for up to ``spin_s`` seconds before sleeping on it
+    (a process that sleeps between messages comes back to cold caches and a slow wake-up,
+    which cost more than the step itself on a virtual machine)."""
+    if spin_s > 0.0:
+        deadline = time.perf_counter() + spin_s
+        while not conn.poll() and time.perf_counter() < deadline:
+            pass
+    return conn.recv()
+
+
+def _worker(
+    conn: Connection, env_id: str, count: int, kwargs: dict[str, Any], spin_s: float
+) -> None:
     """Hold ``count`` envs and answer the parent's messages until ``close``."""
     import forklift_env  # noqa: F401  (registers the ids)
 
@@ -541,7 +556,7 @@ def _worker(conn: Connection, env_id: str, count: int, kwargs: dict[str, Any]) -
     block = _Block(envs)
     try:
         while True:
-            command, payload = conn.recv()
+            command, payload = _receive(conn, spin_s)
             if command == "reset":
                 obs, info = block.reset(*payload)
                 conn.send(_pack_reply(obs, [], info))
@@ -560,13 +575,28 @@ def _worker(conn: Connection, env_id: str, count: int, kwargs: dict[str, Any]) -
         conn.close()
 
 
+#: How long (s) a worker polls for its next message before it sleeps, by default.
+SPIN_S = 0.002
+
+
 class BatchedVectorEnv(VectorEnv):
     """``num_envs`` copies of ``gym.make(env_id, **kwargs)`` in ``workers`` processes (see
-    the module docstring). Envs are split into contiguous blocks, as even as possible."""
+    the module docstring). Envs are split into contiguous blocks, as even as possible.
+
+    ``spin_s``: how long (s) a worker polls for the next message after answering before it
+    sleeps (0: sleep at once); polling keeps its core and caches while the caller turns
+    the results into actions, and costs that CPU time when the caller takes longer."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
 
-    def __init__(self, env_id: str, num_envs: int, workers: int = 2, **kwargs: Any) -> None:
+    def __init__(
+        self,
+        env_id: str,
+        num_envs: int,
+        workers: int = 2,
+        spin_s: float = SPIN_S,
+        **kwargs: Any,
+    ) -> None:
         if (
             isinstance(num_envs, bool)
             or not isinstance(num_envs, (int, np.integer))
@@ -579,6 +609,13 @@ class BatchedVectorEnv(VectorEnv):
             or not 1 <= workers <= num_envs
         ):
             raise ValueError(f"workers must be an integer in [1, num_envs], got {workers!r}")
+        if (
+            isinstance(spin_s, bool)
+            or not isinstance(spin_s, (int, float))
+            or not math.isfinite(spin_s)
+            or spin_s < 0.0
+        ):
+            raise ValueError(f"spin_s must be a number >= 0, got {spin_s!r}")
         num_envs, workers = int(num_envs), int(workers)
         self.num_envs = num_envs
         blocks = np.array_split(np.arange(num_envs), workers)
@@ -589,7 +626,9 @@ class BatchedVectorEnv(VectorEnv):
         for start, stop in self._blocks:
             parent, child = context.Pipe()
             proc = context.Process(
-                target=_worker, args=(child, env_id, stop - start, kwargs), daemon=True
+                target=_worker,
+                args=(child, env_id, stop - start, kwargs, float(spin_s)),
+                daemon=True,
             )
             proc.start()
             child.close()
