@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import os
 import time
 from collections.abc import Sequence
 from multiprocessing.connection import Connection
@@ -542,7 +543,7 @@ def _receive(conn: Connection, spin_s: float) -> Any:
     if spin_s > 0.0:
         deadline = time.perf_counter() + spin_s
         while not conn.poll() and time.perf_counter() < deadline:
-            pass
+            os.sched_yield()  # the parent, woken by the answers, may need this core
     return conn.recv()
 
 

@@ -8,7 +8,7 @@ Rows (random actions, seeded; the same total number of env steps for every row):
 * ``one env``: ``gym.make`` and a plain ``step`` loop in this process (the anchor);
 * ``AsyncVectorEnv, W workers``: gymnasium's, one env per worker process;
 * ``BatchedVectorEnv, W workers x E envs``: blocks of envs stepped per message (one row
-  per total in ``--envs``);
+  per total in ``--envs`` and polling time in ``--spin-ms``);
 * a worker's block of the largest E envs stepped in this process (what the workers do
   without the messages and the waits between them; its CPU in the main-process column).
 
@@ -37,7 +37,7 @@ from gymnasium.vector.utils import batch_space
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import forklift_env  # noqa: E402,F401  (registers the ids)
-from forklift_env.vector import BatchedVectorEnv  # noqa: E402
+from forklift_env.vector import SPIN_S, BatchedVectorEnv  # noqa: E402
 
 ENV_ID = "ForkliftPallet-v0"
 
@@ -121,6 +121,11 @@ def main() -> None:
         "--envs", default="8,16,32", help="total envs of the batched rows, comma-separated"
     )
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument(
+        "--spin-ms",
+        default=f"{1e3 * SPIN_S:g}",
+        help="how long the workers poll for the next message (ms), comma-separated",
+    )
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     w = args.workers
@@ -132,14 +137,22 @@ def main() -> None:
         ),
     }
 
-    def batched(e: int) -> Callable[[], Row]:
+    def batched(e: int, spin_s: float) -> Callable[[], Row]:
         return lambda: vector(
-            lambda: BatchedVectorEnv(ENV_ID, num_envs=e, workers=w, scene=args.scene), args.steps
+            lambda: BatchedVectorEnv(
+                ENV_ID, num_envs=e, workers=w, spin_s=spin_s, scene=args.scene
+            ),
+            args.steps,
         )
 
     totals = [int(v) for v in args.envs.split(",")]
+    spins = [float(v) for v in args.spin_ms.split(",")]
     for e in totals:
-        rows[f"BatchedVectorEnv, {w} workers x {e // w} envs"] = batched(e)
+        for spin in spins:
+            name = f"BatchedVectorEnv, {w} workers x {e // w} envs"
+            if len(spins) > 1 or spin != 1e3 * SPIN_S:
+                name += f", polling {spin:g} ms"
+            rows[name] = batched(e, 1e-3 * spin)
     largest = max(totals) // w
     rows[f"a worker's block of {largest} envs stepped in this process, no messages"] = lambda: (
         block_here(args.scene, args.steps, largest)
