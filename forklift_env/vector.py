@@ -576,8 +576,10 @@ def _worker(
         conn.close()
 
 
-#: How long (s) a worker polls for its next message before it sleeps, by default.
-SPIN_S = 0.002
+#: How long (s) a worker polls for its next message before it sleeps, by default: not at
+#: all (polling pays on free cores and costs where the cores are shared; see
+#: ``BatchedVectorEnv``).
+SPIN_S = 0.0
 
 
 class BatchedVectorEnv(VectorEnv):
@@ -585,8 +587,10 @@ class BatchedVectorEnv(VectorEnv):
     the module docstring). Envs are split into contiguous blocks, as even as possible.
 
     ``spin_s``: how long (s) a worker polls for the next message after answering before it
-    sleeps (0: sleep at once); polling keeps its core and caches while the caller turns
-    the results into actions, and costs that CPU time when the caller takes longer."""
+    sleeps (0, the default: sleep at once). Polling (``spin_s=0.002``) keeps a worker's
+    core and caches while the caller turns the results into actions: on free cores the
+    steps per second about double; where other processes want the cores it costs them
+    and the other worker that CPU time."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
 

@@ -45,8 +45,9 @@ def sync_env(n: int) -> gym.vector.SyncVectorEnv:
     return gym.vector.SyncVectorEnv([lambda: gym.make("ForkliftPallet-v0", **KWARGS)] * n)
 
 
-def test_batched_equals_sync_vector_env() -> None:
-    batched = BatchedVectorEnv("ForkliftPallet-v0", num_envs=3, workers=2, **KWARGS)
+@pytest.mark.parametrize("spin_s", [0.0, 0.002])
+def test_batched_equals_sync_vector_env(spin_s: float) -> None:
+    batched = BatchedVectorEnv("ForkliftPallet-v0", num_envs=3, workers=2, spin_s=spin_s, **KWARGS)
     sync = sync_env(3)
     try:
         assert batched.observation_space == sync.observation_space
@@ -108,6 +109,8 @@ def test_bad_arguments() -> None:
         BatchedVectorEnv("ForkliftPallet-v0", num_envs=0)
     with pytest.raises(ValueError, match="workers"):
         BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, workers=3)
+    with pytest.raises(ValueError, match="spin_s"):
+        BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, spin_s=-1.0)
 
 
 def test_info_batching_equals_add_info() -> None:
