@@ -576,6 +576,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self._grasps_world: tuple[Pose, list[complex], list[float]] | None = None
         self._bound_m = 1.0
         self._collision_value = 0.0
+        self._episode_constants = False  # _bound_m and _collision_value set by a reset
         self._state = self._moving_state()
 
     @property
@@ -671,6 +672,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self._monitor.check_step(state, state, 0.0, 0.0, restart=True)
         self._bound_m = self.step_bound_m
         self._collision_value = self.collision_reward
+        self._episode_constants = True
         self._update_goal()
         self._stage_m = self._stage_distance()
         self._previous_stage_m = self._stage_m
@@ -1203,8 +1205,11 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         ``info``: None (sparse only), one info dict, or a sequence / object array of info
         dicts (one per goal pair) whose ``"collision"`` entries add ``collision_reward``
         and whose shaping entries the dense reward reads. Returns a float for a single
-        pair, else an array of the goals' leading shape.
+        pair, else an array of the goals' leading shape. ``collision_reward`` and the
+        dense reward's step bound are the ones ``step`` uses: read at the last reset (a
+        change of ``max_episode_steps`` counts from the next episode on).
         """
+        constants = self._episode_constants
         reward = task_reward(
             self.task,
             self.reward_type,
@@ -1212,8 +1217,8 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             desired_goal,
             info,
             self._tolerances_for_reward(),
-            self.step_bound_m,
-            self.collision_reward,
+            self._bound_m if constants else self.step_bound_m,
+            self._collision_value if constants else self.collision_reward,
         )
         if reward.ndim == 0:
             return float(reward)

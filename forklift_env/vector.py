@@ -28,8 +28,11 @@ from __future__ import annotations
 import math
 import multiprocessing
 import os
+import pickle
 import time
+import traceback
 from collections.abc import Sequence
+from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any, cast
 
@@ -444,9 +447,10 @@ class _Block:
         vectors, achieved, desired, rewards, terms, truncs, infos = zip(*rows, strict=True)
         obs = {}
         space: Any = self.space
-        for key, column in zip(GOAL_KEYS, (vectors, achieved, desired), strict=True):
+        by_key = dict(zip(GOAL_KEYS, (vectors, achieved, desired), strict=True))
+        for key in space.keys():  # the space's order, as reset and SyncVectorEnv give it
             box = space[key]
-            obs[key] = np.array(column, dtype=box.dtype)
+            obs[key] = np.array(by_key[key], dtype=box.dtype)
             if obs[key].shape != (len(rows), *box.shape):
                 raise ValueError(f"observation {key!r} of shape {obs[key].shape[1:]}")
         terminations = np.array(terms, dtype=np.bool_)
@@ -553,27 +557,65 @@ def _worker(
     """Hold ``count`` envs and answer the parent's messages until ``close``."""
     import forklift_env  # noqa: F401  (registers the ids)
 
-    envs = [gym.make(env_id, **kwargs) for _ in range(count)]
+    try:
+        envs = [gym.make(env_id, **kwargs) for _ in range(count)]
+    except Exception as exc:  # the parent raises it (its first message asks the spaces)
+        conn.recv()
+        conn.send(_WorkerError.of(exc))
+        conn.close()
+        return
     block = _Block(envs)
     try:
         while True:
             command, payload = _receive(conn, spin_s)
-            if command == "reset":
-                obs, info = block.reset(*payload)
-                conn.send(_pack_reply(obs, [], info))
-            elif command == "step":
-                conn.send(_pack_reply(*block.step(payload)))
-            elif command == "spaces":
-                conn.send((envs[0].observation_space, envs[0].action_space, envs[0].metadata))
-            elif command == "close":
-                conn.send(None)
-                return
-            else:
-                raise ValueError(f"unknown command {command!r}")
+            try:
+                if command == "reset":
+                    obs, info = block.reset(*payload)
+                    reply: Any = _pack_reply(obs, [], info)
+                elif command == "step":
+                    reply = _pack_reply(*block.step(payload))
+                elif command == "spaces":
+                    reply = (envs[0].observation_space, envs[0].action_space, envs[0].metadata)
+                elif command == "close":
+                    conn.send(None)
+                    return
+                else:
+                    raise ValueError(f"unknown command {command!r}")
+            except Exception as exc:  # sent to the parent, which raises it
+                reply = _WorkerError.of(exc)
+            conn.send(reply)
     finally:
         for env in envs:
             env.close()
         conn.close()
+
+
+@dataclass(frozen=True)
+class _WorkerError:
+    """An exception raised in a worker: the exception itself where it can be pickled, and
+    its type's name, message and traceback."""
+
+    kind: str
+    message: str
+    trace: str
+    error: BaseException | None
+
+    @classmethod
+    def of(cls, exc: BaseException) -> _WorkerError:
+        try:
+            pickle.loads(pickle.dumps(exc))
+            kept: BaseException | None = exc
+        except Exception:
+            kept = None
+        return cls(type(exc).__name__, str(exc), traceback.format_exc(), kept)
+
+    def exception(self, worker: int) -> BaseException:
+        """The exception to raise in the parent: the worker's own (a ``SceneError`` for a
+        bad scene, a ``ValueError`` for a bad option), else a ``RuntimeError`` with its
+        message; a note names the worker and holds its traceback."""
+        exc = self.error if self.error is not None else RuntimeError(f"{self.kind}: {self.message}")
+        exc.add_note(f"raised in BatchedVectorEnv worker {worker}:\n{self.trace}")
+        return exc
 
 
 #: How long (s) a worker polls for its next message before it sleeps, by default: not at
@@ -639,8 +681,13 @@ class BatchedVectorEnv(VectorEnv):
             child.close()
             self._conns.append(parent)
             self._procs.append(proc)
-        self._conns[0].send(("spaces", None))
-        single_obs, single_action, env_metadata = self._conns[0].recv()
+        for conn in self._conns:
+            conn.send(("spaces", None))
+        try:
+            single_obs, single_action, env_metadata = self._replies()[0]
+        except Exception:
+            self._conns_close()
+            raise
         self.single_observation_space = single_obs
         self.single_action_space = single_action
         self.observation_space = batch_space(single_obs, num_envs)
@@ -648,6 +695,15 @@ class BatchedVectorEnv(VectorEnv):
         self.metadata = {**env_metadata, "autoreset_mode": AutoresetMode.NEXT_STEP}
         self.render_mode = None
         self.closed = False
+
+    def _replies(self) -> list[Any]:
+        """One reply from every worker; a worker's exception is raised here, once every
+        worker has answered (so the next message finds every pipe empty)."""
+        replies = [conn.recv() for conn in self._conns]
+        for k, reply in enumerate(replies):
+            if isinstance(reply, _WorkerError):
+                raise reply.exception(k) from None
+        return replies
 
     def _observations(self, blocks: Sequence[Any]) -> Any:
         obs = create_empty_array(self.single_observation_space, n=self.num_envs, fn=np.zeros)
@@ -776,9 +832,14 @@ class BatchedVectorEnv(VectorEnv):
             seeds = [None if s is None else int(s) for s in seed]
             if len(seeds) != self.num_envs:
                 raise ValueError(f"seed must have {self.num_envs} entries, got {len(seeds)}")
+        if options is not None and "reset_mask" in options:
+            raise ValueError(
+                "BatchedVectorEnv resets every env together: options['reset_mask'] (a "
+                "partial reset) is not supported; envs that end are reset on their next step"
+            )
         for conn, (start, stop) in zip(self._conns, self._blocks, strict=True):
             conn.send(("reset", (seeds[start:stop], options)))
-        raw = [conn.recv() for conn in self._conns]
+        raw = self._replies()
         joined = self._joined_records(raw)
         if joined is not None:
             return joined[0], joined[2]
@@ -790,7 +851,7 @@ class BatchedVectorEnv(VectorEnv):
         acts = np.asarray(actions)
         for conn, (start, stop) in zip(self._conns, self._blocks, strict=True):
             conn.send(("step", acts[start:stop]))
-        raw = [conn.recv() for conn in self._conns]
+        raw = self._replies()
         joined = self._joined_records(raw)
         if joined is not None:
             obs, flags, infos = joined
@@ -805,6 +866,9 @@ class BatchedVectorEnv(VectorEnv):
         )
 
     def close_extras(self, **kwargs: Any) -> None:
+        self._conns_close()
+
+    def _conns_close(self) -> None:
         for conn in self._conns:
             try:
                 conn.send(("close", None))

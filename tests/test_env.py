@@ -667,3 +667,22 @@ def test_compute_reward_refuses_goals_of_the_wrong_shape() -> None:
     with pytest.raises(ValueError, match=r"shape \(\.\.\., 5\)"):
         env.compute_reward(np.zeros(3), np.zeros(5), {})
     env.close()
+
+
+def test_step_reward_equals_compute_reward_after_a_horizon_change() -> None:
+    """The collision reward is read at reset: step and compute_reward agree on it even when
+    ``max_episode_steps`` changes in the middle of an episode."""
+    env = gym.make("ForkliftPallet-v0", scene="thesis")
+    u = env.unwrapped
+    obs, _ = env.reset(seed=0)
+    before = u.collision_reward
+    u.max_episode_steps = 1000
+    assert u.collision_reward != before
+    for _ in range(200):  # backwards into the floor's bounds
+        obs, r, terminated, truncated, info = env.step(np.array([-1.0, 0, 0, 0], np.float32))
+        if terminated or truncated:
+            break
+    assert info["collision"]
+    assert r == u.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
+    assert r < before / 2  # the collision reward of the episode's own horizon
+    env.close()

@@ -17,7 +17,7 @@ KWARGS: dict[str, Any] = {"scene": "thesis", "max_episode_steps": 30}
 
 def assert_same(a: Any, b: Any, path: str = "") -> None:
     if isinstance(a, dict):
-        assert set(a) == set(b), (path, set(a) ^ set(b))
+        assert list(a) == list(b), (path, list(a), list(b))  # the same keys in the same order
         for key in a:
             assert_same(a[key], b[key], f"{path}/{key}")
         return
@@ -183,3 +183,32 @@ def test_block_of_other_envs_steps_like_sync_vector_env() -> None:
         for env in envs:
             env.close()
         sync.close()
+
+
+def test_partial_reset_and_worker_errors_are_clear() -> None:
+    """What a worker cannot do is raised in the caller, with the worker's message, and
+    the vector env goes on working (or closes cleanly)."""
+    batched = BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, workers=2, **KWARGS)
+    try:
+        batched.reset(seed=0)
+        with pytest.raises(ValueError, match="reset_mask"):
+            batched.reset(seed=0, options={"reset_mask": np.array([True, False])})
+        with pytest.raises(ValueError, match="unknown reset option") as raised:
+            batched.reset(seed=0, options={"no_such_option": 1})
+        assert "worker 0" in "".join(raised.value.__notes__)
+        obs, info = batched.reset(seed=3)  # every pipe is in step again
+        sync = sync_env(2)
+        try:
+            for x, y in zip((obs, info), sync.reset(seed=3), strict=True):
+                assert_same(x, y)
+            action = actions(1, 2)[0]
+            for x, y in zip(batched.step(action), sync.step(action), strict=True):
+                assert_same(x, y)
+        finally:
+            sync.close()
+    finally:
+        batched.close()
+    from forklift_env.scene import SceneError
+
+    with pytest.raises(SceneError, match="no_such_scene"):
+        BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, workers=2, scene="no_such_scene")
