@@ -674,6 +674,7 @@ def test_step_reward_equals_compute_reward_after_a_horizon_change() -> None:
     ``max_episode_steps`` changes in the middle of an episode."""
     env = gym.make("ForkliftPallet-v0", scene="thesis")
     u = env.unwrapped
+    assert isinstance(u, ForkliftPalletEnv)
     obs, _ = env.reset(seed=0)
     before = u.collision_reward
     u.max_episode_steps = 1000
@@ -684,5 +685,5 @@ def test_step_reward_equals_compute_reward_after_a_horizon_change() -> None:
             break
     assert info["collision"]
     assert r == u.compute_reward(obs["achieved_goal"], obs["desired_goal"], info)
-    assert r < before / 2  # the collision reward of the episode's own horizon
+    assert float(r) < before / 2  # the collision reward of the episode's own horizon
     env.close()
