@@ -293,16 +293,28 @@ def _sets_cspace(
         free_bits &= np.packbits(inside, axis=-1)
     none = np.zeros(0, np.int32)
     empty = GraspBoundary(none, none, none, none, np.zeros(0, np.int64))
+    return _sets_result(scene, kernels, mode, free_bits, empty, "none")
+
+
+def _sets_result(
+    scene: SceneBitmaps,
+    kernels: RobotKernels,
+    mode: str,
+    free_bits: NDArray[np.uint8],
+    boundary: GraspBoundary,
+    ace_dtype: str,
+) -> CSpaceResult:
+    """A ``CSpaceResult`` of the bit sets (no CE / ACE stacks)."""
     return CSpaceResult(
         scene.grid,
         kernels.thetas_rad,
         kernels.spreads_m,
         mode,
         free_bits,
-        empty,
+        boundary,
         None,
         None,
-        ("sets", "none"),
+        ("sets", ace_dtype),
     )
 
 
@@ -328,17 +340,7 @@ def _sets_boundary(
         window=window,
         workers=workers,
     )
-    return CSpaceResult(
-        scene.grid,
-        kernels.thetas_rad,
-        kernels.spreads_m,
-        mode,
-        free_bits,
-        GraspBoundary(p, m, i, j, ace),
-        None,
-        None,
-        ("sets", "int64"),
-    )
+    return _sets_result(scene, kernels, mode, free_bits, GraspBoundary(p, m, i, j, ace), "int64")
 
 
 def _fft_shape(scene: SceneBitmaps, kernels: RobotKernels, mode: str) -> tuple[int, int]:

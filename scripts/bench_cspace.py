@@ -157,23 +157,27 @@ def bench_row(n: int, m: int, banded: bool, repeat: int, direct_angles: int) -> 
     }
 
 
+def thesis_grasps(method: str) -> PalletGrasps:
+    """The grasp synthesis of the thesis scene's movable pallet, its window's C-space by
+    ``method``."""
+    return synthesise_pallet_grasps(
+        truck,
+        boxes_placed(PALLET.boxes(), MOVABLE_POSE),
+        MOVABLE_POSE,
+        thesis_obstacles(),
+        floor_bounds_m=FLOOR,
+        spread_limits_m=(TRUCK.spread_min_m, TRUCK.spread_max_m),
+        cspace_method=method,
+    )
+
+
 def bench_grasps(repeat: int, method: str) -> tuple[float, float, int, dict[str, float]]:
     """(cold s, warm s, grasps, stages): cold with the kernel cache emptied before each run,
     warm with the truck's kernels kept (``planners.cache``); the window's C-space by
     ``method`` ("fft" or "sets")."""
-    pallet = boxes_placed(PALLET.boxes(), MOVABLE_POSE)
-    limits = (TRUCK.spread_min_m, TRUCK.spread_max_m)
 
     def run() -> PalletGrasps:
-        return synthesise_pallet_grasps(
-            truck,
-            pallet,
-            MOVABLE_POSE,
-            thesis_obstacles(),
-            floor_bounds_m=FLOOR,
-            spread_limits_m=limits,
-            cspace_method=method,
-        )
+        return thesis_grasps(method)
 
     def cold() -> PalletGrasps:
         cache.clear_memory()
@@ -221,16 +225,7 @@ def bench_ce_ace(repeat: int) -> list[dict[str, object]]:
     scene = rasterise_scene(scene_solids(), grid, bands, floor_polygon_m=floor)
     th = orientations(m)
     kern = robot_kernels(parts, r, th, (SPREAD,), bands)
-    pallet = boxes_placed(PALLET.boxes(), MOVABLE_POSE)
-    limits = (TRUCK.spread_min_m, TRUCK.spread_max_m)
-    window = synthesise_pallet_grasps(
-        truck,
-        pallet,
-        MOVABLE_POSE,
-        thesis_obstacles(),
-        floor_bounds_m=FLOOR,
-        spread_limits_m=limits,
-    )
+    window = thesis_grasps("auto")
     cases: list[tuple[str, SceneBitmaps, Callable[[], RobotKernels], str | None]] = [
         ("N = M = 256, 3 bands", scene, lambda: kern, None),
         (

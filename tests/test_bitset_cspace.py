@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from test_cspace import blocky_scene
 
 from forklift_env import load_scene
 from forklift_env.grasping import grasp_obstacles
@@ -12,7 +13,6 @@ from forklift_env.scene_planning import CSPACE_CLEARANCE_M, SceneSpaces, carried
 from planners.bitset_cspace import free_bits_by_sets, kernel_runs, row_taps
 from planners.collision import soundness_margins
 from planners.cspace import compute_cspace, correlate_direct
-from planners.geometry import Box
 from planners.pallet_grasps import forklift_bands, synthesise_pallet_grasps
 from planners.raster import (
     Band,
@@ -205,18 +205,7 @@ def test_row_taps_rebuild_the_weights() -> None:
 
 
 def test_border_mode_boundary_equals_fft() -> None:
-    grid = Grid((0.0, 0.0), 0.1, (60, 50))
-    solids = [
-        SceneSolid(Box((2.0, 2.0, 0.5), (1.0, 0.6, 1.0), 0.4), "movable"),
-        SceneSolid(Box((4.2, 3.4, 0.5), (0.3, 1.6, 1.0), -0.2)),
-    ]
-    scene = rasterise_scene(solids, grid, border=True)
-    robot = [
-        Box((0.0, 0.0, 0.5), (0.9, 0.3, 1.0)),
-        Box((0.5, 0.2, 0.5), (0.3, 0.1, 1.0), grasp_faces=("-y",)),
-        Box((0.5, -0.2, 0.5), (0.3, 0.1, 1.0), grasp_faces=("+y",)),
-    ]
-    kern = robot_kernels(robot, 0.1, orientations(12))
+    scene, kern = blocky_scene(border=True)
     fft = compute_cspace(scene, kern, method="fft")
     sets = compute_cspace(scene, kern, method="sets")
     assert fft.mode == sets.mode == "border"
