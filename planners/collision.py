@@ -45,7 +45,7 @@ from planners.cspace import (
     resolve_mode,
     stack_bytes,
 )
-from planners.cspace_points import DenseFreeBits, PointwiseFreeBits
+from planners.cspace_points import POINTWISE_STACKS, DenseFreeBits, PointwiseFreeBits
 from planners.geometry import FloatArray
 from planners.raster import (
     ALL_HEIGHTS,
@@ -211,7 +211,7 @@ def build_cspace(
     scene_solids = [s if isinstance(s, SceneSolid) else SceneSolid(s, "obstacle") for s in solids]
     nx, ny = grid.shape
     P = len(tuple(spreads_m))
-    packed = P * len(th) * nx * math.ceil(ny / 8)
+    packed = P * len(th) * nx * math.ceil(ny / 8) * (POINTWISE_STACKS if pointwise else 1)
     if packed > max_bytes:
         raise ValueError(
             f"grid {nx} x {ny} with {len(th)} orientations needs {packed / 1e9:.2f} GB "
@@ -266,7 +266,7 @@ def pointwise_cspace(
     (``PointwiseFreeBits``); the checks and errors of ``compute_cspace``."""
     mode = resolve_mode(scene, kernels, None)
     check_fits(scene, kernels, mode)
-    need = stack_bytes(kernels, scene.grid, False)
+    need = POINTWISE_STACKS * stack_bytes(kernels, scene.grid, False)
     if need > max_bytes:
         raise ValueError(
             f"the C-space needs {need / 1e9:.2f} GB (> max_bytes={max_bytes / 1e9:.2f} GB); "

@@ -116,6 +116,11 @@ class DenseFreeBits:
         return ((byte >> (7 - (j & 7))) & 1).astype(bool)
 
 
+#: Packed free stacks a ``PointwiseFreeBits`` may hold at once: its answers' memo (the poses
+#: answered and those found free) and, once computed, the whole stack.
+POINTWISE_STACKS = 3
+
+
 @dataclass(eq=False)
 class PointwiseFreeBits:
     """The free stack of 0/1 kernels on 0/1 scene bands, answered pose by pose.

@@ -108,6 +108,16 @@ def test_navigation_cspace_pose_by_pose_then_whole(monkeypatch) -> None:
     assert lazy.bits.dense is not None
     np.testing.assert_array_equal(lazy.free_bits, dense.free_bits)
     assert lazy.nbytes == dense.nbytes == dense.free_bits.nbytes
+    # the memory the pose-by-pose C-space may hold: its memo of answers and the stack
+    held = lazy.bits.known.nbytes + lazy.bits.found_free.nbytes + lazy.free_bits.nbytes
+    assert held == cspace_points.POINTWISE_STACKS * dense.nbytes
+    args = (parts, solids, spaces.grid, N_THETA, spread, bands)
+    need = cspace_points.POINTWISE_STACKS * dense.nbytes
+    cache.clear_memory()
+    build_cspace(*args, clearance_m=CSPACE_CLEARANCE_M, max_bytes=need)
+    with pytest.raises(ValueError, match="max_bytes"):
+        cache.clear_memory()
+        build_cspace(*args, clearance_m=CSPACE_CLEARANCE_M, max_bytes=need - 1)
 
 
 @pytest.mark.parametrize("name", ["thesis"])
