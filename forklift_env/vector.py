@@ -609,30 +609,52 @@ class _WorkerError:
             kept = None
         return cls(type(exc).__name__, str(exc), traceback.format_exc(), kept)
 
-    def exception(self, worker: int) -> BaseException:
+    def exception(self, worker: str) -> BaseException:
         """The exception to raise in the parent: the worker's own (a ``SceneError`` for a
         bad scene, a ``ValueError`` for a bad option), else a ``RuntimeError`` with its
         message; a note names the worker and holds its traceback."""
         exc = self.error if self.error is not None else RuntimeError(f"{self.kind}: {self.message}")
-        exc.add_note(f"raised in BatchedVectorEnv worker {worker}:\n{self.trace}")
+        exc.add_note(f"raised in BatchedVectorEnv {worker}:\n{self.trace}")
         return exc
 
 
-#: How long (s) a worker polls for its next message before it sleeps, by default: not at
-#: all (polling pays on free cores and costs where the cores are shared; see
-#: ``BatchedVectorEnv``).
-SPIN_S = 0.0
+#: Whether the caller's process steps the first block itself, by default (one worker
+#: process fewer: the caller works instead of waiting, and the message and wake-up of one
+#: worker are saved).
+IN_CALLER = True
+
+#: How long (s) a worker polls for its next message before it sleeps, by default when the
+#: processes that step envs are no more than the cores this process may use (else 0: the
+#: workers sleep at once, leaving the cores to each other). Polling keeps a worker's core and
+#: caches between rounds; a worker woken from sleep comes back slowly.
+SPIN_S = 0.002
+
+
+def default_spin_s(workers: int) -> float:
+    """``spin_s`` when none is given: ``SPIN_S`` if ``workers`` processes fit on the cores
+    this process may run on, else 0."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:  # no affinity on this platform
+        cores = os.cpu_count() or 1
+    return SPIN_S if workers <= cores else 0.0
 
 
 class BatchedVectorEnv(VectorEnv):
-    """``num_envs`` copies of ``gym.make(env_id, **kwargs)`` in ``workers`` processes (see
-    the module docstring). Envs are split into contiguous blocks, as even as possible.
+    """``num_envs`` copies of ``gym.make(env_id, **kwargs)`` stepped by ``workers``
+    processes (see the module docstring). Envs are split into contiguous blocks, as even as
+    possible, one per worker.
 
-    ``spin_s``: how long (s) a worker polls for the next message after answering before it
-    sleeps (0, the default: sleep at once). Polling (``spin_s=0.002``) keeps a worker's
-    core and caches while the caller turns the results into actions: on free cores the
-    steps per second about double; where other processes want the cores it costs them
-    and the other worker that CPU time."""
+    ``in_caller`` (default True): the caller's own process is worker 0 and steps the first
+    block while ``workers - 1`` worker processes step the others (with ``workers=1`` no
+    process is started); False: ``workers`` worker processes, the caller only waits for
+    them.
+
+    ``spin_s``: how long (s) a worker process polls for its next message after answering
+    before it sleeps. By default ``SPIN_S`` (2 ms) when the ``workers`` fit on the cores
+    this process may use, else 0 (sleep at once). Polling keeps a worker's core and caches
+    between rounds (a worker woken from sleep comes back slowly); where other processes
+    want the cores it costs them that time."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
 
@@ -641,7 +663,8 @@ class BatchedVectorEnv(VectorEnv):
         env_id: str,
         num_envs: int,
         workers: int = 2,
-        spin_s: float = SPIN_S,
+        spin_s: float | None = None,
+        in_caller: bool = IN_CALLER,
         **kwargs: Any,
     ) -> None:
         if (
@@ -656,6 +679,8 @@ class BatchedVectorEnv(VectorEnv):
             or not 1 <= workers <= num_envs
         ):
             raise ValueError(f"workers must be an integer in [1, num_envs], got {workers!r}")
+        if spin_s is None:
+            spin_s = default_spin_s(int(workers))
         if (
             isinstance(spin_s, bool)
             or not isinstance(spin_s, (int, float))
@@ -663,14 +688,22 @@ class BatchedVectorEnv(VectorEnv):
             or spin_s < 0.0
         ):
             raise ValueError(f"spin_s must be a number >= 0, got {spin_s!r}")
+        if not isinstance(in_caller, bool):
+            raise ValueError(f"in_caller must be True or False, got {in_caller!r}")
         num_envs, workers = int(num_envs), int(workers)
         self.num_envs = num_envs
         blocks = np.array_split(np.arange(num_envs), workers)
         self._blocks = [(int(b[0]), int(b[-1]) + 1) for b in blocks]
+        self._local: _Block | None = None
+        if in_caller:  # made first: a bad argument is raised before any process starts
+            start, stop = self._blocks[0]
+            self._local = _Block([gym.make(env_id, **kwargs) for _ in range(stop - start)])
+        #: the blocks the worker processes hold, in the order of ``_conns``
+        self._remote = self._blocks[1:] if in_caller else self._blocks
         context = multiprocessing.get_context("spawn")  # no inherited pybullet or BLAS state
         self._conns: list[Connection] = []
         self._procs = []
-        for start, stop in self._blocks:
+        for start, stop in self._remote:
             parent, child = context.Pipe()
             proc = context.Process(
                 target=_worker,
@@ -684,10 +717,14 @@ class BatchedVectorEnv(VectorEnv):
         for conn in self._conns:
             conn.send(("spaces", None))
         try:
-            single_obs, single_action, env_metadata = self._replies()[0]
+            spaces = self._replies(None)
         except Exception:
-            self._conns_close()
+            self._close_blocks()
             raise
+        if self._local is not None:
+            env = self._local.envs[0]
+            spaces[0] = (env.observation_space, env.action_space, env.metadata)
+        single_obs, single_action, env_metadata = spaces[0]
         self.single_observation_space = single_obs
         self.single_action_space = single_action
         self.observation_space = batch_space(single_obs, num_envs)
@@ -696,14 +733,37 @@ class BatchedVectorEnv(VectorEnv):
         self.render_mode = None
         self.closed = False
 
-    def _replies(self) -> list[Any]:
-        """One reply from every worker; a worker's exception is raised here, once every
-        worker has answered (so the next message finds every pipe empty)."""
+    def _replies(self, local: Any) -> list[Any]:
+        """The replies of every block: ``local`` (the caller's block's, when it steps one;
+        an exception it raised, if any) and one from every worker. An exception is raised
+        here, once every worker has answered (so the next message finds every pipe
+        empty)."""
         replies = [conn.recv() for conn in self._conns]
+        if self._local is not None:
+            if isinstance(local, BaseException):
+                local.add_note(f"raised in BatchedVectorEnv {self._worker_name(0)}")
+                raise local
+            replies.insert(0, local)
         for k, reply in enumerate(replies):
             if isinstance(reply, _WorkerError):
-                raise reply.exception(k) from None
+                raise reply.exception(self._worker_name(k)) from None
         return replies
+
+    def _worker_name(self, k: int) -> str:
+        """Worker ``k`` as an error note names it: its envs and its process."""
+        start, stop = self._blocks[k]
+        where = "the caller's process" if k == 0 and self._local is not None else "its process"
+        return f"worker {k} (envs {start} to {stop - 1}, in {where})"
+
+    def _local_reply(self, run: Any, *args: Any) -> Any:
+        """``run(*args)`` of the caller's own block packed as a worker's reply (or the
+        exception it raised); None without one."""
+        if self._local is None:
+            return None
+        try:
+            return _pack_reply(*run(*args))
+        except Exception as exc:
+            return exc
 
     def _observations(self, blocks: Sequence[Any]) -> Any:
         obs = create_empty_array(self.single_observation_space, n=self.num_envs, fn=np.zeros)
@@ -837,9 +897,13 @@ class BatchedVectorEnv(VectorEnv):
                 "BatchedVectorEnv resets every env together: options['reset_mask'] (a "
                 "partial reset) is not supported; envs that end are reset on their next step"
             )
-        for conn, (start, stop) in zip(self._conns, self._blocks, strict=True):
+        for conn, (start, stop) in zip(self._conns, self._remote, strict=True):
             conn.send(("reset", (seeds[start:stop], options)))
-        raw = self._replies()
+        local = None
+        if self._local is not None:
+            start, stop = self._blocks[0]
+            local = self._local_reply(self._local_reset, seeds[start:stop], options)
+        raw = self._replies(local)
         joined = self._joined_records(raw)
         if joined is not None:
             return joined[0], joined[2]
@@ -849,9 +913,13 @@ class BatchedVectorEnv(VectorEnv):
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         """Step every env with its row of ``actions`` (one message per worker)."""
         acts = np.asarray(actions)
-        for conn, (start, stop) in zip(self._conns, self._blocks, strict=True):
+        for conn, (start, stop) in zip(self._conns, self._remote, strict=True):
             conn.send(("step", acts[start:stop]))
-        raw = self._replies()
+        local = None
+        if self._local is not None:  # while the workers step theirs
+            start, stop = self._blocks[0]
+            local = self._local_reply(self._local.step, acts[start:stop])
+        raw = self._replies(local)
         joined = self._joined_records(raw)
         if joined is not None:
             obs, flags, infos = joined
@@ -865,8 +933,21 @@ class BatchedVectorEnv(VectorEnv):
             self._infos([r[2] for r in replies]),
         )
 
+    def _local_reset(
+        self, seeds: Sequence[int | None], options: Any
+    ) -> tuple[Any, list[np.ndarray], InfoBlock]:
+        assert self._local is not None
+        obs, info = self._local.reset(seeds, options)
+        return obs, [], info
+
     def close_extras(self, **kwargs: Any) -> None:
+        self._close_blocks()
+
+    def _close_blocks(self) -> None:
         self._conns_close()
+        if self._local is not None:
+            for env in self._local.envs:
+                env.close()
 
     def _conns_close(self) -> None:
         for conn in self._conns:

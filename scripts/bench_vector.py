@@ -7,16 +7,19 @@ Rows (random actions, seeded; the same total number of env steps for every row):
 
 * ``one env``: ``gym.make`` and a plain ``step`` loop in this process (the anchor);
 * ``AsyncVectorEnv, W workers``: gymnasium's, one env per worker process;
-* ``BatchedVectorEnv, W workers x E envs``: blocks of envs stepped per message (one row
-  per total in ``--envs`` and polling time in ``--spin-ms``);
+* ``BatchedVectorEnv, W worker processes x E envs``: blocks of envs stepped per message,
+  the caller waiting (``in_caller=False``); ``BatchedVectorEnv, the caller + W-1 worker
+  processes x E envs``: the caller steps the first block itself while the worker
+  processes step theirs (``in_caller=True``, the default). One row per total in
+  ``--envs``, value of ``--in-caller`` and polling time in ``--spin-ms``;
 * a worker's block of the largest E envs stepped in this process (what the workers do
   without the messages and the waits between them; its CPU in the main-process column).
 
 Wall time (the point is parallelism); the CPU time of the main process and of the worker
 processes per env-step says where it goes, and env-steps per CPU-second (all processes
 together) what the vector env costs against one env whatever else runs on the machine: two
-workers on two free cores make at most twice that ratio, minus the rounds' waits. Each row is timed ``--repeat`` times, interleaved;
-the best is printed with its ratio to the one-env anchor of the same run, and the load
+workers on two free cores make at most twice that ratio, minus the rounds' waits. Each row
+is timed ``--repeat`` times, interleaved; the best is printed with its ratio to the one-env anchor of the same run, and the load
 average when the run started and ended.
 """
 
@@ -123,8 +126,15 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument(
         "--spin-ms",
-        default=f"{1e3 * SPIN_S:g}",
-        help="how long the workers poll for the next message (ms), comma-separated",
+        default=f"0,{1e3 * SPIN_S:g}",
+        help="how long the workers poll for the next message (ms), comma-separated "
+        f"(the default of BatchedVectorEnv on free cores: {1e3 * SPIN_S:g})",
+    )
+    ap.add_argument(
+        "--in-caller",
+        default="0,1",
+        help="1: the caller steps the first block itself (workers - 1 processes); "
+        "comma-separated, a row per value",
     )
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
@@ -137,22 +147,30 @@ def main() -> None:
         ),
     }
 
-    def batched(e: int, spin_s: float) -> Callable[[], Row]:
+    def batched(e: int, spin_s: float, in_caller: bool) -> Callable[[], Row]:
         return lambda: vector(
             lambda: BatchedVectorEnv(
-                ENV_ID, num_envs=e, workers=w, spin_s=spin_s, scene=args.scene
+                ENV_ID,
+                num_envs=e,
+                workers=w,
+                spin_s=spin_s,
+                in_caller=in_caller,
+                scene=args.scene,
             ),
             args.steps,
         )
 
     totals = [int(v) for v in args.envs.split(",")]
     spins = [float(v) for v in args.spin_ms.split(",")]
+    callers = [bool(int(v)) for v in args.in_caller.split(",")]
     for e in totals:
-        for spin in spins:
-            name = f"BatchedVectorEnv, {w} workers x {e // w} envs"
-            if len(spins) > 1 or spin != 1e3 * SPIN_S:
+        for in_caller in callers:
+            for spin in spins:
+                who = f"the caller + {w - 1} worker process" if in_caller else f"{w} worker process"
+                who += "es" if (w - 1 if in_caller else w) != 1 else ""
+                name = f"BatchedVectorEnv, {who} x {e // w} envs"
                 name += f", polling {spin:g} ms"
-            rows[name] = batched(e, 1e-3 * spin)
+                rows[name] = batched(e, 1e-3 * spin, in_caller)
     largest = max(totals) // w
     rows[f"a worker's block of {largest} envs stepped in this process, no messages"] = lambda: (
         block_here(args.scene, args.steps, largest)

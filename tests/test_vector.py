@@ -45,9 +45,22 @@ def sync_env(n: int) -> gym.vector.SyncVectorEnv:
     return gym.vector.SyncVectorEnv([lambda: gym.make("ForkliftPallet-v0", **KWARGS)] * n)
 
 
-@pytest.mark.parametrize("spin_s", [0.0, 0.002])
-def test_batched_equals_sync_vector_env(spin_s: float) -> None:
-    batched = BatchedVectorEnv("ForkliftPallet-v0", num_envs=3, workers=2, spin_s=spin_s, **KWARGS)
+@pytest.mark.parametrize(
+    ("spin_s", "in_caller", "workers"),
+    [(0.0, False, 2), (0.002, False, 2), (0.0, True, 2), (0.002, True, 3), (0.0, True, 1)],
+)
+def test_batched_equals_sync_vector_env(spin_s: float, in_caller: bool, workers: int) -> None:
+    """Worker processes only; the caller stepping the first block too (with one or two
+    worker processes, or none)."""
+    batched = BatchedVectorEnv(
+        "ForkliftPallet-v0",
+        num_envs=3,
+        workers=workers,
+        spin_s=spin_s,
+        in_caller=in_caller,
+        **KWARGS,
+    )
+    assert len(batched._procs) == workers - in_caller
     sync = sync_env(3)
     try:
         assert batched.observation_space == sync.observation_space
@@ -111,6 +124,8 @@ def test_bad_arguments() -> None:
         BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, workers=3)
     with pytest.raises(ValueError, match="spin_s"):
         BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, spin_s=-1.0)
+    with pytest.raises(ValueError, match="in_caller"):
+        BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, in_caller=1)  # type: ignore[arg-type]
 
 
 def test_info_batching_equals_add_info() -> None:
@@ -185,17 +200,21 @@ def test_block_of_other_envs_steps_like_sync_vector_env() -> None:
         sync.close()
 
 
-def test_partial_reset_and_worker_errors_are_clear() -> None:
+@pytest.mark.parametrize("in_caller", [False, True])
+def test_partial_reset_and_worker_errors_are_clear(in_caller: bool) -> None:
     """What a worker cannot do is raised in the caller, with the worker's message, and
     the vector env goes on working (or closes cleanly)."""
-    batched = BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, workers=2, **KWARGS)
+    batched = BatchedVectorEnv(
+        "ForkliftPallet-v0", num_envs=2, workers=2, in_caller=in_caller, **KWARGS
+    )
     try:
         batched.reset(seed=0)
         with pytest.raises(ValueError, match="reset_mask"):
             batched.reset(seed=0, options={"reset_mask": np.array([True, False])})
         with pytest.raises(ValueError, match="unknown reset option") as raised:
             batched.reset(seed=0, options={"no_such_option": 1})
-        assert "worker 0" in "".join(raised.value.__notes__)
+        where = "the caller's process" if in_caller else "its process"
+        assert f"worker 0 (envs 0 to 0, in {where})" in "".join(raised.value.__notes__)
         obs, info = batched.reset(seed=3)  # every pipe is in step again
         sync = sync_env(2)
         try:
@@ -211,4 +230,18 @@ def test_partial_reset_and_worker_errors_are_clear() -> None:
     from forklift_env.scene import SceneError
 
     with pytest.raises(SceneError, match="no_such_scene"):
-        BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, workers=2, scene="no_such_scene")
+        BatchedVectorEnv(
+            "ForkliftPallet-v0", num_envs=2, workers=2, in_caller=in_caller, scene="no_such_scene"
+        )
+
+
+def test_default_polling_follows_the_cores(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Workers poll by default only when they fit on the cores the caller may use."""
+    from forklift_env import vector
+
+    monkeypatch.setattr(vector.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
+    assert vector.default_spin_s(2) == vector.SPIN_S > 0.0
+    assert vector.default_spin_s(3) == 0.0
+    monkeypatch.setattr(vector.os, "sched_getaffinity", lambda pid: {0}, raising=False)
+    assert vector.default_spin_s(1) == vector.SPIN_S
+    assert vector.default_spin_s(2) == 0.0
