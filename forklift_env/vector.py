@@ -714,8 +714,7 @@ class BatchedVectorEnv(VectorEnv):
             child.close()
             self._conns.append(parent)
             self._procs.append(proc)
-        for conn in self._conns:
-            conn.send(("spaces", None))
+        self._send([("spaces", None)] * len(self._conns))
         try:
             spaces = self._replies(None)
         except Exception:
@@ -738,7 +737,12 @@ class BatchedVectorEnv(VectorEnv):
         an exception it raised, if any) and one from every worker. An exception is raised
         here, once every worker has answered (so the next message finds every pipe
         empty)."""
-        replies = [conn.recv() for conn in self._conns]
+        replies = []
+        for k, conn in enumerate(self._conns):
+            try:
+                replies.append(conn.recv())
+            except (EOFError, OSError):
+                raise self._lost(k) from None
         if self._local is not None:
             if isinstance(local, BaseException):
                 local.add_note(f"raised in BatchedVectorEnv {self._worker_name(0)}")
@@ -748,6 +752,28 @@ class BatchedVectorEnv(VectorEnv):
             if isinstance(reply, _WorkerError):
                 raise reply.exception(self._worker_name(k)) from None
         return replies
+
+    def _send(self, messages: Sequence[tuple[str, Any]]) -> None:
+        """Send worker process k its message ``messages[k]``."""
+        for k, (conn, message) in enumerate(zip(self._conns, messages, strict=True)):
+            try:
+                conn.send(message)
+            except OSError:
+                raise self._lost(k) from None
+
+    def _lost(self, k: int) -> RuntimeError:
+        """The error for worker process ``k`` (of ``_conns``) found gone: the vector env
+        cannot go on (that process's envs are lost) and is closed."""
+        proc = self._procs[k]
+        proc.join(timeout=1.0)
+        name = self._worker_name(k + (self._local is not None))
+        error = RuntimeError(
+            f"BatchedVectorEnv {name} stopped (exit code {proc.exitcode}); its envs are "
+            "lost: make a new vector env"
+        )
+        self._close_blocks()
+        self.closed = True
+        return error
 
     def _worker_name(self, k: int) -> str:
         """Worker ``k`` as an error note names it: its envs and its process."""
@@ -897,8 +923,7 @@ class BatchedVectorEnv(VectorEnv):
                 "BatchedVectorEnv resets every env together: options['reset_mask'] (a "
                 "partial reset) is not supported; envs that end are reset on their next step"
             )
-        for conn, (start, stop) in zip(self._conns, self._remote, strict=True):
-            conn.send(("reset", (seeds[start:stop], options)))
+        self._send([("reset", (seeds[a:b], options)) for a, b in self._remote])
         local = None
         if self._local is not None:
             start, stop = self._blocks[0]
@@ -913,8 +938,7 @@ class BatchedVectorEnv(VectorEnv):
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         """Step every env with its row of ``actions`` (one message per worker)."""
         acts = np.asarray(actions)
-        for conn, (start, stop) in zip(self._conns, self._remote, strict=True):
-            conn.send(("step", acts[start:stop]))
+        self._send([("step", acts[a:b]) for a, b in self._remote])
         local = None
         if self._local is not None:  # while the workers step theirs
             start, stop = self._blocks[0]

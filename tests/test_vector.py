@@ -245,3 +245,26 @@ def test_default_polling_follows_the_cores(monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.setattr(vector.os, "sched_getaffinity", lambda pid: {0}, raising=False)
     assert vector.default_spin_s(1) == vector.SPIN_S
     assert vector.default_spin_s(2) == 0.0
+
+
+@pytest.mark.parametrize("in_caller", [False, True])
+def test_a_worker_process_that_dies_is_named(in_caller: bool) -> None:
+    """A worker process killed between steps: the next step raises an error naming it and
+    its exit code (not a bare EOFError), and the vector env is closed."""
+    import os
+    import signal
+
+    batched = BatchedVectorEnv(
+        "ForkliftPallet-v0", num_envs=3, workers=2, in_caller=in_caller, **KWARGS
+    )
+    try:
+        batched.reset(seed=0)
+        batched.step(actions(1, 3)[0])
+        proc = batched._procs[-1]
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.join(timeout=10)
+        with pytest.raises(RuntimeError, match=r"worker 1 \(envs 2 to 2.*exit code -9"):
+            batched.step(actions(1, 3)[0])
+        assert batched.closed
+    finally:
+        batched.close()
