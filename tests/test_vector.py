@@ -261,6 +261,7 @@ def test_a_worker_process_that_dies_is_named(in_caller: bool) -> None:
         batched.reset(seed=0)
         batched.step(actions(1, 3)[0])
         proc = batched._procs[-1]
+        assert proc.pid is not None
         os.kill(proc.pid, signal.SIGKILL)
         proc.join(timeout=10)
         with pytest.raises(RuntimeError, match=r"worker 1 \(envs 2 to 2.*exit code -9"):
