@@ -31,6 +31,7 @@ import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from planners.fft_boundary import touch_within_dilation as _touch_within_dilation
 from planners.raster import BoolArray
 
 #: Bits of one packed word.
@@ -466,19 +467,6 @@ def _occupied(
         workers,
     )
     return occupied
-
-
-def _touch_within_dilation(e: BoolArray, ae: NDArray[np.integer], outside: int) -> bool:
-    """True when every cell with AE* > 0 is an obstacle of its band or next to one (8
-    neighbours; outside the grid is ``outside``), as ``rasterise_scene`` makes AE*."""
-    nb, nx, ny = e.shape
-    grown = np.full((nb, nx + 2, ny + 2), bool(outside))
-    grown[:, 1:-1, 1:-1] = e
-    near = np.zeros((nb, nx, ny), dtype=bool)
-    for dx in range(3):
-        for dy in range(3):
-            near |= grown[:, dx : dx + nx, dy : dy + ny]
-    return not bool(((ae > 0) & ~near).any())
 
 
 @numba.njit(cache=True, nogil=True)

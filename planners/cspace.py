@@ -155,7 +155,7 @@ def _has_border(scene: SceneBitmaps) -> bool:
     return bool(e[0, :].all() and e[-1, :].all() and e[:, 0].all() and e[:, -1].all())
 
 
-METHODS = ("auto", "fft", "sets")
+METHODS = ("auto", "fft", "sets", "fft-taps")
 
 
 def compute_cspace(
@@ -183,9 +183,12 @@ def compute_cspace(
         spectra would exceed this many bytes.
     method : "fft" (the thesis's correlation by FFT), "sets" (exact bit sets,
         ``planners.bitset_cspace``: the free stack, and with ACE the grasp boundary with its
-        exact values; no stacks), or "auto" ("sets" for a free stack alone, and with ACE
-        once numba is loaded in the process; else "fft"). Both give the same free stack
-        and boundary, bit for bit, in every mode this function accepts.
+        exact values; no stacks), "fft-taps" (``planners.fft_boundary``: the free stack by
+        one 0/1 FFT correlation, the grasp boundary from it and ACE by integer taps; with
+        ACE, no stacks, modes "border" and "valid"), or "auto" ("sets" for a free stack
+        alone, and with ACE once numba is loaded in the process; else "fft-taps" where it
+        applies, else "fft"). All give the same free stack and boundary, bit for bit, in
+        every mode they accept.
     runs : ``bitset_cspace.kernel_runs`` of the kernels' occupancy, if already known.
     Returns a ``CSpaceResult`` with the packed free stack and the grasp boundary.
     """
@@ -205,6 +208,15 @@ def compute_cspace(
         raise ValueError("method='sets' keeps no CE / ACE stacks: keep_stacks must be False")
     if method == "sets" or (method == "auto" and _sets_preferred(with_ace, keep_stacks)):
         return _sets_cspace(scene, kernels, mode, workers, max_bytes, runs, with_ace)
+    if method == "fft-taps" and (keep_stacks or not with_ace or mode == "pad"):
+        raise ValueError(
+            "method='fft-taps' computes the grasp boundary (with_ace=True) without stacks "
+            f"(keep_stacks=False) in modes 'border' and 'valid'; got mode {mode!r}"
+        )
+    if method == "fft-taps" or (
+        method == "auto" and with_ace and not keep_stacks and mode != "pad"
+    ):
+        return _taps_cspace(scene, kernels, mode, workers, max_bytes)
     fft_shape = _fft_shape(scene, kernels, mode)
     dts = _precisions(scene, kernels, with_ace)
     for attempt in (0, 1):
@@ -294,6 +306,51 @@ def _sets_cspace(
     none = np.zeros(0, np.int32)
     empty = GraspBoundary(none, none, none, none, np.zeros(0, np.int64))
     return _sets_result(scene, kernels, mode, free_bits, empty, "none")
+
+
+def _taps_cspace(
+    scene: SceneBitmaps, kernels: RobotKernels, mode: str, workers: int, max_bytes: float
+) -> CSpaceResult:
+    """Free stack and grasp boundary by one 0/1 FFT correlation and integer taps
+    (``fft_boundary.boundary_by_fft``)."""
+    from planners.fft_boundary import boundary_by_fft, work_bytes
+
+    nb, nx, ny = scene.e.shape
+    c = kernels.centre
+    window = (c, nx - c, c, ny - c) if mode == "valid" else (0, nx, 0, ny)
+    P, M = kernels.occupancy.shape[:2]
+    need = stack_bytes(kernels, scene.grid, False) + work_bytes(
+        nb, (nx, ny), window, c, P, M, workers
+    )
+    if need > max_bytes:
+        raise ValueError(
+            f"the C-space needs {need / 1e9:.2f} GB (> max_bytes={max_bytes / 1e9:.2f} GB) for "
+            f"{P} spreads x {M} orientations on {nx} x {ny} cells; use a coarser grid or fewer "
+            "orientations"
+        )
+    free_bits, (p, m, i, j), ace, dtype = boundary_by_fft(
+        scene.e != 0,
+        scene.ae,
+        kernels.occupancy,
+        kernels.fa,
+        kernels.v_grasp,
+        c,
+        kernels.thetas_rad,
+        levels=kernels.fa_levels,
+        window=window,
+        workers=workers,
+    )
+    return CSpaceResult(
+        scene.grid,
+        kernels.thetas_rad,
+        kernels.spreads_m,
+        mode,
+        free_bits,
+        GraspBoundary(p, m, i, j, ace),
+        None,
+        None,
+        (dtype, "int64"),
+    )
 
 
 def _sets_result(

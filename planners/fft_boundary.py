@@ -1,0 +1,412 @@
+"""The grasp boundary ``CE = 0 ∧ ACE > 0`` from one 0/1 FFT correlation and integer taps.
+
+Every weight of A* and AE* is non-negative, so (thesis eqs. 4.6, 4.22):
+
+* ``CE = 0`` iff no robot cell (a cell of weight > 0) lies on an obstacle: one correlation of
+  the 0/1 robot with the 0/1 obstacles, an integer count, computed by FFT and rounded;
+* ``ACE > 0`` iff some robot cell lies on a cell with AE* > 0. ``rasterise_scene`` puts AE*
+  only on obstacles and on their 8 neighbours, so a free pose touches AE* only where a
+  neighbouring pose (3 x 3) meets an obstacle: the same correlation, one cell further out
+  (when AE* is not of that form, a second 0/1 correlation against ``AE* > 0`` decides);
+* ACE itself is needed on the boundary cells only: the kernels' taps on the row prefix sums
+  of AE* (summation by parts along y, ``row_taps``), exact integer arithmetic.
+
+The result is the same free stack and boundary, bit for bit, as ``compute_cspace`` by the
+weighted FFT correlations (whose ACE runs in double precision) and by the bit sets, at a
+fraction of the FFT's work: one single-precision correlation instead of a single and a
+double one. The correlation takes the orientations' half-turn symmetry and the bands shared
+by every spread as the FFT path does; its transforms run along the last axis only (the
+kernels' and scene's spectra stored transposed, (L2 // 2 + 1, L1)), and the inverse
+transform along y only for the rows the boundary needs. numpy and scipy only (no compiled
+code to load: the cold plan's way to the grasp window).
+
+The precision rule is the FFT path's (``cspace._choose_dtype``: single precision while
+eight unit round-offs of the largest possible count stay below a half), and every value
+computed is checked after rounding: a residual above a quarter reruns in double precision.
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+import scipy.fft as sfft
+from numpy.typing import NDArray
+
+from planners.raster import BoolArray
+
+#: Unit round-off of float32 / float64.
+_EPS = {np.float32: 2.0**-24, np.float64: 2.0**-53}
+_COMPLEX: dict[Any, Any] = {np.float32: np.complex64, np.float64: np.complex128}
+
+
+def touch_within_dilation(e: BoolArray, ae: NDArray[np.integer], outside: int) -> bool:
+    """True when every cell with AE* > 0 is an obstacle of its band or next to one (8
+    neighbours; outside the grid is ``outside``), as ``rasterise_scene`` makes AE*.
+
+    e : (nb, nx, ny) bool obstacles; ae : (nb, nx, ny) AE*; outside : 0 or 1."""
+    nb, nx, ny = e.shape
+    grown = np.full((nb, nx + 2, ny + 2), bool(outside))
+    grown[:, 1:-1, 1:-1] = e
+    near = np.zeros((nb, nx, ny), dtype=bool)
+    for dx in range(3):
+        for dy in range(3):
+            near |= grown[:, dx : dx + nx, dy : dy + ny]
+    return not bool(((ae > 0) & ~near).any())
+
+
+def kernel_weights(
+    occupancy: BoolArray,
+    fa: BoolArray,
+    v_grasp: int,
+    levels: tuple[tuple[int, BoolArray], ...] = (),
+    dtype: Any = np.int64,
+) -> NDArray[np.integer]:
+    """A* as ``RobotKernels.band_weights``: 1 on the robot, ``v_grasp`` on FA and, where a
+    level's mask is set, at least that level's weight. Arrays of any common shape; returns
+    that shape, of ``dtype``."""
+    w = np.asarray(occupancy, dtype=dtype)
+    w = np.where(np.asarray(fa, dtype=bool), dtype(v_grasp), w)
+    for v, mask in levels:
+        w = np.where(np.asarray(mask, dtype=bool), np.maximum(w, dtype(v)), w)
+    return w
+
+
+#: Kernels per block in ``row_taps`` (small blocks keep the temporaries in cache).
+_TAP_BLOCK = 4
+
+
+def row_taps(
+    occupancy: BoolArray,
+    fa: BoolArray,
+    v_grasp: int,
+    levels: tuple[tuple[int, BoolArray], ...] = (),
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """The weighted kernels A* as taps on row prefix sums (summation by parts along y).
+
+    With ``Q[b, x, y]`` the sum of scene row x of band b before column y, a kernel row w
+    gives ``Σ_y w[y] · S[x, q + y] = Σ_{y=0..K} (w[y-1] - w[y]) · Q[x, q + y]`` (w = 0 outside
+    the row): one tap per change of weight along the row, integer and exact.
+
+    occupancy, fa : (S, nb, K, K) bool robot and FA cells; v_grasp, levels : the weights
+    (``kernel_weights``). Returns ``taps`` (T, 4) int64 rows (band, kernel row x, column y,
+    coefficient), grouped by kernel in (band, x, y) order, and ``starts`` (S + 1,) int64:
+    the taps of kernel s are ``taps[starts[s]:starts[s + 1]]``.
+    """
+    occ = np.asarray(occupancy, dtype=bool)
+    S, nb, K, _ = occ.shape
+    top = max([int(v_grasp), 1] + [int(v) for v, _ in levels])
+    dtype: Any = np.int32 if top < 2**30 else np.int64
+    fa_b = np.asarray(fa, dtype=bool)
+    masks = [(v, np.asarray(m, dtype=bool).reshape(occ.shape)) for v, m in levels]
+    parts = []
+    counts = np.zeros(S, dtype=np.int64)
+    padded = np.zeros((min(S, _TAP_BLOCK), nb, K, K + 2), dtype=dtype)
+    for s0 in range(0, S, _TAP_BLOCK):
+        s1 = min(S, s0 + _TAP_BLOCK)
+        block = padded[: s1 - s0]
+        block[..., 1 : K + 1] = kernel_weights(
+            occ[s0:s1], fa_b[s0:s1], v_grasp, tuple((v, m[s0:s1]) for v, m in masks), dtype
+        )
+        s, b, x, y = np.nonzero(block[..., :-1] != block[..., 1:])
+        coef = block[s, b, x, y].astype(np.int64) - block[s, b, x, y + 1]
+        parts.append(np.stack([b, x, y, coef], axis=1).astype(np.int64))
+        counts[s0:s1] = np.bincount(s, minlength=s1 - s0)
+    starts = np.zeros(S + 1, dtype=np.int64)
+    np.cumsum(counts, out=starts[1:])
+    return np.concatenate(parts) if parts else np.zeros((0, 4), np.int64), starts
+
+
+def values_at(
+    ae: NDArray[np.integer],
+    taps: NDArray[np.int64],
+    starts: NDArray[np.int64],
+    kernel: NDArray[np.integer],
+    i: NDArray[np.integer],
+    j: NDArray[np.integer],
+    centre: int,
+    outside: int = 0,
+) -> NDArray[np.int64]:
+    """ACE = Σ_b Σ_a A*_s[b, a] · AE*_b[q + a - c] at the poses q = (i, j) of kernels s, exact.
+
+    ae : (nb, nx, ny) non-negative integer AE* (``outside`` beyond the grid); taps, starts :
+    ``row_taps`` of the kernels; kernel, i, j : (n,) the kernel index and cell of each pose,
+    grouped by kernel (any order within). Returns (n,) int64.
+    """
+    nb, nx, ny = ae.shape
+    c = int(centre)
+    rows, row_length = nx + 2 * c, ny + 2 * c + 1
+    top = max(int(ae.max(initial=0)), int(outside)) * (ny + 2 * c)
+    if int(np.abs(taps[:, 3]).astype(object).sum()) * top >= 2**63:
+        raise ValueError("AE* and the kernel weights are too large for 64-bit ACE values")
+    dtype = np.int32 if top < 2**31 else np.int64
+    padded = np.full((nb, rows, ny + 2 * c), outside, dtype=dtype)
+    padded[:, c : c + nx, c : c + ny] = ae
+    prefix = np.zeros((nb, rows, row_length), dtype=dtype)
+    np.cumsum(padded, axis=2, out=prefix[:, :, 1:])
+    flat = prefix.reshape(-1)
+    offsets = (taps[:, 0] * rows + taps[:, 1]) * row_length + taps[:, 2]
+    out = np.zeros(kernel.size, dtype=np.int64)
+    kernel = np.asarray(kernel, dtype=np.int64)
+    bounds = np.flatnonzero(np.diff(kernel)) + 1
+    for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, kernel.size], strict=True):
+        if hi <= lo:
+            continue
+        s = int(kernel[lo])
+        t0, t1 = int(starts[s]), int(starts[s + 1])
+        base = np.asarray(i[lo:hi], dtype=np.int64) * row_length + np.asarray(j[lo:hi], np.int64)
+        sums = flat[offsets[t0:t1, None] + base[None, :]]  # (taps, poses)
+        out[lo:hi] = taps[t0:t1, 3] @ sums.astype(np.int64, copy=False)
+    return out
+
+
+def _choose_dtype(bound: float) -> Any:
+    """float32 while 8 ε32 · bound < 1/2 (bound: the largest possible |value|), else float64
+    (``cspace._choose_dtype``)."""
+    return np.float32 if 8.0 * _EPS[np.float32] * bound < 0.5 else np.float64
+
+
+def _fast_len(n: int) -> int:
+    return int(sfft.next_fast_len(int(n), real=True))
+
+
+class _Inexact(Exception):
+    """A rounding residual above a quarter: rerun in double precision."""
+
+
+def _half_turn_symmetric(robot: BoolArray, thetas_rad: NDArray[np.floating]) -> bool:
+    """True when orientation m + M/2 is θ_m + π and its cells are the point reflection of
+    those of m about the origin cell (then its spectrum is a phase times the conjugate)."""
+    M = robot.shape[1]
+    half = M // 2
+    if not (M % 2 == 0 and M > 1) or thetas_rad.size != M:
+        return False
+    dth = thetas_rad[half:] - thetas_rad[:half] - math.pi
+    if not np.allclose(np.angle(np.exp(1j * dth)), 0.0, atol=1e-9):
+        return False
+    return bool(np.array_equal(robot[:, half:], robot[:, :half, :, ::-1, ::-1]))
+
+
+def _correlation_counts(
+    scenes: list[BoolArray],
+    robot: BoolArray,
+    centre: int,
+    thetas_rad: NDArray[np.floating],
+    rows: NDArray[np.int64],
+    cols: NDArray[np.int64],
+    fft_shape: tuple[int, int],
+    dt: Any,
+    workers: int,
+) -> list[NDArray[np.floating]]:
+    """Per scene ``Σ_b Σ_a robot[p, m, b, a] · scene_b[q + a - c]`` (zero outside the grid) at
+    the poses q in ``rows`` x ``cols`` (they may lie outside the grid), not rounded.
+
+    scenes : (nb, nx, ny) bool each; robot : (P, M, nb, K, K) bool; fft_shape (L1, L2) must
+    hold every pose's kernel without wrapping onto the grid. Returns (P, M, len(rows),
+    len(cols)) arrays of ``dt``.
+    """
+    P, M, nb, K, _ = robot.shape
+    nx, ny = scenes[0].shape[1:]
+    L1, L2 = fft_shape
+    c = int(centre)
+    cdt = _COMPLEX[dt]
+    pool = ThreadPoolExecutor(max_workers=workers) if workers > 1 else None
+
+    def spectra_t(stack: NDArray[Any]) -> NDArray[Any]:
+        """(n, R, C) real arrays -> their 2-D spectra transposed, (n, L2 // 2 + 1, L1)."""
+        half_y = sfft.rfft(stack, n=L2, axis=-1)
+        return np.asarray(sfft.fft(np.swapaxes(half_y, -1, -2), n=L1, axis=-1), dtype=cdt)
+
+    hats = []
+    for scene in scenes:
+        big = np.zeros((nb, L1, L2), dtype=dt)
+        big[:, :nx, :ny] = scene
+        hats.append(spectra_t(np.roll(big, (c, c), axis=(1, 2))))
+    sym = _half_turn_symmetric(robot, np.asarray(thetas_rad))
+    half = M // 2
+    base = list(range(half)) if sym else list(range(M))
+    if sym:  # θ + π: spectrum exp(-2πi k·2c/L) · conj(spectrum of θ); the scene takes conj(phase)
+        k1 = np.arange(L1)[None, :]
+        k2 = np.arange(L2 // 2 + 1)[:, None]
+        phase = np.exp(2j * np.pi * ((k1 * (2 * c)) % L1 / L1 + (k2 * (2 * c)) % L2 / L2))
+        ph_hats = [(h * phase).astype(cdt) for h in hats]
+    shared = np.ones((M, nb), dtype=bool)
+    for p in range(1, P):
+        shared &= np.all(robot[p] == robot[0], axis=(2, 3))
+    outs = [np.zeros((P, M, rows.size, cols.size), dtype=dt) for _ in scenes]
+    x_sel = rows % L1
+    y_sel = cols % L2
+
+    def inverse(x: NDArray[Any]) -> NDArray[Any]:
+        """(..., L2h, L1) spectra -> real values at the poses rows x cols."""
+        along_x = sfft.ifft(x, axis=-1, overwrite_x=True)[..., x_sel]
+        back = sfft.irfft(np.swapaxes(along_x, -1, -2), n=L2, axis=-1)
+        return back[..., y_sel]
+
+    def chunk(m: int) -> None:
+        todo = [(p, b) for b in range(nb) for p in ((0,) if shared[m, b] else range(P))]
+        where = {key: n for n, key in enumerate(todo)}
+        wts = np.zeros((len(todo), K, K), dtype=dt)
+        for n, (p, b) in enumerate(todo):
+            wts[n] = robot[p, m, b]
+        spec = spectra_t(wts)
+        for n_s, hat in enumerate(hats):
+            acc = np.zeros((P, *hat.shape[1:]), dtype=cdt)
+            acc2 = np.zeros_like(acc) if sym else acc
+            for b in range(nb):
+                for p in range(P):
+                    k = spec[where[(0 if shared[m, b] else p, b)]]
+                    acc[p] += np.conj(k) * hat[b]
+                    if sym:
+                        acc2[p] += k * ph_hats[n_s][b]
+            outs[n_s][:, m] = inverse(acc)
+            if sym:
+                outs[n_s][:, m + half] = inverse(acc2)
+
+    try:
+        if pool is not None:
+            for f in [pool.submit(chunk, m) for m in base]:
+                f.result()
+        else:
+            for m in base:
+                chunk(m)
+    finally:
+        if pool is not None:
+            pool.shutdown()
+    return outs
+
+
+def _counts(values: NDArray[np.floating]) -> BoolArray:
+    """``values > 1/2`` (an integer count is positive); raises _Inexact when a value is more
+    than a quarter from an integer."""
+    r = np.rint(values)
+    if np.abs(values - r).max(initial=0.0) > 0.25:
+        raise _Inexact
+    out: BoolArray = r > 0.5
+    return out
+
+
+def work_bytes(
+    nb: int,
+    shape: tuple[int, int],
+    window: tuple[int, int, int, int],
+    centre: int,
+    P: int,
+    M: int,
+    workers: int,
+) -> float:
+    """Bytes ``boundary_by_fft`` allocates besides its result (an upper bound, double
+    precision, with the second correlation): the scene spectra, the counts on the window
+    grown by a cell, one orientation's kernel spectra and products per thread, the prefix
+    sums and the bit stacks."""
+    nx, ny = shape
+    r0, r1, c0, c1 = window
+    c = int(centre)
+    K = 2 * c + 1
+    L1 = _fast_len(max(K, nx - r0 + 1 + c, r1 + c + 1))
+    L2 = _fast_len(max(K, ny - c0 + 1 + c, c1 + c + 1))
+    spectrum = 16.0 * (L2 // 2 + 1) * L1
+    counts = 8.0 * P * M * (r1 - r0 + 2) * (c1 - c0 + 2)
+    per_thread = spectrum * (nb * P + 4 * P) + 8.0 * K * K * nb * P
+    prefix = 8.0 * nb * (nx + 2 * c) * (ny + 2 * c + 1)
+    return 2 * (4 * nb * spectrum + counts) + max(1, workers) * per_thread + prefix + 3 * counts
+
+
+def boundary_by_fft(
+    e: BoolArray,
+    ae: NDArray[np.integer],
+    occupancy: BoolArray,
+    fa: BoolArray,
+    v_grasp: int,
+    centre: int,
+    thetas_rad: NDArray[np.floating],
+    *,
+    levels: tuple[tuple[int, BoolArray], ...] = (),
+    window: tuple[int, int, int, int] | None = None,
+    workers: int = 1,
+    precision: Any = None,
+) -> tuple[NDArray[np.uint8], tuple[NDArray[np.int32], ...], NDArray[np.int64], str]:
+    """The free stack and the grasp boundary ``CE = 0 ∧ ACE > 0`` with ACE, exactly.
+
+    e : (nb, nx, ny) bool obstacles; ae : (nb, nx, ny) non-negative integer AE*; outside the
+    grid both are 0 (modes "border" and "valid" of ``compute_cspace``). occupancy, fa :
+    (P, M, nb, K, K) bool robot and FA cells, v_grasp and levels their weights (V >= 1);
+    centre : c (K = 2c + 1); thetas_rad : (M,) orientations (for the half-turn symmetry);
+    window : (r0, r1, c0, c1), the poses evaluated (default every cell; the others are not
+    free); workers : threads; precision : np.float32 / np.float64 to force one (default: the
+    precision rule, double precision when a rounding check fails).
+    Returns the packed free stack (P, M, nx, ceil(ny / 8)) uint8, the boundary's (p, m, i,
+    j) int32 arrays in (p, m, i, j) order and its ACE (n,) int64 — as
+    ``bitset_cspace.boundary_by_sets`` — and the name of the floating type used.
+    """
+    occ = np.asarray(occupancy, dtype=bool)
+    P, M, nb, K, _ = occ.shape
+    nb_e, nx, ny = e.shape
+    if nb_e != nb or ae.shape != e.shape:
+        raise ValueError(f"scene has {nb_e} bands and AE* {ae.shape}, kernels {nb} bands")
+    if int(v_grasp) < 1 or any(int(v) < 1 for v, _ in levels) or (ae < 0).any():
+        raise ValueError("the weights must be >= 1 and AE* non-negative")
+    c = int(centre)
+    if K != 2 * c + 1:
+        raise ValueError(f"kernels of {K} cells need centre {(K - 1) // 2}, got {centre}")
+    r0, r1, c0, c1 = window if window is not None else (0, nx, 0, ny)
+    if not (0 <= r0 < r1 <= nx and 0 <= c0 < c1 <= ny):
+        raise ValueError(f"window {window} is not inside the {nx} x {ny} grid")
+    fa_b = np.asarray(fa, dtype=bool)
+    robot = occ | fa_b
+    for _, mask in levels:
+        robot |= np.asarray(mask, dtype=bool).reshape(robot.shape)
+    e_b = np.asarray(e, dtype=bool)
+    near_test = touch_within_dilation(e_b, ae, 0)
+    # poses one cell around the window (their kernels' cells: no wrap onto the grid)
+    rows = np.arange(r0 - 1, r1 + 1)
+    cols = np.arange(c0 - 1, c1 + 1)
+    shape = (
+        _fast_len(max(K, nx - r0 + 1 + c, r1 + c + 1)),
+        _fast_len(max(K, ny - c0 + 1 + c, c1 + c + 1)),
+    )
+    scenes = [e_b] if near_test else [e_b, ae > 0]
+    bound = float(robot.sum(axis=(2, 3, 4)).max())
+    first = _choose_dtype(bound) if precision is None else precision
+    dts = [first] if first is np.float64 or precision is not None else [first, np.float64]
+    hit: list[BoolArray] | None = None
+    for dt in dts:
+        counts = _correlation_counts(
+            scenes, robot, c, np.asarray(thetas_rad), rows, cols, shape, dt, workers
+        )
+        try:
+            hit = [_counts(v) for v in counts]
+            break
+        except _Inexact:
+            continue
+    if hit is None:
+        raise RuntimeError("FFT round-off exceeded a quarter in double precision")
+    occupied = hit[0]  # (P, M, r1 - r0 + 2, c1 - c0 + 2)
+    free = ~occupied[:, :, 1:-1, 1:-1]
+    if near_test:
+        touch = np.zeros_like(free)
+        wx, wy = r1 - r0, c1 - c0
+        for dx in range(3):
+            for dy in range(3):
+                touch |= occupied[:, :, dx : dx + wx, dy : dy + wy]
+    else:
+        touch = hit[1][:, :, 1:-1, 1:-1]
+    pp, mm, ii, jj = np.nonzero(free & touch)
+    ii = ii + r0
+    jj = jj + c0
+    kernel = pp * M + mm
+    taps, starts = row_taps(
+        occ.reshape(P * M, nb, K, K),
+        fa_b.reshape(P * M, nb, K, K),
+        v_grasp,
+        tuple((v, np.asarray(mask, bool).reshape(P * M, nb, K, K)) for v, mask in levels),
+    )
+    vals = values_at(ae, taps, starts, kernel, ii, jj, c)
+    keep = vals > 0  # the neighbours' test is wider than ACE > 0
+    full = np.zeros((P, M, nx, ny), dtype=bool)
+    full[:, :, r0:r1, c0:c1] = free
+    free_bits = np.packbits(full, axis=-1)
+    parts = tuple(a[keep].astype(np.int32) for a in (pp, mm, ii, jj))
+    return free_bits, parts, vals[keep], np.dtype(dt).name

@@ -1,0 +1,205 @@
+"""The grasp boundary from one 0/1 FFT correlation and integer taps (``method="fft-taps"``)
+equals the weighted FFT's and the direct correlation's, cell for cell and value for value."""
+
+from __future__ import annotations
+
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from test_bitset_cspace import weighted_case
+from test_cspace import blocky_scene
+
+import planners.fft_boundary as fb
+from forklift_env import load_scene
+from forklift_env.grasping import grasp_obstacles
+from planners.cspace import CSpaceResult, compute_cspace, correlate_direct
+from planners.geometry import Box
+from planners.pallet_grasps import synthesise_pallet_grasps
+from planners.raster import Grid, RobotKernels, SceneBitmaps, SceneSolid, rasterise_scene
+
+
+def assert_same(a: CSpaceResult, b: CSpaceResult) -> None:
+    np.testing.assert_array_equal(a.free_bits, b.free_bits)
+    for name in ("p", "m", "i", "j", "ace"):  # the same cells in the same order
+        np.testing.assert_array_equal(getattr(a.boundary, name), getattr(b.boundary, name))
+
+
+def drawn_case(seed: int) -> tuple[SceneBitmaps, RobotKernels]:
+    """A rasterised scene (AE* on the obstacles' exterior rings, FM weights) with the drawn
+    blocky robot's kernels: the neighbours' touch test applies."""
+    _, kern = blocky_scene(border=False)
+    rng = np.random.default_rng(seed)
+    grid = Grid((0.0, 0.0), 0.1, (41, 47))
+    solids = [
+        SceneSolid(
+            Box(
+                (*rng.uniform(1.0, 3.6, 2), 0.5),
+                (*rng.uniform(0.2, 0.9, 2), 1.0),
+                rng.uniform(-3, 3),
+                grasp_faces=("+x",) if n == 0 else (),
+            ),
+            "movable" if n == 0 else "obstacle",
+        )
+        for n in range(4)
+    ]
+    return rasterise_scene(solids, grid, kern.bands, border=False), kern
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_drawn_scene_equals_fft_and_direct(seed) -> None:
+    scene, kern = drawn_case(seed)
+    assert fb.touch_within_dilation(scene.e != 0, scene.ae, 0)
+    taps = compute_cspace(scene, kern, mode="valid", method="fft-taps")
+    fft = compute_cspace(scene, kern, mode="valid", method="fft")
+    assert taps.dtypes[1] == "int64" and fft.dtypes[1] != "int64"
+    assert_same(taps, fft)
+    assert len(taps.boundary) > 0
+    nx, ny = scene.grid.shape
+    c = kern.centre
+    for m in range(kern.thetas_rad.size):  # the direct correlation inside the window
+        w = kern.weights(0, m)
+        ce = sum(correlate_direct(scene.e[b], w[b]) for b in range(len(kern.bands)))
+        ace = sum(correlate_direct(scene.ae[b], w[b]) for b in range(len(kern.bands)))
+        bnd = np.where((ce == 0) & (ace > 0), ace, 0)[c : nx - c, c : ny - c]
+        got = taps.boundary.slice_values(0, m, (nx, ny))
+        np.testing.assert_array_equal(got[c : nx - c, c : ny - c], bnd)
+        assert not got[:c].any() and not got[nx - c :].any()
+
+
+def test_ae_on_part_of_the_ring_equals_fft() -> None:
+    # AE* inside the obstacles' dilation but not on all of it: the neighbours' test finds
+    # poses with ACE = 0, which are not on the boundary
+    scene, kern = drawn_case(3)
+    ae = scene.ae.copy()
+    ny = ae.shape[2]
+    ae[:, :, : ny // 2] *= scene.e[:, :, : ny // 2] != 0
+    thin = replace(scene, ae=ae)
+    assert fb.touch_within_dilation(thin.e != 0, thin.ae, 0)
+    taps = compute_cspace(thin, kern, mode="valid", method="fft-taps")
+    assert_same(taps, compute_cspace(thin, kern, mode="valid", method="fft"))
+    assert len(taps.boundary) > 0
+
+
+@pytest.mark.parametrize(
+    "seed, n, P, M, nb, k, levels",
+    [(0, (30, 30), 1, 4, 1, 3, False), (1, (37, 70), 2, 6, 2, 4, True)],
+)
+def test_random_weights_equal_fft(seed, n, P, M, nb, k, levels) -> None:
+    # AE* anywhere (not only next to E*): the second 0/1 correlation decides the touch
+    scene, kern = weighted_case(seed, n, P, M, nb, k, levels)
+    assert not fb.touch_within_dilation(scene.e != 0, scene.ae, 0)
+    taps = compute_cspace(scene, kern, mode="valid", method="fft-taps")
+    assert_same(taps, compute_cspace(scene, kern, mode="valid", method="fft"))
+    assert len(taps.boundary) > 0
+
+
+def test_border_mode_equals_fft() -> None:
+    scene, kern = blocky_scene(border=True)
+    taps = compute_cspace(scene, kern, method="fft-taps")
+    assert taps.mode == "border"
+    assert_same(taps, compute_cspace(scene, kern, method="fft"))
+    assert len(taps.boundary) > 0
+
+
+def test_grasp_window_identical_to_fft() -> None:
+    scene = load_scene("thesis")
+    truck = scene.forklift.model
+    res = synthesise_pallet_grasps(
+        lambda s: truck.parts(truck.insert_lift_m, s),
+        scene.task_pallet.boxes(),
+        scene.task_pallet.pose,
+        grasp_obstacles(scene),
+        floor_bounds_m=scene.bounds,
+        spread_limits_m=(truck.spread_min_m, truck.spread_max_m),
+        n_theta=8,
+        cspace_method="fft-taps",
+    )
+    fft = compute_cspace(res.scene, res.kernels, mode="valid", method="fft")
+    assert fft.dtypes[1] == "float64" and res.cspace.dtypes == ("float32", "int64")
+    assert_same(res.cspace, fft)
+    assert len(res.grasps) > 0
+
+
+def test_auto_takes_the_taps_without_numba(monkeypatch) -> None:
+    scene, kern = drawn_case(0)
+    monkeypatch.delitem(sys.modules, "numba", raising=False)
+    assert compute_cspace(scene, kern, mode="valid").dtypes[1] == "int64"
+    assert compute_cspace(scene, kern, mode="pad").dtypes[0] != "sets"  # the FFT
+    with pytest.raises(ValueError, match="fft-taps"):
+        compute_cspace(scene, kern, mode="pad", method="fft-taps")
+    with pytest.raises(ValueError, match="fft-taps"):
+        compute_cspace(scene, kern, mode="valid", method="fft-taps", keep_stacks=True)
+
+
+def test_a_failed_rounding_check_reruns_in_double_precision(monkeypatch) -> None:
+    scene, kern = drawn_case(1)
+    single = compute_cspace(scene, kern, mode="valid", method="fft-taps")
+    counts = fb._counts
+    calls: list[int] = []
+
+    def fail_once(values):
+        calls.append(values.dtype.itemsize)
+        if len(calls) == 1:
+            raise fb._Inexact
+        return counts(values)
+
+    monkeypatch.setattr(fb, "_counts", fail_once)
+    double = compute_cspace(scene, kern, mode="valid", method="fft-taps")
+    assert calls == [4, 8] and double.dtypes == ("float64", "int64")
+    assert_same(double, single)
+
+
+def test_rounding_check_sees_a_residual() -> None:
+    assert fb._counts(np.array([0.2, 0.9, 2.1])).tolist() == [False, True, True]
+    with pytest.raises(fb._Inexact):
+        fb._counts(np.array([0.0, 1.3]))
+
+
+def test_values_at_equal_direct_correlation() -> None:
+    rng = np.random.default_rng(7)
+    nb, nx, ny, k = 2, 23, 31, 4
+    K = 2 * k + 1
+    ae = rng.integers(0, 50, size=(nb, nx, ny)) * (rng.random((nb, nx, ny)) < 0.3)
+    occ = rng.random((3, nb, K, K)) < 0.5
+    fa = occ & (rng.random(occ.shape) < 0.3)
+    levels = ((40, fa & (rng.random(occ.shape) < 0.5)),)
+    taps, starts = fb.row_taps(occ, fa, 9, levels)
+    kernel = np.repeat(np.arange(3), 20)
+    i, j = rng.integers(0, nx, 60), rng.integers(0, ny, 60)
+    for outside in (0, 1):
+        got = fb.values_at(ae, taps, starts, kernel, i, j, k, outside)
+        for s in range(3):
+            w = fb.kernel_weights(occ[s], fa[s], 9, ((40, levels[0][1][s]),))
+            mode = "pad" if outside else "border"
+            ref = np.sum([correlate_direct(ae[b], w[b], mode) for b in range(nb)], axis=0)
+            sel = kernel == s
+            np.testing.assert_array_equal(got[sel], ref[i[sel], j[sel]])
+
+
+def test_row_taps_equal_the_compiled_ones() -> None:
+    from planners.bitset_cspace import row_taps
+
+    _, kern = weighted_case(4, (20, 20), 2, 3, 2, 3, True)
+    occ = kern.occupancy.reshape(6, 2, 7, 7)
+    fa = kern.fa.reshape(occ.shape)
+    levels = tuple((v, m.reshape(occ.shape)) for v, m in kern.fa_levels)
+    for got, want in zip(
+        fb.row_taps(occ, fa, kern.v_grasp, levels),
+        row_taps(occ, fa, kern.v_grasp, levels),
+        strict=True,
+    ):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_bad_input_is_refused() -> None:
+    scene, kern = drawn_case(0)
+    e, ae = scene.e != 0, scene.ae
+    args = (kern.occupancy, kern.fa, kern.v_grasp, kern.centre, kern.thetas_rad)
+    with pytest.raises(ValueError, match="window"):
+        fb.boundary_by_fft(e, ae, *args, window=(0, 99, 0, 5))
+    with pytest.raises(ValueError, match="bands"):
+        fb.boundary_by_fft(np.concatenate([e, e]), np.concatenate([ae, ae]), *args)
+    with pytest.raises(ValueError, match="centre"):
+        fb.boundary_by_fft(e, ae, *args[:3], kern.centre + 1, kern.thetas_rad)
