@@ -353,6 +353,14 @@ def _half_turn_symmetric(th: FloatArray) -> bool:
 #: Cells (orientations x window cells) rasterised per call when jobs are batched.
 _BATCH_CELLS = 2_000_000
 
+#: Polygons drawn before, by everything their cells depend on (the polygon's vertices and
+#: dilation, the kernel grid, the orientations drawn, the mirror and the band count): robots
+#: that share parts (the truck alone and carrying a pallet, at any lift) draw each once.
+#: Insertion-ordered; the oldest entries go when the cells held exceed ``_DRAWN_BYTES``.
+_DRAWN: dict[tuple[object, ...], IntArray] = {}
+_DRAWN_BYTES = 64_000_000
+_drawn_bytes = 0
+
 #: A polygon to draw: (part index, grasp-segment index or -1 for the part itself, (k, 2)
 #: polygon in the robot frame, dilation m).
 _Job = tuple[int, int, FloatArray, float]
@@ -415,8 +423,44 @@ def _draw_polygons(
 
     Returns per job the flat indices ``(m * nb * K + i) * K + j`` of its cells (i, j) at
     orientation m: with a spread p and band b added (``(p * M * nb + b) * K * K``) they
-    index the (P, M, nb, K, K) stacks.
+    index the (P, M, nb, K, K) stacks (read-only arrays: a polygon drawn before, by this
+    or another robot, is taken from ``_DRAWN``).
     """
+    context = (kgrid.origin_m, kgrid.resolution_m, kgrid.shape, th_draw.tobytes(), mirror, nb)
+    drawn: dict[tuple[int, int], IntArray] = {}
+    todo = []
+    for u, n_s, loc, dil in items:
+        known = _DRAWN.get((np.asarray(loc, dtype=float).tobytes(), loc.shape, dil, context))
+        if known is None:
+            todo.append((u, n_s, loc, dil))
+        else:
+            drawn[(u, n_s)] = known
+    for (u, n_s, loc, dil), cells in zip(
+        todo, _draw_new(todo, th_draw, kgrid, mirror, nb), strict=True
+    ):
+        cells.flags.writeable = False
+        drawn[(u, n_s)] = cells
+        _remember((np.asarray(loc, dtype=float).tobytes(), loc.shape, dil, context), cells)
+    return drawn
+
+
+def _remember(key: tuple[object, ...], cells: IntArray) -> None:
+    """Keep ``cells`` in ``_DRAWN``, dropping the oldest entries beyond ``_DRAWN_BYTES``."""
+    global _drawn_bytes
+    old = _DRAWN.pop(key, None)
+    _drawn_bytes -= 0 if old is None else old.nbytes
+    _DRAWN[key] = cells
+    _drawn_bytes += cells.nbytes
+    while _drawn_bytes > _DRAWN_BYTES and len(_DRAWN) > 1:
+        _drawn_bytes -= _DRAWN.pop(next(iter(_DRAWN))).nbytes
+
+
+def _draw_new(
+    items: list[_Job], th_draw: FloatArray, kgrid: Grid, mirror: bool, nb: int
+) -> list[IntArray]:
+    """``_draw_polygons`` of polygons not drawn before: per job its cells' flat indices."""
+    if not items:
+        return []
     r = kgrid.resolution_m
     size = kgrid.shape[0]
     rots = np.stack([rotation_2d(float(t)) for t in th_draw])  # (M', 2, 2)
@@ -465,15 +509,14 @@ def _draw_polygons(
             out.append(cells)
         return out
 
-    drawn: dict[tuple[int, int], IntArray] = {}
+    out: list[IntArray] = [np.zeros(0, np.int64)] * len(items)
     threads = max(1, min(len(batches), len(os.sched_getaffinity(0))))
     with ThreadPoolExecutor(max_workers=threads) as pool:
         futures = [pool.submit(draw, batch) for batch in batches]
         for batch, f in zip(batches, futures, strict=True):
             for q, cells in zip(batch, f.result(), strict=True):
-                u, n_s = items[q[3]][:2]
-                drawn[(u, n_s)] = cells
-    return drawn
+                out[q[3]] = cells
+    return out
 
 
 def _accumulate(

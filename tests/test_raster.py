@@ -11,9 +11,11 @@ import trimesh
 from planners.geometry import Box, Mesh
 from planners.raster import (
     ALL_HEIGHTS,
+    NO_MARGINS,
     Band,
     Grid,
     Prism,
+    RobotMargins,
     SceneSolid,
     bands_from_breaks,
     contour_length,
@@ -171,6 +173,53 @@ def test_thin_forks_are_drawn_anew_at_every_orientation() -> None:
     anew = robot_kernels([blade], 0.04, orientations(64)[32:])  # not a symmetric set
     np.testing.assert_array_equal(anew.occupancy[0], k.occupancy[0, 32:])
     np.testing.assert_array_equal(anew.fa[0], k.fa[0, 32:])
+
+
+def test_parts_drawn_before_give_the_same_kernels(monkeypatch) -> None:
+    import planners.robot_kernels as rk
+
+    truck = [
+        Box((0.0, 0.0, 0.5), (0.9, 0.5, 1.0), name="body"),
+        Box((0.6, 0.15, 0.05), (0.4, 0.08, 0.04), name="blade_l", grasp_faces=("-y",)),
+        Box((0.6, -0.15, 0.05), (0.4, 0.08, 0.04), name="blade_r", grasp_faces=("+y",)),
+    ]
+    # the truck's parts higher up (other bands), with a load inside its radius
+    lifted = [
+        Box((*b.center_m[:2], b.center_m[2] + 0.2), b.size_m, b.yaw_rad, b.name, b.grasp_faces)
+        for b in truck
+    ] + [Box((0.5, 0.0, 0.2), (0.4, 0.3, 0.1), 0.3, name="deck")]
+    bands = bands_from_breaks([0.1, 0.3])
+    th = orientations(16)
+
+    # then the truck with other orientations, bands, resolution, margins: drawn anew
+    other = orientations(12)
+    runs = [
+        (truck, 0.05, th, bands, NO_MARGINS),
+        (lifted, 0.05, th, bands, NO_MARGINS),
+        (truck, 0.05, other, bands, NO_MARGINS),
+        (truck, 0.05, th, ALL_HEIGHTS, NO_MARGINS),
+        (truck, 0.04, th, bands, NO_MARGINS),
+        (truck, 0.05, th, bands, RobotMargins(translation_m=0.002)),  # the same kernel grid
+    ]
+
+    def all_runs(n: int) -> list:
+        rk._DRAWN.clear()
+        return [robot_kernels(r, res, t, bands=b, margins=g) for r, res, t, b, g in runs[:n]]
+
+    shared = all_runs(2)
+    assert len(rk._DRAWN) == 3 + 2 + 1  # the truck's polygons and grasp faces once, the deck
+    shared = all_runs(len(runs))
+    assert shared[-1].size == shared[0].size  # only the dilation differs
+    for kern, (robot, res, t, b, g) in zip(shared, runs, strict=True):
+        rk._DRAWN.clear()
+        alone = robot_kernels(robot, res, t, bands=b, margins=g)
+        np.testing.assert_array_equal(kern.occupancy, alone.occupancy)
+        np.testing.assert_array_equal(kern.fa, alone.fa)
+    assert shared[0].occupancy[0, :, 0].any() and not shared[1].occupancy[0, :, 0].any()
+    # a bound on the cells kept: the oldest drawings go
+    monkeypatch.setattr(rk, "_DRAWN_BYTES", 1)
+    all_runs(2)
+    assert len(rk._DRAWN) == 1
 
 
 def test_grid_rejects_bad_values() -> None:
