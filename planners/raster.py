@@ -28,6 +28,7 @@ from planners.poses import BoolArray, IntArray
 from planners.rasterise import (
     Prism,
     Shape,
+    convex_batch_columns,
     grasp_segments,
     outside_polygon,
     rasterise_convex_batch,
@@ -80,6 +81,7 @@ __all__ = [
     "grasp_segments",
     "orientations",
     "outside_polygon",
+    "convex_batch_columns",
     "rasterise_convex_batch",
     "rasterise_polygons",
     "rasterise_scene",

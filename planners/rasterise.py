@@ -198,6 +198,55 @@ def rasterise_convex_batch(
     cell is marked when that range overlaps the cell's rows by more than the tolerance and
     the polygon reaches into the strip. Vectorised over polygons and columns.
     """
+    reach, lo, hi, ya, yb, tol = _strip_extents(polygons, grid, dilate_m, windows)
+    return (
+        reach[:, :, None]
+        & (hi[:, :, None] > ya[:, None, :] + tol)
+        & (lo[:, :, None] < yb[:, None, :] - tol)
+    )
+
+
+def convex_batch_columns(
+    polygons: NDArray[np.floating],
+    grid: Grid,
+    *,
+    dilate_m: float = 0.0,
+    windows: tuple[NDArray[np.int64], tuple[int, int]],
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``rasterise_convex_batch`` as row intervals: the cells of a convex polygon in a column
+    are consecutive. Returns ``(start, stop)``, each (B, w) int64: the marked cells of
+    polygon b in window column i (grid column ``i0 + i``) are the grid cells
+    ``(i0 + i, n)`` with ``start <= n < stop`` (none when ``stop <= start``), the same cells
+    as the mask, found by a search over the rows' bounds (the same floating values).
+    """
+    reach, lo, hi, _, _, tol = _strip_extents(polygons, grid, dilate_m, windows)
+    first = np.asarray(windows[0], dtype=np.int64).reshape(-1, 2)
+    h = int(windows[1][1])
+    r = grid.resolution_m
+    d = float(dilate_m)
+    y0 = grid.origin_m[1]
+    n0 = int(first[:, 1].min(initial=0))
+    rows = np.arange(n0, int(first[:, 1].max(initial=0)) + h)
+    ya = np.asarray(y0 + rows * r - d, dtype=float)  # as _strip_extents: non-decreasing
+    yb = ya + (r + 2 * d)
+    # hi > ya[n] + tol for n < stop; lo < yb[n] - tol for n >= start (both monotone in n)
+    stop = np.searchsorted(ya + tol, hi, side="left") + n0
+    start = np.searchsorted(yb - tol, lo, side="right") + n0
+    start = np.maximum(start, first[:, 1:])
+    stop = np.minimum(stop, first[:, 1:] + h)
+    stop = np.where(reach, stop, start)
+    return start.astype(np.int64), stop.astype(np.int64)
+
+
+def _strip_extents(
+    polygons: NDArray[np.floating],
+    grid: Grid,
+    dilate_m: float,
+    windows: tuple[NDArray[np.int64], tuple[int, int]] | None,
+) -> tuple[BoolArray, FloatArray, FloatArray, FloatArray, FloatArray, float]:
+    """Per polygon and column strip of ``rasterise_convex_batch``: whether the polygon
+    reaches into the strip, the y-range (lo, hi) of the polygon clipped to it (B, w), the
+    rows' grown bottoms and tops (B, h) and the tolerance (m)."""
     poly = np.asarray(polygons, dtype=float)
     B, k = poly.shape[:2]
     r = grid.resolution_m
@@ -255,11 +304,7 @@ def rasterise_convex_batch(
     lo = np.minimum(np.minimum(lo_a, lo_b), lo_v)  # (B, nx)
     hi = np.maximum(np.maximum(hi_a, hi_b), hi_v)
     reach = (px.max(axis=1)[:, None] > xa + tol) & (px.min(axis=1)[:, None] < xb - tol)
-    return (
-        reach[:, :, None]
-        & (hi[:, :, None] > ya[:, None, :] + tol)
-        & (lo[:, :, None] < yb[:, None, :] - tol)
-    )
+    return reach, lo, hi, ya, yb, tol
 
 
 def rasterise_shape(

@@ -24,8 +24,8 @@ from planners.poses import BoolArray, FloatArray, IntArray
 from planners.rasterise import (
     Prism,
     Shape,
+    convex_batch_columns,
     grasp_segments,
-    rasterise_convex_batch,
     rasterise_polygons,
     rasterise_shape,
     z_range,
@@ -495,16 +495,21 @@ def _draw_new(
         w = max(q[2] for q in batch)
         polys = np.concatenate([q[4] for q in batch])  # (n M', k, 2)
         first = np.clip(np.concatenate([q[5] for q in batch]), 0, size - w)
-        win = rasterise_convex_batch(polys, kgrid, dilate_m=batch[0][1], windows=(first, (w, w)))
+        start, stop = convex_batch_columns(
+            polys, kgrid, dilate_m=batch[0][1], windows=(first, (w, w))
+        )
+        count = np.maximum(stop - start, 0)  # (n M', w) cells per column
         out = []
         for n in range(len(batch)):
             part = slice(n * mdraw, (n + 1) * mdraw)
-            m, wi, wj = np.nonzero(win[part])
-            i = first[part][m, 0] + wi
-            j = first[part][m, 1] + wj
-            cells = m * stride_m + i * size + j
-            if mirror:
-                back = (m + mdraw) * stride_m + (size - 1 - i) * size + (size - 1 - j)
+            m, col = np.nonzero(count[part])  # in orientation, column order
+            runs = count[part][m, col]
+            head = m * stride_m + (first[part][m, 0] + col) * size + start[part][m, col]
+            along = np.arange(int(runs.sum())) - np.repeat(np.cumsum(runs) - runs, runs)
+            cells = np.repeat(head, runs) + along  # rows upwards within each column
+            if mirror:  # (m + M', K - 1 - i, K - 1 - j)
+                far = mdraw * stride_m + (size - 1) * (size + 1)
+                back = np.repeat(far + 2 * m * stride_m - head, runs) - along
                 cells = np.concatenate([cells, back])
             out.append(cells)
         return out

@@ -19,6 +19,7 @@ from planners.raster import (
     SceneSolid,
     bands_from_breaks,
     contour_length,
+    convex_batch_columns,
     exterior_boundary,
     orientations,
     rasterise_convex_batch,
@@ -81,6 +82,36 @@ def test_batch_scanline_equals_separating_axis_rasteriser(dilate: float) -> None
         a = rasterise_polygons([poly], GRID, dilate_m=dilate)
         b = rasterise_convex_batch(poly[None], GRID, dilate_m=dilate)[0]
         np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("dilate", [0.0, 0.03, 0.05])
+def test_column_intervals_equal_the_batch_mask(dilate: float) -> None:
+    rng = np.random.default_rng(11)
+    by_k: dict[int, list[np.ndarray]] = {}
+    for poly in random_polygons(5, 240):
+        by_k.setdefault(poly.shape[0], []).append(poly)
+    # edges on cell boundaries too (the tolerance decides)
+    by_k[4].append(np.array([[-0.33, -0.27], [0.27, -0.27], [0.27, 0.43], [-0.33, 0.43]]))
+    for polys in by_k.values():
+        batch = np.stack(polys)
+        w, h = 9, 13
+        first = np.stack(
+            [
+                rng.integers(0, GRID.shape[0] - w + 1, len(polys)),
+                rng.integers(0, GRID.shape[1] - h + 1, len(polys)),
+            ],
+            axis=1,
+        )
+        mask = rasterise_convex_batch(batch, GRID, dilate_m=dilate, windows=(first, (w, h)))
+        start, stop = convex_batch_columns(batch, GRID, dilate_m=dilate, windows=(first, (w, h)))
+        rows = np.arange(GRID.shape[1])
+        for b in range(len(polys)):
+            for i in range(w):
+                want = np.zeros(GRID.shape[1], dtype=bool)
+                want[first[b, 1] : first[b, 1] + h] = mask[b, i]
+                got = (rows >= start[b, i]) & (rows < stop[b, i])
+                np.testing.assert_array_equal(got, want)
+        assert mask.any() and not mask.all()
 
 
 def test_edges_on_cell_boundaries_mark_no_extra_cells() -> None:
