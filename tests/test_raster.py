@@ -90,8 +90,13 @@ def test_column_intervals_equal_the_batch_mask(dilate: float) -> None:
     by_k: dict[int, list[np.ndarray]] = {}
     for poly in random_polygons(5, 240):
         by_k.setdefault(poly.shape[0], []).append(poly)
-    # edges on cell boundaries too (the tolerance decides)
+    # edges on cell boundaries too (the tolerance decides), and edges exactly at a row's
+    # bound plus or minus the tolerance (ties: not marked)
     by_k[4].append(np.array([[-0.33, -0.27], [0.27, -0.27], [0.27, 0.43], [-0.33, 0.43]]))
+    r, y0, tol = GRID.resolution_m, GRID.origin_m[1], 1e-9 * GRID.resolution_m
+    lo = (y0 + 5 * r - dilate) + (r + 2 * dilate) - tol  # the top of row 5, less tol
+    hi = (y0 + 12 * r - dilate) + tol  # the bottom of row 12, plus tol
+    by_k[4].append(np.array([[-0.5, lo], [0.5, lo], [0.5, hi], [-0.5, hi]]))
     for polys in by_k.values():
         batch = np.stack(polys)
         w, h = 9, 13
@@ -102,6 +107,7 @@ def test_column_intervals_equal_the_batch_mask(dilate: float) -> None:
             ],
             axis=1,
         )
+        first[-1] = (2, 0)  # the last polygon's window holds rows 5 and 12
         mask = rasterise_convex_batch(batch, GRID, dilate_m=dilate, windows=(first, (w, h)))
         start, stop = convex_batch_columns(batch, GRID, dilate_m=dilate, windows=(first, (w, h)))
         rows = np.arange(GRID.shape[1])
