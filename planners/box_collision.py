@@ -33,6 +33,9 @@ _TRIPLES_MAX_POSES = 512
 _numpy_poses = 0
 #: Height intervals must overlap by more than this (m) to count.
 _Z_EPS = 1e-9
+#: A robot box and a solid whose bounding circles are this far apart (m) or more are
+#: separated (the circles bound them with a margin far above the round-off).
+_BROAD_MARGIN_M = 1e-9
 #: Answers a test remembers (then it forgets them all and starts again).
 REMEMBER_POSES = 20_000
 #: Tests ``kept_box_test`` keeps (least recently used dropped).
@@ -82,9 +85,15 @@ class BoxCollisionTest:
         )  # (R, 4, 2)
         self._rz = np.array([(b.z_min_m, b.z_max_m) for b in robot])
         self._radius = float(np.hypot(self._local[..., 0], self._local[..., 1]).max())
+        # each grown box's centre (robot frame) and the radius of its corners about it
+        self._box_centres = self._local.mean(axis=1)  # (R, 2)
+        self._box_radii = np.hypot(
+            *(self._local - self._box_centres[:, None, :]).transpose(2, 0, 1)
+        ).max(axis=1)
         self._shapes, packed, self._padded = _solid_tables(solids)
         verts, starts, z, centres, radii = packed
         self._solids = (verts, starts, z, centres, self._radius + radii)
+        self._solid_radii = radii
         self._pairs = (self._rz[:, None, 0] < z[None, :, 1] - _Z_EPS) & (
             self._rz[:, None, 1] > z[None, :, 0] + _Z_EPS
         )  # (R, S): robot box r and solid j share heights
@@ -138,6 +147,17 @@ class BoxCollisionTest:
         near = np.hypot(x[:, None] - centres[None, :, 0], y[:, None] - centres[None, :, 1]) < reach
         near &= free[:, None]
         i, j, r = np.nonzero(near[:, :, None] & self._pairs.T[None, :, :])
+        if i.size == 0:
+            return free
+        # a robot box farther from a solid than their two radii (and a margin far above the
+        # round-off) cannot overlap it: the triple is separated without its axes
+        bc = self._box_centres[r]
+        gap = np.hypot(
+            c[i] * bc[:, 0] - s[i] * bc[:, 1] + x[i] - centres[j, 0],
+            s[i] * bc[:, 0] + c[i] * bc[:, 1] + y[i] - centres[j, 1],
+        ) - (self._box_radii[r] + self._solid_radii[j])
+        close = gap < _BROAD_MARGIN_M
+        i, j, r = i[close], j[close], r[close]
         if i.size == 0:
             return free
         loc = self._local[r]  # (T, 4, 2)

@@ -47,6 +47,18 @@ def test_touching_faces_are_free_and_meshes_use_their_hull() -> None:
     np.testing.assert_array_equal(test.are_free(poses), [True, False, False, True])
 
 
+def test_corner_to_corner_contacts_pass_the_bounding_circles() -> None:
+    # corners pointing at each other along the diagonal: the bounding circles are tight, so
+    # the broad phase must keep every pair whose circles overlap at all
+    robot = [Box((0.0, 0.0, 0.5), (1.0, 1.0, 1.0))]  # grown by 2 mm: corner at (0.502, 0.502)
+    test = BoxCollisionTest(robot, [Box((1.0, 1.0, 0.5), (1.0, 1.0, 1.0))])
+    d = np.array([1e-3, 1e-5, 1e-7, -1e-7, -1e-5, -1e-3])
+    poses = np.column_stack([-0.002 + d, -0.002 + d, np.zeros(d.size)])
+    want = d > 0  # the corners overlap
+    np.testing.assert_array_equal(test.are_free_numpy(poses), ~want)
+    np.testing.assert_array_equal(test.are_free_reference(poses), ~want)
+
+
 def test_kept_tests_remember_their_answers() -> None:
     from planners.box_collision import kept_box_test
 
