@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from forklift_env.contacts import ContactMonitor, MovingState
 from forklift_env.kinematics import Truck, TruckLimits
 from forklift_env.models import TRUCKS, ForkliftSpec
-from forklift_env.pockets import VERTICAL_TOLERANCE_M, PocketGeometry
+from forklift_env.pockets import FAR_SLACK_M, VERTICAL_TOLERANCE_M, PocketGeometry
 from forklift_env.scene import Scene, load_scene
 from forklift_env.tasks import (
     PICK_LIFT_M,
@@ -83,6 +83,8 @@ RANDOM_SCENE_POSITION_LIMIT_M = 50.0
 BOUNDS_NAME = "bounds"
 #: Keys of ``reset(options=...)``.
 RESET_OPTIONS = ("start", "goal")
+#: Steps in Python, after one the compiled free step could not take, before it is asked again.
+FREE_STEP_RETRY_STEPS = 8
 
 OBSERVATION_FIELDS = (
     "x_m",
@@ -378,6 +380,9 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         "render_modes": ["human", "rgb_array"],
         "render_fps": round(1.0 / DT_S),
     }
+    #: Whether a step in free space goes through the compiled ``forklift_env.free_step``
+    #: (the same numbers as the Python path; False: every step in Python).
+    _free_steps = True
 
     def __init__(
         self,
@@ -577,7 +582,11 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self._bound_m = 1.0
         self._collision_value = 0.0
         self._episode_constants = False  # _bound_m and _collision_value set by a reset
-        self._state = self._moving_state()
+        self._state: MovingState | None = self._moving_state()
+        # the compiled free step (``_free_step``): its parameters while they hold
+        self._free: NDArray[np.float64] | None = None
+        self._free_skip = 0
+        self._free_fell_back = False
 
     @property
     def horizon(self) -> int:
@@ -788,6 +797,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             self._world.close()
             self._world = None
         self._monitor = None
+        self._free = None
 
     def __deepcopy__(self, memo: dict[int, Any]) -> ForkliftPalletEnv:
         """A fresh env with the same arguments and its own pybullet world (a pybullet
@@ -806,7 +816,35 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         """Advance ``DT_S`` seconds under ``action`` (see Action Space). Once an episode
         has ended (terminated or truncated) ``step`` raises ``RuntimeError`` and moves
         nothing until ``reset()``."""
-        values, achieved, desired, reward, terminated, truncated, row = self.step_row(action)
+        free = self._free_step(action) if self._free_steps else None
+        if free is not None:
+            o, reward, terminated, truncated = free
+            success, position_error, yaw_error, pallet_pose = self._free_info
+            return (
+                {
+                    "observation": o,
+                    "achieved_goal": self._achieved.copy(),
+                    "desired_goal": self._goal.copy(),
+                },
+                reward,
+                terminated,
+                truncated,
+                {
+                    "is_success": success,
+                    "collision": None,
+                    "collision_links": None,
+                    "attached": False,
+                    "forks_in_pockets": False,
+                    "placed": self._placed_now,
+                    "position_error_m": position_error,
+                    "yaw_error_rad": yaw_error,
+                    "pallet_pose": pallet_pose,
+                    PREVIOUS_GOAL_KEY: self._previous_goal.copy(),
+                    STAGE_KEY: self._stage_m,
+                    PREVIOUS_STAGE_KEY: self._previous_stage_m,
+                },
+            )
+        values, achieved, desired, reward, terminated, truncated, row = self._python_step(action)
         observation = {
             "observation": np.array(values, dtype=np.float32),
             "achieved_goal": achieved.copy(),
@@ -819,7 +857,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
     def step_row(
         self, action: Any
     ) -> tuple[
-        list[float],
+        list[float] | NDArray[np.float32],
         NDArray[np.float32],
         NDArray[np.float32],
         float,
@@ -827,10 +865,38 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         bool,
         tuple[Any, ...],
     ]:
-        """``step`` without its dicts, for batching many envs: (the observation vector's
-        values, the achieved goal and the desired goal as the env holds them (copy before
-        keeping), reward, terminated, truncated, the info's values in ``INFO_KEYS`` order
-        (the previous goal not copied)). The same numbers as ``step``."""
+        """``step`` without its dicts, for batching many envs: (the observation vector, as
+        its float64 values or as the float32 array ``step`` returns, the achieved goal and
+        the desired goal as the env holds them (copy before keeping), reward, terminated,
+        truncated, the info's values in ``INFO_KEYS`` order (the previous goal not
+        copied)). The same numbers as ``step``."""
+        free = self._free_step(action) if self._free_steps else None
+        if free is not None:
+            o, reward, terminated, truncated = free
+            success, position_error, yaw_error, pallet_pose = self._free_info
+            row = (
+                success,
+                None,
+                None,
+                False,
+                False,
+                self._placed_now,
+                position_error,
+                yaw_error,
+                pallet_pose,
+                self._previous_goal,
+                self._stage_m,
+                self._previous_stage_m,
+            )
+            return o, self._achieved, self._goal, reward, terminated, truncated, row
+        return self._python_step(action)
+
+    def _python_step(
+        self, action: Any
+    ) -> tuple[
+        list[float], NDArray[np.float32], NDArray[np.float32], float, bool, bool, tuple[Any, ...]
+    ]:
+        """``step_row`` in Python: every step the compiled free step does not take."""
         if self._world is None or self._monitor is None or self.scene is None:
             raise RuntimeError("call reset() before step() (or the env is closed)")
         if self._ended:
@@ -850,7 +916,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self._previous_terms = self._achieved_terms
         self._previous_stage_m = self._stage_m
         truck = self.truck
-        before = self._state  # as the last step (or reset) left it
+        before = self._current_state()  # as the last step (or reset) left it
         odometer = truck.odometer_m
         truck.step(speed, steer, lift_rate, spread_rate, DT_S)
         distance = math.copysign(truck.odometer_m - odometer, speed)
@@ -883,9 +949,197 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             and self.steps >= self.max_episode_steps
         )
         self._ended = terminated or bool(truncated)
+        if self._free is not None:
+            self._free_after_slow_step()
         if self.render_mode == "human":
             self.render()
         return observation, self._achieved, self._goal, reward, terminated, bool(truncated), row
+
+    # ------------------------------------------------------------------ free steps
+
+    def _free_step(self, action: Any) -> tuple[NDArray[np.float32], float, bool, bool] | None:
+        """The step by ``forklift_env.free_step`` when the truck moves in free space
+        (see there), the env's state updated as the Python path updates it: (observation,
+        reward, terminated, truncated); None (nothing changed) where it does not apply."""
+        if self._free_skip:
+            self._free_skip -= 1
+            return None
+        p = self._free
+        if p is None:
+            p = self._free_parameters()
+            if p is None:
+                self._free_skip = FREE_STEP_RETRY_STEPS
+                return None
+        if self._ended:
+            return None
+        if type(action) is not np.ndarray or action.dtype not in _FREE_DTYPES:
+            action = np.asarray(action, dtype=np.float64)
+        if action.shape != (4,):
+            return None
+        a0, a1, a2, a3 = action.tolist()
+        t = self.truck
+        o = np.empty(len(OBSERVATION_FIELDS), dtype=np.float32)
+        code, x, y, yaw, speed, steer, lift, spread, wheel, odometer, r, s, c = self._free_call(
+            p,
+            o,
+            a0,
+            a1,
+            a2,
+            a3,
+            t.x_m,
+            t.y_m,
+            t.yaw_rad,
+            t.steer_rad,
+            t.lift_m,
+            t.spread_m,
+            t.wheel_angle_rad,
+            t.odometer_m,
+        )
+        if code < 0:  # not a free step: nothing changed
+            self._free_fell_back = True
+            return None
+        t.x_m, t.y_m, t.yaw_rad, t.speed_mps, t.steer_rad = x, y, yaw, speed, steer
+        t.lift_m, t.spread_m, t.wheel_angle_rad, t.odometer_m = lift, spread, wheel, odometer
+        self.steps += 1
+        self._previous_goal = self._achieved
+        self._previous_terms = self._achieved_terms
+        self._previous_stage_m = self._stage_m
+        self.forks_in_pockets = False
+        self._state = None  # the truck's state as it is now
+        self._collision = None
+        self._out_of_bounds = False
+        self._free_monitor.clearance_m = self._free_margin_m
+        if code == 0:
+            self._stage_m = 0.0
+        else:
+            self._stage_m = (
+                r + TRUCK_YAW_WEIGHT_M_PER_RAD * abs(float(_arctan2(s, c))) + PICKUP_STAGE_M
+            )
+        reward = self._step_reward(False)
+        terminated = self._free_info[0]
+        truncated = (
+            not terminated
+            and self.max_episode_steps is not None
+            and self.steps >= self.max_episode_steps
+        )
+        self._ended = terminated or truncated
+        return o, reward, terminated, truncated
+
+    def _free_parameters(self) -> NDArray[np.float64] | None:
+        """The parameter vector of ``forklift_env.free_step`` for the env's state (kept
+        until a Python step changes what it holds), or None when no step can be free now:
+        lidar, a human render, approach or pick (the achieved goal moves with the truck),
+        the pallet carried, no free box, an overridden step."""
+        monitor, pockets, scene = self._monitor, self.pockets, self.scene
+        if (
+            self.lidar_rays
+            or self.render_mode == "human"
+            or self.task not in ("deliver", "pallet")
+            or self.carried is not None
+            or monitor is None
+            or pockets is None
+            or scene is None
+            or self._world is None
+            or type(monitor) is not ContactMonitor
+            or type(pockets) is not PocketGeometry
+            or type(self.truck) is not Truck
+            or monitor._free_box is None
+            or not _plain_step(type(self))
+        ):
+            return None
+        placed = self.pallet_z_m <= RESTING_TOLERANCE_M  # the blades far: clear of it
+        cached = self._pallet_goal_cache
+        if (
+            self._placed_now != placed
+            or cached is None
+            or cached[0] != (self.pallet_pose, placed)
+            or cached[1] is not self._achieved
+        ):
+            return None
+        from forklift_env import free_step as fs
+
+        grasps: list[tuple[float, float, float]] = []
+        stage = 0.0
+        position, yaw, success = self._pallet_errors()
+        if self.task == "pallet" and len(self._grasps_in_pallet):
+            if not (position <= self.tolerance_position_m and yaw <= self.tolerance_yaw_rad):
+                stage = 1.0
+                positions, yaws = self._grasps_in_world()
+                grasps = [(g.real, g.imag, h) for g, h in zip(positions, yaws, strict=True)]
+        lim, cmd = self.truck.limits, self.limits
+        r = monitor.truck_rect_m
+        values = [0.0] * fs.P_SIZE
+        values[fs.P_WHEELBASE] = lim.wheelbase_m
+        values[fs.P_MAX_STEER] = lim.max_steer_rad
+        values[fs.P_MAX_TURN] = lim.steer_rate_radps * DT_S
+        values[fs.P_MAX_SPEED] = lim.max_speed_mps
+        values[fs.P_MAX_REVERSE] = lim.max_reverse_speed_mps
+        values[fs.P_LIFT_MIN] = lim.lift_min_m
+        values[fs.P_LIFT_MAX] = lim.lift_max_m
+        values[fs.P_LIFT_RATE] = lim.lift_rate_mps
+        values[fs.P_SPREAD_MIN] = lim.spread_min_m
+        values[fs.P_SPREAD_MAX] = lim.spread_max_m
+        values[fs.P_SPREAD_RATE] = lim.spread_rate_mps
+        values[fs.P_WHEEL_RADIUS] = lim.front_wheel_radius_m
+        values[fs.P_DT] = DT_S
+        values[fs.P_CMD_MAX_SPEED] = cmd.max_speed_mps
+        values[fs.P_CMD_MAX_REVERSE] = cmd.max_reverse_speed_mps
+        values[fs.P_CMD_MAX_STEER] = cmd.max_steer_rad
+        values[fs.P_CMD_LIFT_RATE] = cmd.lift_rate_mps
+        values[fs.P_CMD_SPREAD_RATE] = cmd.spread_rate_mps
+        # as frames.world_aabb derives them from the rectangle
+        values[fs.P_RECT : fs.P_RECT + 4] = [
+            0.5 * (r[0] + r[1]),
+            0.5 * (r[2] + r[3]),
+            0.5 * (r[1] - r[0]),
+            0.5 * (r[3] - r[2]),
+        ]
+        values[fs.P_FREE_BOX : fs.P_FREE_BOX + 4] = monitor._free_box
+        values[fs.P_BOUNDS : fs.P_BOUNDS + 4] = scene.bounds
+        values[fs.P_PALLET : fs.P_PALLET + 4] = [*self.pallet_pose, self.pallet_z_m]
+        values[fs.P_BLADE_CENTRE_X] = pockets._blade_centre_x_m
+        values[fs.P_BLADE_HALF_LENGTH] = pockets._blade_half_length_m
+        values[fs.P_BLADE_HALF_WIDTH] = pockets.half_width_m
+        values[fs.P_PALLET_RADIUS] = pockets._pallet_radius_m
+        values[fs.P_FAR_SLACK] = FAR_SLACK_M
+        values[fs.P_STAGE] = stage
+        values[fs.P_YAW_WEIGHT] = TRUCK_YAW_WEIGHT_M_PER_RAD
+        values[fs.P_ROUNDING_SLACK] = _ROUNDING_SLACK_M
+        p = self._free = fs.parameters(values, grasps)
+        self._free_call = fs.free_step
+        self._free_monitor = monitor
+        self._free_margin_m = monitor.margin_m
+        self._free_info = (bool(success), position, yaw, (*self.pallet_pose, self.pallet_z_m))
+        self._free_key = self._free_inputs()
+        self._free_fell_back = False
+        return p
+
+    def _free_inputs(self) -> tuple[Any, ...]:
+        """What a Python step may change of the free step's parameters."""
+        assert self._monitor is not None
+        return (
+            self._monitor._free_box,
+            self.pallet_pose,
+            self.pallet_z_m,
+            self.carried,
+            self._placed_now,
+            id(self._achieved),
+        )
+
+    def _free_after_slow_step(self) -> None:
+        """After a Python step: drop the parameters if it changed them; if the compiled
+        step fell back and nothing changed (near the pallet or an obstacle), do not ask it
+        again for a few steps."""
+        if self._free_inputs() != self._free_key:
+            self._free = None
+        elif self._free_fell_back:
+            self._free_skip = FREE_STEP_RETRY_STEPS
+        self._free_fell_back = False
+
+    def _current_state(self) -> MovingState:
+        """The moving bodies as the last step (or reset) left them."""
+        state = self._state
+        return self._moving_state() if state is None else state
 
     def _moving_state(self) -> MovingState:
         t = self.truck
@@ -1109,7 +1363,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
     def _lidar_rays(self) -> tuple[FloatArray, FloatArray]:
         """(lidar_rays, 3) world origins and ends of the lidar's rays (m)."""
         assert self._monitor is not None
-        state = self._state
+        state = self._current_state()
         rect = self._monitor.rectangle(state)
         if self._lidar_local is None or self._lidar_rect != rect:
             angles = 2.0 * np.pi * np.arange(self.lidar_rays) / self.lidar_rays
@@ -1300,6 +1554,36 @@ _PREVIOUS_GOAL_AT = INFO_KEYS.index(PREVIOUS_GOAL_KEY)
 
 _TAU = 2.0 * math.pi
 _arctan2 = np.arctan2
+#: Action dtypes the free step reads as they are (others are converted to float64 first).
+_FREE_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
+#: The methods the free step stands for: a subclass overriding one steps in Python.
+_FREE_STEP_METHODS = (
+    "step_row",
+    "_python_step",
+    "_handle_pallet",
+    "_outside_bounds",
+    "_placed",
+    "_achieved_goal",
+    "_update_goal",
+    "_stage_distance",
+    "_observation_values",
+    "_info_row",
+    "_step_reward",
+    "_moving_state",
+)
+_PLAIN_STEP: dict[type, bool] = {}
+
+
+def _plain_step(cls: type) -> bool:
+    """Whether ``cls`` keeps every method the free step stands for."""
+    plain = _PLAIN_STEP.get(cls)
+    if plain is None:
+        plain = _PLAIN_STEP[cls] = all(
+            getattr(cls, name) is getattr(ForkliftPalletEnv, name) for name in _FREE_STEP_METHODS
+        )
+    return plain
+
+
 #: Slack (m) between math's and numpy's roundings of a distance when bounds decide which
 #: terms numpy must evaluate (they differ by a few units in the last place).
 _ROUNDING_SLACK_M = 1e-9
