@@ -115,6 +115,43 @@ def test_random_actions_as_the_python_path(
     assert ends >= 1
 
 
+def test_turned_states_as_the_python_path() -> None:
+    """The truck set down around its start at any yaw and spread (the stage distance's
+    yaw terms over their whole range), then a few small steps."""
+    fast, slow = _pair(scene="thesis")
+    counter = Counted(fast.unwrapped)
+    rng = np.random.default_rng(11)
+    try:
+        fast.reset(seed=0)
+        slow.reset(seed=0)
+        x0, y0, _ = fast.unwrapped.scene.forklift.pose
+        steps = 0
+        for k in range(150):
+            pose = (
+                x0 + float(rng.uniform(-1.0, 1.0)),
+                y0 + float(rng.uniform(-1.0, 1.0)),
+                float(rng.uniform(-math.pi, math.pi)),
+            )
+            spread = float(rng.uniform(0.3, 0.7))
+            for e in (fast.unwrapped, slow.unwrapped):
+                t = e.truck
+                t.x_m, t.y_m, t.yaw_rad = pose
+                t.spread_m = spread
+                e._state = None  # the truck's state as it is now
+                e._free_skip = 0
+            for j in range(3):
+                steps += 1
+                action = rng.uniform(-0.3, 0.3, 4).astype(np.float32)
+                if _step_both(fast, slow, action, f"state {k} step {j}"):
+                    fast.reset(seed=k)
+                    slow.reset(seed=k)
+                    break
+    finally:
+        fast.close()
+        slow.close()
+    assert counter.taken > 0.3 * steps
+
+
 def _decide(p: Any, pose: tuple[float, float, float], spread: float) -> int:
     """The compiled step's answer for a standing step (zero action) at ``pose``."""
     out = np.zeros(14, np.float32)
@@ -168,6 +205,30 @@ def test_compiled_tests_on_their_edges() -> None:
                 counts["far"] += 1
         assert counts["near"] > 500 and counts["far"] > 500
         assert counts["band"] < 0.2 * counts["far"]
+        # spreads where Python's hypot rounds above C's: blades as far as C's radius says
+        # "far" and Python's says "near"
+        critical = 0
+        for _ in range(20000):
+            spread = float(rng.uniform(0.3, 0.7))
+            a, b = pockets._blade_half_length_m, 0.5 * spread + pockets.half_width_m
+            if not math.hypot(a, b) > abs(complex(a, b)):
+                continue
+            yaw = float(rng.uniform(-math.pi, math.pi))
+            bearing = float(rng.uniform(-math.pi, math.pi))
+            d = abs(complex(a, b)) + pockets._pallet_radius_m + FAR_SLACK_M
+            bx, by = pallet[0] + d * math.cos(bearing), pallet[1] + d * math.sin(bearing)
+            pose = (bx - math.cos(yaw) * cx, by - math.sin(yaw) * cx, yaw)
+            dx = pose[0] + math.cos(yaw) * cx - pallet[0]
+            dy = pose[1] + math.sin(yaw) * cx - pallet[1]
+            if dx * dx + dy * dy > d * d and not pockets.blades_far(pose, spread, pallet):
+                critical += 1
+                p = base.copy()
+                p[fs.P_FREE_BOX : fs.P_FREE_BOX + 4] = huge
+                p[fs.P_BOUNDS : fs.P_BOUNDS + 4] = huge
+                p[fs.P_PALLET : fs.P_PALLET + 3] = pallet
+                p[fs.P_STAGE] = 0.0
+                assert _decide(p, pose, spread) == fs.FALLBACK, (pose, spread)
+        assert critical >= 3
         for k in range(4000):  # the free box's and the floor's edges
             p = base.copy()
             p[fs.P_PALLET : fs.P_PALLET + 3] = (1e6, 1e6, 0.0)
