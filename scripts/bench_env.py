@@ -1,7 +1,8 @@
 """Benchmark of the env's step: this tree against a baseline commit and a raw pybullet loop.
 
 Rows (CPU time of the loop, ``time.process_time``; resets after an episode end are inside
-the loop, about one in a few thousand steps):
+the loop, about one in a few thousand steps; one step and a reset before the clock starts,
+as the first step loads the machine code of the compiled free step):
 
 - ``env.step`` under uniform random actions through ``gymnasium.make`` (with its wrappers),
   on ``thesis`` and ``aisles``, without lidar and with 32 lidar rays; and on ``thesis``
@@ -111,6 +112,8 @@ def random_steps(
 
     env = gym.make("ForkliftPallet-v0", scene=scene, lidar_rays=lidar_rays)
     actions = np.random.default_rng(seed).uniform(-1.0, 1.0, (steps, 4)).astype(np.float32)
+    env.reset(seed=seed)
+    env.step(actions[0])  # before the clock: the first step loads the compiled step
     env.reset(seed=seed)
     seen: list[Any] = []
     step, keep = (env.step if wrapped else env.unwrapped.step), seen.append
