@@ -1127,11 +1127,19 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         )
 
     def _free_after_slow_step(self) -> None:
-        """After a Python step: drop the parameters if it changed them; if the compiled
-        step fell back and nothing changed (near the pallet or an obstacle), do not ask it
-        again for a few steps."""
-        if self._free_inputs() != self._free_key:
-            self._free = None
+        """After a Python step: follow a new free box, drop the parameters if it changed
+        anything else; if the compiled step fell back and nothing changed (near the
+        pallet or an obstacle), do not ask it again for a few steps."""
+        inputs = self._free_inputs()
+        if inputs != self._free_key:
+            box = inputs[0]
+            if self._free is not None and box is not None and inputs[1:] == self._free_key[1:]:
+                from forklift_env.free_step import P_FREE_BOX
+
+                self._free[P_FREE_BOX : P_FREE_BOX + 4] = box
+                self._free_key = inputs
+            else:
+                self._free = None
         elif self._free_fell_back:
             self._free_skip = FREE_STEP_RETRY_STEPS
         self._free_fell_back = False
