@@ -13,6 +13,8 @@ checks, lidar rays and pictures. The pieces, each usable alone:
 - ``forklift_env.contacts.ContactMonitor``: the swept contact check of one step (broad
   phase on axis-aligned boxes, conservative advancement between the poses of the step);
 - ``forklift_env.tasks``: goals, success tests and rewards of each task (pure numpy);
+- ``forklift_env.free_step``: a step in free space (far from the pallet and every obstacle)
+  as one compiled call, the same numbers as the Python path;
 - ``forklift_env.expert``: the scene's reference plan and the starts drawn from its free
   C-space;
 - ``ForkliftPalletEnv``: the environment composing them (see its docstring).

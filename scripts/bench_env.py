@@ -11,6 +11,8 @@ as the first step loads the machine code of the compiled free step):
   recorded once, then replayed (close to pallets and walls, so the contact check queries
   pybullet on most steps; the agent's own time is not counted);
 - ``reset`` of a fixed scene (the world kept) and of a new random scene per reset;
+- the first ``env.step`` of the process (wall time: imports done by the step, the compiled
+  free step loaded from its cache or compiled);
 - a whole planner episode on ``thesis`` (``run_episode``: planning and execution, no
   pictures; after the planner row of the same scene, so planning reuses the kept kernels,
   C-spaces and grasps).
@@ -102,6 +104,10 @@ def visited(observations: list[Any]) -> list[tuple[float, float, float]]:
     ]
 
 
+#: Wall time (s) of each env's first step in this process.
+FIRST_STEP_S: list[float] = []
+
+
 def random_steps(
     scene: str, lidar_rays: int, steps: int, seed: int = 0, wrapped: bool = True
 ) -> tuple[float, float]:
@@ -113,7 +119,9 @@ def random_steps(
     env = gym.make("ForkliftPallet-v0", scene=scene, lidar_rays=lidar_rays)
     actions = np.random.default_rng(seed).uniform(-1.0, 1.0, (steps, 4)).astype(np.float32)
     env.reset(seed=seed)
+    t0 = time.perf_counter()
     env.step(actions[0])  # before the clock: the first step loads the compiled step
+    FIRST_STEP_S.append(time.perf_counter() - t0)
     env.reset(seed=seed)
     seen: list[Any] = []
     step, keep = (env.step if wrapped else env.unwrapped.step), seen.append
@@ -193,6 +201,7 @@ def measure(steps: int) -> dict[str, list[float]]:
         random_steps("thesis", 0, steps, wrapped=False)
     )
     rows["raw pybullet loop, thesis, uniform poses over the floor, steps/s"] = [floor_steps(steps)]
+    rows["first env.step of a process (wall), s"] = [FIRST_STEP_S[0]]
     for scene in ("thesis", "loading"):
         rate, anchor, n = planner_steps(scene)
         rows[f"env.step, planner agent, {scene}"] = [rate, anchor]
