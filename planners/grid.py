@@ -160,10 +160,17 @@ def bands_from_breaks(breaks_m: Sequence[float], names: Sequence[str] = ()) -> t
 def exterior_boundary(mask: BoolArray) -> BoolArray:
     """Exterior boundary ∂ᵉX of a bitmap: cells outside X with an 8-neighbour in X.
 
-    mask : (nx, ny) bool. Returns (nx, ny) bool (one cell thick).
+    mask : (nx, ny) bool. Returns (nx, ny) bool (one cell thick). The 3 x 3 dilation is
+    separable: along x, then along y (nothing beyond the array).
     """
     m = np.asarray(mask, dtype=bool)
-    return ndimage.binary_dilation(m, structure=EIGHT) & ~m
+    along_x = m.copy()
+    along_x[1:] |= m[:-1]
+    along_x[:-1] |= m[1:]
+    grown = along_x.copy()
+    grown[:, 1:] |= along_x[:, :-1]
+    grown[:, :-1] |= along_x[:, 1:]
+    return grown & ~m
 
 
 def contour_length(mask: BoolArray) -> int:
@@ -171,5 +178,11 @@ def contour_length(mask: BoolArray) -> int:
     m = np.asarray(mask, dtype=bool)
     if not m.any():
         return 0
-    inner = ndimage.binary_erosion(m, structure=FOUR, border_value=0)
+    inner = m.copy()  # cells whose four neighbours are in X (none off the array)
+    inner[1:] &= m[:-1]
+    inner[:-1] &= m[1:]
+    inner[:, 1:] &= m[:, :-1]
+    inner[:, :-1] &= m[:, 1:]
+    inner[0] = inner[-1] = False
+    inner[:, 0] = inner[:, -1] = False
     return int(np.count_nonzero(m & ~inner))

@@ -141,41 +141,53 @@ def rasterise_polygons(
     the cell's axes and every edge normal, vectorised over the cells of each bounding box.
     """
     mask = np.zeros(grid.shape, dtype=bool) if out is None else out
+    for poly in polygons:
+        window = polygon_window(poly, grid, dilate_m=dilate_m)
+        if window is not None:
+            (i0, j0), sel = window
+            mask[i0 : i0 + sel.shape[0], j0 : j0 + sel.shape[1]] |= sel
+    return mask
+
+
+def polygon_window(
+    poly: FloatArray, grid: Grid, *, dilate_m: float = 0.0
+) -> tuple[tuple[int, int], BoolArray] | None:
+    """``rasterise_polygons`` of one convex polygon (k, 2) m within its bounding box:
+    ``((i0, j0), cells)`` with ``cells`` (w, h) bool the marked cells from cell (i0, j0) on,
+    or None when the bounding box holds no cell of the grid."""
     r = grid.resolution_m
     h = 0.5 * r + float(dilate_m)
     tol = _OVERLAP_TOL * r
     x0, y0 = grid.origin_m
     nx, ny = grid.shape
-    for poly in polygons:
-        p = np.asarray(poly, dtype=float)
-        lo, hi = p.min(axis=0), p.max(axis=0)
-        # cells whose grown square overlaps the bounding box by more than tol
-        i0 = max(0, math.floor((lo[0] - h - x0) / r - 0.5) + 1)
-        i1 = min(nx - 1, math.ceil((hi[0] + h - x0) / r - 0.5) - 1)
-        j0 = max(0, math.floor((lo[1] - h - y0) / r - 0.5) + 1)
-        j1 = min(ny - 1, math.ceil((hi[1] + h - y0) / r - 0.5) - 1)
-        if i1 < i0 or j1 < j0:
+    p = np.asarray(poly, dtype=float)
+    lo, hi = p.min(axis=0), p.max(axis=0)
+    # cells whose grown square overlaps the bounding box by more than tol
+    i0 = max(0, math.floor((lo[0] - h - x0) / r - 0.5) + 1)
+    i1 = min(nx - 1, math.ceil((hi[0] + h - x0) / r - 0.5) - 1)
+    j0 = max(0, math.floor((lo[1] - h - y0) / r - 0.5) + 1)
+    j1 = min(ny - 1, math.ceil((hi[1] + h - y0) / r - 0.5) - 1)
+    if i1 < i0 or j1 < j0:
+        return None
+    cx = x0 + (np.arange(i0, i1 + 1) + 0.5) * r
+    cy = y0 + (np.arange(j0, j1 + 1) + 0.5) * r
+    sel = ((cx[:, None] + h - lo[0]) > tol) & ((hi[0] - (cx[:, None] - h)) > tol)
+    sel = sel & ((cy[None, :] + h - lo[1]) > tol) & ((hi[1] - (cy[None, :] - h)) > tol)
+    edges = np.roll(p, -1, axis=0) - p
+    if len(p) == 2:
+        edges = edges[:1]
+    for e in edges:
+        n = np.array([-e[1], e[0]])
+        norm = math.hypot(n[0], n[1])
+        if norm <= 1e-15:
             continue
-        cx = x0 + (np.arange(i0, i1 + 1) + 0.5) * r
-        cy = y0 + (np.arange(j0, j1 + 1) + 0.5) * r
-        sel = ((cx[:, None] + h - lo[0]) > tol) & ((hi[0] - (cx[:, None] - h)) > tol)
-        sel = sel & ((cy[None, :] + h - lo[1]) > tol) & ((hi[1] - (cy[None, :] - h)) > tol)
-        edges = np.roll(p, -1, axis=0) - p
-        if len(p) == 2:
-            edges = edges[:1]
-        for e in edges:
-            n = np.array([-e[1], e[0]])
-            norm = math.hypot(n[0], n[1])
-            if norm <= 1e-15:
-                continue
-            n = n / norm
-            proj = p @ n
-            pmin, pmax = proj.min(), proj.max()
-            c = cx[:, None] * n[0] + cy[None, :] * n[1]
-            ext = h * (abs(n[0]) + abs(n[1]))
-            sel &= ((c + ext - pmin) > tol) & ((pmax - (c - ext)) > tol)
-        mask[i0 : i1 + 1, j0 : j1 + 1] |= sel
-    return mask
+        n = n / norm
+        proj = p @ n
+        pmin, pmax = proj.min(), proj.max()
+        c = cx[:, None] * n[0] + cy[None, :] * n[1]
+        ext = h * (abs(n[0]) + abs(n[1]))
+        sel &= ((c + ext - pmin) > tol) & ((pmax - (c - ext)) > tol)
+    return (i0, j0), sel
 
 
 def rasterise_convex_batch(

@@ -17,14 +17,17 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
+from planners.geometry import Box, Mesh
 from planners.grid import ALL_HEIGHTS, EIGHT, Band, Grid, contour_length, exterior_boundary
 from planners.poses import BoolArray, FloatArray, IntArray
 from planners.rasterise import (
     Shape,
     grasp_segments,
     outside_polygon,
+    polygon_window,
     rasterise_polygons,
     rasterise_shape,
+    z_range,
 )
 
 ROLES = ("obstacle", "movable")
@@ -118,6 +121,14 @@ class SceneBitmaps:
     v_grasp: int
 
 
+def _footprint_cells(shape: Shape, grid: Grid) -> tuple[tuple[int, int], BoolArray]:
+    """The cells of a box's or prism's footprint (``rasterise_shape`` in any band it meets)
+    as ``((i0, j0), cells)`` in its bounding box (no cells: an empty (0, 0) window)."""
+    poly = shape.footprint() if isinstance(shape, Box) else np.asarray(shape.vertices_m)
+    window = polygon_window(poly, grid)
+    return window if window is not None else ((0, 0), np.zeros((0, 0), dtype=bool))
+
+
 def rasterise_scene(
     solids: Sequence[SceneSolid],
     grid: Grid,
@@ -158,11 +169,21 @@ def rasterise_scene(
         segs = [np.asarray(g, dtype=float) for g in s.grasp_segments_m]
         segs += grasp_segments(s.shape)
         near = None
+        target = mov if s.role == "movable" else obst
+        # a box or prism has the same cells in every band it meets: drawn once, in its
+        # bounding box
+        flat = None if isinstance(s.shape, Mesh) else _footprint_cells(s.shape, grid)
         for b, band in enumerate(bands):
-            m = rasterise_shape(s.shape, grid, band)
-            present = bool(m.any())
-            if present:
-                (mov if s.role == "movable" else obst)[b] |= m
+            if flat is None:
+                m = rasterise_shape(s.shape, grid, band)
+                present = bool(m.any())
+                if present:
+                    target[b] |= m
+            else:
+                present = bool(flat[1].any()) and band.overlaps(*z_range(s.shape))
+                if present:
+                    (i0, j0), cells = flat
+                    target[b, i0 : i0 + cells.shape[0], j0 : j0 + cells.shape[1]] |= cells
             wanted = band.name in s.grasp_bands if s.grasp_bands else present
             if segs and wanted:
                 if near is None:

@@ -139,6 +139,18 @@ def test_exterior_boundary_and_contour_length() -> None:
     assert contour_length(np.zeros((3, 3), bool)) == 0
 
 
+def test_boundary_and_contour_equal_scipy_morphology() -> None:
+    from scipy import ndimage
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        m = rng.random(rng.integers(1, 25, 2)) < rng.uniform(0.05, 0.9)
+        dilated = ndimage.binary_dilation(m, structure=np.ones((3, 3), bool))
+        np.testing.assert_array_equal(exterior_boundary(m), dilated & ~m)
+        inner = ndimage.binary_erosion(m, structure=ndimage.generate_binary_structure(2, 1))
+        assert contour_length(m) == int(np.count_nonzero(m & ~inner))
+
+
 def test_bands_partition_heights_and_select_solids() -> None:
     bands = bands_from_breaks([0.03, 0.07], ("floor", "fork", "body"))
     assert bands[0].z_min_m == -math.inf and bands[-1].z_max_m == math.inf
