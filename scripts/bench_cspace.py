@@ -13,10 +13,13 @@ run and side by side:
 with their ratio and the peak memory of the FFT run (tracemalloc), for a one-band footprint
 of the truck (every part in one band) and for the three height bands. It then times the
 whole grasp synthesis on the thesis scene (``synthesise_pallet_grasps``: rasterisation,
-local 2 cm C-space, grasp selection; its window's C-space by FFT and by bit sets), CE + ACE
-by FFT against the bit sets with integer taps (``method="sets"``: the same free stack and
-grasp boundary, checked) on the three-band N = M = 256 row and on the grasp window, and the
-navigation collision test (``build_cspace``, N = 256 at 0.1 m, M = 256, three bands).
+local 2 cm C-space, grasp selection; its window's C-space by FFT, by one 0/1 FFT with
+integer taps and by bit sets), CE + ACE by FFT against the bit sets with integer taps
+(``method="sets"``) and against one 0/1 FFT correlation with integer taps
+(``method="fft-taps"``; both the same free stack and grasp boundary, checked) on the
+three-band N = M = 256 row and on the grasp window, and the navigation collision test
+(``build_cspace``, N = 256 at 0.1 m, M = 256, three bands). The "FFT" columns are
+``method="fft"``, the thesis's weighted correlations: the anchor of the ratios.
 
 ``--numba-start`` prints only what starting numba costs a fresh process (the reason a cold
 plan keeps the FFT for the grasp window) and the taps per kernel of the bit sets' ACE.
@@ -174,7 +177,7 @@ def thesis_grasps(method: str) -> PalletGrasps:
 def bench_grasps(repeat: int, method: str) -> tuple[float, float, int, dict[str, float]]:
     """(cold s, warm s, grasps, stages): cold with the kernel cache emptied before each run,
     warm with the truck's kernels kept (``planners.cache``); the window's C-space by
-    ``method`` ("fft" or "sets")."""
+    ``method`` ("fft", "fft-taps" or "sets")."""
 
     def run() -> PalletGrasps:
         return thesis_grasps(method)
@@ -248,12 +251,15 @@ def bench_ce_ace(repeat: int) -> list[dict[str, object]]:
             run = functools.partial(_ce_ace, sc, kernels, mode, workers)
             if not same_cspace(run("fft"), run("sets")):
                 raise AssertionError(f"{name}: the bit sets differ from the FFT")
+            if not same_cspace(run("fft"), run("fft-taps")):
+                raise AssertionError(f"{name}: the FFT with integer taps differs from the FFT")
             rows.append(
                 {
                     "case": name,
                     "threads": 1 if workers == 1 else os.cpu_count(),
                     "fft": best_of_both(lambda: run("fft"), repeat),  # noqa: B023
                     "sets": best_of_both(lambda: run("sets"), repeat),  # noqa: B023
+                    "taps": best_of_both(lambda: run("fft-taps"), repeat),  # noqa: B023
                     "dtypes": "/".join(run("fft").dtypes),
                     "boundary": len(run("sets").boundary),
                 }
@@ -375,7 +381,7 @@ def main() -> None:
                     f"| {row['direct']:.2f} | {row['ratio']:.0f}x | {row['peak_mb']:.0f} |",
                     flush=True,
                 )
-    for method in ("fft", "sets"):
+    for method in ("fft", "fft-taps", "sets"):
         t_cold, t_warm, count, stages = bench_grasps(args.repeat, method)
         parts = ", ".join(f"{k} {v:.3f} s" for k, v in stages.items())
         print(
@@ -385,20 +391,23 @@ def main() -> None:
         )
     print(
         "\nCE + ACE (free stack and grasp boundary), FFT against bit sets with integer taps "
-        "(identical results, checked):"
+        "and against one 0/1 FFT with integer taps (method fft-taps; identical results, "
+        "checked):"
     )
     print(
         "| case | threads | FFT (s) | FFT CPU (s) | sets (s) | sets CPU (s) | ratio | ratio CPU "
+        "| FFT + taps (s) | FFT + taps CPU (s) | ratio | ratio CPU "
         "| FFT precision | boundary cells |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for ce_row in bench_ce_ace(args.repeat):
         fw, fc = cast(tuple[float, float], ce_row["fft"])
         sw, scpu = cast(tuple[float, float], ce_row["sets"])
+        tw, tc = cast(tuple[float, float], ce_row["taps"])
         print(
             f"| {ce_row['case']} | {ce_row['threads']} | {fw:.3f} | {fc:.3f} | {sw:.3f} "
-            f"| {scpu:.3f} | {sw / fw:.2f}x | {scpu / fc:.2f}x | {ce_row['dtypes']} "
-            f"| {ce_row['boundary']} |",
+            f"| {scpu:.3f} | {sw / fw:.2f}x | {scpu / fc:.2f}x | {tw:.3f} | {tc:.3f} "
+            f"| {tw / fw:.2f}x | {tc / fc:.2f}x | {ce_row['dtypes']} | {ce_row['boundary']} |",
             flush=True,
         )
     nav = bench_navigation(args.repeat)
