@@ -25,6 +25,7 @@ compares them). Env k is seeded ``seed + k`` on reset, whatever worker holds it.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing
 import os
@@ -38,6 +39,7 @@ from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
+from gymnasium.error import ClosedEnvironmentError
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
 
@@ -683,17 +685,23 @@ class BatchedVectorEnv(VectorEnv):
             spin_s = default_spin_s(int(workers))
         if (
             isinstance(spin_s, bool)
-            or not isinstance(spin_s, (int, float))
+            or not isinstance(spin_s, (int, float, np.integer, np.floating))
             or not math.isfinite(spin_s)
             or spin_s < 0.0
         ):
-            raise ValueError(f"spin_s must be a number >= 0, got {spin_s!r}")
+            raise ValueError(f"spin_s must be a finite number >= 0 (seconds), got {spin_s!r}")
         if not isinstance(in_caller, bool):
             raise ValueError(f"in_caller must be True or False, got {in_caller!r}")
         num_envs, workers = int(num_envs), int(workers)
         self.num_envs = num_envs
-        blocks = np.array_split(np.arange(num_envs), workers)
-        self._blocks = [(int(b[0]), int(b[-1]) + 1) for b in blocks]
+        sizes = [len(b) for b in np.array_split(np.arange(num_envs), workers)]
+        if in_caller:  # the caller also joins the blocks: it gets the smallest
+            sizes.reverse()
+        stops = np.cumsum(sizes).tolist()
+        self._blocks = [(stop - size, stop) for size, stop in zip(sizes, stops, strict=True)]
+        #: the polling time of the worker processes (s)
+        self.spin_s = float(spin_s)
+        self.closed = False
         self._local: _Block | None = None
         if in_caller:  # made first: a bad argument is raised before any process starts
             start, stop = self._blocks[0]
@@ -703,6 +711,9 @@ class BatchedVectorEnv(VectorEnv):
         context = multiprocessing.get_context("spawn")  # no inherited pybullet or BLAS state
         self._conns: list[Connection] = []
         self._procs = []
+        #: per worker process, whether a reply is still to be read (a call interrupted
+        #: while it waited): read before the next message
+        self._pending: list[bool] = []
         for start, stop in self._remote:
             parent, child = context.Pipe()
             proc = context.Process(
@@ -714,6 +725,7 @@ class BatchedVectorEnv(VectorEnv):
             child.close()
             self._conns.append(parent)
             self._procs.append(proc)
+            self._pending.append(False)
         self._send([("spaces", None)] * len(self._conns))
         try:
             spaces = self._replies(None)
@@ -730,7 +742,6 @@ class BatchedVectorEnv(VectorEnv):
         self.action_space = batch_space(single_action, num_envs)
         self.metadata = {**env_metadata, "autoreset_mode": AutoresetMode.NEXT_STEP}
         self.render_mode = None
-        self.closed = False
 
     def _replies(self, local: Any) -> list[Any]:
         """The replies of every block: ``local`` (the caller's block's, when it steps one;
@@ -743,6 +754,7 @@ class BatchedVectorEnv(VectorEnv):
                 replies.append(conn.recv())
             except (EOFError, OSError):
                 raise self._lost(k) from None
+            self._pending[k] = False
         if self._local is not None:
             if isinstance(local, BaseException):
                 local.add_note(f"raised in BatchedVectorEnv {self._worker_name(0)}")
@@ -754,12 +766,18 @@ class BatchedVectorEnv(VectorEnv):
         return replies
 
     def _send(self, messages: Sequence[tuple[str, Any]]) -> None:
-        """Send worker process k its message ``messages[k]``."""
+        """Send worker process k its message ``messages[k]``, after reading the replies
+        an interrupted call left unread."""
+        if self.closed:
+            raise ClosedEnvironmentError("BatchedVectorEnv is closed: make a new vector env")
         for k, (conn, message) in enumerate(zip(self._conns, messages, strict=True)):
             try:
+                if self._pending[k]:
+                    conn.recv()  # the answer to a call that was interrupted
                 conn.send(message)
-            except OSError:
+            except (EOFError, OSError):
                 raise self._lost(k) from None
+            self._pending[k] = True
 
     def _lost(self, k: int) -> RuntimeError:
         """The error for worker process ``k`` (of ``_conns``) found gone: the vector env
@@ -772,7 +790,6 @@ class BatchedVectorEnv(VectorEnv):
             "lost: make a new vector env"
         )
         self._close_blocks()
-        self.closed = True
         return error
 
     def _worker_name(self, k: int) -> str:
@@ -781,14 +798,15 @@ class BatchedVectorEnv(VectorEnv):
         where = "the caller's process" if k == 0 and self._local is not None else "its process"
         return f"worker {k} (envs {start} to {stop - 1}, in {where})"
 
-    def _local_reply(self, run: Any, *args: Any) -> Any:
-        """``run(*args)`` of the caller's own block packed as a worker's reply (or the
-        exception it raised); None without one."""
+    def _local_reply(self, run: Any, *args: Any) -> tuple[Any, ...] | BaseException | None:
+        """``run(*args)`` of the caller's own block packed as a worker's reply, or the
+        exception it raised (a ``KeyboardInterrupt`` too: raised once the workers have
+        answered); None without a block of its own."""
         if self._local is None:
             return None
         try:
             return _pack_reply(*run(*args))
-        except Exception as exc:
+        except BaseException as exc:
             return exc
 
     def _observations(self, blocks: Sequence[Any]) -> Any:
@@ -968,19 +986,39 @@ class BatchedVectorEnv(VectorEnv):
         self._close_blocks()
 
     def _close_blocks(self) -> None:
-        self._conns_close()
-        if self._local is not None:
-            for env in self._local.envs:
-                env.close()
+        """Stop the worker processes and close the caller's own envs (once)."""
+        self.closed = True
+        try:
+            self._conns_close()
+        finally:
+            if self._local is not None:
+                for env in self._local.envs:
+                    env.close()
+
+    def __deepcopy__(self, memo: dict[int, Any]) -> BatchedVectorEnv:
+        raise TypeError(
+            "a BatchedVectorEnv cannot be copied (its worker processes hold the envs): "
+            "make another one with the same arguments"
+        )
+
+    def __reduce__(self) -> Any:
+        raise TypeError(
+            "a BatchedVectorEnv cannot be pickled (its worker processes hold the envs): "
+            "make another one with the same arguments"
+        )
 
     def _conns_close(self) -> None:
-        for conn in self._conns:
+        for k, conn in enumerate(self._conns):
             try:
+                if self._pending[k] and conn.poll(10.0):
+                    conn.recv()  # a reply nobody read (an interrupted call, a lost worker)
                 conn.send(("close", None))
-                conn.recv()
-            except (BrokenPipeError, EOFError, OSError):
+                if conn.poll(10.0):
+                    conn.recv()
+            except (EOFError, OSError):
                 pass
-            conn.close()
+            with contextlib.suppress(OSError):
+                conn.close()
         for proc in self._procs:
             proc.join(timeout=10)
             if proc.is_alive():

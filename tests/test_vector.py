@@ -124,6 +124,8 @@ def test_bad_arguments() -> None:
         BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, workers=3)
     with pytest.raises(ValueError, match="spin_s"):
         BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, spin_s=-1.0)
+    with pytest.raises(ValueError, match="spin_s"):
+        BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, spin_s=float("nan"))
     with pytest.raises(ValueError, match="in_caller"):
         BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, in_caller=1)  # type: ignore[arg-type]
 
@@ -242,9 +244,15 @@ def test_default_polling_follows_the_cores(monkeypatch: pytest.MonkeyPatch) -> N
     monkeypatch.setattr(vector.os, "sched_getaffinity", lambda pid: {0, 1}, raising=False)
     assert vector.default_spin_s(2) == vector.SPIN_S > 0.0
     assert vector.default_spin_s(3) == 0.0
+    one = BatchedVectorEnv("ForkliftPallet-v0", num_envs=1, workers=1, **KWARGS)
+    assert one.spin_s == vector.SPIN_S
+    one.close()
     monkeypatch.setattr(vector.os, "sched_getaffinity", lambda pid: {0}, raising=False)
     assert vector.default_spin_s(1) == vector.SPIN_S
     assert vector.default_spin_s(2) == 0.0
+    two = BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, workers=2, **KWARGS)
+    assert two.spin_s == 0.0
+    two.close()
 
 
 @pytest.mark.parametrize("in_caller", [False, True])
@@ -264,8 +272,57 @@ def test_a_worker_process_that_dies_is_named(in_caller: bool) -> None:
         assert proc.pid is not None
         os.kill(proc.pid, signal.SIGKILL)
         proc.join(timeout=10)
-        with pytest.raises(RuntimeError, match=r"worker 1 \(envs 2 to 2.*exit code -9"):
+        envs = "1 to 2" if in_caller else "2 to 2"  # the caller holds the smallest block
+        with pytest.raises(RuntimeError, match=rf"worker 1 \(envs {envs}.*exit code -9"):
             batched.step(actions(1, 3)[0])
         assert batched.closed
+        assert all(p.exitcode == 0 for p in batched._procs[:-1])  # the others closed cleanly
+        if in_caller:
+            assert all(env.unwrapped._world is None for env in batched._local.envs)
+        with pytest.raises(gym.error.ClosedEnvironmentError):
+            batched.step(actions(1, 3)[0])
     finally:
         batched.close()
+
+
+def test_interrupted_calls_and_copies_leave_it_working() -> None:
+    """A call interrupted in the caller's block (Ctrl-C) or while it waits for a worker
+    leaves no stale reply behind (the next call is answered by its own replies); a copy
+    is refused before anything is copied; close closes the caller's envs and stops the
+    workers. The caller holds the smallest block."""
+    import copy
+
+    batched = BatchedVectorEnv("ForkliftPallet-v0", num_envs=4, workers=3, **KWARGS)
+    sync = sync_env(4)
+    block = batched._local
+    assert block is not None
+    try:
+        assert batched._blocks == [(0, 1), (1, 2), (2, 4)]
+        batched.reset(seed=1)
+        real_step = block.step
+
+        def interrupted(acts: Any) -> Any:
+            raise KeyboardInterrupt
+
+        block.step = interrupted  # type: ignore[method-assign]
+        with pytest.raises(KeyboardInterrupt):
+            batched.step(actions(1, 4)[0])  # the workers stepped, the caller's block not
+        block.step = real_step  # type: ignore[method-assign]
+        for x, y in zip(batched.reset(seed=1), sync.reset(seed=1), strict=True):
+            assert_same(x, y)
+        a = actions(1, 4)[0]
+        batched._send([("step", a[start:stop]) for start, stop in batched._remote])  # unread
+        for x, y in zip(batched.reset(seed=2), sync.reset(seed=2), strict=True):
+            assert_same(x, y)
+        for action in actions(5, 4):
+            for x, y in zip(batched.step(action), sync.step(action), strict=True):
+                assert_same(x, y)
+        with pytest.raises(TypeError, match="cannot be copied"):
+            copy.deepcopy(batched)
+        for x, y in zip(batched.step(a), sync.step(a), strict=True):
+            assert_same(x, y)
+    finally:
+        batched.close()
+        sync.close()
+    assert all(env.unwrapped._world is None for env in block.envs)
+    assert all(p.exitcode == 0 for p in batched._procs)
