@@ -3,7 +3,7 @@ autoresets included; bad arguments are refused."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -39,6 +39,11 @@ def actions(steps: int, n: int) -> np.ndarray:
     out[:, 0] = (-1.0, 0.0, 0.0, 0.0)
     out[:, 1] = (1.0, 1.0, 0.0, 0.0)
     return out
+
+
+def _closed(env: gym.Env[Any, Any]) -> bool:
+    """Whether a ``ForkliftPalletEnv`` (under its wrappers) has released its world."""
+    return cast(Any, env.unwrapped)._world is None
 
 
 def sync_env(n: int) -> gym.vector.SyncVectorEnv:
@@ -278,7 +283,8 @@ def test_a_worker_process_that_dies_is_named(in_caller: bool) -> None:
         assert batched.closed
         assert all(p.exitcode == 0 for p in batched._procs[:-1])  # the others closed cleanly
         if in_caller:
-            assert all(env.unwrapped._world is None for env in batched._local.envs)
+            assert batched._local is not None
+            assert all(_closed(env) for env in batched._local.envs)
         with pytest.raises(gym.error.ClosedEnvironmentError):
             batched.step(actions(1, 3)[0])
     finally:
@@ -304,7 +310,7 @@ def test_interrupted_calls_and_copies_leave_it_working() -> None:
         def interrupted(acts: Any) -> Any:
             raise KeyboardInterrupt
 
-        block.step = interrupted  # type: ignore[method-assign]
+        block.step = interrupted  # type: ignore[method-assign,assignment]
         with pytest.raises(KeyboardInterrupt):
             batched.step(actions(1, 4)[0])  # the workers stepped, the caller's block not
         block.step = real_step  # type: ignore[method-assign]
@@ -324,5 +330,5 @@ def test_interrupted_calls_and_copies_leave_it_working() -> None:
     finally:
         batched.close()
         sync.close()
-    assert all(env.unwrapped._world is None for env in block.envs)
+    assert all(_closed(env) for env in block.envs)
     assert all(p.exitcode == 0 for p in batched._procs)
