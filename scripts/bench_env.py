@@ -201,7 +201,7 @@ def measure(steps: int) -> dict[str, list[float]]:
         random_steps("thesis", 0, steps, wrapped=False)
     )
     rows["raw pybullet loop, thesis, uniform poses over the floor, steps/s"] = [floor_steps(steps)]
-    rows["first env.step of a process (wall), s"] = [FIRST_STEP_S[0]]
+    rows["first env.step of a process (wall), ms"] = [1e3 * FIRST_STEP_S[0]]
     for scene in ("thesis", "loading"):
         rate, anchor, n = planner_steps(scene)
         rows[f"env.step, planner agent, {scene}"] = [rate, anchor]
