@@ -512,6 +512,10 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self._collision: Contact | None = None
         self._out_of_bounds = False
         self._last_render_s = 0.0
+        # lidar, a human render, and the goals that move with the truck: no free steps
+        self._free_steps = self._free_steps and not (
+            self.lidar_rays or render_mode == "human" or task in ("approach", "pick")
+        )
         self._define_spaces(models)
         self._reset_episode_state()
 
