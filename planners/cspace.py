@@ -187,7 +187,8 @@ def compute_cspace(
         one 0/1 FFT correlation, the grasp boundary from it and ACE by integer taps; with
         ACE, no stacks, modes "border" and "valid"), or "auto" ("sets" for a free stack
         alone, and with ACE once numba is loaded in the process; else "fft-taps" where it
-        applies, else "fft"). All give the same free stack and boundary, bit for bit, in
+        applies and the boundary is small enough for its taps (``TAPS_PAIRS_PER_CELL``),
+        else "fft"). All give the same free stack and boundary, bit for bit, in
         every mode they accept.
     runs : ``bitset_cspace.kernel_runs`` of the kernels' occupancy, if already known.
     Returns a ``CSpaceResult`` with the packed free stack and the grasp boundary.
@@ -216,7 +217,9 @@ def compute_cspace(
     if method == "fft-taps" or (
         method == "auto" and with_ace and not keep_stacks and mode != "pad"
     ):
-        return _taps_cspace(scene, kernels, mode, workers, max_bytes)
+        taps = _taps_cspace(scene, kernels, mode, workers, max_bytes, method == "auto")
+        if taps is not None:
+            return taps
     fft_shape = _fft_shape(scene, kernels, mode)
     dts = _precisions(scene, kernels, with_ace)
     for attempt in (0, 1):
@@ -308,11 +311,23 @@ def _sets_cspace(
     return _sets_result(scene, kernels, mode, free_bits, empty, "none")
 
 
+#: Method "auto" takes the taps while they read at most this many prefix sums per cell of
+#: the transforms of the FFT's ACE (one per kernel): a few thousand boundary cells (a grasp
+#: window) favour the taps, a whole scene's hundreds of thousands the weighted FFT.
+TAPS_PAIRS_PER_CELL = 4.0
+
+
 def _taps_cspace(
-    scene: SceneBitmaps, kernels: RobotKernels, mode: str, workers: int, max_bytes: float
-) -> CSpaceResult:
+    scene: SceneBitmaps,
+    kernels: RobotKernels,
+    mode: str,
+    workers: int,
+    max_bytes: float,
+    bounded: bool = False,
+) -> CSpaceResult | None:
     """Free stack and grasp boundary by one 0/1 FFT correlation and integer taps
-    (``fft_boundary.boundary_by_fft``)."""
+    (``fft_boundary.boundary_by_fft``); with ``bounded``, None when the boundary is too
+    large for the taps to beat the weighted FFT (``TAPS_PAIRS_PER_CELL``)."""
     from planners.fft_boundary import boundary_by_fft, work_bytes
 
     nb, nx, ny = scene.e.shape
@@ -328,7 +343,8 @@ def _taps_cspace(
             f"{P} spreads x {M} orientations on {nx} x {ny} cells; use a coarser grid or fewer "
             "orientations"
         )
-    free_bits, (p, m, i, j), ace, dtype = boundary_by_fft(
+    L1, L2 = _fft_shape(scene, kernels, mode)
+    out = boundary_by_fft(
         scene.e != 0,
         scene.ae,
         kernels.occupancy,
@@ -339,7 +355,11 @@ def _taps_cspace(
         levels=kernels.fa_levels,
         window=window,
         workers=workers,
+        max_pairs=TAPS_PAIRS_PER_CELL * P * M * L1 * L2 if bounded else None,
     )
+    if out is None:
+        return None
+    free_bits, (p, m, i, j), ace, dtype = out
     return CSpaceResult(
         scene.grid,
         kernels.thetas_rad,

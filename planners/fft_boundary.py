@@ -327,7 +327,8 @@ def boundary_by_fft(
     window: tuple[int, int, int, int] | None = None,
     workers: int = 1,
     precision: Any = None,
-) -> tuple[NDArray[np.uint8], tuple[NDArray[np.int32], ...], NDArray[np.int64], str]:
+    max_pairs: float | None = None,
+) -> tuple[NDArray[np.uint8], tuple[NDArray[np.int32], ...], NDArray[np.int64], str] | None:
     """The free stack and the grasp boundary ``CE = 0 ∧ ACE > 0`` with ACE, exactly.
 
     e : (nb, nx, ny) bool obstacles; ae : (nb, nx, ny) non-negative integer AE*; outside the
@@ -403,6 +404,10 @@ def boundary_by_fft(
         v_grasp,
         tuple((v, np.asarray(mask, bool).reshape(P * M, nb, K, K)) for v, mask in levels),
     )
+    if max_pairs is not None:
+        per_kernel = np.bincount(kernel, minlength=P * M).astype(np.float64)
+        if float(per_kernel @ np.diff(starts).astype(np.float64)) > max_pairs:
+            return None
     vals = values_at(ae, taps, starts, kernel, ii, jj, c)
     keep = vals > 0  # the neighbours' test is wider than ACE > 0
     full = np.zeros((P, M, nx, ny), dtype=bool)

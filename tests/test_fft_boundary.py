@@ -133,6 +133,22 @@ def test_auto_takes_the_taps_without_numba(monkeypatch) -> None:
         compute_cspace(scene, kern, mode="valid", method="fft-taps", keep_stacks=True)
 
 
+def test_auto_takes_the_weighted_fft_for_a_large_boundary(monkeypatch) -> None:
+    import planners.cspace as cspace_module
+
+    scene, kern = drawn_case(2)
+    monkeypatch.delitem(sys.modules, "numba", raising=False)
+    fft = compute_cspace(scene, kern, mode="valid", method="fft")
+    assert compute_cspace(scene, kern, mode="valid").dtypes[1] == "int64"
+    monkeypatch.setattr(cspace_module, "TAPS_PAIRS_PER_CELL", 1e-9)  # every boundary large
+    auto = compute_cspace(scene, kern, mode="valid")
+    assert auto.dtypes == fft.dtypes
+    assert_same(auto, fft)
+    taps = compute_cspace(scene, kern, mode="valid", method="fft-taps")  # no bound
+    assert taps.dtypes[1] == "int64"
+    assert_same(taps, fft)
+
+
 def test_a_failed_rounding_check_reruns_in_double_precision(monkeypatch) -> None:
     scene, kern = drawn_case(1)
     single = compute_cspace(scene, kern, mode="valid", method="fft-taps")
