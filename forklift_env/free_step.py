@@ -274,6 +274,61 @@ def free_step(
     )
 
 
+@numba.njit(cache=True, nogil=True)
+def free_steps(
+    params: NDArray[np.float64],
+    sizes: NDArray[np.int64],
+    rows: NDArray[np.int64],
+    actions: NDArray[np.float64],
+    state: NDArray[np.float64],
+    obs: NDArray[np.float32],
+    out: NDArray[np.float64],
+) -> None:
+    """``free_step`` of several trucks, each state updated in place where its step is free.
+
+    For each j, truck ``i = rows[j]`` with the parameters ``params[i, :sizes[i]]`` and the
+    state ``state[i]`` (x, y, yaw, speed, steer, lift, spread, wheel, odometer; m, rad,
+    m/s) under the action ``actions[j]`` (4,): ``obs[j]`` (14,) its observation, ``out[j]``
+    (code, r, s, c) as ``free_step`` answers them; ``state[i]`` is the state after the
+    step unless the code is ``FALLBACK`` (then nothing of row i changed)."""
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        a = actions[j]
+        st = state[i]
+        res = free_step(
+            params[i, : sizes[i]],
+            obs[j],
+            a[0],
+            a[1],
+            a[2],
+            a[3],
+            st[0],
+            st[1],
+            st[2],
+            st[4],
+            st[5],
+            st[6],
+            st[7],
+            st[8],
+        )
+        o = out[j]
+        o[0] = res[0]
+        if res[0] == FALLBACK:
+            continue
+        st[0] = res[1]
+        st[1] = res[2]
+        st[2] = res[3]
+        st[3] = res[4]
+        st[4] = res[5]
+        st[5] = res[6]
+        st[6] = res[7]
+        st[7] = res[8]
+        st[8] = res[9]
+        o[1] = res[10]
+        o[2] = res[11]
+        o[3] = res[12]
+
+
 def parameters(
     values: Sequence[float], grasps: Sequence[tuple[float, float, float]]
 ) -> NDArray[np.float64]:

@@ -1,15 +1,17 @@
-"""A vector env that scales: several envs per worker process, stepped per message.
+"""A vector env that scales: blocks of envs, each stepped per message.
 
 Gymnasium's ``AsyncVectorEnv`` sends one message per env and step; a forklift step costs
 less than that message, so two workers were slower than one env in a loop. ``BatchedVectorEnv``
-gives each of ``workers`` processes a block of the ``num_envs`` envs: one message carries
-the block's actions, the worker steps its envs in a loop and answers with the block already
-batched: observations stacked into arrays, rewards and flags as arrays, infos by key (an
-array per key when its values allow, else a list). Each env's results go into the block's
-arrays as soon as it has stepped; a ``ForkliftPalletEnv`` made by ``gym.make`` is stepped by
-its ``step_row`` (its step's numbers without the observation and info dicts), the block
-doing the work of the wrappers. The parent only joins the blocks' arrays, however many envs
-there are, so the message and batching cost is shared by the block.
+splits its ``num_envs`` envs into one block per worker: the caller's own process steps the
+first block (``in_caller``, the default) while worker processes step the others, one message
+carrying a block's actions and its answer the block already batched: observations stacked
+into arrays, rewards and flags as arrays, infos by key (an array per key when its values
+allow, else a list). In a block of ``ForkliftPalletEnv``s made by ``gym.make`` the block does
+the work of the wrappers, and the envs whose truck moves in free space (most steps under
+random actions) are stepped together: one compiled call and a few array operations for all of
+them (``forklift_env.free_runs``), the same numbers as each env's own step; the others by
+their ``step_row`` (``step``'s numbers without its dicts). The caller only joins the blocks'
+arrays, however many envs there are.
 
 It is a ``gymnasium.vector.VectorEnv`` with the same semantics as ``SyncVectorEnv``
 (autoreset on the next step, infos as dicts of arrays with ``_key`` masks, fresh arrays
@@ -42,6 +44,8 @@ import numpy as np
 from gymnasium.error import ClosedEnvironmentError
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
+
+from forklift_env.free_runs import FreeRuns, Results
 
 #: The infos of a block: ``("columns", keys)`` with ``keys`` mapping each info key to
 #: (its values, their indices in the block or None for every env), the values an array
@@ -333,10 +337,10 @@ def _rows(space: gym.Space[Any], out: Any) -> list[tuple[str | None, np.ndarray]
     return None
 
 
-def _direct_step(env: gym.Env[Any, Any]) -> Any:
-    """``step_row`` of a ``ForkliftPalletEnv`` under no other wrappers than those
-    ``gym.make`` adds (``TimeLimit``, ``OrderEnforcing``, ``PassiveEnvChecker``), which
-    ``_Block`` then does the work of; None for any other env."""
+def _direct_env(env: gym.Env[Any, Any]) -> Any:
+    """The ``ForkliftPalletEnv`` under no other wrappers than those ``gym.make`` adds
+    (``TimeLimit``, ``OrderEnforcing``, ``PassiveEnvChecker``), which ``_Block`` then does
+    the work of; None for any other env."""
     from gymnasium.wrappers import OrderEnforcing, PassiveEnvChecker, TimeLimit
 
     from forklift_env.env import ForkliftPalletEnv
@@ -346,7 +350,7 @@ def _direct_step(env: gym.Env[Any, Any]) -> Any:
         if type(inner) not in (TimeLimit, OrderEnforcing, PassiveEnvChecker):
             return None
         inner = inner.env
-    return inner.step_row if type(inner) is ForkliftPalletEnv else None
+    return inner if type(inner) is ForkliftPalletEnv else None
 
 
 def _wrappers_idle(env: gym.Env[Any, Any]) -> bool:
@@ -399,7 +403,7 @@ class _Block:
         self.out = _empty(self.space, len(envs))  # packed (copied) into each reply
         self.rows = _rows(self.space, self.out)
         self.ended = [False] * len(envs)
-        self.direct = [_direct_step(env) for env in envs]
+        self.direct = [_direct_env(env) for env in envs]
         self.limits = [_time_limit(env) for env in envs]
         self.idle = [False] * len(envs)
         self.info_keys = INFO_KEYS
@@ -409,8 +413,11 @@ class _Block:
             and all(isinstance(self.space[key], gym.spaces.Box) for key in GOAL_KEYS)
             and all(step is not None for step in self.direct)
         )
+        self.runs = FreeRuns(self.direct) if self.by_rows else None
 
     def reset(self, seeds: Sequence[int | None], options: Any) -> tuple[Any, InfoBlock]:
+        if self.runs is not None:
+            self.runs.leave_all()
         first = [
             env.reset(seed=s, options=options) for env, s in zip(self.envs, seeds, strict=True)
         ]
@@ -429,23 +436,46 @@ class _Block:
         return self._step_envs(actions)
 
     def _step_rows(self, actions: Any) -> tuple[Any, list[np.ndarray], InfoBlock]:
-        ended, idle, direct, limits = self.ended, self.idle, self.direct, self.limits
-        rows: list[tuple[Any, ...]] = []
-        limited: list[int] = []  # envs truncated by the time limit
+        ended, idle, limits, runs = self.ended, self.idle, self.limits, self.runs
+        assert runs is not None
+        n = len(self.steps)
+        rows: list[Any] = [None] * n
+        by_rows: list[int] = []  # envs stepped by rows (together, by ``runs``)
         for k, step in enumerate(self.steps):
             if ended[k]:
+                runs.leave(k)
                 o, info = self.resets[k]()
-                rows.append((*(o[key] for key in GOAL_KEYS), 0.0, False, False, info))
+                rows[k] = (*(o[key] for key in GOAL_KEYS), 0.0, False, False, info)
             elif idle[k] or self._check_idle(k):
-                rows.append(direct[k](actions[k]))
+                by_rows.append(k)
+            else:
+                runs.leave(k)
+                o, r, te, tr, info = step(actions[k])
+                rows[k] = (*(o[key] for key in GOAL_KEYS), r, te, tr, info)
+        limited: list[int] = []  # envs truncated by the time limit
+        if by_rows:
+            stepped = runs.step(by_rows, np.asarray(actions)[by_rows])
+            for k in by_rows:
                 limit = limits[k]
                 if limit is not None:  # as TimeLimit.step
                     limit._elapsed_steps += 1
                     if limit._elapsed_steps >= limit._max_episode_steps:
                         limited.append(k)
-            else:
-                o, r, te, tr, info = step(actions[k])
-                rows.append((*(o[key] for key in GOAL_KEYS), r, te, tr, info))
+            if len(by_rows) == n:
+                return self._rows_block(stepped, limited)
+            o_rows, a_rows, d_rows, r_rows, te_rows, tr_rows, columns = stepped
+            r_list, te_list, tr_list = r_rows.tolist(), te_rows.tolist(), tr_rows.tolist()
+            for j, k in enumerate(by_rows):
+                row_info = tuple(column[j] for column in columns)
+                rows[k] = (
+                    o_rows[j],
+                    a_rows[j],
+                    d_rows[j],
+                    r_list[j],
+                    te_list[j],
+                    tr_list[j],
+                    row_info,
+                )
         vectors, achieved, desired, rewards, terms, truncs, infos = zip(*rows, strict=True)
         obs = {}
         space: Any = self.space
@@ -465,6 +495,29 @@ class _Block:
         if all(v is not None for v in values):
             return obs, flags, _columns(keys, cast(list[tuple[Any, ...]], values))
         return obs, flags, _info_block(self._infos(list(infos)))
+
+    def _rows_block(
+        self, stepped: Results, limited: list[int]
+    ) -> tuple[Any, list[np.ndarray], InfoBlock]:
+        """The reply of a step in which every env was stepped by rows: ``stepped`` as
+        ``FreeRuns.step`` answers, ``limited`` the envs the time limit truncated."""
+        vectors, achieved, desired, rewards, terminations, truncations, columns = stepped
+        by_key = dict(zip(GOAL_KEYS, (vectors, achieved, desired), strict=True))
+        space: Any = self.space
+        obs = {}
+        for key in space.keys():  # the space's order, as reset and SyncVectorEnv give it
+            box = space[key]
+            array = by_key[key]
+            if array.shape[1:] != box.shape:
+                raise ValueError(f"observation {key!r} of shape {array.shape[1:]}")
+            obs[key] = array.astype(box.dtype, copy=False)
+        truncations[limited] = True
+        self.ended = (terminations | truncations).tolist()
+        flags = [rewards, terminations, truncations]
+        block: dict[str, tuple[Any, list[int] | None]] = {}
+        for key, column in zip(self.info_keys, columns, strict=True):
+            block[key] = (_uniform_array(column, set(map(type, column))), None)
+        return obs, flags, ("columns", block)
 
     def _step_envs(self, actions: Any) -> tuple[Any, list[np.ndarray], InfoBlock]:
         n = len(self.steps)

@@ -332,3 +332,67 @@ def test_interrupted_calls_and_copies_leave_it_working() -> None:
         sync.close()
     assert all(_closed(env) for env in block.envs)
     assert all(p.exitcode == 0 for p in batched._procs)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "in_runs_at_least"),
+    [
+        ({"scene": "thesis", "max_episode_steps": 120}, 0.4),
+        ({"scene": "aisles", "reward_type": "sparse", "collision_reward": -5.0}, 0.4),
+        ({"scene": "random:3", "max_episode_steps": 90}, 0.4),
+        ({"scene": "loading", "max_episode_steps": 150}, 0.2),
+        ({"scene": "thesis", "task": "deliver", "max_episode_steps": 90}, 0.0),  # carrying
+    ],
+)
+def test_runs_of_free_steps_equal_sync_vector_env(
+    kwargs: dict[str, Any], in_runs_at_least: float
+) -> None:
+    """A block whose envs spend most steps in runs of free steps (stepped together, their
+    objects brought up to date when they leave) gives what ``SyncVectorEnv`` gives, for
+    several scenes, rewards and tasks, episode ends and steps near obstacles included."""
+    from forklift_env import vector
+
+    n, steps = 6, 260
+    envs = [gym.make("ForkliftPallet-v0", **kwargs) for _ in range(n)]
+    block = vector._Block(envs)
+    assert block.runs is not None
+    sync = gym.vector.SyncVectorEnv([lambda: gym.make("ForkliftPallet-v0", **kwargs)] * n)
+    parent = object.__new__(BatchedVectorEnv)
+    parent.num_envs, parent._blocks = n, [(0, n)]
+    parent.single_observation_space = envs[0].observation_space
+    rng = np.random.default_rng(5)
+    moves = rng.uniform(-1.0, 1.0, (steps, n, 4)).astype(np.float32)
+    moves[:, :, 0] = np.abs(moves[:, :, 0]) * np.where(np.arange(n) % 2, 1.0, -1.0)
+    moves[rng.random((steps, n)) < 0.05] = np.nan  # a bad action now and then: refused
+    in_runs = 0
+    try:
+        obs, info = block.reset(list(range(n)), None)
+        merged = parent._observations([obs]), parent._infos([info])
+        for x, y in zip(merged, sync.reset(seed=0), strict=True):
+            assert_same(x, y)
+        for action in moves:
+            in_runs += sum(block.runs.in_run)
+            try:
+                reply = vector._pack_reply(*block.step(action))
+                refused = False
+            except ValueError as error:  # a NaN for an env that steps (not one resetting)
+                assert "finite" in str(error)
+                refused = True
+            if refused:
+                with pytest.raises(ValueError, match="finite"):
+                    sync.step(action)
+                # the envs before the refused one stepped in both: start both again
+                obs, info = block.reset(list(range(n)), None)
+                merged = parent._observations([obs]), parent._infos([info])
+                for x, y in zip(merged, sync.reset(seed=0), strict=True):
+                    assert_same(x, y)
+                continue
+            got = vector._unpack_reply(reply)
+            out = (parent._observations([got[0]]), *got[1], parent._infos([got[2]]))
+            for x, y in zip(out, sync.step(action), strict=True):
+                assert_same(x, y)
+        assert in_runs >= in_runs_at_least * n * steps  # steps made in runs
+    finally:
+        for env in envs:
+            env.close()
+        sync.close()

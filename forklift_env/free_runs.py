@@ -1,0 +1,315 @@
+"""Free steps of many envs at once: the batched form of ``ForkliftPalletEnv``'s free step.
+
+A ``ForkliftPalletEnv`` whose last step was a free step (``forklift_env.free_step``: the
+truck in free space, far from the pallet, not carrying it) stays in a *run*: its next
+steps are free steps too until one is not. While an env is in a run its pallet, goal,
+achieved goal, grasps and free box do not change; only the truck's state, the step count
+and the stage distance do. ``FreeRuns`` keeps those of every env of a block in arrays and
+steps all the envs in a run with one compiled call (``free_step.free_steps``) and a few
+array operations, with the same float64 operations in the same order as the env's own
+step, so the numbers are the env's, bit for bit. The env objects are brought up to date
+(``leave``) when an env leaves its run: a step that is not free, an episode end, a reset.
+
+Only ``forklift_env.vector``'s blocks use it: their envs are not reachable from outside, so
+an env's object may lag behind its arrays while it is in a run.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from forklift_env.tasks import PICKUP_STAGE_M, TRUCK_YAW_WEIGHT_M_PER_RAD
+
+if TYPE_CHECKING:
+    from forklift_env.env import ForkliftPalletEnv
+
+#: The state columns: x, y (m), yaw (rad), speed (m/s), steer (rad), lift, spread (m),
+#: wheel angle (rad), odometer (m).
+STATE_SIZE = 9
+#: The length of the observation vector without lidar.
+OBSERVATION_SIZE = 14
+
+#: A step's results for the envs of one call: observations (m, 14) float32, achieved and
+#: desired goals (m, 5) float32, rewards (m,) float64, terminated and truncated (m,) bool,
+#: and the info's values as 12 columns (lists of m values in ``INFO_KEYS`` order).
+Results = tuple[
+    NDArray[np.float32],
+    NDArray[np.float32],
+    NDArray[np.float32],
+    NDArray[np.float64],
+    NDArray[np.bool_],
+    NDArray[np.bool_],
+    list[list[Any]],
+]
+
+
+class FreeRuns:
+    """The runs of free steps of ``envs`` (``ForkliftPalletEnv``s without wrappers)."""
+
+    def __init__(self, envs: Sequence[ForkliftPalletEnv]) -> None:
+        n = len(envs)
+        self.envs = envs
+        self.in_run = [False] * n
+        self.moved = [False] * n  # made a step here since it joined: its object lags
+        self.state = np.zeros((n, STATE_SIZE))
+        self.params = np.zeros((n, 0))
+        self.sizes = np.zeros(n, dtype=np.int64)
+        self.steps = np.zeros(n, dtype=np.int64)
+        self.max_steps = np.zeros(n, dtype=np.int64)  # -1: no limit
+        self.stage = np.zeros(n)
+        self.previous_stage = np.zeros(n)
+        self.distance = np.zeros(n)  # the achieved goal's distance term (m)
+        self.goal_success = np.zeros(n, dtype=np.bool_)  # the achieved goal's success
+        self.sparse = np.zeros(n, dtype=np.bool_)
+        self.bound = np.ones(n)
+        self.collision_value = np.zeros(n)
+        self.success = np.zeros(n, dtype=np.bool_)  # the info's is_success (terminated)
+        self.achieved = np.zeros((n, 5), dtype=np.float32)
+        self.desired = np.zeros((n, 5), dtype=np.float32)
+        # the info's values that hold during a run, per env
+        self.placed: list[Any] = [None] * n
+        self.position_error: list[Any] = [None] * n
+        self.yaw_error: list[Any] = [None] * n
+        self.pallet_pose: list[Any] = [None] * n
+
+    # ------------------------------------------------------------------ joining, leaving
+
+    def join_if_free(self, k: int) -> None:
+        """Start env ``k``'s run if its last step (``step_row``) was a free step."""
+        env = self.envs[k]
+        if env._state is not None or env._ended or env._free is None or env._free_skip:
+            return
+        p = env._free
+        if len(p) > self.params.shape[1]:
+            grown = np.zeros((len(self.envs), len(p)))
+            grown[:, : self.params.shape[1]] = self.params
+            self.params = grown
+        self.params[k, : len(p)] = p
+        self.sizes[k] = len(p)
+        t = env.truck
+        self.state[k] = (
+            t.x_m,
+            t.y_m,
+            t.yaw_rad,
+            t.speed_mps,
+            t.steer_rad,
+            t.lift_m,
+            t.spread_m,
+            t.wheel_angle_rad,
+            t.odometer_m,
+        )
+        self.steps[k] = env.steps
+        self.max_steps[k] = -1 if env.max_episode_steps is None else env.max_episode_steps
+        self.stage[k] = env._stage_m
+        terms = env._achieved_terms
+        self.distance[k] = terms.distance_m
+        self.goal_success[k] = terms.success
+        self.sparse[k] = env.reward_type == "sparse"
+        self.bound[k] = env._bound_m
+        self.collision_value[k] = env._collision_value
+        success, position, yaw, pose = env._free_info
+        self.success[k] = success
+        self.achieved[k] = env._achieved
+        self.desired[k] = env._goal
+        self.placed[k] = env._placed_now
+        self.position_error[k] = position
+        self.yaw_error[k] = yaw
+        self.pallet_pose[k] = pose
+        self.in_run[k] = True
+        self.moved[k] = False
+
+    def leave(self, k: int, ended: bool = False) -> None:
+        """End env ``k``'s run (if it is in one): its object as its own free steps would
+        have left it."""
+        if not self.in_run[k]:
+            return
+        self.in_run[k] = False
+        if not self.moved[k]:
+            return
+        env = self.envs[k]
+        t = env.truck
+        (
+            t.x_m,
+            t.y_m,
+            t.yaw_rad,
+            t.speed_mps,
+            t.steer_rad,
+            t.lift_m,
+            t.spread_m,
+            t.wheel_angle_rad,
+            t.odometer_m,
+        ) = self.state[k].tolist()
+        env.steps = int(self.steps[k])
+        env._previous_goal = env._achieved
+        env._previous_terms = env._achieved_terms
+        env._previous_stage_m = float(self.previous_stage[k])
+        env._stage_m = float(self.stage[k])
+        env.forks_in_pockets = False
+        env._state = None
+        env._collision = None
+        env._out_of_bounds = False
+        env._free_monitor.clearance_m = env._free_margin_m
+        env._ended = ended
+
+    def leave_all(self) -> None:
+        for k in range(len(self.envs)):
+            self.leave(k)
+
+    # ------------------------------------------------------------------ stepping
+
+    def step(self, ks: Sequence[int], actions: NDArray[Any]) -> Results:
+        """Step envs ``ks`` (not ended) with the rows of ``actions`` (len(ks), 4): those
+        in a run together, the others (and those whose step is not free) by their
+        ``step_row``; then the envs whose step was free join a run."""
+        from forklift_env.env import INFO_KEYS
+        from forklift_env.free_step import FALLBACK, free_steps
+
+        m = len(ks)
+        obs = np.empty((m, OBSERVATION_SIZE), dtype=np.float32)
+        achieved = np.empty((m, 5), dtype=np.float32)
+        desired = np.empty((m, 5), dtype=np.float32)
+        rewards = np.empty(m)
+        terminated = np.zeros(m, dtype=np.bool_)
+        truncated = np.zeros(m, dtype=np.bool_)
+        in_run = self.in_run
+        runs = [j for j, k in enumerate(ks) if in_run[k]]
+        others: dict[int, tuple[Any, ...]] = {}  # j -> step_row's answer
+        if runs and (actions.dtype not in _ACTION_DTYPES or actions.shape != (m, 4)):
+            for j in runs:
+                self.leave(ks[j])
+            runs = []
+        if runs:
+            rows = np.array([ks[j] for j in runs], dtype=np.int64)
+            acts = actions[runs].astype(np.float64)
+            run_obs = np.empty((len(runs), OBSERVATION_SIZE), dtype=np.float32)
+            out = np.empty((len(runs), 4))
+            before = self.stage[rows]
+            free_steps(self.params, self.sizes, rows, acts, self.state, run_obs, out)
+            code = out[:, 0]
+            free = code != FALLBACK
+            for j, k, f in zip(runs, rows.tolist(), free.tolist(), strict=True):
+                if not f:  # not a free step: the env's own path, from its state now
+                    self.leave(k)
+                    env = self.envs[k]
+                    env._free_fell_back = True
+                    others[j] = env._python_step(actions[j])
+            if not free.all():
+                keep = np.flatnonzero(free)
+                runs = [runs[i] for i in keep.tolist()]
+                rows, out, run_obs, before, code = (
+                    rows[keep],
+                    out[keep],
+                    run_obs[keep],
+                    before[keep],
+                    code[keep],
+                )
+        if runs:
+            # the stage distance, then the reward, as ForkliftPalletEnv._free_step and
+            # _step_reward compute them
+            stage = np.where(
+                code == 0.0,
+                0.0,
+                out[:, 1]
+                + TRUCK_YAW_WEIGHT_M_PER_RAD * np.abs(np.arctan2(out[:, 2], out[:, 3]))
+                + PICKUP_STAGE_M,
+            )
+            self.previous_stage[rows] = before
+            self.stage[rows] = stage
+            distance = self.distance[rows]
+            d_now = distance + stage
+            d_before = distance + before
+            shaped = -0.5 - 0.5 * (d_now - d_before) / self.bound[rows]
+            shaped = np.where(-1.0 > shaped, -1.0, shaped)  # max(shaped, -1.0)
+            shaped = np.where(0.0 < shaped, 0.0, shaped)  # min(..., 0.0)
+            goal_success = self.goal_success[rows]
+            reward = np.where(
+                self.sparse[rows],
+                np.where(goal_success, 0.0, -1.0),
+                np.where(goal_success, 0.0, shaped),
+            )
+            reward = reward + self.collision_value[rows] * 0.0
+            steps = self.steps[rows] + 1
+            self.steps[rows] = steps
+            success = self.success[rows]
+            limit = self.max_steps[rows]
+            limited = ~success & (limit >= 0) & (steps >= limit)
+            obs[runs] = run_obs
+            achieved[runs] = self.achieved[rows]
+            desired[runs] = self.desired[rows]
+            rewards[runs] = reward
+            terminated[runs] = success
+            truncated[runs] = limited
+            moved = self.moved
+            for k in rows.tolist():
+                moved[k] = True
+            for k in rows[success | limited].tolist():
+                self.leave(k, ended=True)
+        stepped = set(runs)
+        for j, k in enumerate(ks):
+            if j not in stepped and j not in others:
+                others[j] = self.envs[k].step_row(actions[j])
+        columns = self._info_columns(ks, runs, stepped, m)
+        for j, row in others.items():
+            o, a, d, r, te, tr, info = row
+            obs[j] = o
+            achieved[j] = a
+            desired[j] = d
+            rewards[j] = r
+            terminated[j] = te
+            truncated[j] = tr
+            for column, value in zip(columns, info, strict=True):
+                column[j] = value
+            self.join_if_free(ks[j])
+        assert len(columns) == len(INFO_KEYS)
+        return obs, achieved, desired, rewards, terminated, truncated, columns
+
+    def _info_columns(
+        self, ks: Sequence[int], runs: list[int], stepped: set[int], m: int
+    ) -> list[list[Any]]:
+        """The info's columns with the values of the envs stepped in a run (the others'
+        places are filled by the caller)."""
+        if len(runs) == m:  # every env in a run: the columns at once
+            at = list(ks)
+            stage = self.stage[at].tolist()
+            return [
+                self.success[at].tolist(),
+                [None] * m,
+                [None] * m,
+                [False] * m,
+                [False] * m,
+                [self.placed[k] for k in at],
+                [self.position_error[k] for k in at],
+                [self.yaw_error[k] for k in at],
+                [self.pallet_pose[k] for k in at],
+                [self.envs[k]._achieved for k in at],
+                stage,
+                self.previous_stage[at].tolist(),
+            ]
+        columns: list[list[Any]] = [[None] * m for _ in range(12)]
+        for j in runs:
+            k = ks[j]
+            values = (
+                bool(self.success[k]),
+                None,
+                None,
+                False,
+                False,
+                self.placed[k],
+                self.position_error[k],
+                self.yaw_error[k],
+                self.pallet_pose[k],
+                self.envs[k]._achieved,
+                float(self.stage[k]),
+                float(self.previous_stage[k]),
+            )
+            for column, value in zip(columns, values, strict=True):
+                column[j] = value
+        return columns
+
+
+#: Action dtypes a run reads as they are (the env's free step reads the same).
+_ACTION_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))
