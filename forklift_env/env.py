@@ -512,10 +512,8 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self._collision: Contact | None = None
         self._out_of_bounds = False
         self._last_render_s = 0.0
-        # lidar, a human render, and the goals that move with the truck: no free steps
-        self._free_steps = self._free_steps and not (
-            self.lidar_rays or render_mode == "human" or task in ("approach", "pick")
-        )
+        # lidar and a human render: no free steps
+        self._free_steps = self._free_steps and not (self.lidar_rays or render_mode == "human")
         self._define_spaces(models)
         self._reset_episode_state()
 
@@ -593,6 +591,10 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self._free: NDArray[np.float64] | None = None
         self._free_skip = 0
         self._free_fell_back = False
+        # (is_success, position error m, yaw error rad, pallet pose) of a free step's info
+        self._free_info: tuple[bool, float, float, tuple[float, ...]] = (False, 0.0, 0.0, ())
+        # indices of the achieved goal in the observation (approach, pick), else None
+        self._free_goal_index: NDArray[np.intp] | None = None
 
     @property
     def horizon(self) -> int:
@@ -1021,6 +1023,13 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             self._stage_m = (
                 r + TRUCK_YAW_WEIGHT_M_PER_RAD * abs(float(_arctan2(s, c))) + PICKUP_STAGE_M
             )
+        index = self._free_goal_index
+        if index is not None:  # approach, pick: the achieved goal moves with the truck
+            achieved = o[index]  # the truck's goal values of the observation, a copy
+            terms = self._achieved_terms = self._goal_terms(achieved)
+            self._achieved = achieved
+            position_error, yaw_error = self._errors()
+            self._free_info = (terms.success, position_error, yaw_error, self._free_info[3])
         reward = self._step_reward(False)
         terminated = self._free_info[0]
         truncated = (
@@ -1034,13 +1043,11 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
     def _free_parameters(self) -> NDArray[np.float64] | None:
         """The parameter vector of ``forklift_env.free_step`` for the env's state (kept
         until a Python step changes what it holds), or None when no step can be free now:
-        lidar, a human render, approach or pick (the achieved goal moves with the truck),
-        the pallet carried, no free box, an overridden step."""
+        lidar, a human render, the pallet carried, no free box, an overridden step."""
         monitor, pockets, scene = self._monitor, self.pockets, self.scene
         if (
             self.lidar_rays
             or self.render_mode == "human"
-            or self.task not in ("deliver", "pallet")
             or self.carried is not None
             or monitor is None
             or pockets is None
@@ -1054,19 +1061,29 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         ):
             return None
         placed = self.pallet_z_m <= RESTING_TOLERANCE_M  # the blades far: clear of it
-        cached = self._pallet_goal_cache
-        if (
-            self._placed_now != placed
-            or cached is None
-            or cached[0] != (self.pallet_pose, placed)
-            or cached[1] is not self._achieved
-        ):
+        if self._placed_now != placed:
             return None
         from forklift_env import free_step as fs
 
         grasps: list[tuple[float, float, float]] = []
         stage = 0.0
-        position, yaw, success = self._pallet_errors()
+        if self.task in ("approach", "pick"):  # the truck's goal fields of the observation
+            fields: tuple[str, ...] = ("x_m", "y_m", "cos_yaw", "sin_yaw", "spread_m")
+            if self.task == "pick":
+                fields += ("pallet_z_m",)
+            self._free_goal_index = np.array([OBS[f] for f in fields], dtype=np.intp)
+            position, yaw = self._errors()
+            success = self._achieved_terms.success
+        else:  # the pallet's goal: kept while the pallet does not move
+            cached = self._pallet_goal_cache
+            if (
+                cached is None
+                or cached[0] != (self.pallet_pose, placed)
+                or cached[1] is not self._achieved
+            ):
+                return None
+            self._free_goal_index = None
+            position, yaw, success = self._pallet_errors()
         if self.task == "pallet" and len(self._grasps_in_pallet):
             if not (position <= self.tolerance_position_m and yaw <= self.tolerance_yaw_rad):
                 stage = 1.0
@@ -1129,7 +1146,7 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             self.pallet_z_m,
             self.carried,
             self._placed_now,
-            id(self._achieved),
+            id(self._achieved) if self._free_goal_index is None else 0,
         )
 
     def _free_after_slow_step(self) -> None:

@@ -66,9 +66,9 @@ class Counted:
         env._free_step = counted  # type: ignore[method-assign]
 
 
-def _pair(**kwargs: Any) -> tuple[Any, Any]:
-    fast = gym.make("ForkliftPallet-v0", **kwargs)
-    slow = gym.make("ForkliftPallet-v0", **kwargs)
+def _pair(env_id: str = "ForkliftPallet-v0", **kwargs: Any) -> tuple[Any, Any]:
+    fast = gym.make(env_id, **kwargs)
+    slow = gym.make(env_id, **kwargs)
     slow.unwrapped._free_steps = False  # type: ignore[attr-defined]
     return fast, slow
 
@@ -84,19 +84,21 @@ def _step_both(fast: Any, slow: Any, action: Any, where: str) -> bool:
 
 
 @pytest.mark.parametrize(
-    ("scene", "forward", "kwargs"),
+    ("env_id", "scene", "forward", "kwargs", "steps"),
     [
-        ("thesis", 0.0, {"max_episode_steps": 250}),
-        ("aisles", 0.4, {"reward_type": "sparse"}),
-        ("loading", 0.2, {"max_episode_steps": 120}),
+        ("ForkliftPallet-v0", "thesis", 0.0, {"max_episode_steps": 250}, 700),
+        ("ForkliftPallet-v0", "aisles", 0.4, {"reward_type": "sparse"}, 700),
+        ("ForkliftPallet-v0", "loading", 0.2, {"max_episode_steps": 120}, 700),
+        ("ForkliftApproach-v0", "thesis", -0.3, {"max_episode_steps": 100}, 300),
+        ("ForkliftPick-v0", "aisles", -0.3, {"max_episode_steps": 100}, 300),
     ],
 )
 def test_random_actions_as_the_python_path(
-    scene: str, forward: float, kwargs: dict[str, Any]
+    env_id: str, scene: str, forward: float, kwargs: dict[str, Any], steps: int
 ) -> None:
-    fast, slow = _pair(scene=scene, **kwargs)
+    fast, slow = _pair(env_id, scene=scene, **kwargs)
     counter = Counted(fast.unwrapped)
-    actions = np.random.default_rng(5).uniform(-1.0, 1.0, (700, 4)).astype(np.float32)
+    actions = np.random.default_rng(5).uniform(-1.0, 1.0, (steps, 4)).astype(np.float32)
     actions[:, 0] = np.clip(actions[:, 0] + forward, -1.0, 1.0)
     try:
         _same(fast.reset(seed=5), slow.reset(seed=5), "reset")
@@ -293,8 +295,7 @@ def test_planner_delivery_as_the_python_path() -> None:
 
 
 def test_python_path_when_the_step_is_not_free() -> None:
-    """Lidar, a subclass's own step pieces and the slow contact monitor of the fast-path
-    test keep every step in Python."""
+    """Lidar and a subclass's own step pieces keep every step in Python."""
 
     class Own(ForkliftPalletEnv):
         def _observation_values(self) -> list[float]:
@@ -303,7 +304,6 @@ def test_python_path_when_the_step_is_not_free() -> None:
     for env in (
         ForkliftPalletEnv(scene="thesis", lidar_rays=4),
         Own(scene="thesis"),
-        ForkliftPalletEnv(scene="thesis", task="approach"),
     ):
         counter = Counted(env)
         env.reset(seed=0)
