@@ -68,8 +68,13 @@ class FreeRuns:
         self.bound = np.ones(n)
         self.collision_value = np.zeros(n)
         self.success = np.zeros(n, dtype=np.bool_)  # the info's is_success (terminated)
-        self.achieved = np.zeros((n, 5), dtype=np.float32)
-        self.desired = np.zeros((n, 5), dtype=np.float32)
+        # the block's widths: lidar rays follow the observation, pick's goal has 6 values
+        # (such envs step by their step_row: they never join a run)
+        space: Any = envs[0].observation_space if n else None
+        self.observation_size = space["observation"].shape[0] if space else OBSERVATION_SIZE
+        self.goal_size = space["achieved_goal"].shape[0] if space else 5
+        self.achieved = np.zeros((n, self.goal_size), dtype=np.float32)
+        self.desired = np.zeros((n, self.goal_size), dtype=np.float32)
         # the info's values that hold during a run, per env
         self.placed: list[Any] = [None] * n
         self.position_error: list[Any] = [None] * n
@@ -82,6 +87,8 @@ class FreeRuns:
         """Start env ``k``'s run if its last step (``step_row``) was a free step."""
         env = self.envs[k]
         if env._state is not None or env._ended or env._free is None or env._free_skip:
+            return
+        if env._free_goal_index is not None:  # approach, pick: the achieved goal moves
             return
         p = env._free
         if len(p) > self.params.shape[1]:
@@ -169,9 +176,9 @@ class FreeRuns:
         from forklift_env.free_step import FALLBACK, free_steps
 
         m = len(ks)
-        obs = np.empty((m, OBSERVATION_SIZE), dtype=np.float32)
-        achieved = np.empty((m, 5), dtype=np.float32)
-        desired = np.empty((m, 5), dtype=np.float32)
+        obs = np.empty((m, self.observation_size), dtype=np.float32)
+        achieved = np.empty((m, self.goal_size), dtype=np.float32)
+        desired = np.empty((m, self.goal_size), dtype=np.float32)
         rewards = np.empty(m)
         terminated = np.zeros(m, dtype=np.bool_)
         truncated = np.zeros(m, dtype=np.bool_)

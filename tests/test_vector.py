@@ -342,6 +342,10 @@ def test_interrupted_calls_and_copies_leave_it_working() -> None:
         ({"scene": "random:3", "max_episode_steps": 90}, 0.4),
         ({"scene": "loading", "max_episode_steps": 150}, 0.2),
         ({"scene": "thesis", "task": "deliver", "max_episode_steps": 90}, 0.0),  # carrying
+        # the achieved goal moves with the truck: free steps one env at a time
+        ({"scene": "thesis", "task": "approach", "max_episode_steps": 90}, 0.0),
+        ({"scene": "aisles", "task": "pick", "max_episode_steps": 90}, 0.0),
+        ({"scene": "thesis", "lidar_rays": 8, "max_episode_steps": 90}, 0.0),  # no free steps
     ],
 )
 def test_runs_of_free_steps_equal_sync_vector_env(
