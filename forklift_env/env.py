@@ -924,7 +924,9 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
         self._previous_terms = self._achieved_terms
         self._previous_stage_m = self._stage_m
         truck = self.truck
-        before = self._current_state()  # as the last step (or reset) left it
+        before = self._state  # as the last step (or reset) left it (None: as it is now)
+        if before is None:
+            before = self._moving_state()
         odometer = truck.odometer_m
         truck.step(speed, steer, lift_rate, spread_rate, DT_S)
         distance = math.copysign(truck.odometer_m - odometer, speed)
@@ -1167,11 +1169,6 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
             self._free_skip = FREE_STEP_RETRY_STEPS
         self._free_fell_back = False
 
-    def _current_state(self) -> MovingState:
-        """The moving bodies as the last step (or reset) left them."""
-        state = self._state
-        return self._moving_state() if state is None else state
-
     def _moving_state(self) -> MovingState:
         t = self.truck
         carried = self.carried
@@ -1394,7 +1391,9 @@ class ForkliftPalletEnv(gym.Env[dict[str, Any], NDArray[np.float32]], EzPickle):
     def _lidar_rays(self) -> tuple[FloatArray, FloatArray]:
         """(lidar_rays, 3) world origins and ends of the lidar's rays (m)."""
         assert self._monitor is not None
-        state = self._current_state()
+        state = self._state  # None after a free step: the truck's state as it is now
+        if state is None:
+            state = self._moving_state()
         rect = self._monitor.rectangle(state)
         if self._lidar_local is None or self._lidar_rect != rect:
             angles = 2.0 * np.pi * np.arange(self.lidar_rays) / self.lidar_rays
