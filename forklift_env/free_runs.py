@@ -54,7 +54,8 @@ class FreeRuns:
         n = len(envs)
         self.envs = envs
         self.in_run = [False] * n
-        self.moved = [False] * n  # made a step here since it joined: its object lags
+        #: whether env k made a step here since it joined (its object lags behind)
+        self.moved = np.zeros(n, dtype=np.bool_)
         self.state = np.zeros((n, STATE_SIZE))
         self.params = np.zeros((n, 0))
         self.sizes = np.zeros(n, dtype=np.int64)
@@ -80,6 +81,7 @@ class FreeRuns:
         self.position_error: list[Any] = [None] * n
         self.yaw_error: list[Any] = [None] * n
         self.pallet_pose: list[Any] = [None] * n
+        self.previous_goal: list[Any] = [None] * n  # the env's achieved goal (an array)
 
     # ------------------------------------------------------------------ joining, leaving
 
@@ -126,6 +128,7 @@ class FreeRuns:
         self.position_error[k] = position
         self.yaw_error[k] = yaw
         self.pallet_pose[k] = pose
+        self.previous_goal[k] = env._achieved
         self.in_run[k] = True
         self.moved[k] = False
 
@@ -169,10 +172,9 @@ class FreeRuns:
     # ------------------------------------------------------------------ stepping
 
     def step(self, ks: Sequence[int], actions: NDArray[Any]) -> Results:
-        """Step envs ``ks`` (not ended) with the rows of ``actions`` (len(ks), 4): those
-        in a run together, the others (and those whose step is not free) by their
-        ``step_row``; then the envs whose step was free join a run."""
-        from forklift_env.env import INFO_KEYS
+        """Step envs ``ks`` (not ended; increasing) with the rows of ``actions``
+        (len(ks), 4): those in a run together, the others (and those whose step is not
+        free) by their ``step_row``; then the envs whose step was free join a run."""
         from forklift_env.free_step import FALLBACK, free_steps
 
         m = len(ks)
@@ -190,30 +192,28 @@ class FreeRuns:
                 self.leave(ks[j])
             runs = []
         if runs:
-            rows = np.array([ks[j] for j in runs], dtype=np.int64)
-            acts = actions[runs].astype(np.float64)
-            run_obs = np.empty((len(runs), OBSERVATION_SIZE), dtype=np.float32)
+            every = len(runs) == m  # ks are then the rows themselves
+            rows = np.array(ks if every else [ks[j] for j in runs], dtype=np.int64)
+            acts = (actions if every else actions[runs]).astype(np.float64)
+            run_obs = obs if every else np.empty((len(runs), OBSERVATION_SIZE), np.float32)
             out = np.empty((len(runs), 4))
             before = self.stage[rows]
             free_steps(self.params, self.sizes, rows, acts, self.state, run_obs, out)
             code = out[:, 0]
-            free = code != FALLBACK
-            for j, k, f in zip(runs, rows.tolist(), free.tolist(), strict=True):
-                if not f:  # not a free step: the env's own path, from its state now
+            fell = code == FALLBACK
+            if fell.any():
+                for i in np.flatnonzero(fell).tolist():
+                    # not a free step: the env's own path, from its state now
+                    j, k = runs[i], ks[runs[i]]
                     self.leave(k)
                     env = self.envs[k]
                     env._free_fell_back = True
                     others[j] = env._python_step(actions[j])
-            if not free.all():
-                keep = np.flatnonzero(free)
+                keep = np.flatnonzero(~fell)
                 runs = [runs[i] for i in keep.tolist()]
-                rows, out, run_obs, before, code = (
-                    rows[keep],
-                    out[keep],
-                    run_obs[keep],
-                    before[keep],
-                    code[keep],
-                )
+                rows, out, before, code = rows[keep], out[keep], before[keep], code[keep]
+                run_obs = run_obs[keep]
+                every = False
         if runs:
             # the stage distance, then the reward, as ForkliftPalletEnv._free_step and
             # _step_reward compute them
@@ -244,22 +244,30 @@ class FreeRuns:
             success = self.success[rows]
             limit = self.max_steps[rows]
             limited = ~success & (limit >= 0) & (steps >= limit)
-            obs[runs] = run_obs
-            achieved[runs] = self.achieved[rows]
-            desired[runs] = self.desired[rows]
-            rewards[runs] = reward
-            terminated[runs] = success
-            truncated[runs] = limited
-            moved = self.moved
-            for k in rows.tolist():
-                moved[k] = True
-            for k in rows[success | limited].tolist():
-                self.leave(k, ended=True)
-        stepped = set(runs)
-        for j, k in enumerate(ks):
-            if j not in stepped and j not in others:
-                others[j] = self.envs[k].step_row(actions[j])
-        columns = self._info_columns(ks, runs, stepped, m)
+            self.moved[rows] = True
+            if every:
+                achieved[:] = self.achieved[rows]
+                desired[:] = self.desired[rows]
+                rewards[:] = reward
+                terminated[:] = success
+                truncated[:] = limited
+            else:
+                obs[runs] = run_obs
+                achieved[runs] = self.achieved[rows]
+                desired[runs] = self.desired[rows]
+                rewards[runs] = reward
+                terminated[runs] = success
+                truncated[runs] = limited
+            ended = success | limited
+            if ended.any():
+                for k in rows[ended].tolist():
+                    self.leave(k, ended=True)
+        if len(runs) < m:
+            stepped = set(runs)
+            for j, k in enumerate(ks):
+                if j not in stepped and j not in others:
+                    others[j] = self.envs[k].step_row(actions[j])
+        columns = self._info_columns(ks)
         for j, row in others.items():
             o, a, d, r, te, tr, info = row
             obs[j] = o
@@ -271,51 +279,38 @@ class FreeRuns:
             for column, value in zip(columns, info, strict=True):
                 column[j] = value
             self.join_if_free(ks[j])
-        assert len(columns) == len(INFO_KEYS)
         return obs, achieved, desired, rewards, terminated, truncated, columns
 
-    def _info_columns(
-        self, ks: Sequence[int], runs: list[int], stepped: set[int], m: int
-    ) -> list[list[Any]]:
-        """The info's columns with the values of the envs stepped in a run (the others'
-        places are filled by the caller)."""
-        if len(runs) == m:  # every env in a run: the columns at once
+    def _info_columns(self, ks: Sequence[int]) -> list[list[Any]]:
+        """The info's columns for envs ``ks``: at the places of the envs stepped in a run
+        their values (the other places are the caller's to fill)."""
+        m = len(ks)
+        if m == len(self.envs):  # the whole block, in order
+            at: Any = slice(None)
+            lists = [self.placed[:], self.position_error[:], self.yaw_error[:]]
+            lists += [self.pallet_pose[:], self.previous_goal[:]]
+        else:
             at = list(ks)
-            stage = self.stage[at].tolist()
-            return [
-                self.success[at].tolist(),
-                [None] * m,
-                [None] * m,
-                [False] * m,
-                [False] * m,
-                [self.placed[k] for k in at],
-                [self.position_error[k] for k in at],
-                [self.yaw_error[k] for k in at],
-                [self.pallet_pose[k] for k in at],
-                [self.envs[k]._achieved for k in at],
-                stage,
-                self.previous_stage[at].tolist(),
+            lists = [
+                [values[k] for k in at]
+                for values in (
+                    self.placed,
+                    self.position_error,
+                    self.yaw_error,
+                    self.pallet_pose,
+                    self.previous_goal,
+                )
             ]
-        columns: list[list[Any]] = [[None] * m for _ in range(12)]
-        for j in runs:
-            k = ks[j]
-            values = (
-                bool(self.success[k]),
-                None,
-                None,
-                False,
-                False,
-                self.placed[k],
-                self.position_error[k],
-                self.yaw_error[k],
-                self.pallet_pose[k],
-                self.envs[k]._achieved,
-                float(self.stage[k]),
-                float(self.previous_stage[k]),
-            )
-            for column, value in zip(columns, values, strict=True):
-                column[j] = value
-        return columns
+        return [
+            self.success[at].tolist(),
+            [None] * m,
+            [None] * m,
+            [False] * m,
+            [False] * m,
+            *lists,
+            self.stage[at].tolist(),
+            self.previous_stage[at].tolist(),
+        ]
 
 
 #: Action dtypes a run reads as they are (the env's free step reads the same).
