@@ -10,8 +10,9 @@ array operations, with the same float64 operations in the same order as the env'
 step, so the numbers are the env's, bit for bit. The env objects are brought up to date
 (``leave``) when an env leaves its run: a step that is not free, an episode end, a reset.
 
-Only ``forklift_env.vector``'s blocks use it: their envs are not reachable from outside, so
-an env's object may lag behind its arrays while it is in a run.
+Only ``forklift_env.vector``'s blocks use it: their envs are not reachable through the
+vector env's API, so an env's object may lag behind its arrays while it is in a run
+(whatever reads the env objects calls ``leave_all`` first).
 """
 
 from __future__ import annotations

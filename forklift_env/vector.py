@@ -390,8 +390,11 @@ class _Block:
     work done here: the time limit counted and applied as ``TimeLimit`` does, once
     ``OrderEnforcing`` and ``PassiveEnvChecker`` have nothing left to check (the first
     steps go through them); the rows of the block are then turned into arrays and info
-    columns at once. Other envs are stepped by ``step``, each observation written into the
-    block's arrays as soon as it is made."""
+    columns at once; the envs in runs of free steps are stepped together by ``runs``
+    (``forklift_env.free_runs.FreeRuns``), whose env objects lag behind until they leave
+    their run: anything that reads the envs themselves calls ``runs.leave_all()`` first.
+    Other envs are stepped by ``step``, each observation written into the block's arrays as
+    soon as it is made."""
 
     def __init__(self, envs: Sequence[gym.Env[Any, Any]]) -> None:
         from forklift_env.env import INFO_KEYS
@@ -441,6 +444,13 @@ class _Block:
         n = len(self.steps)
         rows: list[Any] = [None] * n
         by_rows: list[int] = []  # envs stepped by rows (together, by ``runs``)
+        acts = np.asarray(actions)
+        if not _free_actions(acts, n):
+            # an action a free step does not take (an env will refuse it, or convert it):
+            # every env by its own step, in order, as SyncVectorEnv steps them (the envs
+            # before one that raises have stepped, the others have not)
+            runs.leave_all()
+            return self._step_rows_in_order(actions)
         for k, step in enumerate(self.steps):
             if ended[k]:
                 runs.leave(k)
@@ -454,7 +464,7 @@ class _Block:
                 rows[k] = (*(o[key] for key in GOAL_KEYS), r, te, tr, info)
         limited: list[int] = []  # envs truncated by the time limit
         if by_rows:
-            stepped = runs.step(by_rows, np.asarray(actions)[by_rows])
+            stepped = runs.step(by_rows, acts if len(by_rows) == n else acts[by_rows])
             for k in by_rows:
                 limit = limits[k]
                 if limit is not None:  # as TimeLimit.step
@@ -476,6 +486,14 @@ class _Block:
                     tr_list[j],
                     row_info,
                 )
+        return self._rows_reply(rows, limited)
+
+    def _rows_reply(
+        self, rows: list[tuple[Any, ...]], limited: list[int]
+    ) -> tuple[Any, list[np.ndarray], InfoBlock]:
+        """The reply of a step from each env's row (``step_row``'s answer, or an answer
+        of ``step`` or ``reset`` in that form); ``limited``: the envs the time limit
+        truncated."""
         vectors, achieved, desired, rewards, terms, truncs, infos = zip(*rows, strict=True)
         obs = {}
         space: Any = self.space
@@ -495,6 +513,27 @@ class _Block:
         if all(v is not None for v in values):
             return obs, flags, _columns(keys, cast(list[tuple[Any, ...]], values))
         return obs, flags, _info_block(self._infos(list(infos)))
+
+    def _step_rows_in_order(self, actions: Any) -> tuple[Any, list[np.ndarray], InfoBlock]:
+        """``_step_rows`` env by env in order, each by its own ``step_row``."""
+        ended, idle, direct, limits = self.ended, self.idle, self.direct, self.limits
+        rows: list[tuple[Any, ...]] = []
+        limited: list[int] = []  # envs truncated by the time limit
+        for k, step in enumerate(self.steps):
+            if ended[k]:
+                o, info = self.resets[k]()
+                rows.append((*(o[key] for key in GOAL_KEYS), 0.0, False, False, info))
+            elif idle[k] or self._check_idle(k):
+                rows.append(direct[k].step_row(actions[k]))
+                limit = limits[k]
+                if limit is not None:  # as TimeLimit.step
+                    limit._elapsed_steps += 1
+                    if limit._elapsed_steps >= limit._max_episode_steps:
+                        limited.append(k)
+            else:
+                o, r, te, tr, info = step(actions[k])
+                rows.append((*(o[key] for key in GOAL_KEYS), r, te, tr, info))
+        return self._rows_reply(rows, limited)
 
     def _rows_block(
         self, stepped: Results, limited: list[int]
@@ -567,6 +606,16 @@ class _Block:
                 info[self.info_keys[at]] = info[self.info_keys[at]].copy()
             out.append(info)
         return out
+
+
+def _free_actions(actions: np.ndarray, n: int) -> bool:
+    """Whether ``actions`` are ``n`` finite float actions of 4 values, as the free steps of
+    a block take them."""
+    return (
+        actions.shape == (n, 4)
+        and actions.dtype in (np.float32, np.float64)
+        and bool(np.isfinite(actions).all())
+    )
 
 
 #: The keys of the observation of ``ForkliftPalletEnv``, in ``step_row``'s order.

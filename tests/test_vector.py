@@ -3,6 +3,7 @@ autoresets included; bad arguments are refused."""
 
 from __future__ import annotations
 
+import re
 from typing import Any, cast
 
 import gymnasium as gym
@@ -335,66 +336,86 @@ def test_interrupted_calls_and_copies_leave_it_working() -> None:
 
 
 @pytest.mark.parametrize(
-    ("kwargs", "in_runs_at_least"),
+    ("kwargs", "bare", "in_runs_at_least"),
     [
-        ({"scene": "thesis", "max_episode_steps": 120}, 0.4),
-        ({"scene": "aisles", "reward_type": "sparse", "collision_reward": -5.0}, 0.4),
-        ({"scene": "random:3", "max_episode_steps": 90}, 0.4),
-        ({"scene": "loading", "max_episode_steps": 150}, 0.2),
-        ({"scene": "thesis", "task": "deliver", "max_episode_steps": 90}, 0.0),  # carrying
+        ({"scene": "thesis", "max_episode_steps": 120}, False, 0.4),
+        ({"scene": "aisles", "reward_type": "sparse", "collision_reward": -5.0}, False, 0.4),
+        ({"scene": "random:3", "max_episode_steps": 90}, False, 0.4),
+        ({"scene": "loading", "max_episode_steps": 150}, False, 0.2),
+        # the env's own step limit (no TimeLimit wrapper): runs end by it
+        ({"scene": "thesis", "max_episode_steps": 45}, True, 0.4),
+        # carrying at the start: put down, then backed out (free once the forks are out)
+        ({"scene": "thesis", "task": "deliver", "max_episode_steps": 200}, False, 0.05),
         # the achieved goal moves with the truck: free steps one env at a time
-        ({"scene": "thesis", "task": "approach", "max_episode_steps": 90}, 0.0),
-        ({"scene": "aisles", "task": "pick", "max_episode_steps": 90}, 0.0),
-        ({"scene": "thesis", "lidar_rays": 8, "max_episode_steps": 90}, 0.0),  # no free steps
+        ({"scene": "thesis", "task": "approach", "max_episode_steps": 90}, False, 0.0),
+        ({"scene": "aisles", "task": "pick", "max_episode_steps": 90}, False, 0.0),
+        ({"scene": "thesis", "lidar_rays": 8, "max_episode_steps": 90}, False, 0.0),
     ],
 )
 def test_runs_of_free_steps_equal_sync_vector_env(
-    kwargs: dict[str, Any], in_runs_at_least: float
+    kwargs: dict[str, Any], bare: bool, in_runs_at_least: float
 ) -> None:
     """A block whose envs spend most steps in runs of free steps (stepped together, their
     objects brought up to date when they leave) gives what ``SyncVectorEnv`` gives, for
-    several scenes, rewards and tasks, episode ends and steps near obstacles included."""
+    several scenes, rewards, tasks and step limits, episode ends, steps near obstacles and
+    refused actions (a NaN) included: after a refusal both go on as they are."""
     from forklift_env import vector
+    from forklift_env.env import ForkliftPalletEnv
+
+    def make() -> gym.Env[Any, Any]:
+        return ForkliftPalletEnv(**kwargs) if bare else gym.make("ForkliftPallet-v0", **kwargs)
 
     n, steps = 6, 260
-    envs = [gym.make("ForkliftPallet-v0", **kwargs) for _ in range(n)]
+    envs = [make() for _ in range(n)]
     block = vector._Block(envs)
     assert block.runs is not None
-    sync = gym.vector.SyncVectorEnv([lambda: gym.make("ForkliftPallet-v0", **kwargs)] * n)
+    sync = gym.vector.SyncVectorEnv([make] * n)
     parent = object.__new__(BatchedVectorEnv)
     parent.num_envs, parent._blocks = n, [(0, n)]
     parent.single_observation_space = envs[0].observation_space
     rng = np.random.default_rng(5)
     moves = rng.uniform(-1.0, 1.0, (steps, n, 4)).astype(np.float32)
     moves[:, :, 0] = np.abs(moves[:, :, 0]) * np.where(np.arange(n) % 2, 1.0, -1.0)
-    moves[rng.random((steps, n)) < 0.05] = np.nan  # a bad action now and then: refused
-    in_runs = 0
+    bad = rng.random((steps, n)) < 0.02  # a bad action now and then: refused
+    episode_step = np.zeros(n, dtype=np.int64)
+    in_runs = refused = 0
     try:
         obs, info = block.reset(list(range(n)), None)
         merged = parent._observations([obs]), parent._infos([info])
         for x, y in zip(merged, sync.reset(seed=0), strict=True):
             assert_same(x, y)
-        for action in moves:
+        for t, action in enumerate(moves):
+            if kwargs.get("task") == "deliver":  # lower the pallet, then back out
+                early = episode_step < 70
+                action[early, 0] = np.where(episode_step[early] > 8, -0.5, 0.0)
+                action[early, 1] *= 0.1
+                action[early, 2] = -1.0
+            action[bad[t]] = np.nan
+            episode_step += 1
             in_runs += sum(block.runs.in_run)
             try:
                 reply = vector._pack_reply(*block.step(action))
-                refused = False
-            except ValueError as error:  # a NaN for an env that steps (not one resetting)
-                assert "finite" in str(error)
-                refused = True
-            if refused:
-                with pytest.raises(ValueError, match="finite"):
+            except (ValueError, RuntimeError) as error:
+                # a NaN for an env that steps (not one resetting) is refused; after a
+                # refusal both step on as they are (an env that ended in the refused
+                # call is then stepped, not reset, and refuses: both are started again)
+                with pytest.raises(type(error), match=re.escape(str(error)[:20])):
                     sync.step(action)
-                # the envs before the refused one stepped in both: start both again
-                obs, info = block.reset(list(range(n)), None)
-                merged = parent._observations([obs]), parent._infos([info])
-                for x, y in zip(merged, sync.reset(seed=0), strict=True):
-                    assert_same(x, y)
+                refused += 1
+                if isinstance(error, RuntimeError):  # stuck in both: start both again
+                    episode_step[:] = 0
+                    obs, info = block.reset(list(range(n)), None)
+                    merged = parent._observations([obs]), parent._infos([info])
+                    for x, y in zip(merged, sync.reset(seed=0), strict=True):
+                        assert_same(x, y)
                 continue
             got = vector._unpack_reply(reply)
             out = (parent._observations([got[0]]), *got[1], parent._infos([got[2]]))
-            for x, y in zip(out, sync.step(action), strict=True):
+            expected = sync.step(action)
+            for x, y in zip(out, expected, strict=True):
                 assert_same(x, y)
+            episode_step[expected[2] | expected[3]] = -1  # reset at the next step
+        assert refused > 0
         assert in_runs >= in_runs_at_least * n * steps  # steps made in runs
     finally:
         for env in envs:
