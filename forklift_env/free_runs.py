@@ -17,6 +17,7 @@ vector env's API, so an env's object may lag behind its arrays while it is in a 
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -28,9 +29,22 @@ from forklift_env.tasks import PICKUP_STAGE_M, TRUCK_YAW_WEIGHT_M_PER_RAD
 if TYPE_CHECKING:
     from forklift_env.env import ForkliftPalletEnv
 
-#: The state columns: x, y (m), yaw (rad), speed (m/s), steer (rad), lift, spread (m),
-#: wheel angle (rad), odometer (m).
-STATE_SIZE = 9
+#: The state columns, the truck's attributes: x, y (m), yaw (rad), speed (m/s), steer
+#: (rad), lift, spread (m), wheel angle (rad), odometer (m).
+TRUCK_STATE = (
+    "x_m",
+    "y_m",
+    "yaw_rad",
+    "speed_mps",
+    "steer_rad",
+    "lift_m",
+    "spread_m",
+    "wheel_angle_rad",
+    "odometer_m",
+)
+STATE_SIZE = len(TRUCK_STATE)
+#: A truck's state as a tuple in ``TRUCK_STATE`` order.
+truck_state = operator.attrgetter(*TRUCK_STATE)
 #: The length of the observation vector without lidar.
 OBSERVATION_SIZE = 14
 
@@ -100,18 +114,7 @@ class FreeRuns:
             self.params = grown
         self.params[k, : len(p)] = p
         self.sizes[k] = len(p)
-        t = env.truck
-        self.state[k] = (
-            t.x_m,
-            t.y_m,
-            t.yaw_rad,
-            t.speed_mps,
-            t.steer_rad,
-            t.lift_m,
-            t.spread_m,
-            t.wheel_angle_rad,
-            t.odometer_m,
-        )
+        self.state[k] = truck_state(env.truck)
         self.steps[k] = env.steps
         self.max_steps[k] = -1 if env.max_episode_steps is None else env.max_episode_steps
         self.stage[k] = env._stage_m
@@ -143,17 +146,8 @@ class FreeRuns:
             return
         env = self.envs[k]
         t = env.truck
-        (
-            t.x_m,
-            t.y_m,
-            t.yaw_rad,
-            t.speed_mps,
-            t.steer_rad,
-            t.lift_m,
-            t.spread_m,
-            t.wheel_angle_rad,
-            t.odometer_m,
-        ) = self.state[k].tolist()
+        for name, value in zip(TRUCK_STATE, self.state[k].tolist(), strict=True):
+            setattr(t, name, value)
         env.steps = int(self.steps[k])
         env._previous_goal = env._achieved
         env._previous_terms = env._achieved_terms

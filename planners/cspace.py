@@ -360,16 +360,8 @@ def _taps_cspace(
     if out is None:
         return None
     free_bits, (p, m, i, j), ace, dtype = out
-    return CSpaceResult(
-        scene.grid,
-        kernels.thetas_rad,
-        kernels.spreads_m,
-        mode,
-        free_bits,
-        GraspBoundary(p, m, i, j, ace),
-        None,
-        None,
-        (dtype, "int64"),
+    return _sets_result(
+        scene, kernels, mode, free_bits, GraspBoundary(p, m, i, j, ace), (dtype, "int64")
     )
 
 
@@ -379,9 +371,11 @@ def _sets_result(
     mode: str,
     free_bits: NDArray[np.uint8],
     boundary: GraspBoundary,
-    ace_dtype: str,
+    ace_dtype: str | tuple[str, str],
 ) -> CSpaceResult:
-    """A ``CSpaceResult`` of the bit sets (no CE / ACE stacks)."""
+    """A ``CSpaceResult`` without CE / ACE stacks: of the bit sets (``ace_dtype`` the ACE
+    values' dtype) or of another method (``ace_dtype`` its (CE, ACE) dtypes)."""
+    dtypes = ace_dtype if isinstance(ace_dtype, tuple) else ("sets", ace_dtype)
     return CSpaceResult(
         scene.grid,
         kernels.thetas_rad,
@@ -391,7 +385,7 @@ def _sets_result(
         boundary,
         None,
         None,
-        ("sets", ace_dtype),
+        dtypes,
     )
 
 

@@ -10,7 +10,7 @@ radius, the free box, the floor's bounds), where it must either fall back or agr
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, cast
 
 import gymnasium as gym
 import numpy as np
@@ -20,23 +20,13 @@ import forklift_env  # noqa: F401  (registers the ids)
 from forklift_env import free_step as fs
 from forklift_env.env import ForkliftPalletEnv
 from forklift_env.frames import world_aabb
+from forklift_env.free_runs import truck_state
 from forklift_env.pockets import FAR_SLACK_M
 from planners.poses import wrap_angle
 
 
 def _truck(env: ForkliftPalletEnv) -> tuple[float, ...]:
-    t = env.truck
-    return (
-        t.x_m,
-        t.y_m,
-        t.yaw_rad,
-        t.speed_mps,
-        t.steer_rad,
-        t.lift_m,
-        t.spread_m,
-        t.wheel_angle_rad,
-        t.odometer_m,
-    )
+    return cast(tuple[float, ...], truck_state(env.truck))
 
 
 def _same(a: Any, b: Any, where: str) -> None:
