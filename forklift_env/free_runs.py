@@ -24,24 +24,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from forklift_env.kinematics import TRUCK_STATE
 from forklift_env.tasks import PICKUP_STAGE_M, TRUCK_YAW_WEIGHT_M_PER_RAD
 
 if TYPE_CHECKING:
     from forklift_env.env import ForkliftPalletEnv
 
-#: The state columns, the truck's attributes: x, y (m), yaw (rad), speed (m/s), steer
-#: (rad), lift, spread (m), wheel angle (rad), odometer (m).
-TRUCK_STATE = (
-    "x_m",
-    "y_m",
-    "yaw_rad",
-    "speed_mps",
-    "steer_rad",
-    "lift_m",
-    "spread_m",
-    "wheel_angle_rad",
-    "odometer_m",
-)
+#: The state columns: the truck's attributes ``TRUCK_STATE``: x, y (m), yaw (rad), speed
+#: (m/s), steer (rad), lift, spread (m), wheel angle (rad), odometer (m).
 STATE_SIZE = len(TRUCK_STATE)
 #: A truck's state as a tuple in ``TRUCK_STATE`` order.
 truck_state = operator.attrgetter(*TRUCK_STATE)

@@ -127,6 +127,20 @@ def _clip(value: float, low: float, high: float) -> float:
     return low if value < low else high if value > high else value
 
 
+#: The truck's state attributes (see ``Truck``), in this order wherever they travel together.
+TRUCK_STATE = (
+    "x_m",
+    "y_m",
+    "yaw_rad",
+    "speed_mps",
+    "steer_rad",
+    "lift_m",
+    "spread_m",
+    "wheel_angle_rad",
+    "odometer_m",
+)
+
+
 class Truck:
     """The kinematic forklift: its state and ``step(...)``, nothing else.
 
@@ -137,18 +151,7 @@ class Truck:
     (distance driven, always increasing).
     """
 
-    __slots__ = (
-        "limits",
-        "x_m",
-        "y_m",
-        "yaw_rad",
-        "speed_mps",
-        "steer_rad",
-        "lift_m",
-        "spread_m",
-        "wheel_angle_rad",
-        "odometer_m",
-    )
+    __slots__ = ("limits", *TRUCK_STATE)
 
     def __init__(
         self,
