@@ -52,6 +52,16 @@ Results = tuple[
 ]
 
 
+def free_actions(actions: NDArray[Any], n: int) -> bool:
+    """Whether ``actions`` are ``n`` finite float actions of 4 values, as the free steps
+    take them (the env's own free step reads the same dtypes as they are)."""
+    return (
+        actions.shape == (n, 4)
+        and actions.dtype in (np.float32, np.float64)
+        and bool(np.isfinite(actions).all())
+    )
+
+
 class FreeRuns:
     """The runs of free steps of ``envs`` (``ForkliftPalletEnv``s without wrappers)."""
 
@@ -158,7 +168,7 @@ class FreeRuns:
 
     def step(self, ks: Sequence[int], actions: NDArray[Any]) -> Results:
         """Step envs ``ks`` (not ended; increasing) with the rows of ``actions``
-        (len(ks), 4): those in a run together, the others (and those whose step is not
+        (len(ks), 4; finite float32 or float64, as ``free_actions`` checks): those in a run together, the others (and those whose step is not
         free) by their ``step_row``; then the envs whose step was free join a run."""
         from forklift_env.free_step import FALLBACK, free_steps
 
@@ -172,10 +182,6 @@ class FreeRuns:
         in_run = self.in_run
         runs = [j for j, k in enumerate(ks) if in_run[k]]
         others: dict[int, tuple[Any, ...]] = {}  # j -> step_row's answer
-        if runs and (actions.dtype not in _ACTION_DTYPES or actions.shape != (m, 4)):
-            for j in runs:
-                self.leave(ks[j])
-            runs = []
         if runs:
             every = len(runs) == m  # ks are then the rows themselves
             rows = np.array(ks if every else [ks[j] for j in runs], dtype=np.int64)
@@ -296,7 +302,3 @@ class FreeRuns:
             self.stage[at].tolist(),
             self.previous_stage[at].tolist(),
         ]
-
-
-#: Action dtypes a run reads as they are (the env's free step reads the same).
-_ACTION_DTYPES = (np.dtype(np.float32), np.dtype(np.float64))

@@ -45,7 +45,7 @@ from gymnasium.error import ClosedEnvironmentError
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
 
-from forklift_env.free_runs import FreeRuns, Results
+from forklift_env.free_runs import FreeRuns, Results, free_actions
 
 #: The infos of a block: ``("columns", keys)`` with ``keys`` mapping each info key to
 #: (its values, their indices in the block or None for every env), the values an array
@@ -445,7 +445,7 @@ class _Block:
         rows: list[Any] = [None] * n
         by_rows: list[int] = []  # envs stepped by rows (together, by ``runs``)
         acts = np.asarray(actions)
-        if not _free_actions(acts, n):
+        if not free_actions(acts, n):
             # an action a free step does not take (an env will refuse it, or convert it):
             # every env by its own step, in order, as SyncVectorEnv steps them (the envs
             # before one that raises have stepped, the others have not)
@@ -606,16 +606,6 @@ class _Block:
                 info[self.info_keys[at]] = info[self.info_keys[at]].copy()
             out.append(info)
         return out
-
-
-def _free_actions(actions: np.ndarray, n: int) -> bool:
-    """Whether ``actions`` are ``n`` finite float actions of 4 values, as the free steps of
-    a block take them."""
-    return (
-        actions.shape == (n, 4)
-        and actions.dtype in (np.float32, np.float64)
-        and bool(np.isfinite(actions).all())
-    )
 
 
 #: The keys of the observation of ``ForkliftPalletEnv``, in ``step_row``'s order.
