@@ -221,7 +221,14 @@ def build_cspace(
 
     def build() -> CSpace:
         kernels = cached_robot_kernels(
-            robot, grid.resolution_m, th, spreads_m, bands, margins=margins, v_grasp=1
+            robot,
+            grid.resolution_m,
+            th,
+            spreads_m,
+            bands,
+            margins=margins,
+            v_grasp=1,
+            grasp_zones=False,  # a collision test: the occupancy alone
         )
         # the same solids on the same grid and bands (the transfer robots of several
         # grasps): rasterised once (kept in memory)
@@ -272,9 +279,8 @@ def pointwise_cspace(
             f"the C-space needs {need / 1e9:.2f} GB (> max_bytes={max_bytes / 1e9:.2f} GB); "
             "use a coarser grid or fewer orientations"
         )
-    bits = PointwiseFreeBits(
-        scene.e != 0, kernels.occupancy | kernels.fa, kernels.centre, 1 if mode == "pad" else 0
-    )
+    robot = kernels.occupancy | kernels.fa if kernels.fa.any() else kernels.occupancy
+    bits = PointwiseFreeBits(scene.e != 0, robot, kernels.centre, 1 if mode == "pad" else 0)
     return _wrap(scene.grid, kernels.thetas_rad, kernels.spreads_m, bits, margins, kernels.radius_m)
 
 

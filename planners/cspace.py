@@ -178,7 +178,8 @@ def compute_cspace(
     keep_stacks : also return the full CE and ACE stacks (P, M, nx, ny) int64.
     with_ace : compute ACE and the grasp boundary (False: only the free stack, for a pure
         collision test).
-    workers : threads (default: every core).
+    workers : threads (default: every core; one for method "fft-taps", whose transforms are
+        too small for threads to save more than they cost).
     max_bytes : refuse (ValueError) before allocating if the kept stacks and the working
         spectra would exceed this many bytes.
     method : "fft" (the thesis's correlation by FFT), "sets" (exact bit sets,
@@ -204,6 +205,7 @@ def compute_cspace(
         )
     mode = resolve_mode(scene, kernels, mode)
     check_fits(scene, kernels, mode)
+    taps_workers = workers or 1
     workers = workers or (len(os.sched_getaffinity(0)) or 1)
     if method == "sets" and keep_stacks:
         raise ValueError("method='sets' keeps no CE / ACE stacks: keep_stacks must be False")
@@ -217,7 +219,7 @@ def compute_cspace(
     if method == "fft-taps" or (
         method == "auto" and with_ace and not keep_stacks and mode != "pad"
     ):
-        taps = _taps_cspace(scene, kernels, mode, workers, max_bytes, method == "auto")
+        taps = _taps_cspace(scene, kernels, mode, taps_workers, max_bytes, method == "auto")
         if taps is not None:
             return taps
     fft_shape = _fft_shape(scene, kernels, mode)

@@ -33,6 +33,10 @@ MATERIALISE_POSES = 100_000
 _BATCH_POSES = 2048
 
 
+#: Kernel cells whose runs ``kernel_runs`` finds per block (small temporaries, reused).
+_RUN_BLOCK_CELLS = 1 << 17
+
+
 def kernel_runs(occupancy: BoolArray) -> tuple[NDArray[np.int32], NDArray[np.int64]]:
     """The runs of robot cells along y of every kernel (numpy).
 
@@ -40,21 +44,33 @@ def kernel_runs(occupancy: BoolArray) -> tuple[NDArray[np.int32], NDArray[np.int
     a_y, length), grouped by kernel (in band, row, column order within a kernel), and
     ``starts`` (S + 1,) int64: the runs of kernel s are ``runs[starts[s]:starts[s + 1]]``.
     The same runs as ``planners.bitset_cspace.kernel_runs`` (which orders them by length).
+
+    Each row, a cleared cell before and after it, changes value at the first cell of a
+    run and one past its last, in pairs: one comparison per cell, a block of kernels at a
+    time.
     """
-    occ = np.ascontiguousarray(occupancy, dtype=bool)
+    occ = np.asarray(occupancy, dtype=bool)
     S, nb, K, width = occ.shape
-    first = occ.copy()  # a run's first cell: no robot cell before it in its row
-    first[..., 1:] &= ~occ[..., :-1]
-    last = occ.copy()  # and its last
-    last[..., :-1] &= ~occ[..., 1:]
-    start, end = np.flatnonzero(first), np.flatnonzero(last)
-    row, y = np.divmod(start, width)
-    kernel_band, x = np.divmod(row, K)
-    s, b = np.divmod(kernel_band, nb)
-    runs = np.empty((start.size, 4), dtype=np.int32)
-    runs[:, 0], runs[:, 1], runs[:, 2], runs[:, 3] = b, x, y, end - start + 1
+    per_kernel = nb * K  # rows of a kernel
+    block = max(1, _RUN_BLOCK_CELLS // max(1, per_kernel * (width + 2)))
+    padded = np.zeros((min(S, block) * per_kernel, width + 2), dtype=bool)
+    found = []
+    for s0 in range(0, S, block):
+        s1 = min(S, s0 + block)
+        rows = padded[: (s1 - s0) * per_kernel]
+        rows[:, 1:-1] = occ[s0:s1].reshape(-1, width)
+        change = np.flatnonzero(rows[:, 1:] != rows[:, :-1])  # (row, y) of the changes
+        row, y = np.divmod(change[0::2], width + 1)
+        kernel_band, x = np.divmod(row, K)
+        s, b = np.divmod(kernel_band, nb)
+        run = np.empty((row.size, 5), dtype=np.int64)
+        run[:, 0], run[:, 1], run[:, 2], run[:, 3] = b, x, y, change[1::2] - change[0::2]
+        run[:, 4] = s + s0
+        found.append(run)
+    every = np.concatenate(found) if found else np.zeros((0, 5), np.int64)
+    runs = every[:, :4].astype(np.int32)
     starts = np.zeros(S + 1, dtype=np.int64)
-    np.cumsum(np.bincount(s, minlength=S), out=starts[1:])
+    np.cumsum(np.bincount(every[:, 4], minlength=S), out=starts[1:])
     return runs, starts
 
 
@@ -116,8 +132,8 @@ class DenseFreeBits:
         return ((byte >> (7 - (j & 7))) & 1).astype(bool)
 
 
-#: Packed free stacks a ``PointwiseFreeBits`` may hold at once: its answers' memo (the poses
-#: answered and those found free) and, once computed, the whole stack.
+#: Packed free stacks' bytes a ``PointwiseFreeBits`` may hold at once: its answers' memo (at
+#: most the bytes of all but one) and, once computed, the whole stack.
 POINTWISE_STACKS = 3
 
 
@@ -137,10 +153,10 @@ class PointwiseFreeBits:
     outside: int
     asked: int = 0
     dense: DenseFreeBits | None = None
-    #: the answers so far: (P * M, nx, ceil(ny / 8)) packed bits of the poses answered and
-    #: of those found free (a plan asks many poses again; not pickled)
-    known: NDArray[np.uint8] | None = field(default=None, repr=False)
-    found_free: NDArray[np.uint8] | None = field(default=None, repr=False)
+    #: the answers so far (a plan asks many poses again; not pickled): the poses answered as
+    #: sorted flat indices ``(kernel * nx + i) * ny + j`` and whether each is free
+    known: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64), repr=False)
+    found_free: BoolArray = field(default_factory=lambda: np.zeros(0, bool), repr=False)
     prefix: NDArray[np.int32] = field(init=False, repr=False)
     runs: NDArray[np.int32] = field(init=False, repr=False)
     starts: NDArray[np.int64] = field(init=False, repr=False)
@@ -189,30 +205,45 @@ class PointwiseFreeBits:
         if self.dense is not None:
             return self.dense.lookup(p, m, i, j)
         kernel = int(p) * self.shape[1] + np.asarray(m, dtype=np.int64)
+        _, _, nx, ny = self.shape
+        key = (kernel * nx + i) * ny + j
         with self._lock:
-            if self.known is None or self.found_free is None:
-                P, M, nx, ny = self.shape
-                self.known = np.zeros((P * M, nx, math.ceil(ny / 8)), dtype=np.uint8)
-                self.found_free = np.zeros_like(self.known)
             known, found = self.known, self.found_free
-            byte = (kernel * known.shape[1] + i) * known.shape[2] + (j >> 3)
-            bit = (np.uint8(1) << (7 - (j & 7)).astype(np.uint8)).astype(np.uint8)
-            was_known = (known.reshape(-1)[byte] & bit) != 0
-            free = (found.reshape(-1)[byte] & bit) != 0
+            if known.size:
+                at = np.minimum(np.searchsorted(known, key), known.size - 1)
+                was_known = known[at] == key
+                free = was_known & found[at]
+            else:
+                was_known = np.zeros(key.size, dtype=bool)
+                free = np.zeros(key.size, dtype=bool)
             new = np.flatnonzero(~was_known)
             if new.size:
                 occupied = occupied_at(
                     self.prefix, self.runs, self.starts, kernel[new], i[new], j[new]
                 )
                 free[new] = ~occupied
-                np.bitwise_or.at(known.reshape(-1), byte[new], bit[new])
-                np.bitwise_or.at(found.reshape(-1), byte[new][~occupied], bit[new][~occupied])
+                self._remember(key[new], ~occupied)
         return free
+
+    def _remember(self, keys: NDArray[np.int64], free: BoolArray) -> None:
+        """Add answers to the memo, which holds at most the bytes of ``POINTWISE_STACKS - 1``
+        packed stacks (9 bytes an answer): beyond that it forgets the older answers."""
+        keys, first = np.unique(keys, return_index=True)
+        limit = int((POINTWISE_STACKS - 1) * math.prod(packed_shape(self.shape)) // 9)
+        known, found = self.known, self.found_free
+        if known.size + keys.size > limit:
+            known, found = known[:0], found[:0]
+            if keys.size > limit:
+                keys, first = keys[:limit], first[:limit]
+        place = np.searchsorted(known, keys)
+        self.known = np.insert(known, place, keys)
+        self.found_free = np.insert(found, place, free[first])
 
     def __getstate__(self) -> dict[str, object]:
         state = dict(self.__dict__)
         state.pop("_lock")
-        state["known"] = state["found_free"] = None  # the answers are recomputed
+        state["known"] = np.zeros(0, np.int64)  # the answers are recomputed
+        state["found_free"] = np.zeros(0, bool)
         return state
 
     def __setstate__(self, state: dict[str, object]) -> None:

@@ -8,9 +8,7 @@ the grasp zone FA (the ``grasp_faces`` of boxes, ``grasp_edges`` of prisms) gets
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Any
 
@@ -175,13 +173,31 @@ class RobotKernels:
     def union_connected(self) -> bool:
         """True when, for every spread and orientation, the union over bands is 8-connected.
 
-        One labelling of the whole (P, M, K, K) stack, 8-connected within a slice only: the
-        components are as many as the non-empty slices iff each of those has one."""
-        union: BoolArray = np.asarray(self.occupancy.any(axis=2), dtype=bool)  # (P, M, K, K)
-        structure = np.zeros((3, 3, 3, 3), dtype=bool)
-        structure[1, 1] = EIGHT
-        count = ndimage.label(union, structure=structure)[1]
-        return int(count) == int(union.any(axis=(2, 3)).sum())
+        The slices' unions stacked in one (n (K + 1), K) image, a cleared row between two
+        slices, so that 8-connected components never join slices; labelled a block of
+        slices at a time: the components are as many as the non-empty slices iff each of
+        those has one."""
+        return _unions_connected(self.occupancy)
+
+
+#: Slices of a kernel stack labelled at once by ``_unions_connected``.
+_LABEL_SLICES = 64
+
+
+def _unions_connected(occupancy: BoolArray) -> bool:
+    """``RobotKernels.union_connected`` of an (..., nb, K, K) bool stack: the union over
+    bands of every slice is 8-connected (empty slices count as connected)."""
+    nb, K, W = occupancy.shape[-3:]
+    flat = np.asarray(occupancy, dtype=bool).reshape(-1, nb, K, W)
+    tiles = np.zeros((min(_LABEL_SLICES, flat.shape[0]), K + 1, W), dtype=bool)
+    components = slices = 0
+    for a in range(0, flat.shape[0], _LABEL_SLICES):
+        part = flat[a : a + _LABEL_SLICES]
+        t = tiles[: part.shape[0]]
+        np.any(part, axis=1, out=t[:, :K])  # the row K of every tile stays cleared
+        components += int(ndimage.label(t.reshape(-1, W), structure=EIGHT)[1])
+        slices += int(t.any(axis=(1, 2)).sum())
+    return components == slices
 
 
 def _draw_part(
@@ -221,6 +237,7 @@ def robot_kernels(
     v_grasp: int | None = None,
     k: float = 2.0,
     max_bytes: float = 2e9,
+    grasp_zones: bool = True,
 ) -> RobotKernels:
     """Draw A* for every (spread, orientation, band).
 
@@ -230,6 +247,9 @@ def robot_kernels(
     resolution_m : cell side (m); thetas_rad : orientations (rad); spreads_m : openings (m).
     v_grasp : V_A; None = ``ceil(k * len(∂A*))`` with ∂A* the contour of the robot's union
         over bands at the first spread and orientation (thesis algorithm 4.2, line 3).
+    grasp_zones : False leaves FA empty (``fa`` all False, no ``fa_levels``): a collision
+        test needs only the occupancy (FA cells are robot cells, so ``occupancy | fa`` is
+        the occupancy either way) and skips drawing the grasp segments.
     A robot smaller than one cell in every band is refused: the resolution does not resolve it.
 
     The steps: check the inputs; list the parts at every spread; size the kernel window;
@@ -248,7 +268,7 @@ def robot_kernels(
     uniq, users = _distinct_parts(part_lists)
     mirror = _half_turn_symmetric(th)
     th_draw = th[: th.size // 2] if mirror else th
-    items = _polygon_jobs(uniq, users, th, kgrid, bands, margins, occ)
+    items = _polygon_jobs(uniq, users, th, kgrid, bands, margins, occ, grasp_zones)
     drawn = _draw_polygons(items, th_draw, kgrid, mirror, len(bands))
     levels = _accumulate(uniq, users, drawn, bands, occ, fa)
     if not occ.any(axis=(2, 3, 4)).all():
@@ -374,10 +394,11 @@ def _polygon_jobs(
     bands: Sequence[Band],
     margins: RobotMargins,
     occ: BoolArray,
+    grasp_zones: bool = True,
 ) -> list[_Job]:
     """The polygons of every box and prism part (grown by the margins) and of their grasp
-    segments, grouped by vertex count and dilation; mesh parts are drawn into ``occ`` here,
-    at every orientation and band."""
+    segments (none without ``grasp_zones``), grouped by vertex count and dilation; mesh
+    parts are drawn into ``occ`` here, at every orientation and band."""
     r = kgrid.resolution_m
     jobs: dict[tuple[int, float], list[tuple[int, int, FloatArray]]] = {}
     for u, s in enumerate(uniq):
@@ -407,6 +428,8 @@ def _polygon_jobs(
             dil = margins.translation_m + d
             segs = grasp_segments(s)
         jobs.setdefault((local.shape[0], dil), []).append((u, -1, local))
+        if not grasp_zones:
+            continue
         # grasp faces often lie on cell edges: a quarter cell more catches the cells on
         # both sides, and the part's own cells among them are its FA cells
         for n_s, seg in enumerate(segs):
@@ -417,9 +440,8 @@ def _polygon_jobs(
 def _draw_polygons(
     items: list[_Job], th_draw: FloatArray, kgrid: Grid, mirror: bool, nb: int
 ) -> dict[tuple[int, int], IntArray]:
-    """The cells of every job's polygon at every orientation, each drawn in its window, in
-    threads (numpy releases the GIL); with ``mirror`` the second half of the orientations
-    is the point reflection of the first.
+    """The cells of every job's polygon at every orientation, each drawn in its window; with
+    ``mirror`` the second half of the orientations is the point reflection of the first.
 
     Returns per job the flat indices ``(m * nb * K + i) * K + j`` of its cells (i, j) at
     orientation m: with a spread p and band b added (``(p * M * nb + b) * K * K``) they
@@ -515,12 +537,9 @@ def _draw_new(
         return out
 
     out: list[IntArray] = [np.zeros(0, np.int64)] * len(items)
-    threads = max(1, min(len(batches), len(os.sched_getaffinity(0))))
-    with ThreadPoolExecutor(max_workers=threads) as pool:
-        futures = [pool.submit(draw, batch) for batch in batches]
-        for batch, f in zip(batches, futures, strict=True):
-            for q, cells in zip(batch, f.result(), strict=True):
-                out[q[3]] = cells
+    for batch in batches:  # in this thread: numpy calls this small gain nothing from threads
+        for q, cells in zip(batch, draw(batch), strict=True):
+            out[q[3]] = cells
     return out
 
 

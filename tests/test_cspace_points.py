@@ -49,14 +49,48 @@ def test_every_cell_equals_the_bit_sets(seed, n, P, M, nb, k, outside) -> None:
     np.testing.assert_array_equal(packed, dense)
 
 
-def test_runs_are_the_compiled_runs() -> None:
+@pytest.mark.parametrize("block_cells", [1, 300, 1 << 17])
+def test_runs_are_the_compiled_runs(block_cells, monkeypatch) -> None:
+    monkeypatch.setattr(cspace_points, "_RUN_BLOCK_CELLS", block_cells)  # blocks of kernels
     occ = np.random.default_rng(5).random((7, 2, 9, 9)) < 0.5
+    occ[3] = False  # a kernel without runs
+    occ[4, :, :, 0] = occ[4, :, :, -1] = True  # runs at both ends of the rows
     mine, starts = kernel_runs(occ)
+    # the runs in (kernel, band, row, column) order: each run's first cell, by its flat index
+    first = occ.copy()
+    first[..., 1:] &= ~occ[..., :-1]
+    s_, b_, x_, y_ = np.nonzero(first)
+    np.testing.assert_array_equal(mine[:, :3], np.stack([b_, x_, y_], axis=1))
+    np.testing.assert_array_equal(starts, np.r_[0, np.cumsum(np.bincount(s_, minlength=7))])
     theirs, starts2 = compiled_runs(occ)
     np.testing.assert_array_equal(starts, starts2)
     for s in range(7):
         a = {tuple(r) for r in mine[starts[s] : starts[s + 1]]}
         assert a == {tuple(r) for r in theirs[starts[s] : starts[s + 1]]}
+
+
+@pytest.mark.parametrize("limit_stacks", [3, 1.02])
+def test_answers_asked_again_are_the_same(limit_stacks, monkeypatch) -> None:
+    # poses asked again (and repeated within a call) come from the memo: the same bits as
+    # the whole stack, also when the memo is too small for them all and forgets
+    rng = np.random.default_rng(7)
+    P, M, nb, k, n = 2, 6, 2, 3, (23, 31)
+    e = rng.random((nb, *n)) < 0.15
+    occ = np.cumsum(rng.random((P, M, nb, 2 * k + 1, 2 * k + 1)) < 0.3, axis=-1) % 2 == 1
+    dense = free_bits_by_sets(e, occ, k, outside=0)
+    monkeypatch.setattr(cspace_points, "POINTWISE_STACKS", limit_stacks)
+    bits = PointwiseFreeBits(e, occ, k, 0)
+    limit = (limit_stacks - 1) * P * M * n[0] * ((n[1] + 7) // 8) / 9
+    for _ in range(6):
+        p = int(rng.integers(P))
+        m, i, j = (rng.integers(0, top, 400) for top in (M, *n))
+        m[200:], i[200:], j[200:] = m[:200], i[:200], j[:200]  # asked twice in the call
+        want = np.unpackbits(dense[p, m, i], axis=-1)[np.arange(400), j] == 1
+        np.testing.assert_array_equal(bits.lookup(p, m, i, j), want)
+        np.testing.assert_array_equal(bits.lookup(p, m[::-1], i[::-1], j[::-1]), want[::-1])
+        assert 0 < bits.known.size <= limit and bits.known.size == bits.found_free.size
+        assert np.all(np.diff(bits.known) > 0)
+    assert bits.dense is None
 
 
 def test_navigation_cspace_pose_by_pose_then_whole(monkeypatch) -> None:
@@ -110,7 +144,7 @@ def test_navigation_cspace_pose_by_pose_then_whole(monkeypatch) -> None:
     assert lazy.nbytes == dense.nbytes == dense.free_bits.nbytes
     # the memory the pose-by-pose C-space may hold: its memo of answers and the stack
     held = lazy.bits.known.nbytes + lazy.bits.found_free.nbytes + lazy.free_bits.nbytes
-    assert held == cspace_points.POINTWISE_STACKS * dense.nbytes
+    assert 0 < held <= cspace_points.POINTWISE_STACKS * dense.nbytes
     args = (parts, solids, spaces.grid, N_THETA, spread, bands)
     need = cspace_points.POINTWISE_STACKS * dense.nbytes
     cache.clear_memory()

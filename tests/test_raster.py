@@ -271,6 +271,65 @@ def test_parts_drawn_before_give_the_same_kernels(monkeypatch) -> None:
     assert len(rk._DRAWN) == 1
 
 
+def test_kernels_without_grasp_zones_have_the_same_occupancy() -> None:
+    # the collision-only kernels of the navigation C-spaces: the same robot cells, FA empty
+    # (FA cells are robot cells, so the occupancy alone is the robot of a collision test)
+    import planners.robot_kernels as rk
+    from forklift_env.models import FORKLIFT
+
+    parts = FORKLIFT.parts(FORKLIFT.insert_lift_m, FORKLIFT.spread_min_m)
+    bands = bands_from_breaks([0.1, 0.3, 1.2])
+    margins = RobotMargins(translation_m=0.05, rotation_rad=0.02, clearance_m=0.01)
+    th = orientations(32)
+    rk._DRAWN.clear()
+    full = robot_kernels(parts, 0.1, th, bands=bands, margins=margins, v_grasp=1)
+    rk._DRAWN.clear()
+    bare = robot_kernels(parts, 0.1, th, bands=bands, margins=margins, v_grasp=1, grasp_zones=False)
+    assert full.fa.any() and not bare.fa.any() and bare.fa_levels == ()
+    assert not (full.fa & ~full.occupancy).any()
+    np.testing.assert_array_equal(bare.occupancy, full.occupancy)
+    np.testing.assert_array_equal(bare.occupancy, full.occupancy | full.fa)
+    assert (bare.centre, bare.v_grasp, bare.radius_m) == (full.centre, full.v_grasp, full.radius_m)
+
+
+def test_union_connected_equals_one_labelling_of_the_stack() -> None:
+    # the stacked tiles' count against one labelling of the whole (P, M, K, K) stack,
+    # 8-connected within a slice only: connected, split and empty slices, cells on the
+    # slices' edges (next to the neighbouring tile's), diagonal contacts
+    from scipy import ndimage
+
+    from planners.grid import EIGHT
+    from planners.robot_kernels import _unions_connected
+
+    def reference(occ: np.ndarray) -> bool:
+        union = np.asarray(occ.any(axis=2), dtype=bool)
+        structure = np.zeros((3, 3, 3, 3), dtype=bool)
+        structure[1, 1] = EIGHT
+        count = ndimage.label(union, structure=structure)[1]
+        return int(count) == int(union.any(axis=(2, 3)).sum())
+
+    rng = np.random.default_rng(11)
+    seen = set()
+    for trial in range(60):
+        P, M, nb, K = int(rng.integers(1, 3)), int(rng.integers(1, 90)), int(rng.integers(1, 4)), 7
+        occ = np.zeros((P, M, nb, K, K), dtype=bool)
+        occ[..., 2:5, 2:5] = True  # one blob per slice
+        if trial % 3:  # a few cells elsewhere: some touch the blob, some do not
+            occ |= rng.random(occ.shape) < (0.004 if trial % 2 else 0.02)
+        if trial % 5 == 0:
+            occ[0, 0] = False  # an empty slice
+        if trial % 7 == 0:
+            occ[..., 0, :] = occ[..., K - 1, :] = True  # the tiles' first and last rows
+            occ[..., 1:-1, 0] = True
+        if trial % 11 == 0:
+            occ[..., 2:5, 2:5] = False
+            occ[..., 1, 1] = occ[..., 0, 0] = True  # a diagonal contact only
+        want = reference(occ)
+        seen.add(want)
+        assert _unions_connected(occ) == want
+    assert seen == {True, False}
+
+
 def test_grid_rejects_bad_values() -> None:
     with pytest.raises(ValueError, match="resolution_m"):
         Grid((0.0, 0.0), 0.0, (3, 3))
