@@ -75,7 +75,7 @@ def kernel_weights(
 
 
 #: Kernels per block in ``row_taps`` (small blocks keep the temporaries in cache).
-_TAP_BLOCK = 4
+_TAP_BLOCK = 8
 
 
 def row_taps(
@@ -94,29 +94,62 @@ def row_taps(
     (``kernel_weights``). Returns ``taps`` (T, 4) int64 rows (band, kernel row x, column y,
     coefficient), grouped by kernel in (band, x, y) order, and ``starts`` (S + 1,) int64:
     the taps of kernel s are ``taps[starts[s]:starts[s + 1]]``.
+
+    The weight changes only where one of the masks (robot, FA, a level) does: those
+    places, found a block of kernels at a time with one comparison per cell and mask, are
+    weighed (``kernel_weights`` on the cells either side) and kept where the weight changes.
     """
     occ = np.asarray(occupancy, dtype=bool)
     S, nb, K, _ = occ.shape
-    top = max([int(v_grasp), 1] + [int(v) for v, _ in levels])
-    dtype: Any = np.int32 if top < 2**30 else np.int64
     fa_b = np.asarray(fa, dtype=bool)
-    masks = [(v, np.asarray(m, dtype=bool).reshape(occ.shape)) for v, m in levels]
-    parts = []
+    masks = [(int(v), np.asarray(m, dtype=bool).reshape(occ.shape)) for v, m in levels]
+    n0 = min(S, _TAP_BLOCK)
+    padded = np.zeros((n0, nb, K, K + 2), dtype=bool)  # a cleared column on either side
+    changed = np.empty((n0, nb, K, K + 1), dtype=bool)
+    change = np.empty_like(changed)
+    parts = [np.zeros((0, 4), np.int64)]
     counts = np.zeros(S, dtype=np.int64)
-    padded = np.zeros((min(S, _TAP_BLOCK), nb, K, K + 2), dtype=dtype)
     for s0 in range(0, S, _TAP_BLOCK):
         s1 = min(S, s0 + _TAP_BLOCK)
-        block = padded[: s1 - s0]
-        block[..., 1 : K + 1] = kernel_weights(
-            occ[s0:s1], fa_b[s0:s1], v_grasp, tuple((v, m[s0:s1]) for v, m in masks), dtype
-        )
-        s, b, x, y = np.nonzero(block[..., :-1] != block[..., 1:])
-        coef = block[s, b, x, y].astype(np.int64) - block[s, b, x, y + 1]
-        parts.append(np.stack([b, x, y, coef], axis=1).astype(np.int64))
-        counts[s0:s1] = np.bincount(s, minlength=s1 - s0)
+        pad, any_change, one = padded[: s1 - s0], changed[: s1 - s0], change[: s1 - s0]
+        any_change[...] = False
+        for mask in [occ, fa_b] + [m for _, m in masks]:
+            pad[..., 1:-1] = mask[s0:s1]
+            np.not_equal(pad[..., 1:], pad[..., :-1], out=one)
+            any_change |= one
+        s, b, x, y = np.nonzero(any_change)
+        s += s0
+        coef = _weights_in_rows(occ, fa_b, v_grasp, masks, s, b, x, y - 1)
+        coef -= _weights_in_rows(occ, fa_b, v_grasp, masks, s, b, x, y)
+        keep = coef != 0
+        parts.append(np.stack([b[keep], x[keep], y[keep], coef[keep]], axis=1).astype(np.int64))
+        counts[s0:s1] = np.bincount(s[keep] - s0, minlength=s1 - s0)
     starts = np.zeros(S + 1, dtype=np.int64)
     np.cumsum(counts, out=starts[1:])
-    return np.concatenate(parts) if parts else np.zeros((0, 4), np.int64), starts
+    return np.concatenate(parts), starts
+
+
+def _weights_in_rows(
+    occ: BoolArray,
+    fa: BoolArray,
+    v_grasp: int,
+    levels: list[tuple[int, BoolArray]],
+    s: NDArray[np.intp],
+    b: NDArray[np.intp],
+    x: NDArray[np.intp],
+    y: NDArray[np.intp],
+) -> NDArray[np.int64]:
+    """(n,) int64 A* (``kernel_weights``) of kernels s, bands b at cells (x, y); 0 for a
+    column y outside the kernel."""
+    K = occ.shape[-1]
+    at = (s, b, x, np.clip(y, 0, K - 1))
+    w = kernel_weights(occ[at], fa[at], v_grasp, tuple((v, m[at]) for v, m in levels))
+    return np.where((y >= 0) & (y < K), w, 0)
+
+
+#: ``values_at`` sums in double precision (BLAS) while every partial sum stays below this:
+#: integers that large are exact in a double.
+_EXACT_DOUBLE = 2.0**53
 
 
 def values_at(
@@ -134,31 +167,54 @@ def values_at(
     ae : (nb, nx, ny) non-negative integer AE* (``outside`` beyond the grid); taps, starts :
     ``row_taps`` of the kernels; kernel, i, j : (n,) the kernel index and cell of each pose,
     grouped by kernel (any order within). Returns (n,) int64.
+
+    The prefix sums and coefficients are integers and every partial sum of a value is at
+    most ``Σ |coefficient| · max prefix``: below ``_EXACT_DOUBLE`` the sums run in double
+    precision (exact), else in 64-bit integers.
     """
     nb, nx, ny = ae.shape
     c = int(centre)
     rows, row_length = nx + 2 * c, ny + 2 * c + 1
     top = max(int(ae.max(initial=0)), int(outside)) * (ny + 2 * c)
-    if int(np.abs(taps[:, 3]).astype(object).sum()) * top >= 2**63:
+    bound = int(np.abs(taps[:, 3]).astype(object).sum()) * top
+    if bound >= 2**63:
         raise ValueError("AE* and the kernel weights are too large for 64-bit ACE values")
-    dtype = np.int32 if top < 2**31 else np.int64
-    padded = np.full((nb, rows, ny + 2 * c), outside, dtype=dtype)
-    padded[:, c : c + nx, c : c + ny] = ae
+    exact_double = bound < _EXACT_DOUBLE
+    dtype: Any = np.float64 if exact_double else (np.int32 if top < 2**31 else np.int64)
     prefix = np.zeros((nb, rows, row_length), dtype=dtype)
-    np.cumsum(padded, axis=2, out=prefix[:, :, 1:])
+    if outside == 0:  # the grid's rows: their prefix sums, then the row's total
+        inner = prefix[:, c : c + nx]
+        np.cumsum(ae, axis=2, out=inner[:, :, c + 1 : c + ny + 1])
+        inner[:, :, c + ny + 1 :] = inner[:, :, c + ny : c + ny + 1]
+    else:
+        padded = np.full((nb, rows, ny + 2 * c), outside, dtype=dtype)
+        padded[:, c : c + nx, c : c + ny] = ae
+        np.cumsum(padded, axis=2, out=prefix[:, :, 1:])
     flat = prefix.reshape(-1)
     offsets = (taps[:, 0] * rows + taps[:, 1]) * row_length + taps[:, 2]
+    coef = taps[:, 3].astype(np.float64) if exact_double else taps[:, 3]
     out = np.zeros(kernel.size, dtype=np.int64)
     kernel = np.asarray(kernel, dtype=np.int64)
     bounds = np.flatnonzero(np.diff(kernel)) + 1
-    for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, kernel.size], strict=True):
-        if hi <= lo:
-            continue
+    ends = zip(np.r_[0, bounds], np.r_[bounds, kernel.size], strict=True)
+    groups = [(lo, hi) for lo, hi in ends if hi > lo]
+    if not groups:
+        return out
+    size = max((starts[kernel[lo] + 1] - starts[kernel[lo]]) * (hi - lo) for lo, hi in groups)
+    where = np.empty(int(size), dtype=np.intp)  # one kernel's (taps, poses), reused
+    sums = np.empty(int(size), dtype=dtype)
+    for lo, hi in groups:
         s = int(kernel[lo])
         t0, t1 = int(starts[s]), int(starts[s + 1])
         base = np.asarray(i[lo:hi], dtype=np.int64) * row_length + np.asarray(j[lo:hi], np.int64)
-        sums = flat[offsets[t0:t1, None] + base[None, :]]  # (taps, poses)
-        out[lo:hi] = taps[t0:t1, 3] @ sums.astype(np.int64, copy=False)
+        at = where[: (t1 - t0) * (hi - lo)].reshape(t1 - t0, hi - lo)
+        np.add.outer(offsets[t0:t1], base, out=at)
+        got = sums[: at.size].reshape(at.shape)
+        np.take(flat, at, out=got, mode="clip")  # (taps, poses); every index is inside
+        # einsum's own loops, not BLAS (whose threads would spin on other cores)
+        out[lo:hi] = np.einsum(
+            "t,tn->n", coef[t0:t1], got if exact_double else got.astype(np.int64)
+        )
     return out
 
 

@@ -173,7 +173,9 @@ def test_rounding_check_sees_a_residual() -> None:
         fb._counts(np.array([0.0, 1.3]))
 
 
-def test_values_at_equal_direct_correlation() -> None:
+@pytest.mark.parametrize("exact_double", [2.0**53, 0.0])  # double-precision sums or int64
+def test_values_at_equal_direct_correlation(exact_double, monkeypatch) -> None:
+    monkeypatch.setattr(fb, "_EXACT_DOUBLE", exact_double)
     rng = np.random.default_rng(7)
     nb, nx, ny, k = 2, 23, 31, 4
     K = 2 * k + 1
@@ -192,6 +194,29 @@ def test_values_at_equal_direct_correlation() -> None:
             ref = np.sum([correlate_direct(ae[b], w[b], mode) for b in range(nb)], axis=0)
             sel = kernel == s
             np.testing.assert_array_equal(got[sel], ref[i[sel], j[sel]])
+
+
+@pytest.mark.parametrize("block", [1, 3, 8])
+def test_row_taps_are_the_changes_of_the_weights(block, monkeypatch) -> None:
+    # the taps of the weights' changes along each row (zero outside), in (kernel, band,
+    # row, column) order: FA off the robot, overlapping levels (a mask that changes where
+    # the weight does not), rows touching both ends
+    monkeypatch.setattr(fb, "_TAP_BLOCK", block)
+    rng = np.random.default_rng(12)
+    occ = rng.random((7, 2, 9, 9)) < 0.5
+    occ[2] = False
+    occ[3, :, :, 0] = occ[3, :, :, -1] = True
+    fa = (occ & (rng.random(occ.shape) < 0.4)) | (rng.random(occ.shape) < 0.05)
+    low = fa & (rng.random(occ.shape) < 0.5)
+    levels = ((5, low), (40, low & (rng.random(occ.shape) < 0.5)), (3, occ))
+    for lv in ((), levels):
+        taps, starts = fb.row_taps(occ, fa, 9, lv)
+        w = np.zeros((7, 2, 9, 11), dtype=np.int64)
+        w[..., 1:-1] = fb.kernel_weights(occ, fa, 9, lv)
+        s_, b_, x_, y_ = np.nonzero(w[..., :-1] != w[..., 1:])
+        coef = w[s_, b_, x_, y_] - w[s_, b_, x_, y_ + 1]
+        np.testing.assert_array_equal(taps, np.stack([b_, x_, y_, coef], axis=1))
+        np.testing.assert_array_equal(starts, np.r_[0, np.cumsum(np.bincount(s_, minlength=7))])
 
 
 def test_row_taps_equal_the_compiled_ones() -> None:
