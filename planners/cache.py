@@ -74,7 +74,10 @@ def _feed(h: Any, value: Any) -> None:
         h.update(a.tobytes())
     elif isinstance(value, list | tuple):
         h.update(b"(" + str(len(value)).encode() + b":")
-        if len(value) >= 8 and all(_by_value(v) for v in value):
+        if value and all(type(v) is float and v == v for v in value):  # floats, no NaN
+            # at once: the same bytes as element by element (-0.0 as 0.0)
+            h.update(b"f" + b"f".join(struct.pack("<d", v + 0.0) for v in value))
+        elif len(value) >= 8 and all(_by_value(v) for v in value):
             h.update(b"S" + _solids_digest(tuple(value)))  # a scene's solids
         else:
             for v in value:
@@ -99,52 +102,61 @@ def _by_value(value: Any) -> bool:
 
 
 def _solids_digest(items: tuple[Any, ...]) -> bytes:
-    """SHA-256 of a sequence of dataclass instances compared by value, remembered when
-    they hash."""
-    try:
-        return _digests[("seq", items)]
-    except (KeyError, TypeError):
-        pass
+    """SHA-256 of a sequence of dataclass instances compared by value, remembered for the
+    same instances in the same order (by their identities: the remembered sequence keeps
+    them alive, so no other object takes an identity while it is remembered)."""
+    key = ("seq", tuple(map(id, items)))
+    hit = _digests.get(key)
+    if hit is not None:
+        return hit[1]
     h = hashlib.sha256()
     for v in items:
         h.update(_dataclass_digest(v))
     digest = h.digest()
-    try:
-        if len(_digests) >= _DIGESTS_MAX:
-            _digests.clear()
-        _digests[("seq", items)] = digest
-    except TypeError:
-        pass
+    _keep(key, items, digest)
     return digest
 
 
 def _dataclass_digest(value: Any) -> bytes:
     """SHA-256 of a dataclass instance's type name and fields, remembered for instances
     of frozen dataclasses compared by value whose fields hash (a scene's solids are keyed
-    many times per plan; a field holding an array makes the instance unhashable)."""
+    many times per plan; a field holding an array makes the instance unhashable): by the
+    instance's identity, and by value for an equal instance made anew."""
     by_value = _by_value(value)
     if by_value:
+        hit = _digests.get(id(value))
+        if hit is not None and hit[0] is value:
+            return hit[1]
         try:
-            return _digests[value]
-        except (KeyError, TypeError):
-            pass
+            found = _digests.get(value)
+        except TypeError:  # unhashable: fields that are arrays or lists
+            by_value = False
+        else:
+            if found is not None:
+                _keep(id(value), value, found[1])
+                return found[1]
     h = hashlib.sha256(type(value).__qualname__.encode() + b":")
     for field in dataclasses.fields(value):
         h.update(field.name.encode() + b"=")
         _feed(h, getattr(value, field.name))
     digest = h.digest()
     if by_value:
-        try:
-            if len(_digests) >= _DIGESTS_MAX:
-                _digests.clear()
-            _digests[value] = digest
-        except TypeError:  # unhashable: fields that are arrays or lists
-            pass
+        _keep(value, value, digest)
+        _keep(id(value), value, digest)
     return digest
 
 
-#: Digests of hashable dataclass instances (equal instances have equal digests).
-_digests: dict[Any, bytes] = {}
+def _keep(key: Any, value: Any, digest: bytes) -> None:
+    """Remember ``digest`` of ``value`` under ``key`` (all forgotten at ``_DIGESTS_MAX``)."""
+    if len(_digests) >= _DIGESTS_MAX:
+        _digests.clear()
+    _digests[key] = (value, digest)
+
+
+#: Digests of hashable dataclass instances (equal instances have equal digests), by value
+#: and by identity, and of sequences of them by their identities; each with the value (a
+#: strong reference: an identity is not reused while remembered).
+_digests: dict[Any, tuple[Any, bytes]] = {}
 _DIGESTS_MAX = 100_000
 
 

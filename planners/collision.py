@@ -209,6 +209,9 @@ def build_cspace(
     if not (math.isfinite(clearance_m) and clearance_m >= 0):
         raise ValueError(f"clearance_m must be finite and >= 0, got {clearance_m!r}")
     scene_solids = [s if isinstance(s, SceneSolid) else SceneSolid(s, "obstacle") for s in solids]
+    # keyed as given: a plain solid stands for SceneSolid(solid, "obstacle"), and plain
+    # boxes (compared by value) have their digests remembered, the wrappers not
+    keyed_solids = list(solids)
     nx, ny = grid.shape
     P = len(tuple(spreads_m))
     packed = P * len(th) * nx * math.ceil(ny / 8) * (POINTWISE_STACKS if pointwise else 1)
@@ -234,7 +237,7 @@ def build_cspace(
         # grasps): rasterised once (kept in memory)
         scene = cached(
             "scene_bitmaps",
-            content_key("navigation_scene", scene_solids, grid, list(bands), floor_polygon_m),
+            content_key("navigation_scene", keyed_solids, grid, list(bands), floor_polygon_m),
             lambda: rasterise_scene(
                 scene_solids,
                 grid,
@@ -255,7 +258,7 @@ def build_cspace(
     key = content_key(
         "build_cspace",
         robot_parts_key(robot, spreads_m),
-        scene_solids,
+        keyed_solids,
         grid,
         int(n_theta),
         [float(s) for s in spreads_m],

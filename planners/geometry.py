@@ -66,10 +66,15 @@ class Box:
         return self.center_m[2] + 0.5 * self.size_m[2]
 
     def footprint(self) -> FloatArray:
-        """(4, 2) corners of the box seen from above, counter-clockwise, in metres."""
-        hx, hy = 0.5 * self.size_m[0], 0.5 * self.size_m[1]
-        local = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
-        return local @ rotation_2d(self.yaw_rad).T + np.asarray(self.center_m[:2])
+        """(4, 2) corners of the box seen from above, counter-clockwise, in metres (a new
+        array each call; computed once per box, a scene's boxes being asked many times)."""
+        corners = self.__dict__.get("_corners")
+        if corners is None:
+            hx, hy = 0.5 * self.size_m[0], 0.5 * self.size_m[1]
+            local = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]])
+            corners = local @ rotation_2d(self.yaw_rad).T + np.asarray(self.center_m[:2])
+            self.__dict__["_corners"] = corners  # not a field: equality and keys ignore it
+        return corners.copy()
 
     def face_segment(self, face: str) -> FloatArray:
         """(2, 2) end points (m) of one vertical face seen from above (``"+x"`` etc.)."""

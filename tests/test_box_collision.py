@@ -67,3 +67,21 @@ def test_mesh_obstacles_are_their_convex_footprint() -> None:
     assert test.are_free(np.array([[0.5, 0.5, 0.0], [1.5, 0.5, 0.0]])).tolist() == [False, True]
     hull = convex_hull(np.array([[0, 0], [2, 0], [1, 1], [1, 0.2], [0, 2], [2, 2]], dtype=float))
     assert len(hull) == 4
+
+
+def test_footprint_is_computed_once_and_handed_out_as_a_copy() -> None:
+    import pickle
+
+    box = Box((1.5, -0.25, 0.4), (1.2, 0.8, 0.8), 0.7, "deck")
+    c, s = math.cos(0.7), math.sin(0.7)
+    local = np.array([[-0.6, -0.4], [0.6, -0.4], [0.6, 0.4], [-0.6, 0.4]])
+    want = local @ np.array([[c, s], [-s, c]]) + np.array([1.5, -0.25])
+    first = box.footprint()
+    np.testing.assert_array_equal(first, want)
+    first[:] = 0.0  # the caller's array: the box keeps its corners
+    np.testing.assert_array_equal(box.footprint(), want)
+    twin = Box((1.5, -0.25, 0.4), (1.2, 0.8, 0.8), 0.7, "deck")
+    assert box == twin and hash(box) == hash(twin)  # the kept corners are not a field
+    again = pickle.loads(pickle.dumps(box))
+    assert again == box
+    np.testing.assert_array_equal(again.footprint(), want)

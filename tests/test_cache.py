@@ -160,3 +160,45 @@ def test_remembered_digests_give_the_same_keys() -> None:
     assert c.content_key("solids", list(boxes), boxes[0]) == first  # remembered now
     moved = [*boxes[:-1], Box((11.0, 0.0, 0.5), (1.0, 1.0, 2.0), name="b11")]
     assert c.content_key("solids", moved, boxes[0]) != first
+
+
+def test_digests_remembered_by_identity_are_not_confused() -> None:
+    # sequences are remembered by their items' identities (kept alive with them): new
+    # boxes at the addresses of dropped ones, or equal boxes made anew, key by value
+    from planners import cache as c
+    from planners.geometry import Box
+
+    def key(height: float) -> str:
+        boxes = [Box((float(k), 0.0, 0.5), (1.0, 1.0, height)) for k in range(10)]
+        return c.content_key("solids", boxes)
+
+    c._digests.clear()
+    keys = [key(1.0 + 0.5 * (n % 4)) for n in range(40)]
+    assert len(set(keys)) == 4
+    assert all(keys[n] == keys[n % 4] for n in range(40))
+    c._digests.clear()
+    assert key(1.0) == keys[0]
+
+
+def test_sequences_of_floats_key_as_element_by_element() -> None:
+    import hashlib
+
+    from planners import cache as c
+
+    def element_wise(values: tuple) -> bytes:
+        h = hashlib.sha256()
+        h.update(b"(" + str(len(values)).encode() + b":")
+        for v in values:
+            c._feed(h, v)
+        h.update(b")")
+        return h.digest()
+
+    def fed(values: tuple | list) -> bytes:
+        h = hashlib.sha256()
+        c._feed(h, values)
+        return h.digest()
+
+    for values in [(1.5, -0.0, 0.0, 1e300), (float("nan"), 2.0), (3.0,), (1.0, 2, 3.0)]:
+        assert fed(values) == element_wise(values)
+        assert fed(list(values)) == element_wise(values)
+    assert fed((0.0, 1.0)) == fed((-0.0, 1.0)) and fed((0.1, 0.2)) != fed((0.2, 0.1))
