@@ -28,6 +28,7 @@ computed is checked after rounding: a residual above a quarter reruns in double 
 from __future__ import annotations
 
 import math
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
@@ -301,22 +302,54 @@ def _correlation_counts(
         back = sfft.irfft(np.swapaxes(along_x, -1, -2), n=L2, axis=-1)
         return back[..., y_sel]
 
+    def todo(m: int) -> list[tuple[int, int]]:
+        """The (spread, band) kernels of orientation m to transform (shared bands once)."""
+        return [(p, b) for b in range(nb) for p in ((0,) if shared[m, b] else range(P))]
+
+    n_max = max(len(todo(m)) for m in base)
+    L2h = L2 // 2 + 1
+    local = threading.local()
+
+    def workspace() -> tuple[NDArray[Any], ...]:
+        """This thread's buffers, reused for every orientation (temporaries allocated and
+        freed per orientation would make the allocator return and fetch their pages
+        each time): kernels zero-padded along y, their spectra, the sums, one product."""
+        ws: tuple[NDArray[Any], ...] | None = getattr(local, "ws", None)
+        if ws is None:
+            ws = local.ws = (
+                np.zeros((n_max, K, L2), dtype=dt),
+                np.empty((n_max, L2h, L1), dtype=cdt),
+                np.empty((P, L2h, L1), dtype=cdt),
+                np.empty((P, L2h, L1), dtype=cdt),
+                np.empty((L2h, L1), dtype=cdt),
+            )
+        return ws
+
     def chunk(m: int) -> None:
-        todo = [(p, b) for b in range(nb) for p in ((0,) if shared[m, b] else range(P))]
-        where = {key: n for n, key in enumerate(todo)}
-        wts = np.zeros((len(todo), K, K), dtype=dt)
-        for n, (p, b) in enumerate(todo):
-            wts[n] = robot[p, m, b]
-        spec = spectra_t(wts)
+        kernels = todo(m)
+        where = {key: n for n, key in enumerate(kernels)}
+        padded, spectra, acc, acc2, product = workspace()
+        n = len(kernels)
+        for i, (p, b) in enumerate(kernels):
+            padded[i, :, :K] = robot[p, m, b]  # columns K.. stay zero
+        half_y = sfft.rfft(padded[:n], axis=-1)  # as spectra_t: the same padded transforms
+        spec = spectra[:n]
+        spec[:, :, :K] = np.swapaxes(half_y, -1, -2)
+        spec[:, :, K:] = 0
+        spec = sfft.fft(spec, axis=-1, overwrite_x=True)
         for n_s, hat in enumerate(hats):
-            acc = np.zeros((P, *hat.shape[1:]), dtype=cdt)
-            acc2 = np.zeros_like(acc) if sym else acc
+            acc[...] = 0
+            if sym:
+                acc2[...] = 0
             for b in range(nb):
                 for p in range(P):
                     k = spec[where[(0 if shared[m, b] else p, b)]]
-                    acc[p] += np.conj(k) * hat[b]
+                    np.conjugate(k, out=product)
+                    product *= hat[b]
+                    acc[p] += product
                     if sym:
-                        acc2[p] += k * ph_hats[n_s][b]
+                        np.multiply(k, ph_hats[n_s][b], out=product)
+                        acc2[p] += product
             outs[n_s][:, m] = inverse(acc)
             if sym:
                 outs[n_s][:, m + half] = inverse(acc2)
