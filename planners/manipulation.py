@@ -47,7 +47,7 @@ from planners.paths import Path
 from planners.plan_records import Plan, Segment, Trial
 from planners.poses import BoolArray, FloatArray, Pose, compose, relative, wrap_angle
 from planners.search import SearchConfig, SearchResult, hybrid_astar
-from planners.swept import free_along, lattice_of
+from planners.swept import crossing_poses, lattice_of
 
 CollisionFn = Callable[[FloatArray], BoolArray]
 
@@ -306,15 +306,43 @@ def curve_candidates(
     return kept
 
 
+#: Samples ``first_collision`` checks first; the rest of the path only when they are free
+#: (a curve that collides mostly does so near its start, by the pallet).
+FIRST_SAMPLES = 32
+
+
 def first_collision(collision_fn: CollisionFn, poses: FloatArray) -> int | None:
     """Index of the first colliding pose of the path ``poses`` (k, 3), or None if all are
     free. For a test with a cell lattice (a C-space), a pose also collides when the motion
-    into it from the previous pose crosses a cell the C-space calls occupied."""
+    into it from the previous pose crosses a cell the C-space calls occupied.
+
+    The first ``FIRST_SAMPLES`` samples (and the cells crossed on the way to them) are
+    asked first and the rest only if those are free: the same index as ``free_along`` on
+    the whole path, whose flags are exact up to the first collision (the cells crossed are
+    those of the whole path, found once).
+    """
     q = np.asarray(poses, dtype=float).reshape(-1, 3)
-    free = free_along(collision_fn, q[None], lattice_of(collision_fn))[0]
-    if free.all():
-        return None
-    return int(np.argmin(free))
+    cells = lattice_of(collision_fn)
+    if cells is not None and q.shape[0] > 1:
+        extra, arrival = crossing_poses(q, cells)
+    else:
+        extra, arrival = np.empty((0, 3)), np.empty(0, dtype=np.int64)
+    start = 0
+    for stop in (min(FIRST_SAMPLES, q.shape[0]), q.shape[0]):
+        if stop <= start:
+            continue
+        free = np.asarray(collision_fn(q[start:stop]), dtype=bool)
+        hit = start + int(np.argmin(free)) if not free.all() else None
+        lo, hi = np.searchsorted(arrival, [start, stop])  # crossings into these samples
+        if hi > lo:
+            ok = np.asarray(collision_fn(extra[lo:hi]), dtype=bool)
+            if not ok.all():
+                crossed = int(arrival[lo + int(np.argmin(ok))])
+                hit = crossed if hit is None else min(hit, crossed)
+        if hit is not None:
+            return hit
+        start = stop
+    return None
 
 
 def grasp_group(

@@ -194,3 +194,73 @@ def test_searched_paths_never_cross_an_occupied_cell_between_samples() -> None:
         r = hybrid_astar(start, [goal], 1.71, (-8.0, -5.0, 8.0, 5.0), test, cfg)
         assert r.found, r.reason
         assert test(densified(r.poses)).all()
+
+
+def test_first_collision_is_the_first_false_flag_of_the_whole_path() -> None:
+    # the planner's curve check asks the first samples first: the same index as the flags
+    # of the whole path (samples and crossed cells), with the scene's refined C-space
+    # tests (exact near the sites) and an exact box test, on curves colliding early, late
+    # and not at all
+    from forklift_env import load_scene
+    from forklift_env.scene_planning import SceneSpaces
+    from planners.manipulation import FIRST_SAMPLES, first_collision
+    from planners.swept import lattice_of
+
+    scene = load_scene("thesis")
+    spaces = SceneSpaces(scene, n_theta=64)
+    truck = spaces.truck
+    spread = truck.spread_min_m
+    pallet = scene.task_pallet.pose
+    tests = [
+        spaces.transit(spread),
+        spaces.transfer((1.6, 0.0, 0.0), spread),
+        spaces.insertion(spread),
+    ]
+    rng = np.random.default_rng(4)
+    seen: set[str] = set()
+    for trial in range(90):
+        fn = tests[trial % 3]
+        n = int(rng.choice([1, 2, FIRST_SAMPLES, FIRST_SAMPLES + 1, 150, 400]))
+        x0 = np.array(pallet[:2]) + rng.uniform(-6.0, 6.0, 2)
+        yaw = rng.uniform(-math.pi, math.pi) + np.cumsum(rng.uniform(-0.02, 0.02, n))
+        step = np.column_stack([np.cos(yaw), np.sin(yaw)]) * 0.05
+        poses = np.column_stack([x0 + np.cumsum(step, axis=0) - step[0], yaw])
+        free = free_along(fn, poses[None], lattice_of(fn))[0]
+        want = None if free.all() else int(np.argmin(free))
+        assert first_collision(fn, poses) == want
+        seen.add("free" if want is None else ("early" if want < FIRST_SAMPLES else "late"))
+    assert seen == {"free", "early", "late"}
+
+    # a C-space of scattered occupied cells: diagonal motions often cut an occupied
+    # corner before any sample lands in one
+    class Cells:
+        cells = CellLattice((0.0, 0.0), 0.1, 16)
+
+        def __init__(self, density: float) -> None:
+            self.occupied = rng.random((400, 400, 16)) < density
+
+        def __call__(self, q: np.ndarray) -> np.ndarray:
+            i = np.floor(q[:, 0] / 0.1).astype(int)
+            j = np.floor(q[:, 1] / 0.1).astype(int)
+            m = np.mod(np.rint((q[:, 2] + math.pi) * 16 / (2 * math.pi)), 16).astype(int)
+            return ~self.occupied[i, j, m]
+
+    grids = [Cells(0.004), Cells(0.03)]
+    kinds = set()
+    for trial in range(1500):
+        grid = grids[trial % 2]
+        n = int(rng.choice([2, FIRST_SAMPLES, FIRST_SAMPLES + 1, 120]))
+        heading = float(rng.uniform(-math.pi, math.pi))
+        step = np.array([math.cos(heading), math.sin(heading)]) * rng.uniform(0.03, 0.15)
+        xy = rng.uniform(19.0, 21.0, 2) + np.arange(n)[:, None] * step
+        poses = np.column_stack([xy, np.full(n, heading)])
+        free = free_along(grid, poses[None], grid.cells)[0]
+        want = None if free.all() else int(np.argmin(free))
+        assert first_collision(grid, poses) == want
+        if want is not None:
+            kinds.add("crossing" if grid(poses[want : want + 1])[0] else "sample")
+            kinds.add("early" if want < FIRST_SAMPLES else "late")
+            kinds.add("last" if want == n - 1 else "inside")
+            if not (~free[:want]).any() and (~free[want + 1 :]).sum() > 2:
+                kinds.add("more")
+    assert kinds == {"crossing", "sample", "early", "late", "last", "inside", "more"}
