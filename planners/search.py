@@ -49,7 +49,6 @@ REASON_GOAL = "goal_in_collision"
 REASON_EXHAUSTED = "exhausted"
 REASON_NODES = "node_limit"
 REASON_EXPANSIONS = "expansion_limit"
-REASON_TIMEOUT = "timeout"
 
 _SQRT2 = math.sqrt(2.0)
 #: Every n-th sample of an analytic curve is checked first (most collisions show there).
@@ -70,8 +69,8 @@ class SearchConfig:
     most ``analytic_detour`` times the curve's length (else the curve surely hits
     something), and at every expansion within two steps of a goal. The work budgets ``max_expansions``
     (nodes expanded) and ``max_nodes`` (nodes stored, memory) decide where a search
-    gives up; ``safety_time_s`` is only an outer safety net against a runaway (wall
-    clock, reason ``timeout``), far above what the budgets take.
+    gives up, and nothing else does: no clock is read to stop a search, so its result is
+    the same on an idle machine and a busy one.
     """
 
     cell_m: float = 0.3
@@ -90,7 +89,6 @@ class SearchConfig:
     heuristic_headings: int = 16
     max_nodes: int = 200_000
     max_expansions: int = 4_000
-    safety_time_s: float = 600.0
     refinements: tuple[tuple[float, float], ...] = ((0.15, 0.45), (0.1, 0.3))
     expand_batch: int = 16
     analytic_detour: float = 1.3
@@ -104,7 +102,6 @@ class SearchConfig:
             "heuristic_weight": self.heuristic_weight,
             "sample_step_m": self.sample_step_m,
             "heuristic_cell_m": self.heuristic_cell_m,
-            "safety_time_s": self.safety_time_s,
         }
         for name, value in positive.items():
             if not (math.isfinite(value) and value > 0.0):
@@ -364,8 +361,8 @@ def hybrid_astar(
     it runs again with each finer ``refinements`` level in turn, so it is complete up to
     the finest level (within ``max_expansions``). Returns the cheapest path found, or
     ``found=False`` with the reason (``start_in_collision``, ``goal_in_collision``,
-    ``exhausted`` — nothing exists at the finest level —, ``node_limit``,
-    ``expansion_limit`` or, past the safety net, ``timeout``).
+    ``exhausted`` — nothing exists at the finest level —, ``node_limit`` or
+    ``expansion_limit``).
     """
     cfg = config or SearchConfig()
     t0 = time.perf_counter()
@@ -472,7 +469,7 @@ def hybrid_astar(
                 time.perf_counter() - t0,
                 tail.word,
             )
-        if reason in (REASON_TIMEOUT, REASON_NODES):
+        if reason == REASON_NODES:
             break
     return failure(reason, expanded_total, stored_total)
 
@@ -598,9 +595,6 @@ def _search_level(
 
     stop = False
     while open_heap and not stop:
-        if time.perf_counter() - sh.t0 > cfg.safety_time_s:
-            reason = REASON_TIMEOUT
-            break
         batch: list[int] = []
         while open_heap and len(batch) < cfg.expand_batch:
             if expanded >= budget:

@@ -16,7 +16,6 @@ from planners.search import (
     REASON_GOAL,
     REASON_NODES,
     REASON_START,
-    REASON_TIMEOUT,
     FreeGrid,
     SearchConfig,
     SearchResult,
@@ -173,7 +172,7 @@ def test_a_goal_nobody_can_reach_fails_cleanly() -> None:
     assert result.poses.shape == (0, 3) and math.isinf(result.length_m)
 
 
-def test_work_budgets_and_the_safety_net() -> None:
+def test_work_budgets_decide_where_a_search_stops() -> None:
     fn = rectangle_collision_fn(TRUCK_RECT, WALL)
     grid = FreeGrid.from_collision_fn(fn, BOUNDS, 0.2, 16)
 
@@ -185,11 +184,26 @@ def test_work_budgets_and_the_safety_net() -> None:
     # a work budget: exactly that many expansions, the same nodes every time
     assert all(r.reason == REASON_EXPANSIONS and r.nodes_expanded == 7 for r in runs)
     assert runs[0].nodes_stored == runs[1].nodes_stored
-    r = search(safety_time_s=1e-12)
-    assert r.reason == REASON_TIMEOUT and r.nodes_expanded == 0
     r = search(max_nodes=50)
     # one batch of expansions past the cap at most (six primitives each)
     assert r.reason == REASON_NODES and r.nodes_stored <= 50 + 6 * SearchConfig().expand_batch
+
+
+def test_no_clock_decides_a_search(monkeypatch: pytest.MonkeyPatch) -> None:
+    # a machine so slow that every clock read is an hour later: the same search, the same
+    # nodes, the same path (only the reported time differs)
+    import planners.search as search_module
+
+    fn = rectangle_collision_fn(TRUCK_RECT, WALL)
+    grid = FreeGrid.from_collision_fn(fn, BOUNDS, 0.2, 16)
+    cfg = SearchConfig(analytic_every=1000)
+    quick = hybrid_astar(START, [GOAL], RADIUS_M, BOUNDS, fn, cfg, free_grid=grid)
+    hours = iter(range(0, 10**9, 3600))
+    monkeypatch.setattr(search_module.time, "perf_counter", lambda: float(next(hours)))
+    slow = hybrid_astar(START, [GOAL], RADIUS_M, BOUNDS, fn, cfg, free_grid=grid)
+    assert quick.found and slow.found and slow.reason == quick.reason
+    assert (slow.nodes_expanded, slow.nodes_stored) == (quick.nodes_expanded, quick.nodes_stored)
+    assert np.array_equal(slow.poses, quick.poses) and slow.length_m == quick.length_m
 
 
 def test_holonomic_distance_goes_round_obstacles() -> None:
@@ -213,7 +227,5 @@ def test_config_is_validated() -> None:
         SearchConfig(cell_m=1.0, step_m=1.0)
     with pytest.raises(ValueError, match="heading_bins"):
         SearchConfig(heading_bins=0)
-    with pytest.raises(ValueError, match="safety_time_s"):
-        SearchConfig(safety_time_s=0.0)
     with pytest.raises(ValueError, match="max_expansions"):
         SearchConfig(max_expansions=0)
