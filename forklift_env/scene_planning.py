@@ -42,7 +42,7 @@ import numpy as np
 from forklift_env.grasping import scene_grasp_synthesis
 from forklift_env.models import ForkliftSpec, PalletModel
 from forklift_env.scene import Scene, SceneError, solids_overlap
-from planners.box_collision import convex_hull, kept_box_test
+from planners.box_collision import BoxCollisionTest, convex_hull, kept_box_test
 from planners.collision import CSpace, build_cspace
 from planners.geometry import Box, Mesh, Solid, boxes_placed
 from planners.manipulation import ManipulationTask, PlannerConfig, plan_manipulation
@@ -166,6 +166,7 @@ class SceneSpaces:
         self.pallet_boxes: list[Solid] = list(scene.task_pallet.boxes())
         self._transit: dict[float, CSpace] = {}
         self._transfer: dict[tuple[Pose, float], CSpace] = {}
+        self._exact: dict[tuple[object, ...], BoxCollisionTest] = {}
         self.cspace_s = 0.0
         self.sites: list[_Site] = []
 
@@ -208,28 +209,43 @@ class SceneSpaces:
             )
         return self._transfer[key]
 
+    def _box_test(
+        self,
+        key: tuple[object, ...],
+        robot: Callable[[], Sequence[Box]],
+        solids: Callable[[], list],
+    ) -> BoxCollisionTest:
+        """The exact test ``kept_box_test(robot(), solids())`` of ``key``, asked once per key
+        (a plan asks for the same tests many times; building their cache key costs more than
+        this look-up)."""
+        test = self._exact.get(key)
+        if test is None:
+            test = kept_box_test(robot(), solids(), bounds=self.scene.bounds)
+            self._exact[key] = test
+        return test
+
+    def _empty_truck_test(self, spread_m: float) -> BoxCollisionTest:
+        """The empty truck at insertion lift among every solid, exactly."""
+        return self._box_test(
+            ("empty", float(spread_m)),
+            lambda: self.truck.parts(self.truck.insert_lift_m, spread_m),
+            lambda: self.others + self.pallet_boxes,
+        )
+
     def transit(self, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         cs = self.transit_cspace(spread_m)
-        exact = kept_box_test(
-            self.truck.parts(self.truck.insert_lift_m, spread_m),
-            self.others + self.pallet_boxes,
-            bounds=self.scene.bounds,
-        )
+        exact = self._empty_truck_test(spread_m)
         return _Refined(cs.are_free, exact.are_free, None, (), cells=cs.cells)
 
     def insertion(self, spread_m: float) -> Callable[[FloatArray], BoolArray]:
-        return kept_box_test(
-            self.truck.parts(self.truck.insert_lift_m, spread_m),
-            self.others + self.pallet_boxes,
-            bounds=self.scene.bounds,
-        )
+        return self._empty_truck_test(spread_m)
 
     def transfer(self, pallet_in_truck: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
         cs = self.transfer_cspace(pallet_in_truck, spread_m)
-        exact = kept_box_test(
-            carried_parts(self.truck, self.pallet, pallet_in_truck, spread_m),
-            self.others,
-            bounds=self.scene.bounds,
+        exact = self._box_test(
+            ("carried", tuple(float(v) for v in pallet_in_truck), float(spread_m)),
+            lambda: carried_parts(self.truck, self.pallet, pallet_in_truck, spread_m),
+            lambda: self.others,
         )
         pallet_pose = self.scene.task_pallet.pose
         grasp = compose(pallet_pose, relative(pallet_in_truck, (0.0, 0.0, 0.0)))
@@ -242,18 +258,20 @@ class SceneSpaces:
         return _Refined(cs.are_free, exact.are_free, None, tuple(sites), cells=cs.cells)
 
     def placement(self, pallet_pose: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
-        pallet: list[Solid] = list(boxes_placed(self.pallet.boxes(), pallet_pose))
-        return kept_box_test(
-            self.truck.parts(self.truck.insert_lift_m, spread_m),
-            self.others + pallet,
-            bounds=self.scene.bounds,
+        def solids() -> list[Solid]:
+            return self.others + list(boxes_placed(self.pallet.boxes(), pallet_pose))
+
+        return self._box_test(
+            ("placed", tuple(float(v) for v in pallet_pose), float(spread_m)),
+            lambda: self.truck.parts(self.truck.insert_lift_m, spread_m),
+            solids,
         )
 
     def lifting(self, pallet_in_truck: Pose, spread_m: float) -> Callable[[FloatArray], BoolArray]:
-        return kept_box_test(
-            lift_sweep_parts(self.truck, self.pallet, pallet_in_truck, spread_m),
-            self.others,
-            bounds=self.scene.bounds,
+        return self._box_test(
+            ("lifting", tuple(float(v) for v in pallet_in_truck), float(spread_m)),
+            lambda: lift_sweep_parts(self.truck, self.pallet, pallet_in_truck, spread_m),
+            lambda: self.others,
         )
 
     def carried_pallet_z_m(self, pallet_in_truck: Pose) -> float:

@@ -268,9 +268,18 @@ def robot_kernels(
     uniq, users = _distinct_parts(part_lists)
     mirror = _half_turn_symmetric(th)
     th_draw = th[: th.size // 2] if mirror else th
-    items = _polygon_jobs(uniq, users, th, kgrid, bands, margins, occ, grasp_zones)
+    items, meshes = _polygon_jobs(uniq, users, kgrid, bands, margins, grasp_zones)
     drawn = _draw_polygons(items, th_draw, kgrid, mirror, len(bands))
     levels = _accumulate(uniq, users, drawn, bands, occ, fa)
+    if mirror:  # orientation m + M/2 of the polygons: the point reflection of m
+        half = th.size // 2
+        for stack in (occ, fa, *levels.values()):
+            stack[:, half:] = stack[:, :half, :, ::-1, ::-1]
+    for u in meshes:  # drawn at every orientation and band
+        for m, theta in enumerate(th):
+            cells3, _, _ = _draw_part(uniq[u], float(theta), kgrid, bands, margins)
+            for p in users[u]:
+                occ[p, m] |= cells3
     if not occ.any(axis=(2, 3, 4)).all():
         raise ValueError("parts: the robot has no cell in any band at some orientation")
     _check_resolved(part_lists[0], r)
@@ -389,28 +398,24 @@ _Job = tuple[int, int, FloatArray, float]
 def _polygon_jobs(
     uniq: list[Shape],
     users: list[list[int]],
-    th: FloatArray,
     kgrid: Grid,
     bands: Sequence[Band],
     margins: RobotMargins,
-    occ: BoolArray,
     grasp_zones: bool = True,
-) -> list[_Job]:
+) -> tuple[list[_Job], list[int]]:
     """The polygons of every box and prism part (grown by the margins) and of their grasp
-    segments (none without ``grasp_zones``), grouped by vertex count and dilation; mesh
-    parts are drawn into ``occ`` here, at every orientation and band."""
+    segments (none without ``grasp_zones``), grouped by vertex count and dilation; and the
+    indices of the mesh parts (drawn at every orientation and band by ``_draw_part``)."""
     r = kgrid.resolution_m
     jobs: dict[tuple[int, float], list[tuple[int, int, FloatArray]]] = {}
+    meshes: list[int] = []
     for u, s in enumerate(uniq):
         in_bands = [b for b, band in enumerate(bands) if band.overlaps(*z_range(s))]
         if not in_bands:
             continue
         d = margins.inflation_m(shape_radius(s))
         if isinstance(s, Mesh):
-            for m, theta in enumerate(th):
-                cells3, _, _ = _draw_part(s, float(theta), kgrid, bands, margins)
-                for p in users[u]:
-                    occ[p, m] |= cells3
+            meshes.append(u)
             continue
         if isinstance(s, Box):
             dx, dy = margins.box_inflation_m(s)
@@ -434,14 +439,16 @@ def _polygon_jobs(
         # both sides, and the part's own cells among them are its FA cells
         for n_s, seg in enumerate(segs):
             jobs.setdefault((2, dil + 0.25 * r), []).append((u, n_s, seg))
-    return [(u, n_s, loc, dil) for (_k, dil), group in jobs.items() for u, n_s, loc in group]
+    items = [(u, n_s, loc, dil) for (_k, dil), group in jobs.items() for u, n_s, loc in group]
+    return items, meshes
 
 
 def _draw_polygons(
     items: list[_Job], th_draw: FloatArray, kgrid: Grid, mirror: bool, nb: int
 ) -> dict[tuple[int, int], IntArray]:
-    """The cells of every job's polygon at every orientation, each drawn in its window; with
-    ``mirror`` the second half of the orientations is the point reflection of the first.
+    """The cells of every job's polygon at the orientations ``th_draw``, each drawn in its
+    window (with ``mirror``, the first half of the robot's orientations: the caller
+    reflects them onto the second half).
 
     Returns per job the flat indices ``(m * nb * K + i) * K + j`` of its cells (i, j) at
     orientation m: with a spread p and band b added (``(p * M * nb + b) * K * K``) they
@@ -457,9 +464,7 @@ def _draw_polygons(
             todo.append((u, n_s, loc, dil))
         else:
             drawn[(u, n_s)] = known
-    for (u, n_s, loc, dil), cells in zip(
-        todo, _draw_new(todo, th_draw, kgrid, mirror, nb), strict=True
-    ):
+    for (u, n_s, loc, dil), cells in zip(todo, _draw_new(todo, th_draw, kgrid, nb), strict=True):
         cells.flags.writeable = False
         drawn[(u, n_s)] = cells
         _remember((np.asarray(loc, dtype=float).tobytes(), loc.shape, dil, context), cells)
@@ -477,9 +482,7 @@ def _remember(key: tuple[object, ...], cells: IntArray) -> None:
         _drawn_bytes -= _DRAWN.pop(next(iter(_DRAWN))).nbytes
 
 
-def _draw_new(
-    items: list[_Job], th_draw: FloatArray, kgrid: Grid, mirror: bool, nb: int
-) -> list[IntArray]:
+def _draw_new(items: list[_Job], th_draw: FloatArray, kgrid: Grid, nb: int) -> list[IntArray]:
     """``_draw_polygons`` of polygons not drawn before: per job its cells' flat indices."""
     if not items:
         return []
@@ -528,12 +531,7 @@ def _draw_new(
             runs = count[part][m, col]
             head = m * stride_m + (first[part][m, 0] + col) * size + start[part][m, col]
             along = np.arange(int(runs.sum())) - np.repeat(np.cumsum(runs) - runs, runs)
-            cells = np.repeat(head, runs) + along  # rows upwards within each column
-            if mirror:  # (m + M', K - 1 - i, K - 1 - j)
-                far = mdraw * stride_m + (size - 1) * (size + 1)
-                back = np.repeat(far + 2 * m * stride_m - head, runs) - along
-                cells = np.concatenate([cells, back])
-            out.append(cells)
+            out.append(np.repeat(head, runs) + along)  # rows upwards within each column
         return out
 
     out: list[IntArray] = [np.zeros(0, np.int64)] * len(items)

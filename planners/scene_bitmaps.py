@@ -10,6 +10,7 @@ For each band the scene gives
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -121,12 +122,30 @@ class SceneBitmaps:
     v_grasp: int
 
 
+#: Footprint cells drawn before, by polygon and grid (the scenes of one plan share most of
+#: their solids: the transit and transfer spaces differ by the task pallet); the oldest
+#: go beyond ``_FOOTPRINTS_MAX`` entries.
+_FOOTPRINTS: OrderedDict[tuple[object, ...], tuple[tuple[int, int], BoolArray]] = OrderedDict()
+_FOOTPRINTS_MAX = 4096
+
+
 def _footprint_cells(shape: Shape, grid: Grid) -> tuple[tuple[int, int], BoolArray]:
     """The cells of a box's or prism's footprint (``rasterise_shape`` in any band it meets)
-    as ``((i0, j0), cells)`` in its bounding box (no cells: an empty (0, 0) window)."""
+    as ``((i0, j0), cells)`` in its bounding box (no cells: an empty (0, 0) window);
+    ``cells`` is read-only (kept in ``_FOOTPRINTS``)."""
     poly = shape.footprint() if isinstance(shape, Box) else np.asarray(shape.vertices_m)
+    origin = tuple(float(v) for v in grid.origin_m)
+    key = (poly.tobytes(), poly.shape, origin, float(grid.resolution_m), tuple(grid.shape))
+    known = _FOOTPRINTS.get(key)
+    if known is not None:
+        return known
     window = polygon_window(poly, grid)
-    return window if window is not None else ((0, 0), np.zeros((0, 0), dtype=bool))
+    found = window if window is not None else ((0, 0), np.zeros((0, 0), dtype=bool))
+    found[1].flags.writeable = False
+    _FOOTPRINTS[key] = found
+    while len(_FOOTPRINTS) > _FOOTPRINTS_MAX:
+        _FOOTPRINTS.popitem(last=False)
+    return found
 
 
 def rasterise_scene(

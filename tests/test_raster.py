@@ -271,6 +271,50 @@ def test_parts_drawn_before_give_the_same_kernels(monkeypatch) -> None:
     assert len(rk._DRAWN) == 1
 
 
+def test_reflected_half_equals_the_orientations_drawn_alone() -> None:
+    # a symmetric set of orientations draws its first half and reflects it onto the
+    # second: the same occupancy, FA and FA levels as each half drawn directly (a set that
+    # is not symmetric), for a robot of boxes with weighted grasp faces, a prism and a mesh,
+    # at two spreads, with growth
+    import planners.robot_kernels as rk
+
+    body = Box((0.0, 0.0, 0.5), (0.9, 0.5, 1.0), 0.1, name="body")
+    deck = Prism(np.array([[0.2, -0.3], [0.7, -0.2], [0.5, 0.3]]), 0.0, 0.3, name="deck")
+    tri = trimesh.creation.box(extents=(0.3, 0.2, 0.4))
+    tri.apply_translation((-0.5, 0.1, 0.2))
+    mesh = Mesh(np.asarray(tri.vertices), np.asarray(tri.faces), "mesh")
+
+    def robot(spread: float) -> list:
+        return [
+            body,
+            deck,
+            mesh,
+            Box((0.6, 0.5 * spread, 0.05), (0.4, 0.08, 0.04), name="blade_l", grasp_faces=("-y",)),
+            Box(
+                (0.6, -0.5 * spread, 0.05),
+                (0.4, 0.08, 0.04),
+                name="blade_r",
+                grasp_faces=("+y", "+x"),
+                grasp_weight=1.5,
+            ),
+        ]
+
+    bands = bands_from_breaks([0.1, 0.3])
+    margins = RobotMargins(translation_m=0.02, rotation_rad=0.05, clearance_m=0.01)
+    th = orientations(24)
+    rk._DRAWN.clear()
+    both = robot_kernels(robot, 0.05, th, (0.3, 0.5), bands, margins=margins, v_grasp=7)
+    assert both.fa.any() and len(both.fa_levels) == 1
+    for part in (slice(0, 12), slice(12, 24)):
+        rk._DRAWN.clear()
+        alone = robot_kernels(robot, 0.05, th[part], (0.3, 0.5), bands, margins=margins, v_grasp=7)
+        np.testing.assert_array_equal(alone.occupancy, both.occupancy[:, part])
+        np.testing.assert_array_equal(alone.fa, both.fa[:, part])
+        for (v, mask), (w, full) in zip(alone.fa_levels, both.fa_levels, strict=True):
+            assert v == w
+            np.testing.assert_array_equal(mask, full[:, part])
+
+
 def test_kernels_without_grasp_zones_have_the_same_occupancy() -> None:
     # the collision-only kernels of the navigation C-spaces: the same robot cells, FA empty
     # (FA cells are robot cells, so the occupancy alone is the robot of a collision test)
@@ -328,6 +372,42 @@ def test_union_connected_equals_one_labelling_of_the_stack() -> None:
         seen.add(want)
         assert _unions_connected(occ) == want
     assert seen == {True, False}
+
+
+def test_scenes_sharing_solids_rasterise_as_each_alone() -> None:
+    # footprints drawn for one scene are kept for the next on the same grid: every bitmap
+    # is the one of the scene rasterised with nothing kept (another grid draws anew)
+    from planners import scene_bitmaps
+
+    rng = np.random.default_rng(21)
+    boxes = [
+        Box(
+            (*rng.uniform(-0.8, 0.8, 2), 0.3),
+            (*rng.uniform(0.05, 0.5, 2), 0.6),
+            float(rng.uniform(-3, 3)),
+            f"b{k}",
+            grasp_faces=("+x",) if k % 4 == 0 else (),
+        )
+        for k in range(16)
+    ]
+    deck = Prism(np.array([[0.1, 0.1], [0.6, 0.2], [0.3, 0.7]]), 0.0, 0.4)
+    bands = [Band(0.0, 0.25, "low"), Band(0.25, 2.0, "high")]
+    other = Grid((-1.01, -0.99), 0.05, (41, 41))
+    scenes = [
+        [SceneSolid(b, "movable" if k < 3 else "obstacle") for k, b in enumerate(boxes[:10])],
+        [SceneSolid(b) for b in boxes[4:]] + [SceneSolid(deck, "movable")],
+        [SceneSolid(b) for b in boxes],
+    ]
+    for grid in (GRID, other, GRID):
+        for solids in scenes:
+            kept = rasterise_scene(solids, grid, bands)
+            scene_bitmaps._FOOTPRINTS.clear()
+            alone = rasterise_scene(solids, grid, bands)
+            for name in ("e", "ae", "movable", "fm"):
+                np.testing.assert_array_equal(getattr(kept, name), getattr(alone, name))
+    assert 0 < len(scene_bitmaps._FOOTPRINTS) <= 17
+    (_, cells) = next(iter(scene_bitmaps._FOOTPRINTS.values()))
+    assert not cells.flags.writeable
 
 
 def test_grid_rejects_bad_values() -> None:
