@@ -94,6 +94,8 @@ class BoxCollisionTest:
         verts, starts, z, centres, radii = packed
         self._solids = (verts, starts, z, centres, self._radius + radii)
         self._solid_radii = radii
+        # (R * S,) each robot box's radius plus each solid's, box by box
+        self._radii_sums = (self._box_radii[:, None] + radii[None, :]).reshape(-1)
         self._pairs = (self._rz[:, None, 0] < z[None, :, 1] - _Z_EPS) & (
             self._rz[:, None, 1] > z[None, :, 0] + _Z_EPS
         )  # (R, S): robot box r and solid j share heights
@@ -146,16 +148,20 @@ class BoxCollisionTest:
         _, _, _, centres, reach = self._solids
         near = np.hypot(x[:, None] - centres[None, :, 0], y[:, None] - centres[None, :, 1]) < reach
         near &= free[:, None]
-        i, j, r = np.nonzero(near[:, :, None] & self._pairs.T[None, :, :])
-        if i.size == 0:
+        n_s, n_r = centres.shape[0], self._pairs.shape[0]
+        triple = np.flatnonzero(near[:, :, None] & self._pairs.T[None, :, :])  # (i, j, r)
+        if triple.size == 0:
             return free
+        pose_solid, r = np.divmod(triple, n_r)
+        i, j = np.divmod(pose_solid, n_s)
         # a robot box farther from a solid than their two radii (and a margin far above the
-        # round-off) cannot overlap it: the triple is separated without its axes
-        bc = self._box_centres[r]
-        gap = np.hypot(
-            c[i] * bc[:, 0] - s[i] * bc[:, 1] + x[i] - centres[j, 0],
-            s[i] * bc[:, 0] + c[i] * bc[:, 1] + y[i] - centres[j, 1],
-        ) - (self._box_radii[r] + self._solid_radii[j])
+        # round-off) cannot overlap it: the triple is separated without its axes (the
+        # boxes' centres placed once per pose, the same terms in the same order)
+        bcx, bcy = self._box_centres[:, 0], self._box_centres[:, 1]
+        at = i * n_r + r
+        wx = (c[:, None] * bcx - s[:, None] * bcy + x[:, None]).reshape(-1)[at]
+        wy = (s[:, None] * bcx + c[:, None] * bcy + y[:, None]).reshape(-1)[at]
+        gap = np.hypot(wx - centres[j, 0], wy - centres[j, 1]) - self._radii_sums[r * n_s + j]
         close = gap < _BROAD_MARGIN_M
         i, j, r = i[close], j[close], r[close]
         if i.size == 0:

@@ -241,8 +241,9 @@ def check_fits(scene: SceneBitmaps, kernels: RobotKernels, mode: str) -> None:
     small for mode "valid"."""
     nb, nx, ny = scene.e.shape
     K = kernels.size
-    union: BoolArray = np.asarray(kernels.occupancy.any(axis=2), dtype=bool)  # (P, M, K, K)
-    rows, cols = union.any(axis=3), union.any(axis=2)  # (P, M, K)
+    occ = kernels.occupancy  # (P, M, nb, K, K): the rows and columns any band uses
+    rows: BoolArray = np.asarray(occ.any(axis=(2, 4)), dtype=bool)  # (P, M, K)
+    cols: BoolArray = np.asarray(occ.any(axis=(2, 3)), dtype=bool)
     idx = np.arange(K)
     span_x = np.where(rows, idx, -1).max(axis=2) - np.where(rows, idx, K).min(axis=2) + 1
     span_y = np.where(cols, idx, -1).max(axis=2) - np.where(cols, idx, K).min(axis=2) + 1

@@ -86,6 +86,17 @@ def row_prefix_counts(e: BoolArray, centre: int, outside: int) -> NDArray[np.int
     return out
 
 
+def run_offsets(
+    prefix_shape: tuple[int, int, int], runs: NDArray[np.int32]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Per run of ``kernel_runs``, the flat index into a ``row_prefix_counts`` array of that
+    shape of its first cell for the pose (0, 0), and its length: a pose (i, j) adds
+    ``i * cols + j`` (``occupied_at``)."""
+    _, rows, cols = prefix_shape
+    at = (runs[:, 0].astype(np.int64) * rows + runs[:, 1]) * cols + runs[:, 2]
+    return at, runs[:, 3].astype(np.int64)
+
+
 def occupied_at(
     prefix: NDArray[np.int32],
     runs: NDArray[np.int32],
@@ -93,13 +104,18 @@ def occupied_at(
     kernel: NDArray[np.int64],
     i: NDArray[np.int64],
     j: NDArray[np.int64],
+    offsets_of_runs: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None,
 ) -> BoolArray:
     """(k,) bool: pose k at grid cell (i[k], j[k]) with kernel index kernel[k] has a robot
-    cell on an obstacle (``prefix`` from ``row_prefix_counts``; runs from ``kernel_runs``)."""
+    cell on an obstacle (``prefix`` from ``row_prefix_counts``; runs from ``kernel_runs``;
+    ``offsets_of_runs``: their ``run_offsets``, if already known)."""
     k = i.size
     out = np.zeros(k, dtype=bool)
     _, rows, cols = prefix.shape
     flat = prefix.reshape(-1)
+    run_at, run_len = (
+        offsets_of_runs if offsets_of_runs is not None else run_offsets(prefix.shape, runs)
+    )
     for a in range(0, k, _BATCH_POSES):
         sl = slice(a, min(k, a + _BATCH_POSES))
         first, count = starts[kernel[sl]], starts[kernel[sl] + 1] - starts[kernel[sl]]
@@ -109,11 +125,9 @@ def occupied_at(
         offsets = np.zeros(count.size, dtype=np.int64)
         np.cumsum(count[:-1], out=offsets[1:])
         pose = np.repeat(np.arange(count.size), count)
-        r = runs[np.repeat(first - offsets, count) + np.arange(total)]
-        x = i[sl][pose] + r[:, 1]
-        y = j[sl][pose] + r[:, 2]
-        base = (r[:, 0].astype(np.int64) * rows + x) * cols + y
-        hit = flat[base + r[:, 3]] > flat[base]
+        run = np.repeat(first - offsets, count) + np.arange(total)
+        base = run_at[run] + (np.asarray(i[sl], np.int64) * cols + j[sl])[pose]
+        hit = flat[base + run_len[run]] > flat[base]
         out[sl] = np.bincount(pose[hit], minlength=count.size) > 0
     return out
 
@@ -160,12 +174,14 @@ class PointwiseFreeBits:
     prefix: NDArray[np.int32] = field(init=False, repr=False)
     runs: NDArray[np.int32] = field(init=False, repr=False)
     starts: NDArray[np.int64] = field(init=False, repr=False)
+    run_at: tuple[NDArray[np.int64], NDArray[np.int64]] = field(init=False, repr=False)
     _lock: threading.Lock = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         P, M, nb, K, _ = self.occupancy.shape
         self.prefix = row_prefix_counts(self.e, self.centre, self.outside)
         self.runs, self.starts = kernel_runs(self.occupancy.reshape(P * M, nb, K, K))
+        self.run_at = run_offsets(self.prefix.shape, self.runs)
         self._lock = threading.Lock()
 
     @property
@@ -219,7 +235,7 @@ class PointwiseFreeBits:
             new = np.flatnonzero(~was_known)
             if new.size:
                 occupied = occupied_at(
-                    self.prefix, self.runs, self.starts, kernel[new], i[new], j[new]
+                    self.prefix, self.runs, self.starts, kernel[new], i[new], j[new], self.run_at
                 )
                 free[new] = ~occupied
                 self._remember(key[new], ~occupied)
