@@ -282,7 +282,8 @@ def pointwise_cspace(
             f"the C-space needs {need / 1e9:.2f} GB (> max_bytes={max_bytes / 1e9:.2f} GB); "
             "use a coarser grid or fewer orientations"
         )
-    robot = kernels.occupancy | kernels.fa if kernels.fa.any() else kernels.occupancy
+    # FA cells are robot cells: kernels drawn without grasp zones are their occupancy
+    robot = kernels.occupancy | kernels.fa if kernels.grasp_zones else kernels.occupancy
     bits = PointwiseFreeBits(scene.e != 0, robot, kernels.centre, 1 if mode == "pad" else 0)
     return _wrap(scene.grid, kernels.thetas_rad, kernels.spreads_m, bits, margins, kernels.radius_m)
 

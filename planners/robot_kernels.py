@@ -131,6 +131,8 @@ class RobotKernels:
     fa_levels : further grasp-zone levels, ``(V, mask)`` with ``mask`` shaped like ``fa``:
         the FA cells of parts whose ``grasp_weight`` w != 1 weigh ``V = ceil(w · V_A)``
         (where levels overlap, the largest weight).
+    grasp_zones : False when FA was not drawn (``robot_kernels(grasp_zones=False)``: ``fa``
+        all False, no levels), so a collision test takes the occupancy as it is.
     """
 
     resolution_m: float
@@ -144,6 +146,7 @@ class RobotKernels:
     margins: RobotMargins
     radius_m: float
     fa_levels: tuple[tuple[int, BoolArray], ...] = ()
+    grasp_zones: bool = True
 
     @property
     def size(self) -> int:
@@ -292,7 +295,9 @@ def robot_kernels(
     fa_levels = tuple(
         (max(1, math.ceil(w * v_a)), mask) for w, mask in sorted(levels.items()) if w != 1.0
     )
-    return RobotKernels(r, th, sp, tuple(bands), occ, fa, c, v_a, margins, radius, fa_levels)
+    return RobotKernels(
+        r, th, sp, tuple(bands), occ, fa, c, v_a, margins, radius, fa_levels, grasp_zones
+    )
 
 
 def _checked_inputs(

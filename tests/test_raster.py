@@ -330,6 +330,7 @@ def test_kernels_without_grasp_zones_have_the_same_occupancy() -> None:
     rk._DRAWN.clear()
     bare = robot_kernels(parts, 0.1, th, bands=bands, margins=margins, v_grasp=1, grasp_zones=False)
     assert full.fa.any() and not bare.fa.any() and bare.fa_levels == ()
+    assert full.grasp_zones and not bare.grasp_zones
     assert not (full.fa & ~full.occupancy).any()
     np.testing.assert_array_equal(bare.occupancy, full.occupancy)
     np.testing.assert_array_equal(bare.occupancy, full.occupancy | full.fa)
