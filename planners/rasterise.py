@@ -177,6 +177,10 @@ def polygon_window(
     if len(p) == 2:
         edges = edges[:1]
     for e in edges:
+        if e[0] == 0.0 or e[1] == 0.0:
+            # an axis-aligned edge's normal is exactly (0, ±1) or (±1, 0): its test is the
+            # bounding box's on that axis, term for term (the same values and comparisons)
+            continue
         n = np.array([-e[1], e[0]])
         norm = math.hypot(n[0], n[1])
         if norm <= 1e-15:

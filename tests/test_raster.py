@@ -411,6 +411,78 @@ def test_scenes_sharing_solids_rasterise_as_each_alone() -> None:
     assert not cells.flags.writeable
 
 
+def _window_every_edge(poly: np.ndarray, grid: Grid, dilate_m: float):
+    """``polygon_window`` testing every edge normal (none skipped), the reference."""
+    r = grid.resolution_m
+    h = 0.5 * r + float(dilate_m)
+    tol = 1e-9 * r
+    x0, y0 = grid.origin_m
+    nx, ny = grid.shape
+    lo, hi = poly.min(axis=0), poly.max(axis=0)
+    i0 = max(0, math.floor((lo[0] - h - x0) / r - 0.5) + 1)
+    i1 = min(nx - 1, math.ceil((hi[0] + h - x0) / r - 0.5) - 1)
+    j0 = max(0, math.floor((lo[1] - h - y0) / r - 0.5) + 1)
+    j1 = min(ny - 1, math.ceil((hi[1] + h - y0) / r - 0.5) - 1)
+    if i1 < i0 or j1 < j0:
+        return None
+    cx = x0 + (np.arange(i0, i1 + 1) + 0.5) * r
+    cy = y0 + (np.arange(j0, j1 + 1) + 0.5) * r
+    sel = ((cx[:, None] + h - lo[0]) > tol) & ((hi[0] - (cx[:, None] - h)) > tol)
+    sel = sel & ((cy[None, :] + h - lo[1]) > tol) & ((hi[1] - (cy[None, :] - h)) > tol)
+    edges = np.roll(poly, -1, axis=0) - poly
+    for e in edges[:1] if len(poly) == 2 else edges:
+        n = np.array([-e[1], e[0]])
+        norm = math.hypot(n[0], n[1])
+        if norm <= 1e-15:
+            continue
+        n = n / norm
+        proj = poly @ n
+        c = cx[:, None] * n[0] + cy[None, :] * n[1]
+        ext = h * (abs(n[0]) + abs(n[1]))
+        sel &= ((c + ext - proj.min()) > tol) & ((proj.max() - (c - ext)) > tol)
+    return (i0, j0), sel
+
+
+def test_axis_aligned_edges_need_no_test_of_their_own() -> None:
+    # polygon_window skips the normals of axis-aligned edges (their test is the bounding
+    # box's): the same cells as testing every edge, for boxes on cell boundaries and half
+    # cells, boxes anywhere, rotated boxes and segments (some axis-aligned), grown or not
+    from planners.rasterise import _OVERLAP_TOL, polygon_window
+
+    assert _OVERLAP_TOL == 1e-9
+    rng = np.random.default_rng(3)
+    grids = [GRID, Grid((0.0, 0.0), 0.1, (60, 60)), Grid((-1.55, -1.55), 0.02, (155, 155))]
+    for t in range(400):
+        g = grids[t % 3]
+        r, o = g.resolution_m, np.array(g.origin_m)
+        kind = t % 4
+        if kind < 2:
+            if kind == 0:
+                x, y = o + rng.integers(0, 16, 2) * 0.5 * r
+                w, h = rng.integers(1, 12, 2) * 0.5 * r
+            else:
+                x, y = o + rng.uniform(0.0, 1.5, 2)
+                w, h = rng.uniform(0.01, 0.8, 2)
+            poly = np.array([[x, y], [x + w, y], [x + w, y + h], [x, y + h]])
+        elif kind == 2:
+            c, (hx, hy), th = o + rng.uniform(0.3, 1.5, 2), rng.uniform(0.02, 0.5, 2), t * 0.37
+            rot = np.array([[math.cos(th), -math.sin(th)], [math.sin(th), math.cos(th)]])
+            poly = np.array([[-hx, -hy], [hx, -hy], [hx, hy], [-hx, hy]]) @ rot.T + c
+        else:
+            start, d = o + rng.uniform(0.2, 1.5, 2), rng.uniform(-0.5, 0.5, 2)
+            d[t % 2] = 0.0 if t % 8 == 3 else d[t % 2]
+            poly = np.array([start, start + d])
+        for dilate in (0.0, 0.05 * r, 0.25 * r):
+            got, want = (
+                polygon_window(poly, g, dilate_m=dilate),
+                _window_every_edge(poly, g, dilate),
+            )
+            assert (got is None) == (want is None)
+            if got is not None and want is not None:
+                assert got[0] == want[0]
+                np.testing.assert_array_equal(got[1], want[1])
+
+
 def test_grid_rejects_bad_values() -> None:
     with pytest.raises(ValueError, match="resolution_m"):
         Grid((0.0, 0.0), 0.0, (3, 3))
