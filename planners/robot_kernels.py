@@ -179,8 +179,14 @@ class RobotKernels:
         The slices' unions stacked in one (n (K + 1), K) image, a cleared row between two
         slices, so that 8-connected components never join slices; labelled a block of
         slices at a time: the components are as many as the non-empty slices iff each of
-        those has one."""
-        return _unions_connected(self.occupancy)
+        those has one. When the second half of the orientations is the point reflection of
+        the first (every drawn robot's at the thesis's orientations), the first half alone
+        is labelled: a half turn keeps 8-connectivity."""
+        occ = self.occupancy
+        half = occ.shape[1] // 2
+        if occ.shape[1] % 2 == 0 and np.array_equal(occ[:, half:], occ[:, :half, :, ::-1, ::-1]):
+            return _unions_connected(occ[:, :half])
+        return _unions_connected(occ)
 
 
 #: Slices of a kernel stack labelled at once by ``_unions_connected``.

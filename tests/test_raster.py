@@ -483,6 +483,33 @@ def test_axis_aligned_edges_need_no_test_of_their_own() -> None:
                 np.testing.assert_array_equal(got[1], want[1])
 
 
+def test_union_connected_of_reflected_halves() -> None:
+    # kernels whose second half of orientations reflects the first label the first half
+    # only: the same answer as labelling every slice, and a second half that is not the
+    # reflection (an extra cell far from the robot) is labelled too
+    import dataclasses
+
+    from planners.robot_kernels import _unions_connected
+
+    blade = Box((1.3, 0.2, 0.05), (1.15, 0.1, 0.04), name="blade")  # 0.2 m off the body
+    body = Box((0.0, 0.0, 0.5), (0.9, 0.5, 1.0), name="body")
+    for parts in ([blade, body], [body]):
+        k = robot_kernels(parts, 0.05, orientations(16))
+        assert k.union_connected() == _unions_connected(k.occupancy)
+        split = k.occupancy.copy()
+        split[0, 12, 0, 0, 0] = True  # orientation 12 only: not a reflection any more
+        odd = dataclasses.replace(k, occupancy=split)
+        assert not odd.union_connected() and not _unions_connected(split)
+        assert k.union_connected() == (len(parts) == 1)  # the blade lies off the body
+    # a stray cell at the last orientation of the first half and its reflection: still a
+    # reflected stack, and not connected
+    stray = k.occupancy.copy()
+    size = stray.shape[-1]
+    stray[0, 7, 0, 0, 0] = stray[0, 15, 0, size - 1, size - 1] = True
+    assert np.array_equal(stray[:, 8:], stray[:, :8, :, ::-1, ::-1])
+    assert not dataclasses.replace(k, occupancy=stray).union_connected()
+
+
 def test_grid_rejects_bad_values() -> None:
     with pytest.raises(ValueError, match="resolution_m"):
         Grid((0.0, 0.0), 0.0, (3, 3))
