@@ -32,11 +32,9 @@ import math
 import multiprocessing
 import os
 import pickle
-import time
 import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass
-from multiprocessing.connection import Connection
 from typing import Any, cast
 
 import gymnasium as gym
@@ -45,6 +43,7 @@ from gymnasium.error import ClosedEnvironmentError
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
 
+from forklift_env.channel import Channel, ChannelEnd, channel_pair
 from forklift_env.free_runs import FreeRuns, Results, free_actions
 
 #: The infos of a block: ``("columns", keys)`` with ``keys`` mapping each info key to
@@ -634,22 +633,15 @@ def _columns(keys: tuple[str, ...], values: list[tuple[Any, ...]]) -> InfoBlock:
     return ("columns", block)
 
 
-def _receive(conn: Connection, spin_s: float) -> Any:
-    """The parent's next message, polled for up to ``spin_s`` seconds before sleeping on it
-    (a process that sleeps between messages comes back to cold caches and a slow wake-up,
-    which cost more than the step itself on a virtual machine)."""
-    if spin_s > 0.0:
-        deadline = time.perf_counter() + spin_s
-        while not conn.poll() and time.perf_counter() < deadline:
-            os.sched_yield()  # the parent, woken by the answers, may need this core
-    return conn.recv()
-
-
 def _worker(
-    conn: Connection, env_id: str, count: int, kwargs: dict[str, Any], spin_s: float
+    end: ChannelEnd, env_id: str, count: int, kwargs: dict[str, Any], spin_s: float
 ) -> None:
-    """Hold ``count`` envs and answer the parent's messages until ``close``."""
+    """Hold ``count`` envs and answer the parent's messages until ``close`` (or until
+    the parent is gone)."""
     import forklift_env  # noqa: F401  (registers the ids)
+
+    parent = os.getppid()
+    conn = end.open(spin_s, lambda: os.getppid() == parent)
 
     try:
         envs = [gym.make(env_id, **kwargs) for _ in range(count)]
@@ -661,7 +653,7 @@ def _worker(
     block = _Block(envs)
     try:
         while True:
-            command, payload = _receive(conn, spin_s)
+            command, payload = conn.recv()
             try:
                 if command == "reset":
                     obs, info = block.reset(*payload)
@@ -678,6 +670,8 @@ def _worker(
             except Exception as exc:  # sent to the parent, which raises it
                 reply = _WorkerError.of(exc)
             conn.send(reply)
+    except EOFError:  # the parent is gone
+        return
     finally:
         for env in envs:
             env.close()
@@ -724,6 +718,13 @@ IN_CALLER = True
 SPIN_S = 0.002
 
 
+def _capacity_bytes(envs: int) -> int:
+    """The shared buffer of a block of ``envs`` envs, per direction: room for the
+    pickled replies of ``ForkliftPalletEnv``s (a few hundred bytes an env) many times over;
+    a larger message (big observations, options) goes through the channel's pipe."""
+    return (1 << 16) + 8192 * envs
+
+
 def default_spin_s(workers: int) -> float:
     """``spin_s`` when none is given: ``SPIN_S`` if ``workers`` processes fit on the cores
     this process may run on, else 0."""
@@ -744,11 +745,13 @@ class BatchedVectorEnv(VectorEnv):
     process is started); False: ``workers`` worker processes, the caller only waits for
     them.
 
-    ``spin_s``: how long (s) a worker process polls for its next message after answering
-    before it sleeps. By default ``SPIN_S`` (2 ms) when the ``workers`` fit on the cores
-    this process may use, else 0 (sleep at once). Polling keeps a worker's core and caches
-    between rounds (a worker woken from sleep comes back slowly); where other processes
-    want the cores it costs them that time."""
+    Messages go through shared memory (``forklift_env.channel``). ``spin_s``: how long (s)
+    a worker process polls for its next message after answering, and the caller (when it
+    steps a block, ``in_caller``) for the workers' replies, before sleeping on them. By
+    default ``SPIN_S`` (2 ms) when the ``workers`` fit on the cores this process may use,
+    else 0 (sleep at once). Polling keeps a process's core and caches between rounds (a
+    process woken from sleep comes back slowly); where other processes want the cores it
+    costs them that time."""
 
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
 
@@ -801,21 +804,24 @@ class BatchedVectorEnv(VectorEnv):
         #: the blocks the worker processes hold, in the order of ``_conns``
         self._remote = self._blocks[1:] if in_caller else self._blocks
         context = multiprocessing.get_context("spawn")  # no inherited pybullet or BLAS state
-        self._conns: list[Connection] = []
+        self._conns: list[Channel] = []
         self._procs = []
         #: per worker process, whether a reply is still to be read (a call interrupted
         #: while it waited): read before the next message
         self._pending: list[bool] = []
+        # the caller polls for the replies only when it steps a block itself (else it is
+        # one process more than the workers, and its polling would take their cores)
+        caller_spin_s = float(spin_s) if in_caller else 0.0
         for start, stop in self._remote:
-            parent, child = context.Pipe()
+            parent, child = channel_pair(context, _capacity_bytes(stop - start))
             proc = context.Process(
                 target=_worker,
                 args=(child, env_id, stop - start, kwargs, float(spin_s)),
                 daemon=True,
             )
             proc.start()
-            child.close()
-            self._conns.append(parent)
+            child.pipe.close()
+            self._conns.append(parent.open(caller_spin_s, proc.is_alive))
             self._procs.append(proc)
             self._pending.append(False)
         self._send([("spaces", None)] * len(self._conns))

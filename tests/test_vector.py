@@ -4,6 +4,7 @@ autoresets included; bad arguments are refused."""
 from __future__ import annotations
 
 import re
+from pathlib import Path
 from typing import Any, cast
 
 import gymnasium as gym
@@ -421,3 +422,45 @@ def test_runs_of_free_steps_equal_sync_vector_env(
         for env in envs:
             env.close()
         sync.close()
+
+
+def test_worker_processes_stop_when_the_caller_is_killed(tmp_path: Path) -> None:
+    """A caller that dies without closing (no atexit, as under SIGKILL) leaves no worker
+    process behind: each notices its parent is gone while it waits and stops."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    if not Path("/proc").is_dir():
+        pytest.skip("no /proc on this platform")
+    script = (
+        "import os, sys\n"
+        "import forklift_env\n"
+        "from forklift_env.vector import BatchedVectorEnv\n"
+        "envs = BatchedVectorEnv('ForkliftPallet-v0', num_envs=2, workers=2, scene='thesis')\n"
+        "envs.reset(seed=0)\n"
+        "print(envs._procs[0].pid, flush=True)\n"
+        "os._exit(0)\n"
+    )
+    # output to a file: a worker left behind would hold a pipe open (and the run with it)
+    out = tmp_path / "out.txt"
+    with out.open("w") as stream:
+        done = subprocess.run([sys.executable, "-c", script], stdout=stream, stderr=stream)
+    assert done.returncode == 0, out.read_text()
+    pid = int(out.read_text().split()[-1])
+
+    def running() -> bool:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            return False
+        return state != "Z"
+
+    for _ in range(600):  # it checks every 0.1 s; a loaded machine may take a while
+        if not running():
+            break
+        time.sleep(0.1)
+    else:
+        os.kill(pid, 9)
+        pytest.fail(f"worker process {pid} still runs after its caller was killed")

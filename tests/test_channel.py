@@ -1,0 +1,73 @@
+"""The shared-memory message channel of the vector env's worker processes."""
+
+from __future__ import annotations
+
+import multiprocessing
+import threading
+
+import numpy as np
+import pytest
+
+from forklift_env.channel import channel_pair
+
+SPAWN = multiprocessing.get_context("spawn")
+
+
+def _echo(end) -> None:  # type: ignore[no-untyped-def]
+    """A child process: answer every message with (its length, the message) until None."""
+    import os
+
+    parent = os.getppid()
+    channel = end.open(0.001, lambda: os.getppid() == parent)
+    while (message := channel.recv()) is not None:
+        channel.send((len(message), message))
+    channel.send("bye")
+    channel.close()
+
+
+def test_messages_round_trip_between_processes_in_memory_and_by_pipe() -> None:
+    ends = channel_pair(SPAWN, capacity_bytes=4096)
+    proc = SPAWN.Process(target=_echo, args=(ends[1],), daemon=True)
+    proc.start()
+    ends[1].pipe.close()
+    channel = ends[0].open(0.001, proc.is_alive)
+    rng = np.random.default_rng(0)
+    # small ones through the shared buffer, one far over it (and over a pipe's own
+    # buffer, 64 KiB) through the pipe, and small ones again after it
+    for size in (1, 100, 4000, 1 << 20, 10, 3000):
+        data = rng.integers(0, 256, size, dtype=np.uint8).tobytes()
+        channel.send(data)
+        assert channel.recv() == (size, data)
+    channel.send(None)
+    assert channel.recv() == "bye"
+    proc.join(timeout=30)
+    assert proc.exitcode == 0
+
+
+def test_poll_recv_and_a_lost_peer() -> None:
+    a_end, b_end = channel_pair(SPAWN, capacity_bytes=64)
+    a = a_end.open(0.0, lambda: True)
+    b = b_end.open(0.0, lambda: True)
+    assert not b.poll(0.0)
+    a.send({"x": 1})
+    assert b.poll(0.0) and b.poll(0.0)  # a poll does not read the message
+    assert b.recv() == {"x": 1}
+    assert not b.poll(0.0)
+    a.send(list(range(100)))  # over the 64-byte buffer: through the pipe
+    assert b.recv() == list(range(100))
+    # the reader wakes while it sleeps to ask whether its peer lives
+    alive = [True]
+    lost = b_end.open(0.0, lambda: alive[0])
+    timer = threading.Timer(0.3, lambda: alive.__setitem__(0, False))
+    timer.start()
+    with pytest.raises(EOFError, match="gone"):
+        lost.recv()
+    timer.join()
+    # a message sent before the peer was lost is still read
+    a.send("last")
+    assert lost.recv() == "last"
+
+
+def test_capacity_is_checked() -> None:
+    with pytest.raises(ValueError, match="capacity_bytes"):
+        channel_pair(SPAWN, capacity_bytes=0)
