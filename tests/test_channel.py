@@ -8,12 +8,12 @@ import threading
 import numpy as np
 import pytest
 
-from forklift_env.channel import channel_pair
+from forklift_env.channel import ChannelEnd, channel_pair
 
 SPAWN = multiprocessing.get_context("spawn")
 
 
-def _echo(end) -> None:  # type: ignore[no-untyped-def]
+def _echo(end: ChannelEnd) -> None:
     """A child process: answer every message with (its length, the message) until None."""
     import os
 
