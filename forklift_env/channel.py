@@ -3,12 +3,16 @@
 A pipe hands each message to the kernel and wakes the process that sleeps on it; on a
 virtual machine that wake-up, and the cold caches of a process that slept, cost more than
 a round of a vector env's block. A ``Channel`` writes each pickled message into a buffer
-shared by the two processes (one per direction) and hands it over by a semaphore; the
-reader polls the semaphore for up to ``spin_s`` seconds (staying on its core) before it
-sleeps on it. Messages larger than the buffer go through the pipe the channel also holds
-(the semaphore still says when). The semaphores order the buffer's writes before their
-reads. A reader that sleeps wakes every ``CHECK_S`` seconds to ask whether its peer still
-lives: a lost peer raises ``EOFError``, as a pipe's would.
+shared by the two processes (one per direction), headed by the message's sequence number
+and length; the reader polls the sequence number for up to ``spin_s`` seconds (staying on
+its core) and then sleeps on a semaphore the writer releases after each message. The
+sequence numbers, not the semaphore, say what has been sent and read, so an interrupt
+(Ctrl-C) anywhere in ``send``, ``recv`` or ``poll`` loses no message and reads none twice:
+``pending`` tells whether an answer is still due, and a wake-up the interrupt took costs
+only a ``CHECK_S`` wait. Messages larger than the buffer go through the pipe the channel also
+holds (with SIGINT held back while the bytes move, so that none is cut in two). A reader
+that sleeps wakes every ``CHECK_S`` seconds to ask whether its peer still lives: a lost
+peer raises ``EOFError``, as a pipe's would.
 
     parent_end, child_end = channel_pair(context, capacity_bytes=1 << 20)
     # pass child_end to the child process (as an argument of its Process), then in each:
@@ -18,10 +22,13 @@ lives: a lost peer raises ``EOFError``, as a pipe's would.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
+import signal
+import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any
@@ -30,8 +37,9 @@ import numpy as np
 
 #: How often (s) a reader that sleeps on its semaphore checks that its peer lives.
 CHECK_S = 0.1
-#: The size of a message's length field (bytes, little-endian signed).
-_HEADER = 8
+#: The header of a buffer: the sequence number of the message in it (1, 2, ...) and its
+#: length in bytes (``_IN_PIPE``: the message went through the pipe), int64 each.
+_HEADER = 16
 #: The length written when the message went through the pipe.
 _IN_PIPE = -1
 
@@ -75,63 +83,113 @@ class Channel:
         self.spin_s = float(spin_s)
         self.pipe = end.pipe
         self._peer_alive = peer_alive
-        self._out = np.frombuffer(end.out_buffer, dtype=np.uint8)
-        self._in = np.frombuffer(end.in_buffer, dtype=np.uint8)
-        self._capacity = self._out.size - _HEADER
+        out = np.frombuffer(end.out_buffer, dtype=np.uint8)
+        into = np.frombuffer(end.in_buffer, dtype=np.uint8)
+        self._out, self._in = out[_HEADER:], into[_HEADER:]
+        self._out_head = out[:_HEADER].view(np.int64)  # [sequence number, length]
+        self._in_head = into[:_HEADER].view(np.int64)
+        self._capacity = self._out.size
         self._out_ready = end.out_ready
         self._in_ready = end.in_ready
-        #: whether the peer's next message is known to be ready (taken from its semaphore
-        #: by a ``poll`` or by a ``recv`` interrupted before it read the message)
-        self._taken = False
+        #: the messages read so far (the sequence number of the last)
+        self._read = 0
+        self._fence = threading.Lock()  # a memory barrier between the header and the data
 
     def send(self, message: Any) -> None:
         """Hand ``message`` (any picklable value) to the other process."""
         data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
         n = len(data)
+        seq = int(self._out_head[0]) + 1
         if n <= self._capacity:
-            self._out[_HEADER : _HEADER + n] = np.frombuffer(data, dtype=np.uint8)
-            self._out[:_HEADER] = np.frombuffer(n.to_bytes(_HEADER, "little"), dtype=np.uint8)
+            self._out[:n] = np.frombuffer(data, dtype=np.uint8)
+            self._out_head[1] = n
+            with self._fence:
+                pass
+            self._out_head[0] = seq  # the message is sent
             self._out_ready.release()
-        else:  # the reader reads the pipe once told to (a full pipe blocks this write)
-            self._out[:_HEADER] = np.frombuffer(
-                _IN_PIPE.to_bytes(_HEADER, "little", signed=True), dtype=np.uint8
-            )
+            return
+        with _sigint_held():  # the reader reads the pipe once told to (a full pipe blocks)
+            self._out_head[1] = _IN_PIPE
+            with self._fence:
+                pass
+            self._out_head[0] = seq
             self._out_ready.release()
             self.pipe.send_bytes(data)
 
+    def pending(self) -> bool:
+        """Whether a message this end sent has not been answered (read) yet: for a channel
+        that answers every message with one."""
+        return int(self._out_head[0]) > self._read
+
     def poll(self, timeout_s: float) -> bool:
         """Whether the other process's next message is ready within ``timeout_s`` seconds
-        (without reading it)."""
-        if not self._taken:
-            self._taken = bool(self._in_ready.acquire(True, max(0.0, timeout_s)))
-        return self._taken
+        (without reading it), or the other process is gone (``recv`` then raises)."""
+        deadline = time.perf_counter() + max(0.0, timeout_s)
+        while not self._arrived():
+            if not self._peer_alive():
+                return True
+            left = deadline - time.perf_counter()
+            if left <= 0.0:
+                return False
+            self._in_ready.acquire(True, min(CHECK_S, left))
+        return True
 
     def recv(self) -> Any:
         """The other process's next message: polled for up to ``spin_s`` seconds, then
         slept on. Raises ``EOFError`` when the other process is gone."""
-        if not self._taken:
-            self._taken = self._wait()
-        n = int.from_bytes(self._in[:_HEADER].tobytes(), "little", signed=True)
-        data = (
-            self.pipe.recv_bytes() if n == _IN_PIPE else self._in[_HEADER : _HEADER + n].tobytes()
-        )
-        self._taken = False
-        return pickle.loads(data)
+        woken = self._arrived() or self._wait()
+        n = int(self._in_head[1])
+        if n == _IN_PIPE:
+            with _sigint_held():
+                data = self.pipe.recv_bytes()
+        else:
+            data = self._in[:n].tobytes()
+        message = pickle.loads(data)
+        self._read += 1  # read: the next recv waits for the next message
+        if not woken:  # one wake-up per message, so that a sleeper is woken by its own
+            self._in_ready.acquire(False)
+        return message
+
+    def _arrived(self) -> bool:
+        if int(self._in_head[0]) > self._read:
+            with self._fence:
+                pass
+            return True
+        return False
 
     def _wait(self) -> bool:
-        ready = self._in_ready
+        """Wait for the next message; whether a wake-up was taken for it."""
         if self.spin_s > 0.0:
             deadline = time.perf_counter() + self.spin_s
             while time.perf_counter() < deadline:
-                if ready.acquire(False):
-                    return True
+                if self._arrived():
+                    return False
                 os.sched_yield()  # the other process may need this core
-        while not ready.acquire(True, CHECK_S):
-            if not self._peer_alive():
-                if ready.acquire(False):  # its last message, sent before it stopped
-                    return True
+        woken = False
+        while not self._arrived():
+            woken = bool(self._in_ready.acquire(True, CHECK_S))
+            if not woken and not self._peer_alive():
+                if self._arrived():  # its last message, sent before it stopped
+                    return False
                 raise EOFError("the other process of the channel is gone")
-        return True
+        return woken
 
     def close(self) -> None:
         self.pipe.close()
+
+
+@contextlib.contextmanager
+def _sigint_held() -> Iterator[None]:
+    """SIGINT held back (in the main thread, where the platform allows it) while a message
+    moves through the pipe: a Ctrl-C then arrives after it, not half-way."""
+    if (
+        not hasattr(signal, "pthread_sigmask")
+        or threading.current_thread() is not threading.main_thread()
+    ):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)

@@ -634,14 +634,13 @@ def _columns(keys: tuple[str, ...], values: list[tuple[Any, ...]]) -> InfoBlock:
 
 
 def _worker(
-    end: ChannelEnd, env_id: str, count: int, kwargs: dict[str, Any], spin_s: float
+    end: ChannelEnd, env_id: str, count: int, kwargs: dict[str, Any], spin_s: float, parent: int
 ) -> None:
     """Hold ``count`` envs and answer the parent's messages until ``close`` (or until
     the parent is gone)."""
     import forklift_env  # noqa: F401  (registers the ids)
 
-    parent = os.getppid()
-    conn = end.open(spin_s, lambda: os.getppid() == parent)
+    conn = end.open(spin_s, lambda: os.getppid() == parent)  # parent: the caller's pid
 
     try:
         envs = [gym.make(env_id, **kwargs) for _ in range(count)]
@@ -806,9 +805,6 @@ class BatchedVectorEnv(VectorEnv):
         context = multiprocessing.get_context("spawn")  # no inherited pybullet or BLAS state
         self._conns: list[Channel] = []
         self._procs = []
-        #: per worker process, whether a reply is still to be read (a call interrupted
-        #: while it waited): read before the next message
-        self._pending: list[bool] = []
         # the caller polls for the replies only when it steps a block itself (else it is
         # one process more than the workers, and its polling would take their cores)
         caller_spin_s = float(spin_s) if in_caller else 0.0
@@ -816,14 +812,13 @@ class BatchedVectorEnv(VectorEnv):
             parent, child = channel_pair(context, _capacity_bytes(stop - start))
             proc = context.Process(
                 target=_worker,
-                args=(child, env_id, stop - start, kwargs, float(spin_s)),
+                args=(child, env_id, stop - start, kwargs, float(spin_s), os.getpid()),
                 daemon=True,
             )
             proc.start()
             child.pipe.close()
             self._conns.append(parent.open(caller_spin_s, proc.is_alive))
             self._procs.append(proc)
-            self._pending.append(False)
         self._send([("spaces", None)] * len(self._conns))
         try:
             spaces = self._replies(None)
@@ -852,7 +847,6 @@ class BatchedVectorEnv(VectorEnv):
                 replies.append(conn.recv())
             except (EOFError, OSError):
                 raise self._lost(k) from None
-            self._pending[k] = False
         if self._local is not None:
             if isinstance(local, BaseException):
                 local.add_note(f"raised in BatchedVectorEnv {self._worker_name(0)}")
@@ -870,12 +864,11 @@ class BatchedVectorEnv(VectorEnv):
             raise ClosedEnvironmentError("BatchedVectorEnv is closed: make a new vector env")
         for k, (conn, message) in enumerate(zip(self._conns, messages, strict=True)):
             try:
-                if self._pending[k]:
-                    conn.recv()  # the answer to a call that was interrupted
+                while conn.pending():  # the answer to a call that was interrupted
+                    conn.recv()
                 conn.send(message)
             except (EOFError, OSError):
                 raise self._lost(k) from None
-            self._pending[k] = True
 
     def _lost(self, k: int) -> RuntimeError:
         """The error for worker process ``k`` (of ``_conns``) found gone: the vector env
@@ -1106,9 +1099,9 @@ class BatchedVectorEnv(VectorEnv):
         )
 
     def _conns_close(self) -> None:
-        for k, conn in enumerate(self._conns):
+        for conn in self._conns:
             try:
-                if self._pending[k] and conn.poll(10.0):
+                if conn.pending() and conn.poll(10.0):
                     conn.recv()  # a reply nobody read (an interrupted call, a lost worker)
                 conn.send(("close", None))
                 if conn.poll(10.0):

@@ -44,28 +44,63 @@ def test_messages_round_trip_between_processes_in_memory_and_by_pipe() -> None:
     assert proc.exitcode == 0
 
 
-def test_poll_recv_and_a_lost_peer() -> None:
+def test_poll_recv_pending_and_a_lost_peer() -> None:
     a_end, b_end = channel_pair(SPAWN, capacity_bytes=64)
     a = a_end.open(0.0, lambda: True)
     b = b_end.open(0.0, lambda: True)
-    assert not b.poll(0.0)
+    assert not b.poll(0.0) and not a.pending()
     a.send({"x": 1})
+    assert a.pending()  # sent, not answered
     assert b.poll(0.0) and b.poll(0.0)  # a poll does not read the message
     assert b.recv() == {"x": 1}
     assert not b.poll(0.0)
+    b.send("answer")
+    assert a.recv() == "answer" and not a.pending()
     a.send(list(range(100)))  # over the 64-byte buffer: through the pipe
     assert b.recv() == list(range(100))
     # the reader wakes while it sleeps to ask whether its peer lives
     alive = [True]
     lost = b_end.open(0.0, lambda: alive[0])
+    lost._read = b._read
     timer = threading.Timer(0.3, lambda: alive.__setitem__(0, False))
     timer.start()
     with pytest.raises(EOFError, match="gone"):
         lost.recv()
     timer.join()
+    assert lost.poll(5.0)  # a lost peer: poll answers at once (recv then raises)
     # a message sent before the peer was lost is still read
     a.send("last")
     assert lost.recv() == "last"
+
+
+def test_an_interrupted_receive_loses_no_message(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A Ctrl-C while the message is being unpickled, or after the wake-up was taken:
+    the message stays unread and the next recv gets it, once."""
+    a_end, b_end = channel_pair(SPAWN, capacity_bytes=1024)
+    a = a_end.open(0.0, lambda: True)
+    b = b_end.open(0.0, lambda: True)
+    a.send("one")
+    import forklift_env.channel as channel_module
+
+    real_loads = channel_module.pickle.loads
+    calls = [0]
+
+    def interrupted_once(data: bytes) -> object:
+        calls[0] += 1
+        if calls[0] == 1:
+            raise KeyboardInterrupt
+        return real_loads(data)
+
+    monkeypatch.setattr(channel_module.pickle, "loads", interrupted_once)
+    with pytest.raises(KeyboardInterrupt):
+        b.recv()
+    assert b.poll(0.0) and b.recv() == "one"
+    # a wake-up taken by someone else (an interrupted wait): the message is still seen
+    b.send("two")
+    assert a._in_ready.acquire(False)
+    assert a.recv() == "two" and not a.pending()
+    a.send("three")
+    assert b.recv() == "three" and not b.poll(0.0)
 
 
 def test_capacity_is_checked() -> None:

@@ -424,9 +424,11 @@ def test_runs_of_free_steps_equal_sync_vector_env(
         sync.close()
 
 
-def test_worker_processes_stop_when_the_caller_is_killed(tmp_path: Path) -> None:
+@pytest.mark.parametrize("when", ["after_reset", "while_starting"])
+def test_worker_processes_stop_when_the_caller_is_killed(tmp_path: Path, when: str) -> None:
     """A caller that dies without closing (no atexit, as under SIGKILL) leaves no worker
-    process behind: each notices its parent is gone while it waits and stops."""
+    process behind, whether it dies after a reset or while its worker is still starting:
+    each worker notices its caller is gone while it waits and stops."""
     import os
     import subprocess
     import sys
@@ -434,9 +436,17 @@ def test_worker_processes_stop_when_the_caller_is_killed(tmp_path: Path) -> None
 
     if not Path("/proc").is_dir():
         pytest.skip("no /proc on this platform")
+    early = (
+        "import multiprocessing.context as context\n"
+        "start = context.SpawnProcess.start\n"
+        "def started(self):\n"
+        "    start(self)\n"
+        "    print(self.pid, flush=True)\n"
+        "    os._exit(0)\n"
+        "context.SpawnProcess.start = started\n"
+    )
     script = (
-        "import os, sys\n"
-        "import forklift_env\n"
+        "import os, sys\n" + (early if when == "while_starting" else "") + "import forklift_env\n"
         "from forklift_env.vector import BatchedVectorEnv\n"
         "envs = BatchedVectorEnv('ForkliftPallet-v0', num_envs=2, workers=2, scene='thesis')\n"
         "envs.reset(seed=0)\n"
