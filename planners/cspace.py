@@ -359,6 +359,7 @@ def _taps_cspace(
         window=window,
         workers=workers,
         max_pairs=TAPS_PAIRS_PER_CELL * P * M * L1 * L2 if bounded else None,
+        half_turn=kernels.half_turn,
     )
     if out is None:
         return None
@@ -561,6 +562,8 @@ def _half_turn_symmetric(kernels: RobotKernels) -> bool:
     dth = kernels.thetas_rad[half:] - kernels.thetas_rad[:half] - math.pi
     if not np.allclose(np.angle(np.exp(1j * dth)), 0.0, atol=1e-9):
         return False
+    if kernels.half_turn:  # drawn so
+        return True
     occ, fa = kernels.occupancy, kernels.fa
     return bool(
         np.array_equal(occ[:, half:], occ[:, :half, :, ::-1, ::-1])

@@ -148,6 +148,60 @@ def _weights_in_rows(
     return np.where((y >= 0) & (y < K), w, 0)
 
 
+def _kernel_taps(
+    occ: BoolArray,
+    fa: BoolArray,
+    v_grasp: int,
+    levels: tuple[tuple[int, BoolArray], ...],
+    half_turn: bool,
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``row_taps`` of the (P, M, nb, K, K) stacks flattened to P * M kernels (kernel
+    p * M + m); with ``half_turn`` (orientation m + M/2 the point reflection of m in every
+    stack) the taps of the first M/2 orientations of each spread, reflected for the rest."""
+    P, M, nb, K, _ = occ.shape
+    if not (half_turn and M % 2 == 0 and M > 1):
+        return row_taps(
+            occ.reshape(P * M, nb, K, K),
+            fa.reshape(P * M, nb, K, K),
+            v_grasp,
+            tuple((v, np.asarray(mask, bool).reshape(P * M, nb, K, K)) for v, mask in levels),
+        )
+    half = M // 2
+    parts, counts = [], []
+    for p in range(P):
+        lv = tuple((v, np.asarray(mask, bool).reshape(occ.shape)[p, :half]) for v, mask in levels)
+        taps, starts = row_taps(occ[p, :half], fa[p, :half], v_grasp, lv)
+        parts += [taps, reflected_taps(taps, starts, K, nb)]
+        counts += [np.diff(starts)] * 2
+    starts = np.zeros(P * M + 1, dtype=np.int64)
+    np.cumsum(np.concatenate(counts), out=starts[1:])
+    return np.concatenate(parts), starts
+
+
+def reflected_taps(
+    taps: NDArray[np.int64], starts: NDArray[np.int64], size: int, nb: int
+) -> NDArray[np.int64]:
+    """The ``row_taps`` of the point reflections of the kernels (cell (x, y) to (K - 1 - x,
+    K - 1 - y), K = ``size``), kernel by kernel in the same order (so with the same
+    ``starts``).
+
+    A reflected row reads the weights backwards: the change between columns Y - 1 and Y
+    becomes the change between K - Y - 1 and K - Y, of the opposite sign, so tap (b, x, Y,
+    v) becomes (b, K - 1 - x, K - Y, -v). Within a kernel and band those come in the
+    reverse order: each kernel's taps reversed, then (stably) by band.
+    """
+    n = taps.shape[0]
+    counts = np.diff(starts)
+    kernel = np.repeat(np.arange(counts.size), counts)
+    rev = starts[kernel] + starts[kernel + 1] - 1 - np.arange(n)  # within its kernel
+    out = taps[rev]
+    out[:, 1] = size - 1 - out[:, 1]
+    out[:, 2] = size - out[:, 2]
+    out[:, 3] = -out[:, 3]
+    order = np.argsort(kernel * nb + out[:, 0], kind="stable")
+    return out[order]
+
+
 #: ``values_at`` sums in double precision (BLAS) while every partial sum stays below this:
 #: integers that large are exact in a double.
 _EXACT_DOUBLE = 2.0**53
@@ -175,32 +229,24 @@ def values_at(
     """
     nb, nx, ny = ae.shape
     c = int(centre)
-    rows, row_length = nx + 2 * c, ny + 2 * c + 1
     top = max(int(ae.max(initial=0)), int(outside)) * (ny + 2 * c)
     bound = int(np.abs(taps[:, 3]).astype(object).sum()) * top
     if bound >= 2**63:
         raise ValueError("AE* and the kernel weights are too large for 64-bit ACE values")
     exact_double = bound < _EXACT_DOUBLE
     dtype: Any = np.float64 if exact_double else (np.int32 if top < 2**31 else np.int64)
-    prefix = np.zeros((nb, rows, row_length), dtype=dtype)
-    if outside == 0:  # the grid's rows: their prefix sums, then the row's total
-        inner = prefix[:, c : c + nx]
-        np.cumsum(ae, axis=2, out=inner[:, :, c + 1 : c + ny + 1])
-        inner[:, :, c + ny + 1 :] = inner[:, :, c + ny : c + ny + 1]
-    else:
-        padded = np.full((nb, rows, ny + 2 * c), outside, dtype=dtype)
-        padded[:, c : c + nx, c : c + ny] = ae
-        np.cumsum(padded, axis=2, out=prefix[:, :, 1:])
-    flat = prefix.reshape(-1)
-    offsets = (taps[:, 0] * rows + taps[:, 1]) * row_length + taps[:, 2]
-    coef = taps[:, 3].astype(np.float64) if exact_double else taps[:, 3]
     out = np.zeros(kernel.size, dtype=np.int64)
+    if kernel.size == 0 or taps.shape[0] == 0:
+        return out
+    prefix, (r0, c0) = _padded_prefix(ae, c, outside, dtype, taps, i, j)
+    _, rows, row_length = prefix.shape
+    flat = prefix.reshape(-1)
+    offsets = (taps[:, 0] * rows + taps[:, 1] - r0) * row_length + taps[:, 2] - c0
+    coef = taps[:, 3].astype(np.float64) if exact_double else taps[:, 3]
     kernel = np.asarray(kernel, dtype=np.int64)
     bounds = np.flatnonzero(np.diff(kernel)) + 1
     ends = zip(np.r_[0, bounds], np.r_[bounds, kernel.size], strict=True)
     groups = [(lo, hi) for lo, hi in ends if hi > lo]
-    if not groups:
-        return out
     size = max((starts[kernel[lo] + 1] - starts[kernel[lo]]) * (hi - lo) for lo, hi in groups)
     where = np.empty(int(size), dtype=np.intp)  # one kernel's (taps, poses), reused
     sums = np.empty(int(size), dtype=dtype)
@@ -217,6 +263,62 @@ def values_at(
             "t,tn->n", coef[t0:t1], got if exact_double else got.astype(np.int64)
         )
     return out
+
+
+def _padded_prefix(
+    ae: NDArray[np.integer],
+    c: int,
+    outside: int,
+    dtype: Any,
+    taps: NDArray[np.int64],
+    i: NDArray[np.integer],
+    j: NDArray[np.integer],
+) -> tuple[NDArray[Any], tuple[int, int]]:
+    """The row prefix sums of AE* padded by c cells of ``outside`` on every side, only over
+    the padded rows and columns the taps read at the poses (i, j), and that block's first
+    padded row and column.
+
+    Padded row ``x`` holds grid row ``x - c``; column ``y`` of a padded row holds the sum of
+    its cells before padded column ``y`` (so a padded row has ``ny + 2c + 1`` columns). Tap
+    (b, x, y, ·) at pose (i, j) reads padded row ``i + x``, column ``j + y``. Returns the
+    (nb, rows, columns) block of ``dtype``.
+    """
+    nb, nx, ny = ae.shape
+    i_lo, i_hi = int(np.min(i)), int(np.max(i))
+    j_lo, j_hi = int(np.min(j)), int(np.max(j))
+    r0 = i_lo + int(taps[:, 1].min())
+    r1 = i_hi + int(taps[:, 1].max()) + 1
+    c0 = j_lo + int(taps[:, 2].min())
+    c1 = j_hi + int(taps[:, 2].max()) + 1
+    if outside != 0:  # every padded column before c1 counts: the padded rows from column 0
+        padded = np.full((nb, r1 - r0, c1 - 1), outside, dtype=dtype)
+        g0, g1 = max(r0 - c, 0), min(r1 - c, nx)
+        if g1 > g0:
+            width = max(0, min(ny, c1 - 1 - c))
+            padded[:, g0 + c - r0 : g1 + c - r0, c : c + width] = ae[:, g0:g1, :width]
+        prefix = np.zeros((nb, r1 - r0, c1), dtype=dtype)
+        np.cumsum(padded, axis=2, out=prefix[:, :, 1:])
+        return np.ascontiguousarray(prefix[:, :, c0:]), (r0, c0)
+    prefix = np.zeros((nb, r1 - r0, c1 - c0), dtype=dtype)
+    g0, g1 = max(r0 - c, 0), min(r1 - c, nx)  # the grid rows among them (the others are 0)
+    if g1 <= g0:
+        return prefix, (r0, c0)
+    rows = prefix[:, g0 + c - r0 : g1 + c - r0]
+    # padded column y sums the grid cells before grid column y - c: 0 for y <= c, the
+    # row's total for y >= c + ny
+    lo, hi = max(c0, c + 1), min(c1, c + ny)
+    if hi > lo:
+        sums = rows[:, :, lo - c0 : hi - c0]
+        if lo == c + 1:
+            np.cumsum(ae[:, g0:g1, : hi - c - 1], axis=2, out=sums)
+        else:
+            sums[...] = np.cumsum(ae[:, g0:g1, : hi - c - 1], axis=2, dtype=dtype)[
+                :, :, lo - c - 1 :
+            ]
+    if c1 > c + ny:
+        total = ae[:, g0:g1].sum(axis=2, dtype=dtype)
+        rows[:, :, max(c0, c + ny) - c0 :] = total[:, :, None]
+    return prefix, (r0, c0)
 
 
 def _choose_dtype(bound: float) -> Any:
@@ -256,13 +358,15 @@ def _correlation_counts(
     fft_shape: tuple[int, int],
     dt: Any,
     workers: int,
+    half_turn: bool | None = None,
 ) -> list[NDArray[np.floating]]:
     """Per scene ``Σ_b Σ_a robot[p, m, b, a] · scene_b[q + a - c]`` (zero outside the grid) at
     the poses q in ``rows`` x ``cols`` (they may lie outside the grid), not rounded.
 
     scenes : (nb, nx, ny) bool each; robot : (P, M, nb, K, K) bool; fft_shape (L1, L2) must
     hold every pose's kernel without wrapping onto the grid. Returns (P, M, len(rows),
-    len(cols)) arrays of ``dt``.
+    len(cols)) arrays of ``dt``. half_turn : whether orientation m + M/2 is the point
+    reflection of m (None: tested here).
     """
     P, M, nb, K, _ = robot.shape
     nx, ny = scenes[0].shape[1:]
@@ -281,7 +385,7 @@ def _correlation_counts(
         big = np.zeros((nb, L1, L2), dtype=dt)
         big[:, :nx, :ny] = scene
         hats.append(spectra_t(np.roll(big, (c, c), axis=(1, 2))))
-    sym = _half_turn_symmetric(robot, np.asarray(thetas_rad))
+    sym = _half_turn_symmetric(robot, np.asarray(thetas_rad)) if half_turn is None else half_turn
     half = M // 2
     base = list(range(half)) if sym else list(range(M))
     if sym:  # θ + π: spectrum exp(-2πi k·2c/L) · conj(spectrum of θ); the scene takes conj(phase)
@@ -289,18 +393,22 @@ def _correlation_counts(
         k2 = np.arange(L2 // 2 + 1)[:, None]
         phase = np.exp(2j * np.pi * ((k1 * (2 * c)) % L1 / L1 + (k2 * (2 * c)) % L2 / L2))
         ph_hats = [(h * phase).astype(cdt) for h in hats]
+    # Σ_b K_b · conj(Ŝ_b) is the conjugate of the correlation's spectrum Σ_b conj(K_b) · Ŝ_b:
+    # one product per kernel, and its inverse transform is the correlation reflected
+    # (value at -q): read at the reflected poses
+    conj_hats = [np.conjugate(h) for h in hats]
     shared = np.ones((M, nb), dtype=bool)
-    for p in range(1, P):
-        shared &= np.all(robot[p] == robot[0], axis=(2, 3))
+    for p in range(1, P):  # the drawn half (the reflected one follows it)
+        shared[base] &= np.all(robot[p, base] == robot[0, base], axis=(2, 3))
     outs = [np.zeros((P, M, rows.size, cols.size), dtype=dt) for _ in scenes]
-    x_sel = rows % L1
-    y_sel = cols % L2
+    x_sel, y_sel = rows % L1, cols % L2
+    x_ref, y_ref = (-rows) % L1, (-cols) % L2
 
-    def inverse(x: NDArray[Any]) -> NDArray[Any]:
-        """(..., L2h, L1) spectra -> real values at the poses rows x cols."""
-        along_x = sfft.ifft(x, axis=-1, overwrite_x=True)[..., x_sel]
+    def inverse(x: NDArray[Any], at_x: NDArray[Any], at_y: NDArray[Any]) -> NDArray[Any]:
+        """(..., L2h, L1) spectra -> real values at the cells at_x x at_y."""
+        along_x = sfft.ifft(x, axis=-1, overwrite_x=True)[..., at_x]
         back = sfft.irfft(np.swapaxes(along_x, -1, -2), n=L2, axis=-1)
-        return back[..., y_sel]
+        return back[..., at_y]
 
     def todo(m: int) -> list[tuple[int, int]]:
         """The (spread, band) kernels of orientation m to transform (shared bands once)."""
@@ -337,22 +445,23 @@ def _correlation_counts(
         spec[:, :, :K] = np.swapaxes(half_y, -1, -2)
         spec[:, :, K:] = 0
         spec = sfft.fft(spec, axis=-1, overwrite_x=True)
-        for n_s, hat in enumerate(hats):
-            acc[...] = 0
-            if sym:
-                acc2[...] = 0
+        for n_s, hat_c in enumerate(conj_hats):
             for b in range(nb):
                 for p in range(P):
                     k = spec[where[(0 if shared[m, b] else p, b)]]
-                    np.conjugate(k, out=product)
-                    product *= hat[b]
+                    if b == 0:  # the first band's products start the sums
+                        np.multiply(k, hat_c[b], out=acc[p])
+                        if sym:
+                            np.multiply(k, ph_hats[n_s][b], out=acc2[p])
+                        continue
+                    np.multiply(k, hat_c[b], out=product)
                     acc[p] += product
                     if sym:
                         np.multiply(k, ph_hats[n_s][b], out=product)
                         acc2[p] += product
-            outs[n_s][:, m] = inverse(acc)
+            outs[n_s][:, m] = inverse(acc, x_ref, y_ref)
             if sym:
-                outs[n_s][:, m + half] = inverse(acc2)
+                outs[n_s][:, m + half] = inverse(acc2, x_sel, y_sel)
 
     try:
         if pool is not None:
@@ -417,6 +526,7 @@ def boundary_by_fft(
     workers: int = 1,
     precision: Any = None,
     max_pairs: float | None = None,
+    half_turn: bool = False,
 ) -> tuple[NDArray[np.uint8], tuple[NDArray[np.int32], ...], NDArray[np.int64], str] | None:
     """The free stack and the grasp boundary ``CE = 0 ∧ ACE > 0`` with ACE, exactly.
 
@@ -426,7 +536,11 @@ def boundary_by_fft(
     centre : c (K = 2c + 1); thetas_rad : (M,) orientations (for the half-turn symmetry);
     window : (r0, r1, c0, c1), the poses evaluated (default every cell; the others are not
     free); workers : threads; precision : np.float32 / np.float64 to force one (default: the
-    precision rule, double precision when a rounding check fails).
+    precision rule, double precision when a rounding check fails); half_turn : True when the
+    caller knows that orientation m + M/2 is θ_m + π and that occupancy, FA and every
+    level's mask hold there the point reflection of orientation m (``RobotKernels.
+    half_turn``): the taps of the second half are then the reflected ones of the first,
+    and the symmetry is not tested again.
     Returns the packed free stack (P, M, nx, ceil(ny / 8)) uint8, the boundary's (p, m, i,
     j) int32 arrays in (p, m, i, j) order and its ACE (n,) int64 — as
     ``bitset_cspace.boundary_by_sets`` — and the name of the floating type used.
@@ -464,7 +578,16 @@ def boundary_by_fft(
     hit: list[BoolArray] | None = None
     for dt in dts:
         counts = _correlation_counts(
-            scenes, robot, c, np.asarray(thetas_rad), rows, cols, shape, dt, workers
+            scenes,
+            robot,
+            c,
+            np.asarray(thetas_rad),
+            rows,
+            cols,
+            shape,
+            dt,
+            workers,
+            True if half_turn else None,
         )
         try:
             hit = [_counts(v) for v in counts]
@@ -487,12 +610,7 @@ def boundary_by_fft(
     ii = ii + r0
     jj = jj + c0
     kernel = pp * M + mm
-    taps, starts = row_taps(
-        occ.reshape(P * M, nb, K, K),
-        fa_b.reshape(P * M, nb, K, K),
-        v_grasp,
-        tuple((v, np.asarray(mask, bool).reshape(P * M, nb, K, K)) for v, mask in levels),
-    )
+    taps, starts = _kernel_taps(occ, fa_b, v_grasp, levels, half_turn)
     if max_pairs is not None:
         per_kernel = np.bincount(kernel, minlength=P * M).astype(np.float64)
         if float(per_kernel @ np.diff(starts).astype(np.float64)) > max_pairs:

@@ -133,6 +133,10 @@ class RobotKernels:
         (where levels overlap, the largest weight).
     grasp_zones : False when FA was not drawn (``robot_kernels(grasp_zones=False)``: ``fa``
         all False, no levels), so a collision test takes the occupancy as it is.
+    half_turn : True when orientation m + M/2 is θ_m + π and every stack (occupancy, FA,
+        the levels' masks) holds there the point reflection of orientation m about the
+        centre cell (``robot_kernels`` draws them so at the thesis's orientations); False
+        when not known (users test the stacks themselves).
     """
 
     resolution_m: float
@@ -147,6 +151,7 @@ class RobotKernels:
     radius_m: float
     fa_levels: tuple[tuple[int, BoolArray], ...] = ()
     grasp_zones: bool = True
+    half_turn: bool = False
 
     @property
     def size(self) -> int:
@@ -184,7 +189,9 @@ class RobotKernels:
         is labelled: a half turn keeps 8-connectivity."""
         occ = self.occupancy
         half = occ.shape[1] // 2
-        if occ.shape[1] % 2 == 0 and np.array_equal(occ[:, half:], occ[:, :half, :, ::-1, ::-1]):
+        if self.half_turn or (
+            occ.shape[1] % 2 == 0 and np.array_equal(occ[:, half:], occ[:, :half, :, ::-1, ::-1])
+        ):
             return _unions_connected(occ[:, :half])
         return _unions_connected(occ)
 
@@ -273,7 +280,7 @@ def robot_kernels(
     kgrid, c = _kernel_grid(radius, margins, r, sp.size * th.size * len(bands), max_bytes)
     size = kgrid.shape[0]
     occ = np.zeros((sp.size, th.size, len(bands), size, size), dtype=bool)
-    fa = np.zeros_like(occ)
+    fa = np.zeros(occ.shape, dtype=bool)  # untouched pages stay unmapped (no FA: all of them)
     uniq, users = _distinct_parts(part_lists)
     mirror = _half_turn_symmetric(th)
     th_draw = th[: th.size // 2] if mirror else th
@@ -282,14 +289,16 @@ def robot_kernels(
     levels = _accumulate(uniq, users, drawn, bands, occ, fa)
     if mirror:  # orientation m + M/2 of the polygons: the point reflection of m
         half = th.size // 2
-        for stack in (occ, fa, *levels.values()):
+        for stack in (occ, fa, *levels.values()) if grasp_zones else (occ,):  # else FA empty
             stack[:, half:] = stack[:, :half, :, ::-1, ::-1]
     for u in meshes:  # drawn at every orientation and band
         for m, theta in enumerate(th):
             cells3, _, _ = _draw_part(uniq[u], float(theta), kgrid, bands, margins)
             for p in users[u]:
                 occ[p, m] |= cells3
-    if not occ.any(axis=(2, 3, 4)).all():
+    # a half turn keeps a slice empty or not: the drawn half tells
+    drawn_half = occ[:, : th.size // 2] if mirror and not meshes else occ
+    if not drawn_half.any(axis=(2, 3, 4)).all():
         raise ValueError("parts: the robot has no cell in any band at some orientation")
     _check_resolved(part_lists[0], r)
     if v_grasp is None:
@@ -302,7 +311,19 @@ def robot_kernels(
         (max(1, math.ceil(w * v_a)), mask) for w, mask in sorted(levels.items()) if w != 1.0
     )
     return RobotKernels(
-        r, th, sp, tuple(bands), occ, fa, c, v_a, margins, radius, fa_levels, grasp_zones
+        r,
+        th,
+        sp,
+        tuple(bands),
+        occ,
+        fa,
+        c,
+        v_a,
+        margins,
+        radius,
+        fa_levels,
+        grasp_zones,
+        half_turn=mirror and not meshes,
     )
 
 

@@ -196,6 +196,35 @@ def test_values_at_equal_direct_correlation(exact_double, monkeypatch) -> None:
             np.testing.assert_array_equal(got[sel], ref[i[sel], j[sel]])
 
 
+@pytest.mark.parametrize("window", [(0, 3, 0, 3), (20, 23, 27, 31), (9, 14, 2, 29), (5, 6, 30, 31)])
+def test_values_at_poses_in_a_window(window) -> None:
+    # the prefix sums cover only the rows and columns the taps read at the poses asked:
+    # poses in a corner, along an edge or in one cell read the padding on some sides only
+    rng = np.random.default_rng(11)
+    nb, nx, ny, k = 2, 23, 31, 4
+    K = 2 * k + 1
+    ae = rng.integers(0, 50, size=(nb, nx, ny)) * (rng.random((nb, nx, ny)) < 0.3)
+    occ = rng.random((2, nb, K, K)) < 0.5
+    occ[1, :, :2] = False  # a kernel whose first rows and columns are empty
+    occ[1, :, :, :3] = False
+    fa = occ & (rng.random(occ.shape) < 0.3)
+    taps, starts = fb.row_taps(occ, fa, 9)
+    r0, r1, c0, c1 = window
+    i, j = rng.integers(r0, r1, 30), rng.integers(c0, c1, 30)
+    kernel = np.repeat(np.arange(2), 15)
+    for outside in (0, 1):
+        got = fb.values_at(ae, taps, starts, kernel, i, j, k, outside)
+        for s in range(2):
+            w = fb.kernel_weights(occ[s], fa[s], 9)
+            ref = np.sum(
+                [correlate_direct(ae[b], w[b], "pad" if outside else "border") for b in range(nb)],
+                axis=0,
+            )
+            sel = kernel == s
+            np.testing.assert_array_equal(got[sel], ref[i[sel], j[sel]])
+    assert fb.values_at(ae, taps, starts, kernel[:0], i[:0], j[:0], k).shape == (0,)
+
+
 @pytest.mark.parametrize("block", [1, 3, 8])
 def test_row_taps_are_the_changes_of_the_weights(block, monkeypatch) -> None:
     # the taps of the weights' changes along each row (zero outside), in (kernel, band,
@@ -217,6 +246,25 @@ def test_row_taps_are_the_changes_of_the_weights(block, monkeypatch) -> None:
         coef = w[s_, b_, x_, y_] - w[s_, b_, x_, y_ + 1]
         np.testing.assert_array_equal(taps, np.stack([b_, x_, y_, coef], axis=1))
         np.testing.assert_array_equal(starts, np.r_[0, np.cumsum(np.bincount(s_, minlength=7))])
+
+
+def test_reflected_taps_are_the_taps_of_the_reflected_kernels() -> None:
+    # stacks whose orientation m + M/2 is the point reflection of m (occupancy, FA and a
+    # level): the first half's taps reflected are the second half's, in the same order
+    rng = np.random.default_rng(5)
+    P, M, nb, K = 2, 6, 2, 9
+    first = rng.random((P, M // 2, nb, K, K)) < 0.5
+    first[1, 0, :, :, -1] = True  # rows touching the last column
+    occ = np.concatenate([first, first[:, :, :, ::-1, ::-1]], axis=1)
+    fa = occ & (rng.random(occ.shape) < 0.3)
+    fa[:, M // 2 :] = fa[:, : M // 2, :, ::-1, ::-1]
+    low = fa & (rng.random(occ.shape) < 0.5)
+    low[:, M // 2 :] = low[:, : M // 2, :, ::-1, ::-1]
+    for levels in ((), ((40, low),)):
+        want = fb._kernel_taps(occ, fa, 9, levels, False)
+        got = fb._kernel_taps(occ, fa, 9, levels, True)
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b)
 
 
 def test_row_taps_equal_the_compiled_ones() -> None:

@@ -495,10 +495,12 @@ def test_union_connected_of_reflected_halves() -> None:
     body = Box((0.0, 0.0, 0.5), (0.9, 0.5, 1.0), name="body")
     for parts in ([blade, body], [body]):
         k = robot_kernels(parts, 0.05, orientations(16))
+        assert k.half_turn and np.array_equal(k.occupancy[:, 8:], k.occupancy[:, :8, :, ::-1, ::-1])
         assert k.union_connected() == _unions_connected(k.occupancy)
+        assert not robot_kernels(parts, 0.05, orientations(15)).half_turn
         split = k.occupancy.copy()
         split[0, 12, 0, 0, 0] = True  # orientation 12 only: not a reflection any more
-        odd = dataclasses.replace(k, occupancy=split)
+        odd = dataclasses.replace(k, occupancy=split, half_turn=False)
         assert not odd.union_connected() and not _unions_connected(split)
         assert k.union_connected() == (len(parts) == 1)  # the blade lies off the body
     # a stray cell at the last orientation of the first half and its reflection: still a
@@ -507,7 +509,7 @@ def test_union_connected_of_reflected_halves() -> None:
     size = stray.shape[-1]
     stray[0, 7, 0, 0, 0] = stray[0, 15, 0, size - 1, size - 1] = True
     assert np.array_equal(stray[:, 8:], stray[:, :8, :, ::-1, ::-1])
-    assert not dataclasses.replace(k, occupancy=stray).union_connected()
+    assert not dataclasses.replace(k, occupancy=stray, half_turn=False).union_connected()
 
 
 def test_grid_rejects_bad_values() -> None:
