@@ -93,7 +93,6 @@ class Channel:
         self._in_ready = end.in_ready
         #: the messages read so far (the sequence number of the last)
         self._read = 0
-        self._fence = threading.Lock()  # a memory barrier between the header and the data
 
     def send(self, message: Any) -> None:
         """Hand ``message`` (any picklable value) to the other process."""
@@ -103,15 +102,13 @@ class Channel:
         if n <= self._capacity:
             self._out[:n] = np.frombuffer(data, dtype=np.uint8)
             self._out_head[1] = n
-            with self._fence:
-                pass
+            _barrier()
             self._out_head[0] = seq  # the message is sent
             self._out_ready.release()
             return
         with _sigint_held():  # the reader reads the pipe once told to (a full pipe blocks)
             self._out_head[1] = _IN_PIPE
-            with self._fence:
-                pass
+            _barrier()
             self._out_head[0] = seq
             self._out_ready.release()
             self.pipe.send_bytes(data)
@@ -152,8 +149,7 @@ class Channel:
 
     def _arrived(self) -> bool:
         if int(self._in_head[0]) > self._read:
-            with self._fence:
-                pass
+            _barrier()
             return True
         return False
 
@@ -176,6 +172,18 @@ class Channel:
 
     def close(self) -> None:
         self.pipe.close()
+
+
+#: Taken and released by ``_barrier``.
+_BARRIER_LOCK = threading.Lock()
+
+
+def _barrier() -> None:
+    """A full memory barrier (a lock's acquire and release): the writes before it are
+    seen before the writes after it, the data before the sequence number that announces it
+    (and, for the reader, the sequence number before the data it reads)."""
+    _BARRIER_LOCK.acquire()
+    _BARRIER_LOCK.release()
 
 
 @contextlib.contextmanager

@@ -424,6 +424,7 @@ def test_runs_of_free_steps_equal_sync_vector_env(
         sync.close()
 
 
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="reads process states from /proc")
 @pytest.mark.parametrize("when", ["after_reset", "while_starting"])
 def test_worker_processes_stop_when_the_caller_is_killed(tmp_path: Path, when: str) -> None:
     """A caller that dies without closing (no atexit, as under SIGKILL) leaves no worker
@@ -434,8 +435,6 @@ def test_worker_processes_stop_when_the_caller_is_killed(tmp_path: Path, when: s
     import sys
     import time
 
-    if not Path("/proc").is_dir():
-        pytest.skip("no /proc on this platform")
     early = (
         "import multiprocessing.context as context\n"
         "start = context.SpawnProcess.start\n"
