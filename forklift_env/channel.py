@@ -23,12 +23,13 @@ peer raises ``EOFError``, as a pipe's would.
 from __future__ import annotations
 
 import contextlib
+import math
 import os
 import pickle
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from multiprocessing.connection import Connection
 from typing import Any
@@ -42,6 +43,37 @@ CHECK_S = 0.1
 _HEADER = 16
 #: The length written when the message went through the pipe.
 _IN_PIPE = -1
+#: A message's bytes: the length of its pickled part (int64), that part, then the bytes of
+#: each array sent beside it, each from an offset that is a multiple of ``_ALIGN``.
+_LENGTH = 8
+_ALIGN = 16
+
+
+def _places(size: int, nbytes: Sequence[int]) -> list[int]:
+    """Where each array starts in a message whose pickled part has ``size`` bytes and
+    whose arrays have ``nbytes`` bytes, then the message's length."""
+    places = []
+    at = _LENGTH + size
+    for count in nbytes:
+        at = -(-at // _ALIGN) * _ALIGN
+        places.append(at)
+        at += count
+    places.append(at)
+    return places
+
+
+def _nbytes(dtype: str, shape: tuple[int, ...]) -> int:
+    return np.dtype(dtype).itemsize * math.prod(shape)
+
+
+def _write(
+    out: np.ndarray, meta: bytes, arrays: Sequence[np.ndarray], places: Sequence[int]
+) -> None:
+    """A message's bytes (see ``_LENGTH``) into the bytes ``out``."""
+    out[:_LENGTH].view(np.int64)[0] = len(meta)
+    out[_LENGTH : _LENGTH + len(meta)] = np.frombuffer(meta, dtype=np.uint8)
+    for a, start in zip(arrays, places, strict=False):
+        out[start : start + a.nbytes].view(a.dtype).reshape(a.shape)[...] = a
 
 
 @dataclass(frozen=True)
@@ -94,24 +126,32 @@ class Channel:
         #: the messages read so far (the sequence number of the last)
         self._read = 0
 
-    def send(self, message: Any) -> None:
-        """Hand ``message`` (any picklable value) to the other process."""
-        data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
-        n = len(data)
+    def send(self, message: Any, arrays: Sequence[np.ndarray] = ()) -> None:
+        """Hand ``message`` (any picklable value) to the other process, with ``arrays``
+        (numeric numpy arrays) beside it: their bytes are copied as they are, not pickled
+        (``recv_arrays`` gives them back)."""
+        layout = tuple((a.dtype.str, a.shape) for a in arrays)
+        if any(a.dtype.hasobject for a in arrays):
+            raise ValueError("Channel.send: arrays of objects go in the message, not beside it")
+        meta = pickle.dumps((message, layout), protocol=pickle.HIGHEST_PROTOCOL)
+        places = _places(len(meta), [a.nbytes for a in arrays])
+        n = places[-1]
         seq = int(self._out_head[0]) + 1
         if n <= self._capacity:
-            self._out[:n] = np.frombuffer(data, dtype=np.uint8)
+            _write(self._out, meta, arrays, places)
             self._out_head[1] = n
             _barrier()
             self._out_head[0] = seq  # the message is sent
             self._out_ready.release()
             return
+        payload = np.empty(n, dtype=np.uint8)
+        _write(payload, meta, arrays, places)
         with _sigint_held():  # the reader reads the pipe once told to (a full pipe blocks)
             self._out_head[1] = _IN_PIPE
             _barrier()
             self._out_head[0] = seq
             self._out_ready.release()
-            self.pipe.send_bytes(data)
+            self.pipe.send_bytes(payload.data)
 
     def pending(self) -> bool:
         """Whether a message this end sent has not been answered (read) yet: for a channel
@@ -132,20 +172,34 @@ class Channel:
         return True
 
     def recv(self) -> Any:
-        """The other process's next message: polled for up to ``spin_s`` seconds, then
-        slept on. Raises ``EOFError`` when the other process is gone."""
+        """The other process's next message (the arrays sent beside it dropped): polled for
+        up to ``spin_s`` seconds, then slept on. Raises ``EOFError`` when the other process
+        is gone."""
+        return self.recv_arrays()[0]
+
+    def recv_arrays(self) -> tuple[Any, list[np.ndarray]]:
+        """The other process's next message and the arrays sent beside it, as ``recv``.
+        The arrays are views of the shared buffer, valid until the other process sends
+        again (in a channel used call and answer: until this end's next ``send``); copy
+        what must outlive that."""
         woken = self._arrived() or self._wait()
         n = int(self._in_head[1])
         if n == _IN_PIPE:
             with _sigint_held():
-                data = self.pipe.recv_bytes()
+                payload = np.frombuffer(self.pipe.recv_bytes(), dtype=np.uint8)
         else:
-            data = self._in[:n].tobytes()
-        message = pickle.loads(data)
+            payload = self._in[:n]
+        size = int(payload[:_LENGTH].view(np.int64)[0])
+        message, layout = pickle.loads(payload[_LENGTH : _LENGTH + size].tobytes())
+        places = _places(size, [_nbytes(dtype, shape) for dtype, shape in layout])
+        arrays = [
+            payload[start : start + _nbytes(dtype, shape)].view(dtype).reshape(shape)
+            for (dtype, shape), start in zip(layout, places, strict=False)
+        ]
         self._read += 1  # read: the next recv waits for the next message
         if not woken:  # one wake-up per message, so that a sleeper is woken by its own
             self._in_ready.acquire(False)
-        return message
+        return message, arrays
 
     def _arrived(self) -> bool:
         if int(self._in_head[0]) > self._read:

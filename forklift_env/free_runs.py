@@ -258,7 +258,7 @@ class FreeRuns:
             for j, k in enumerate(ks):
                 if j not in stepped and j not in others:
                     others[j] = self.envs[k].step_row(actions[j])
-        columns = self._info_columns(ks)
+        columns = self._info_columns(ks, arrays=not others and m == len(self.envs))
         for j, row in others.items():
             o, a, d, r, te, tr, info = row
             obs[j] = o
@@ -272,9 +272,11 @@ class FreeRuns:
             self.join_if_free(ks[j])
         return obs, achieved, desired, rewards, terminated, truncated, columns
 
-    def _info_columns(self, ks: Sequence[int]) -> list[list[Any]]:
+    def _info_columns(self, ks: Sequence[int], arrays: bool = False) -> list[Any]:
         """The info's columns for envs ``ks``: at the places of the envs stepped in a run
-        their values (the other places are the caller's to fill)."""
+        their values (the other places are the caller's to fill). ``arrays`` (every env of
+        the block stepped in a run): the columns held as arrays here, and those of one constant,
+        given as arrays (of the dtypes their lists would make), not lists."""
         m = len(ks)
         if m == len(self.envs):  # the whole block, in order
             at: Any = slice(None)
@@ -291,6 +293,18 @@ class FreeRuns:
                     self.pallet_pose,
                     self.previous_goal,
                 )
+            ]
+        if arrays:
+            no = np.zeros(m, dtype=np.bool_)
+            return [
+                self.success[at].copy(),
+                [None] * m,
+                [None] * m,
+                no,
+                no.copy(),
+                *lists,
+                self.stage[at].copy(),
+                self.previous_stage[at].copy(),
             ]
         return [
             self.success[at].tolist(),

@@ -28,8 +28,10 @@ compares them). Env k is seeded ``seed + k`` on reset, whatever worker holds it.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import math
 import multiprocessing
+import operator
 import os
 import pickle
 import traceback
@@ -149,8 +151,9 @@ def _info_array(values: list[Any], n: int, at: list[int] | slice) -> Any:
 
 
 class _Arrays:
-    """Numeric arrays carried in one message as a single bytes buffer: pickling many small
-    arrays costs far more than their bytes; ``take`` puts one in and returns its place."""
+    """Numeric arrays carried beside a message (their bytes copied as they are, not
+    pickled: pickling many small arrays costs far more than their bytes); ``take`` puts
+    one in and returns its place."""
 
     def __init__(self) -> None:
         self.arrays: list[np.ndarray] = []
@@ -158,22 +161,6 @@ class _Arrays:
     def take(self, array: np.ndarray) -> int:
         self.arrays.append(np.ascontiguousarray(array))
         return len(self.arrays) - 1
-
-    def packed(self) -> tuple[tuple[tuple[str, tuple[int, ...], int, int], ...], bytes]:
-        """(dtype, shape, size, bytes) of each array, and their bytes end to end."""
-        header = tuple((a.dtype.str, a.shape, a.size, a.nbytes) for a in self.arrays)
-        return header, b"".join([a.tobytes() for a in self.arrays])
-
-
-def _unpacked(
-    header: tuple[tuple[str, tuple[int, ...], int, int], ...], blob: bytes
-) -> list[np.ndarray]:
-    """The arrays of ``_Arrays.packed`` (read-only views of ``blob``)."""
-    out, offset = [], 0
-    for dtype, shape, size, nbytes in header:
-        out.append(np.frombuffer(blob, dtype, size, offset).reshape(shape))
-        offset += nbytes
-    return out
 
 
 def _take_tree(tree: Any, arrays: _Arrays) -> Any:
@@ -199,16 +186,64 @@ def _put_tree(tree: Any, arrays: list[np.ndarray]) -> Any:
     return tuple(_put_tree(value, arrays) for value in tree)
 
 
-def _pack_reply(obs: Any, flags: Sequence[np.ndarray], info: InfoBlock) -> tuple[Any, ...]:
-    """A worker's answer: observations, rewards and flags and the info columns that are
-    arrays in one buffer; the rest (lists of objects, raw infos) pickled as they are.
+#: A reply: its description (pickled) and the numeric arrays carried beside it.
+#: The description is ``("fields", keys, n_flags, columns)`` when the observations are
+#: arrays (or a dict of them, ``keys`` their keys, None for one array) and every env has
+#: every info key: the arrays are the observations', then ``n_flags`` flags, then the info
+#: columns that are arrays; ``columns`` gives per info key ``(key, place)``, ``place`` the
+#: index of its array or ``("list", values)`` or ``("same",)`` (the very objects of the
+#: last reply of this worker that gave that key a list). Otherwise ``("parts", layout,
+#: flag places, info block)``: each array has its place in a tree.
+Reply = tuple[Any, list[np.ndarray]]
 
-    When the observations are arrays (or a dict of them) and every env has every info
-    key, the arrays are the fields of one record per env (``_record_reply``), which the
-    parent joins block after block in one pass; otherwise each array has its place."""
-    record = _record_reply(obs, flags, info)
-    if record is not None:
-        return record
+
+class ListMemo:
+    """A worker's last list of objects per info key, so that a reply whose list holds the
+    very same objects (the infos' tuples of envs in runs of free steps, lists of None) is
+    sent as ``("same",)``; the parent keeps the lists it got (``resolved``)."""
+
+    def __init__(self) -> None:
+        self.lists: dict[str, list[Any]] = {}
+
+    def place(self, key: str, values: list[Any]) -> tuple[Any, ...]:
+        """The place of a list column in a reply: ``("same",)`` or ``("list", values)``
+        (remembered by ``commit``, once the whole reply is made)."""
+        last = self.lists.get(key)
+        if last is not None and len(last) == len(values) and all(map(operator.is_, last, values)):
+            return ("same",)
+        return ("list", values)
+
+    def commit(self, columns: Sequence[tuple[str, Any]]) -> None:
+        """Remember the lists of a reply's ``columns`` (its description's) that were sent."""
+        for key, place in columns:
+            if type(place) is tuple and place[0] == "list":
+                self.lists[key] = place[1]
+
+    def resolved(self, meta: tuple[Any, ...]) -> tuple[Any, ...]:
+        """A reply's description (a worker's, as its ``place`` made it) with every list in
+        place: this memo (the parent's copy of the worker's) follows the worker's."""
+        if type(meta) is not tuple or type(meta[0]) is not str or meta[0] != "fields":
+            return meta
+        kind, keys, n_flags, columns = meta
+        out = []
+        for key, place in columns:
+            if type(place) is tuple:
+                if place[0] == "same":
+                    place = ("list", self.lists[key])
+                else:
+                    self.lists[key] = place[1]
+            out.append((key, place))
+        return kind, keys, n_flags, tuple(out)
+
+
+def _pack_reply(
+    obs: Any, flags: Sequence[np.ndarray], info: InfoBlock, memo: ListMemo | None = None
+) -> Reply:
+    """A block's answer as a reply (see ``Reply``); ``memo``: the worker's, for its lists
+    of objects (None: every list sent)."""
+    fields = _fields_reply(obs, flags, info, memo)
+    if fields is not None:
+        return fields
     arrays = _Arrays()
     obs_layout = _take_tree(obs, arrays)
     flag_places = [arrays.take(f) for f in flags]
@@ -218,70 +253,50 @@ def _pack_reply(obs: Any, flags: Sequence[np.ndarray], info: InfoBlock) -> tuple
             key: (("array", arrays.take(col)) if isinstance(col, np.ndarray) else col, at)
             for key, (col, at) in data.items()
         }
-    header, blob = arrays.packed()
-    return "parts", obs_layout, flag_places, (kind, data), header, blob
+    return ("parts", obs_layout, flag_places, (kind, data)), arrays.arrays
 
 
-#: A record reply: ("record", the fields' (name, dtype, shape), the records' bytes, the
-#: observation's keys (None: one array), the number of flags, and per info key its field
-#: (an int) or its values (a list)).
-RecordReply = tuple[str, tuple[Any, ...], bytes, Any, int, tuple[tuple[str, Any], ...]]
-
-
-def _record_dtype(fields: tuple[Any, ...]) -> np.dtype[Any]:
-    """The record dtype of ``fields`` (kept: every step of a worker has the same)."""
-    dtype = _RECORD_DTYPES.get(fields)
-    if dtype is None:
-        dtype = _RECORD_DTYPES[fields] = np.dtype(list(fields))
-    return dtype
-
-
-_RECORD_DTYPES: dict[tuple[Any, ...], np.dtype[Any]] = {}
-
-
-def _record_reply(obs: Any, flags: Sequence[np.ndarray], info: InfoBlock) -> RecordReply | None:
-    """The record form of a reply (see ``_pack_reply``), or None when it does not apply."""
+def _fields_reply(
+    obs: Any, flags: Sequence[np.ndarray], info: InfoBlock, memo: ListMemo | None
+) -> Reply | None:
+    """The fields form of a reply (see ``Reply``), or None when it does not apply."""
     kind, data = info
     if kind != "columns" or any(at is not None for _, at in data.values()):
         return None
     keys = tuple(obs) if isinstance(obs, dict) else None
     arrays = [obs[k] for k in keys] if keys is not None else [obs]
-    if not all(isinstance(a, np.ndarray) and a.dtype != object for a in arrays):
+    if not all(isinstance(a, np.ndarray) and not a.dtype.hasobject for a in arrays):
         return None
     arrays += flags
     columns: list[tuple[str, Any]] = []
     for key, (column, _) in data.items():
-        if isinstance(column, np.ndarray):
+        if isinstance(column, np.ndarray) and not column.dtype.hasobject:
             columns.append((key, len(arrays)))
             arrays.append(column)
+        elif isinstance(column, list):
+            columns.append((key, ("list", column) if memo is None else memo.place(key, column)))
         else:
-            columns.append((key, column))
-    n = len(arrays[0])
-    fields = tuple((f"f{i}", a.dtype.str, a.shape[1:]) for i, a in enumerate(arrays))
-    records = np.empty(n, dtype=_record_dtype(fields))
-    for (name, _, _), a in zip(fields, arrays, strict=True):
-        records[name] = a
-    return "record", fields, records.tobytes(), keys, len(flags), tuple(columns)
+            return None
+    if memo is not None:
+        memo.commit(columns)
+    return ("fields", keys, len(flags), tuple(columns)), arrays
 
 
-def _record_parts(reply: RecordReply) -> tuple[Any, list[np.ndarray], InfoBlock]:
-    """A record reply as ``_unpack_reply`` gives a reply of parts."""
-    _, fields, blob, keys, n_flags, columns = reply
-    records = np.frombuffer(blob, dtype=_record_dtype(fields))
-    arrays = [records[name] for name, _, _ in fields]
-    n_obs = 1 if keys is None else len(keys)
-    obs = arrays[0] if keys is None else dict(zip(keys, arrays[:n_obs], strict=True))
-    data = {
-        key: (arrays[place] if isinstance(place, int) else place, None) for key, place in columns
-    }
-    return obs, arrays[n_obs : n_obs + n_flags], ("columns", data)
-
-
-def _unpack_reply(reply: tuple[Any, ...]) -> tuple[Any, list[np.ndarray], InfoBlock]:
-    if reply[0] == "record":
-        return _record_parts(reply)
-    _, obs_layout, flag_places, (kind, data), header, blob = reply
-    arrays = _unpacked(header, blob)
+def _unpack_reply(reply: Reply) -> tuple[Any, list[np.ndarray], InfoBlock]:
+    """A reply (lists resolved, see ``ListMemo.resolved``) as the block gave it: the
+    observations, flags and info block (of copies of the arrays carried beside it)."""
+    meta, views = reply
+    arrays = [np.array(a) for a in views]
+    if meta[0] == "fields":
+        _, keys, n_flags, columns = meta
+        n_obs = 1 if keys is None else len(keys)
+        obs = arrays[0] if keys is None else dict(zip(keys, arrays[:n_obs], strict=True))
+        data = {
+            key: (arrays[place] if isinstance(place, int) else place[1], None)
+            for key, place in columns
+        }
+        return obs, arrays[n_obs : n_obs + n_flags], ("columns", data)
+    _, obs_layout, flag_places, (kind, data) = meta
     if kind == "columns":
         data = {
             key: (
@@ -554,7 +569,10 @@ class _Block:
         flags = [rewards, terminations, truncations]
         block: dict[str, tuple[Any, list[int] | None]] = {}
         for key, column in zip(self.info_keys, columns, strict=True):
-            block[key] = (_uniform_array(column, set(map(type, column))), None)
+            if type(column) is np.ndarray:  # given as the array its list would make
+                block[key] = (column, None)
+            else:
+                block[key] = (_uniform_array(column, set(map(type, column))), None)
         return obs, flags, ("columns", block)
 
     def _step_envs(self, actions: Any) -> tuple[Any, list[np.ndarray], InfoBlock]:
@@ -650,25 +668,29 @@ def _worker(
         conn.close()
         return
     block = _Block(envs)
+    memo = ListMemo()
     try:
         while True:
-            command, payload = conn.recv()
+            (command, payload), arrays = conn.recv_arrays()
+            reply: Reply
             try:
                 if command == "reset":
                     obs, info = block.reset(*payload)
-                    reply: Any = _pack_reply(obs, [], info)
-                elif command == "step":
-                    reply = _pack_reply(*block.step(payload))
+                    reply = _pack_reply(obs, [], info, memo)
+                elif command == "step":  # the actions beside the message, or in it
+                    actions = np.array(arrays[0]) if arrays else payload
+                    reply = _pack_reply(*block.step(actions), memo)
                 elif command == "spaces":
-                    reply = (envs[0].observation_space, envs[0].action_space, envs[0].metadata)
+                    space = (envs[0].observation_space, envs[0].action_space, envs[0].metadata)
+                    reply = space, []
                 elif command == "close":
                     conn.send(None)
                     return
                 else:
                     raise ValueError(f"unknown command {command!r}")
             except Exception as exc:  # sent to the parent, which raises it
-                reply = _WorkerError.of(exc)
-            conn.send(reply)
+                reply = _WorkerError.of(exc), []
+            conn.send(*reply)
     except EOFError:  # the parent is gone
         return
     finally:
@@ -804,6 +826,8 @@ class BatchedVectorEnv(VectorEnv):
         self._remote = self._blocks[1:] if in_caller else self._blocks
         context = multiprocessing.get_context("spawn")  # no inherited pybullet or BLAS state
         self._conns: list[Channel] = []
+        #: per worker process, its lists of objects as its replies gave them
+        self._memos: list[ListMemo] = []
         self._procs = []
         # the caller polls for the replies only when it steps a block itself (else it is
         # one process more than the workers, and its polling would take their cores)
@@ -818,10 +842,11 @@ class BatchedVectorEnv(VectorEnv):
             proc.start()
             child.pipe.close()
             self._conns.append(parent.open(caller_spin_s, proc.is_alive))
+            self._memos.append(ListMemo())
             self._procs.append(proc)
         self._send([("spaces", None)] * len(self._conns))
         try:
-            spaces = self._replies(None)
+            spaces = [message for message, _ in self._replies((None, []))]
         except Exception:
             self._close_blocks()
             raise
@@ -836,37 +861,45 @@ class BatchedVectorEnv(VectorEnv):
         self.metadata = {**env_metadata, "autoreset_mode": AutoresetMode.NEXT_STEP}
         self.render_mode = None
 
-    def _replies(self, local: Any) -> list[Any]:
+    def _replies(self, local: Any) -> list[Reply]:
         """The replies of every block: ``local`` (the caller's block's, when it steps one;
         an exception it raised, if any) and one from every worker. An exception is raised
-        here, once every worker has answered (so the next message finds every pipe
-        empty)."""
-        replies = []
-        for k, conn in enumerate(self._conns):
-            try:
-                replies.append(conn.recv())
-            except (EOFError, OSError):
-                raise self._lost(k) from None
+        here, once every worker has answered (so the next message finds every channel
+        read)."""
+        replies = [self._recv(k) for k in range(len(self._conns))]
         if self._local is not None:
             if isinstance(local, BaseException):
                 local.add_note(f"raised in BatchedVectorEnv {self._worker_name(0)}")
                 raise local
             replies.insert(0, local)
-        for k, reply in enumerate(replies):
-            if isinstance(reply, _WorkerError):
-                raise reply.exception(self._worker_name(k)) from None
+        for k, (message, _) in enumerate(replies):
+            if isinstance(message, _WorkerError):
+                raise message.exception(self._worker_name(k)) from None
         return replies
 
+    def _recv(self, k: int) -> Reply:
+        """Worker process ``k``'s next message and the arrays beside it (views of the
+        channel's buffer until the next message to it), its lists of objects in place."""
+        try:
+            message, arrays = self._conns[k].recv_arrays()
+        except (EOFError, OSError):
+            raise self._lost(k) from None
+        return self._memos[k].resolved(message), arrays
+
     def _send(self, messages: Sequence[tuple[str, Any]]) -> None:
-        """Send worker process k its message ``messages[k]``, after reading the replies
-        an interrupted call left unread."""
+        """Send worker process k its message ``messages[k]`` (a numeric array as payload
+        beside it, unpickled), after reading the replies an interrupted call left
+        unread."""
         if self.closed:
             raise ClosedEnvironmentError("BatchedVectorEnv is closed: make a new vector env")
-        for k, (conn, message) in enumerate(zip(self._conns, messages, strict=True)):
+        for k, (conn, (command, payload)) in enumerate(zip(self._conns, messages, strict=True)):
+            while conn.pending():  # the answer to a call that was interrupted
+                self._recv(k)
             try:
-                while conn.pending():  # the answer to a call that was interrupted
-                    conn.recv()
-                conn.send(message)
+                if isinstance(payload, np.ndarray) and not payload.dtype.hasobject:
+                    conn.send((command, None), [payload])
+                else:
+                    conn.send((command, payload))
             except (EOFError, OSError):
                 raise self._lost(k) from None
 
@@ -889,7 +922,7 @@ class BatchedVectorEnv(VectorEnv):
         where = "the caller's process" if k == 0 and self._local is not None else "its process"
         return f"worker {k} (envs {start} to {stop - 1}, in {where})"
 
-    def _local_reply(self, run: Any, *args: Any) -> tuple[Any, ...] | BaseException | None:
+    def _local_reply(self, run: Any, *args: Any) -> Reply | BaseException | None:
         """``run(*args)`` of the caller's own block packed as a worker's reply, or the
         exception it raised (a ``KeyboardInterrupt`` too: raised once the workers have
         answered); None without a block of its own."""
@@ -945,42 +978,50 @@ class BatchedVectorEnv(VectorEnv):
             infos[f"_{key}"] = mask
         return infos
 
-    def _joined_records(
-        self, replies: Sequence[tuple[Any, ...]]
+    def _joined_fields(
+        self, replies: Sequence[Reply]
     ) -> tuple[Any, list[np.ndarray], dict[str, Any]] | None:
-        """(observations, flags, infos) of record replies of one layout, each field joined
-        block after block; None for other replies (then joined part by part)."""
-        first = replies[0]
-        if first[0] != "record" or not all(
-            r[0] == "record"
-            and r[1] == first[1]
-            and r[3] == first[3]
-            and r[4] == first[4]
-            and [k for k, _ in r[5]] == [k for k, _ in first[5]]
-            for r in replies[1:]
-        ):
+        """(observations, flags, infos) of replies in the fields form and of one layout,
+        each array written block after block into a new one for all the envs; None for
+        other replies (then joined part by part)."""
+        first, first_arrays = replies[0]
+        if first[0] != "fields":
             return None
-        dtype = _record_dtype(first[1])
-        records = [np.frombuffer(r[2], dtype=dtype) for r in replies]
-        if len(records) == 1:
-            fields = [records[0][name].copy() for name, _, _ in first[1]]
-        else:
-            fields = [np.concatenate([r[name] for r in records]) for name, _, _ in first[1]]
-        keys, n_flags, columns = first[3], first[4], first[5]
+        _, keys, n_flags, columns = first
+        for meta, arrays in replies[1:]:
+            if (
+                meta[0] != "fields"
+                or meta[1] != keys
+                or meta[2] != n_flags
+                or len(meta[3]) != len(columns)
+                or len(arrays) != len(first_arrays)
+                or any(
+                    key != other or type(place) is not type(at)
+                    for (key, place), (other, at) in zip(meta[3], columns, strict=True)
+                )
+                or any(
+                    a.dtype != b.dtype or a.shape[1:] != b.shape[1:]
+                    for a, b in zip(arrays, first_arrays, strict=True)
+                )
+            ):
+                return None
+        n = self.num_envs
+        fields = []
+        for i, a in enumerate(first_arrays):
+            field = np.empty((n, *a.shape[1:]), dtype=a.dtype)
+            for (_, arrays), (start, stop) in zip(replies, self._blocks, strict=True):
+                field[start:stop] = arrays[i]
+            fields.append(field)
         n_obs = 1 if keys is None else len(keys)
         obs = fields[0] if keys is None else dict(zip(keys, fields[:n_obs], strict=True))
-        n = self.num_envs
         ones = np.ones(n, dtype=np.bool_)
         infos: dict[str, Any] = {}
         for i, (key, place) in enumerate(columns):
             if isinstance(place, int):
-                if not all(isinstance(r[5][i][1], int) for r in replies):
-                    return None
                 infos[key] = fields[place]
             else:
-                if not all(isinstance(r[5][i][1], list) for r in replies):
-                    return None
-                infos[key] = _info_array([v for r in replies for v in r[5][i][1]], n, slice(None))
+                lists = (meta[3][i][1][1] for meta, _ in replies)
+                infos[key] = _info_array(list(itertools.chain.from_iterable(lists)), n, slice(None))
             infos[f"_{key}"] = ones.copy()
         return obs, fields[n_obs : n_obs + n_flags], infos
 
@@ -1038,7 +1079,7 @@ class BatchedVectorEnv(VectorEnv):
             start, stop = self._blocks[0]
             local = self._local_reply(self._local_reset, seeds[start:stop], options)
         raw = self._replies(local)
-        joined = self._joined_records(raw)
+        joined = self._joined_fields(raw)
         if joined is not None:
             return joined[0], joined[2]
         replies = [_unpack_reply(r) for r in raw]
@@ -1053,7 +1094,7 @@ class BatchedVectorEnv(VectorEnv):
             start, stop = self._blocks[0]
             local = self._local_reply(self._local.step, acts[start:stop])
         raw = self._replies(local)
-        joined = self._joined_records(raw)
+        joined = self._joined_fields(raw)
         if joined is not None:
             obs, flags, infos = joined
             return obs, flags[0], flags[1], flags[2], infos

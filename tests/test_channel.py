@@ -106,3 +106,35 @@ def test_an_interrupted_receive_loses_no_message(monkeypatch: pytest.MonkeyPatch
 def test_capacity_is_checked() -> None:
     with pytest.raises(ValueError, match="capacity_bytes"):
         channel_pair(SPAWN, capacity_bytes=0)
+
+
+def test_arrays_beside_a_message_keep_dtype_shape_and_bytes() -> None:
+    """Numeric arrays sent beside a message come back with their dtype, shape and bytes,
+    through the shared buffer and (too large for it) through the pipe; arrays of objects
+    are refused."""
+    a_end, b_end = channel_pair(SPAWN, capacity_bytes=4096)
+    a = a_end.open(0.0, lambda: True)
+    b = b_end.open(0.0, lambda: True)
+    rng = np.random.default_rng(1)
+    arrays = [
+        rng.random((7, 5)).astype(np.float32),
+        np.array(3.25),  # no axes
+        rng.random(13) < 0.5,
+        np.zeros((0, 4)),  # empty
+        rng.integers(-9, 9, (3, 2, 2)),
+        rng.random((4, 6))[:, ::2],  # not contiguous
+    ]
+    for scale in (1, 40):  # 40 times over: beyond the buffer, through the pipe
+        sent = [np.tile(x, (scale,) + (1,) * (x.ndim - 1)) if x.ndim else x for x in arrays]
+        a.send(("step", scale), sent)
+        message, got = b.recv_arrays()
+        assert message == ("step", scale)
+        assert len(got) == len(sent)
+        for x, y in zip(sent, got, strict=True):
+            assert y.dtype == x.dtype and y.shape == x.shape
+            np.testing.assert_array_equal(y, x)
+        assert scale == 1 or sum(x.nbytes for x in sent) > 4096
+    a.send("plain")
+    assert b.recv_arrays() == ("plain", [])
+    with pytest.raises(ValueError, match="objects"):
+        a.send("x", [np.array([None, (1, 2)], dtype=object)])

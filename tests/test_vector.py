@@ -31,6 +31,33 @@ def assert_same(a: Any, b: Any, path: str = "") -> None:
         np.testing.assert_array_equal(x, y, err_msg=path)
 
 
+class Wire:
+    """A reply's way from a worker to the caller in this process: packed with the
+    worker's list memo, through a real channel, its lists resolved by the caller's memo."""
+
+    def __init__(self) -> None:
+        import multiprocessing
+
+        from forklift_env import vector
+        from forklift_env.channel import channel_pair
+
+        worker, caller = channel_pair(multiprocessing.get_context("spawn"), 1 << 16)
+        self.worker = worker.open(0.0, lambda: True)
+        self.caller = caller.open(0.0, lambda: True)
+        self.worker_memo, self.caller_memo = vector.ListMemo(), vector.ListMemo()
+        self.same = 0  # lists sent as the same objects as the last
+
+    def __call__(self, obs: Any, flags: Any, info: Any) -> Any:
+        from forklift_env import vector
+
+        meta, arrays = vector._pack_reply(obs, flags, info, self.worker_memo)
+        if meta[0] == "fields":
+            self.same += sum(place == ("same",) for _, place in meta[3])
+        self.worker.send(meta, arrays)
+        message, views = self.caller.recv_arrays()
+        return vector._unpack_reply((self.caller_memo.resolved(message), views))
+
+
 def actions(steps: int, n: int) -> np.ndarray:
     """A fixed action sequence for ``n`` envs: env 0 backs into the floor's bounds (a
     collision ends its episodes after about 20 steps), env 1 drives forward turning (into
@@ -88,9 +115,8 @@ def test_batched_equals_sync_vector_env(spin_s: float, in_caller: bool, workers:
 
 def test_block_steps_rows_like_sync_vector_env() -> None:
     """A worker's block of envs, stepped by ``step_row`` with the wrappers' work done by
-    the block, gives what ``SyncVectorEnv`` gives (in this process, env by env)."""
-    import pickle
-
+    the block, gives what ``SyncVectorEnv`` gives (in this process, env by env), its
+    replies through a channel."""
     from forklift_env import vector
 
     n = 3
@@ -102,22 +128,25 @@ def test_block_steps_rows_like_sync_vector_env() -> None:
     parent.single_observation_space = envs[0].observation_space
     sync = sync_env(n)
 
+    wire = Wire()
+
     def merged(reply: tuple[Any, ...]) -> tuple[Any, ...]:
-        obs, flags, info = vector._unpack_reply(pickle.loads(pickle.dumps(reply)))
+        obs, flags, info = wire(*reply)
         return (parent._observations([obs]), *flags, parent._infos([info]))
 
     try:
         obs, info = block.reset(list(range(n)), None)
-        first = merged(vector._pack_reply(obs, [], info))
+        first = merged((obs, [], info))
         for x, y in zip(first, sync.reset(seed=0), strict=True):
             assert_same(x, y)
         direct = 0
         for action in actions(70, n):
-            reply = vector._pack_reply(*block.step(action))
+            reply = block.step(action)
             direct += sum(block.idle) - sum(block.ended)
             for x, y in zip(merged(reply), sync.step(action), strict=True):
                 assert_same(x, y)
         assert direct > 150  # most steps were made by rows
+        assert wire.same > 70  # lists of the same objects as the last reply's, not sent
     finally:
         for env in envs:
             env.close()
@@ -140,8 +169,6 @@ def test_bad_arguments() -> None:
 def test_info_batching_equals_add_info() -> None:
     """Blocks batched by key and merged give what ``VectorEnv._add_info`` gives env by env:
     missing keys, types that change between envs or blocks, objects, arrays, nested dicts."""
-    import pickle
-
     from forklift_env import vector
 
     def merged(infos: list[dict[str, Any]], blocks: list[tuple[int, int]]) -> dict[str, Any]:
@@ -150,8 +177,7 @@ def test_info_batching_equals_add_info() -> None:
         replies = []
         for start, stop in blocks:
             block = vector._info_block(infos[start:stop])
-            reply = vector._pack_reply({"x": np.zeros((stop - start, 2))}, [], block)
-            replies.append(vector._unpack_reply(pickle.loads(pickle.dumps(reply)))[2])
+            replies.append(Wire()({"x": np.zeros((stop - start, 2))}, [], block)[2])
         return env._infos(replies)
 
     def reference(infos: list[dict[str, Any]]) -> dict[str, Any]:
@@ -174,11 +200,22 @@ def test_info_batching_equals_add_info() -> None:
             assert_same(merged(infos, blocks), reference(infos))
 
 
+def test_lists_of_the_same_objects_are_sent_once() -> None:
+    """A worker's info list holding the very objects of its last reply is sent as "the
+    same", and the caller puts back the list it last got, not an older one."""
+    from forklift_env import vector
+
+    wire = Wire()
+    first, second = [(0, 1), (0, 2)], [(5,), ("six",)]
+    for values, same in ((first, 0), (first, 1), (second, 1), (list(second), 2), (first, 2)):
+        block = vector._info_block([{"o": v, "f": 1.5} for v in values])
+        _, _, (kind, data) = wire({"x": np.zeros((2, 1))}, [], block)
+        assert kind == "columns" and data["o"][0] == values
+        assert wire.same == same
+
 def test_block_of_other_envs_steps_like_sync_vector_env() -> None:
     """Envs under another wrapper are stepped by their ``step`` (the block's generic
     loop) and still give what ``SyncVectorEnv`` gives."""
-    import pickle
-
     from forklift_env import vector
 
     def make() -> gym.Env[Any, Any]:
@@ -194,12 +231,12 @@ def test_block_of_other_envs_steps_like_sync_vector_env() -> None:
     parent.num_envs, parent._blocks = n, [(0, n)]
     parent.single_observation_space = envs[0].observation_space
     sync = gym.vector.SyncVectorEnv([make] * n)
+    wire = Wire()
     try:
         block.reset(list(range(n)), None)
         sync.reset(seed=0)
         for action in actions(70, n):
-            reply = pickle.loads(pickle.dumps(vector._pack_reply(*block.step(action))))
-            obs, flags, info = vector._unpack_reply(reply)
+            obs, flags, info = wire(*block.step(action))
             got = (parent._observations([obs]), *flags, parent._infos([info]))
             for x, y in zip(got, sync.step(action), strict=True):
                 assert_same(x, y)
