@@ -177,11 +177,13 @@ class Channel:
         is gone."""
         return self.recv_arrays()[0]
 
-    def recv_arrays(self) -> tuple[Any, list[np.ndarray]]:
+    def recv_arrays(self, take: Callable[[Any], Any] | None = None) -> tuple[Any, list[np.ndarray]]:
         """The other process's next message and the arrays sent beside it, as ``recv``.
         The arrays are views of the shared buffer, valid until the other process sends
         again (in a channel used call and answer: until this end's next ``send``); copy
-        what must outlive that."""
+        what must outlive that. ``take``: applied to the message before it counts as
+        read (interrupted, the message stays unread and is taken again by the next
+        ``recv``), its answer returned instead of the message."""
         woken = self._arrived() or self._wait()
         n = int(self._in_head[1])
         if n == _IN_PIPE:
@@ -196,6 +198,8 @@ class Channel:
             payload[start : start + _nbytes(dtype, shape)].view(dtype).reshape(shape)
             for (dtype, shape), start in zip(layout, places, strict=False)
         ]
+        if take is not None:
+            message = take(message)
         self._read += 1  # read: the next recv waits for the next message
         if not woken:  # one wake-up per message, so that a sleeper is woken by its own
             self._in_ready.acquire(False)

@@ -219,9 +219,10 @@ class ListMemo:
             if type(place) is tuple and place[0] == "list":
                 self.lists[key] = place[1]
 
-    def resolved(self, meta: tuple[Any, ...]) -> tuple[Any, ...]:
+    def resolved(self, meta: Any) -> Any:
         """A reply's description (a worker's, as its ``place`` made it) with every list in
-        place: this memo (the parent's copy of the worker's) follows the worker's."""
+        place: this memo (the parent's copy of the worker's) follows the worker's. Taking
+        the same reply again gives the same answer (a read that was interrupted)."""
         if type(meta) is not tuple or type(meta[0]) is not str or meta[0] != "fields":
             return meta
         kind, keys, n_flags, columns = meta
@@ -880,11 +881,10 @@ class BatchedVectorEnv(VectorEnv):
     def _recv(self, k: int) -> Reply:
         """Worker process ``k``'s next message and the arrays beside it (views of the
         channel's buffer until the next message to it), its lists of objects in place."""
-        try:
-            message, arrays = self._conns[k].recv_arrays()
+        try:  # resolved before the reply counts as read (an interrupt leaves it unread)
+            return self._conns[k].recv_arrays(self._memos[k].resolved)
         except (EOFError, OSError):
             raise self._lost(k) from None
-        return self._memos[k].resolved(message), arrays
 
     def _send(self, messages: Sequence[tuple[str, Any]]) -> None:
         """Send worker process k its message ``messages[k]`` (a numeric array as payload

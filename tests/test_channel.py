@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import multiprocessing
 import threading
+from typing import Any
 
 import numpy as np
 import pytest
@@ -138,3 +139,22 @@ def test_arrays_beside_a_message_keep_dtype_shape_and_bytes() -> None:
     assert b.recv_arrays() == ("plain", [])
     with pytest.raises(ValueError, match="objects"):
         a.send("x", [np.array([None, (1, 2)], dtype=object)])
+
+
+def test_a_take_that_is_interrupted_leaves_the_message_unread() -> None:
+    a_end, b_end = channel_pair(SPAWN, capacity_bytes=1024)
+    a = a_end.open(0.0, lambda: True)
+    b = b_end.open(0.0, lambda: True)
+    a.send({"n": 1}, [np.arange(3)])
+    taken: list[Any] = []
+
+    def interrupted(message: Any) -> Any:
+        taken.append(message)
+        raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        b.recv_arrays(interrupted)
+    message, arrays = b.recv_arrays(lambda m: ("taken", m))
+    assert taken == [{"n": 1}] and message == ("taken", {"n": 1})
+    np.testing.assert_array_equal(arrays[0], np.arange(3))
+    assert not b.poll(0.0)  # read once
