@@ -232,16 +232,14 @@ class Channel:
         self.pipe.close()
 
 
-#: Taken and released by ``_barrier``.
-_BARRIER_LOCK = threading.Lock()
-
-
 def _barrier() -> None:
-    """A full memory barrier (a lock's acquire and release): the writes before it are
-    seen before the writes after it, the data before the sequence number that announces it
-    (and, for the reader, the sequence number before the data it reads)."""
-    _BARRIER_LOCK.acquire()
-    _BARRIER_LOCK.release()
+    """A memory barrier (a lock's acquire and release): the writes before it are seen
+    before the writes after it, the data before the sequence number that announces it
+    (and, for the reader, the sequence number before the data it reads). The lock is its
+    own, so that an interrupt between the two calls leaves no lock held."""
+    lock = threading.Lock()
+    lock.acquire()
+    lock.release()
 
 
 @contextlib.contextmanager
