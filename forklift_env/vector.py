@@ -191,33 +191,39 @@ def _put_tree(tree: Any, arrays: list[np.ndarray]) -> Any:
 #: arrays (or a dict of them, ``keys`` their keys, None for one array) and every env has
 #: every info key: the arrays are the observations', then ``n_flags`` flags, then the info
 #: columns that are arrays; ``columns`` gives per info key ``(key, place)``, ``place`` the
-#: index of its array or ``("list", values)`` or ``("same",)`` (the very objects of the
-#: last reply of this worker that gave that key a list). Otherwise ``("parts", layout,
+#: index of its array, ``("list", values)``, or as ``ListMemo.place`` gives it
+#: (``("same",)``: the very objects of this worker's last list for that key; ``("changed",
+#: places, values)``: those places changed). Otherwise ``("parts", layout,
 #: flag places, info block)``: each array has its place in a tree.
 Reply = tuple[Any, list[np.ndarray]]
 
 
 class ListMemo:
-    """A worker's last list of objects per info key, so that a reply whose list holds the
-    very same objects (the infos' tuples of envs in runs of free steps, lists of None) is
-    sent as ``("same",)``; the parent keeps the lists it got (``resolved``)."""
+    """A worker's last list of objects per info key, so that a reply sends only the places
+    whose objects are not the very ones of its last list for that key (the infos' tuples
+    of envs in runs of free steps do not change, lists of None neither); the parent keeps
+    the lists it got (``resolved``)."""
 
     def __init__(self) -> None:
         self.lists: dict[str, list[Any]] = {}
 
     def place(self, key: str, values: list[Any]) -> tuple[Any, ...]:
-        """The place of a list column in a reply: ``("same",)`` or ``("list", values)``
-        (remembered by ``commit``, once the whole reply is made)."""
+        """The place of a list column in a reply: ``("same",)``, ``("changed", places,
+        their values)`` or ``("list", values)`` (``commit`` then remembers the lists of
+        the reply, once it is made)."""
         last = self.lists.get(key)
-        if last is not None and len(last) == len(values) and all(map(operator.is_, last, values)):
+        if last is None or len(last) != len(values):
+            return ("list", values)
+        changed = [i for i, same in enumerate(map(operator.is_, last, values)) if not same]
+        if not changed:
             return ("same",)
-        return ("list", values)
+        if 4 * len(changed) > len(values):
+            return ("list", values)
+        return ("changed", changed, [values[i] for i in changed])
 
-    def commit(self, columns: Sequence[tuple[str, Any]]) -> None:
-        """Remember the lists of a reply's ``columns`` (its description's) that were sent."""
-        for key, place in columns:
-            if type(place) is tuple and place[0] == "list":
-                self.lists[key] = place[1]
+    def commit(self, lists: dict[str, list[Any]]) -> None:
+        """Remember the lists (by key) of a reply that is made."""
+        self.lists.update(lists)
 
     def resolved(self, meta: Any) -> Any:
         """A reply's description (a worker's, as its ``place`` made it) with every list in
@@ -231,6 +237,12 @@ class ListMemo:
             if type(place) is tuple:
                 if place[0] == "same":
                     place = ("list", self.lists[key])
+                elif place[0] == "changed":
+                    values = self.lists[key].copy()
+                    for i, value in zip(place[1], place[2], strict=True):
+                        values[i] = value
+                    self.lists[key] = values
+                    place = ("list", values)
                 else:
                     self.lists[key] = place[1]
             out.append((key, place))
@@ -270,16 +282,18 @@ def _fields_reply(
         return None
     arrays += flags
     columns: list[tuple[str, Any]] = []
+    lists: dict[str, list[Any]] = {}
     for key, (column, _) in data.items():
         if isinstance(column, np.ndarray) and not column.dtype.hasobject:
             columns.append((key, len(arrays)))
             arrays.append(column)
         elif isinstance(column, list):
             columns.append((key, ("list", column) if memo is None else memo.place(key, column)))
+            lists[key] = column
         else:
             return None
     if memo is not None:
-        memo.commit(columns)
+        memo.commit(lists)
     return ("fields", keys, len(flags), tuple(columns)), arrays
 
 

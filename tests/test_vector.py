@@ -46,13 +46,16 @@ class Wire:
         self.caller = caller.open(0.0, lambda: True)
         self.worker_memo, self.caller_memo = vector.ListMemo(), vector.ListMemo()
         self.same = 0  # lists sent as the same objects as the last
+        self.changed = 0  # lists sent as the places that changed
 
     def __call__(self, obs: Any, flags: Any, info: Any) -> Any:
         from forklift_env import vector
 
         meta, arrays = vector._pack_reply(obs, flags, info, self.worker_memo)
         if meta[0] == "fields":
-            self.same += sum(place == ("same",) for _, place in meta[3])
+            kinds = [place[0] for _, place in meta[3] if isinstance(place, tuple)]
+            self.same += kinds.count("same")
+            self.changed += kinds.count("changed")
         self.worker.send(meta, arrays)
         message, views = self.caller.recv_arrays()
         return vector._unpack_reply((self.caller_memo.resolved(message), views))
@@ -201,17 +204,29 @@ def test_info_batching_equals_add_info() -> None:
 
 
 def test_lists_of_the_same_objects_are_sent_once() -> None:
-    """A worker's info list holding the very objects of its last reply is sent as "the
-    same", and the caller puts back the list it last got, not an older one."""
+    """A worker's info list sends only the places whose objects are not the very ones of
+    its last reply, and the caller puts them into the list it last got, not an older one."""
     from forklift_env import vector
 
     wire = Wire()
-    first, second = [(0, 1), (0, 2)], [(5,), ("six",)]
-    for values, same in ((first, 0), (first, 1), (second, 1), (list(second), 2), (first, 2)):
+    first = [(0, 1), (0, 2), None, "x", (3,), (4,), 5.0, 6.0]
+    second = [*first[:3], ("y",), *first[4:]]  # one place changed
+    third = [(k,) for k in range(8)]  # every place: sent whole
+    steps = (  # the values, then how many lists went as the same and as changes so far
+        (first, 0, 0),
+        (list(first), 1, 0),
+        (second, 1, 1),
+        (list(second), 2, 1),
+        (first, 2, 2),
+        (third, 2, 2),
+        (list(third), 3, 2),
+    )
+    for values, same, changed in steps:
         block = vector._info_block([{"o": v, "f": 1.5} for v in values])
-        _, _, (kind, data) = wire({"x": np.zeros((2, 1))}, [], block)
+        _, _, (kind, data) = wire({"x": np.zeros((8, 1))}, [], block)
         assert kind == "columns" and data["o"][0] == values
-        assert wire.same == same
+        assert (wire.same, wire.changed) == (same, changed)
+
 
 def test_block_of_other_envs_steps_like_sync_vector_env() -> None:
     """Envs under another wrapper are stepped by their ``step`` (the block's generic
