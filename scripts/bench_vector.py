@@ -19,7 +19,7 @@ Wall time (the point is parallelism); the CPU time of the main process and of th
 processes per env-step says where it goes, and env-steps per CPU-second (all processes
 together) what the vector env costs against one env whatever else runs on the machine: two
 workers on two free cores make at most twice that ratio, minus the rounds' waits. Each row
-is timed ``--repeat`` times, interleaved; the best is printed with its ratio to the one-env anchor of the same run, and the load
+is timed ``--repeat`` times, interleaved, each time after ``--warmup`` env steps stepped untimed; the best is printed with its ratio to the one-env anchor of the same run, and the load
 average when the run started and ended.
 """
 
@@ -49,11 +49,16 @@ ENV_ID = "ForkliftPallet-v0"
 Row = tuple[float, float, float]
 
 
-def one_env(scene: str, steps: int) -> Row:
+def one_env(scene: str, steps: int, warmup: int) -> Row:
     env = gym.make(ENV_ID, scene=scene)
     env.action_space.seed(0)
     env.reset(seed=0)
-    actions = [env.action_space.sample() for _ in range(steps)]
+    actions = [env.action_space.sample() for _ in range(warmup + steps)]
+    for a in actions[:warmup]:  # untimed
+        _, _, term, trunc, _ = env.step(a)
+        if term or trunc:
+            env.reset()
+    actions = actions[warmup:]
     cpu0, t0 = time.process_time(), time.perf_counter()
     for a in actions:
         _, _, term, trunc, _ = env.step(a)
@@ -74,14 +79,15 @@ def cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def vector(make: Callable[[], gym.vector.VectorEnv], steps: int) -> Row:
+def vector(make: Callable[[], gym.vector.VectorEnv], steps: int, warmup: int) -> Row:
     """(env-steps/s, parent CPU per env-step in us, workers' CPU per env-step in us)."""
     envs = make()
     envs.action_space.seed(0)
     envs.reset(seed=0)
     n = envs.num_envs
     actions = [envs.action_space.sample() for _ in range(max(1, steps // n))]
-    envs.step(actions[0])  # the workers' first step (imports, first contact query) untimed
+    for _ in range(max(1, warmup // n)):  # untimed: the first steps of every env
+        envs.step(envs.action_space.sample())
     pids = [p.pid for p in getattr(envs, "_procs", getattr(envs, "processes", []))]
     workers0 = sum(cpu_s(p) for p in pids)
     parent0, t0 = time.process_time(), time.perf_counter()
@@ -95,7 +101,7 @@ def vector(make: Callable[[], gym.vector.VectorEnv], steps: int) -> Row:
     return env_steps / elapsed, parent, workers
 
 
-def block_here(scene: str, steps: int, envs: int) -> Row:
+def block_here(scene: str, steps: int, envs: int, warmup: int) -> Row:
     """A worker's block of ``envs`` envs (``forklift_env.vector._Block``) stepped in this
     process: the workers' stepping and batching without messages or waits."""
     from forklift_env.vector import _Block
@@ -105,6 +111,8 @@ def block_here(scene: str, steps: int, envs: int) -> Row:
     space = batch_space(block.envs[0].action_space, envs)
     space.seed(0)
     actions = [space.sample() for _ in range(max(1, steps // envs))]
+    for _ in range(max(1, warmup // envs)):  # untimed, as in ``vector``
+        block.step(space.sample())
     cpu0, t0 = time.process_time(), time.perf_counter()
     for a in actions:
         block.step(a)
@@ -123,6 +131,14 @@ def main() -> None:
     ap.add_argument(
         "--envs", default="8,16,32", help="total envs of the batched rows, comma-separated"
     )
+    ap.add_argument(
+        "--warmup",
+        type=int,
+        default=None,
+        help="env steps of every row stepped untimed before it is timed (default: --steps): "
+        "the first steps of each env (the env checker's, the first contact queries) cost "
+        "more than the rest, and a vector env of many envs would spend its whole run on them",
+    )
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument(
         "--spin-ms",
@@ -139,11 +155,13 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     w = args.workers
+    warmup = args.steps if args.warmup is None else args.warmup
     rows: dict[str, Callable[[], Row]] = {
-        "one env": lambda: one_env(args.scene, args.steps),
+        "one env": lambda: one_env(args.scene, args.steps, warmup),
         f"AsyncVectorEnv, {w} workers": lambda: vector(
             lambda: gym.make_vec(ENV_ID, num_envs=w, vectorization_mode="async", scene=args.scene),
             args.steps,
+            warmup,
         ),
     }
 
@@ -158,6 +176,7 @@ def main() -> None:
                 scene=args.scene,
             ),
             args.steps,
+            warmup,
         )
 
     totals = [int(v) for v in args.envs.split(",")]
@@ -173,7 +192,7 @@ def main() -> None:
                 rows[name] = batched(e, 1e-3 * spin, in_caller)
     largest = max(totals) // w
     rows[f"a worker's block of {largest} envs stepped in this process, no messages"] = lambda: (
-        block_here(args.scene, args.steps, largest)
+        block_here(args.scene, args.steps, largest, warmup)
     )
     print(
         f"# {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
