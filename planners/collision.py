@@ -284,7 +284,9 @@ def pointwise_cspace(
         )
     # FA cells are robot cells: kernels drawn without grasp zones are their occupancy
     robot = kernels.occupancy | kernels.fa if kernels.grasp_zones else kernels.occupancy
-    bits = PointwiseFreeBits(scene.e != 0, robot, kernels.centre, 1 if mode == "pad" else 0)
+    bits = PointwiseFreeBits(
+        scene.e != 0, robot, kernels.centre, 1 if mode == "pad" else 0, kernels.half_turn
+    )
     return _wrap(scene.grid, kernels.thetas_rad, kernels.spreads_m, bits, margins, kernels.radius_m)
 
 

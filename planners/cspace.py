@@ -242,8 +242,11 @@ def check_fits(scene: SceneBitmaps, kernels: RobotKernels, mode: str) -> None:
     nb, nx, ny = scene.e.shape
     K = kernels.size
     occ = kernels.occupancy  # (P, M, nb, K, K): the rows and columns any band uses
-    rows: BoolArray = np.asarray(occ.any(axis=(2, 4)), dtype=bool)  # (P, M, K)
-    cols: BoolArray = np.asarray(occ.any(axis=(2, 3)), dtype=bool)
+    if kernels.half_turn:  # a half turn keeps a slice's spans: the drawn half tells
+        occ = occ[:, : occ.shape[1] // 2]
+    union = np.logical_or.reduce(occ, axis=2)  # (P, M, K, K) (then contiguous reductions)
+    rows: BoolArray = np.asarray(union.any(axis=3), dtype=bool)  # (P, M, K)
+    cols: BoolArray = np.asarray(union.any(axis=2), dtype=bool)
     idx = np.arange(K)
     span_x = np.where(rows, idx, -1).max(axis=2) - np.where(rows, idx, K).min(axis=2) + 1
     span_y = np.where(cols, idx, -1).max(axis=2) - np.where(cols, idx, K).min(axis=2) + 1

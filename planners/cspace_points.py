@@ -74,6 +74,34 @@ def kernel_runs(occupancy: BoolArray) -> tuple[NDArray[np.int32], NDArray[np.int
     return runs, starts
 
 
+def stack_runs(
+    occupancy: BoolArray, half_turn: bool = False
+) -> tuple[NDArray[np.int32], NDArray[np.int64]]:
+    """``kernel_runs`` of a (P, M, nb, K, K) stack flattened to its P * M kernels (kernel
+    p * M + m). With ``half_turn`` (orientation m + M/2 the point reflection of m) the runs
+    of the first half of each spread are found and reflected for the second: run (b, x, y,
+    L) of a kernel is (b, K - 1 - x, K - y - L, L) of its reflection, and those come in the
+    reverse order within a band (the same runs in the same order as ``kernel_runs``)."""
+    occ = np.asarray(occupancy, dtype=bool)
+    P, M, nb, K, _ = occ.shape
+    if not (half_turn and M % 2 == 0 and M > 1):
+        return kernel_runs(occ.reshape(P * M, nb, K, K))
+    half = M // 2
+    parts, counts = [], []
+    for p in range(P):
+        runs, starts = kernel_runs(occ[p, :half])
+        n = np.diff(starts)
+        kernel = np.repeat(np.arange(half, dtype=np.int64), n)
+        back = runs[starts[kernel] + starts[kernel + 1] - 1 - np.arange(runs.shape[0])]
+        back[:, 1] = K - 1 - back[:, 1]
+        back[:, 2] = K - back[:, 2] - back[:, 3]
+        parts += [runs, back[np.argsort(kernel * nb + back[:, 0], kind="stable")]]
+        counts += [n, n]
+    starts = np.zeros(P * M + 1, dtype=np.int64)
+    np.cumsum(np.concatenate(counts), out=starts[1:])
+    return np.concatenate(parts), starts
+
+
 def row_prefix_counts(e: BoolArray, centre: int, outside: int) -> NDArray[np.int32]:
     """(nb, nx + 2c, ny + 2c + 1) int32: obstacle cells of each padded scene row before
     each column; the scene padded by c = ``centre`` on every side with ``outside`` (0 or 1)."""
@@ -157,7 +185,8 @@ class PointwiseFreeBits:
 
     e : (nb, nx, ny) bool obstacles per band; occupancy : (P, M, nb, K, K) bool robot cells,
     the robot origin at cell (centre, centre); outside : 0 (outside the grid is free) or 1
-    (an obstacle). The whole stack (``planners.bitset_cspace.free_bits_by_sets``) is computed
+    (an obstacle); half_turn : orientation m + M/2 is the point reflection of m
+    (``RobotKernels.half_turn``: the runs of half the kernels are found, then reflected). The whole stack (``planners.bitset_cspace.free_bits_by_sets``) is computed
     once ``MATERIALISE_POSES`` poses have been asked, or when ``packed`` is read.
     """
 
@@ -165,6 +194,7 @@ class PointwiseFreeBits:
     occupancy: BoolArray
     centre: int
     outside: int
+    half_turn: bool = False
     asked: int = 0
     dense: DenseFreeBits | None = None
     #: the answers so far (a plan asks many poses again; not pickled): the poses answered as
@@ -178,9 +208,8 @@ class PointwiseFreeBits:
     _lock: threading.Lock = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        P, M, nb, K, _ = self.occupancy.shape
         self.prefix = row_prefix_counts(self.e, self.centre, self.outside)
-        self.runs, self.starts = kernel_runs(self.occupancy.reshape(P * M, nb, K, K))
+        self.runs, self.starts = stack_runs(self.occupancy, self.half_turn)
         self.run_at = run_offsets(self.prefix.shape, self.runs)
         self._lock = threading.Lock()
 

@@ -202,6 +202,10 @@ def reflected_taps(
     return out[order]
 
 
+#: (tap, pose) pairs ``values_at`` gathers at once (its index and value buffers: 8 bytes a
+#: pair each, kept small enough to stay in the cache).
+_VALUE_PAIRS = 1 << 17
+
 #: ``values_at`` sums in double precision (BLAS) while every partial sum stays below this:
 #: integers that large are exact in a double.
 _EXACT_DOUBLE = 2.0**53
@@ -246,12 +250,15 @@ def values_at(
     kernel = np.asarray(kernel, dtype=np.int64)
     bounds = np.flatnonzero(np.diff(kernel)) + 1
     ends = zip(np.r_[0, bounds], np.r_[bounds, kernel.size], strict=True)
-    groups = [(lo, hi) for lo, hi in ends if hi > lo]
-    size = max((starts[kernel[lo] + 1] - starts[kernel[lo]]) * (hi - lo) for lo, hi in groups)
-    where = np.empty(int(size), dtype=np.intp)  # one kernel's (taps, poses), reused
+    groups = []  # (first pose, end, kernel): at most _VALUE_PAIRS (tap, pose) pairs each
+    for lo, hi in ends:
+        s = int(kernel[lo]) if hi > lo else 0
+        step = max(1, _VALUE_PAIRS // max(1, int(starts[s + 1] - starts[s])))
+        groups += [(a, min(hi, a + step), s) for a in range(lo, hi, step)]
+    size = max((starts[s + 1] - starts[s]) * (hi - lo) for lo, hi, s in groups)
+    where = np.empty(int(size), dtype=np.intp)  # one group's (taps, poses), reused
     sums = np.empty(int(size), dtype=dtype)
-    for lo, hi in groups:
-        s = int(kernel[lo])
+    for lo, hi, s in groups:
         t0, t1 = int(starts[s]), int(starts[s + 1])
         base = np.asarray(i[lo:hi], dtype=np.int64) * row_length + np.asarray(j[lo:hi], np.int64)
         at = where[: (t1 - t0) * (hi - lo)].reshape(t1 - t0, hi - lo)
@@ -309,8 +316,9 @@ def _padded_prefix(
     lo, hi = max(c0, c + 1), min(c1, c + ny)
     if hi > lo:
         sums = rows[:, :, lo - c0 : hi - c0]
-        if lo == c + 1:
-            np.cumsum(ae[:, g0:g1, : hi - c - 1], axis=2, out=sums)
+        if lo == c + 1:  # in place (a cumsum into another dtype makes a whole temporary)
+            sums[...] = ae[:, g0:g1, : hi - c - 1]
+            np.cumsum(sums, axis=2, out=sums)
         else:
             sums[...] = np.cumsum(ae[:, g0:g1, : hi - c - 1], axis=2, dtype=dtype)[
                 :, :, lo - c - 1 :
@@ -389,10 +397,10 @@ def _correlation_counts(
     half = M // 2
     base = list(range(half)) if sym else list(range(M))
     if sym:  # θ + π: spectrum exp(-2πi k·2c/L) · conj(spectrum of θ); the scene takes conj(phase)
-        k1 = np.arange(L1)[None, :]
-        k2 = np.arange(L2 // 2 + 1)[:, None]
-        phase = np.exp(2j * np.pi * ((k1 * (2 * c)) % L1 / L1 + (k2 * (2 * c)) % L2 / L2))
-        ph_hats = [(h * phase).astype(cdt) for h in hats]
+        along_1 = np.exp(2j * np.pi * ((np.arange(L1) * (2 * c)) % L1 / L1))
+        along_2 = np.exp(2j * np.pi * ((np.arange(L2 // 2 + 1) * (2 * c)) % L2 / L2))
+        phase = (along_2[:, None] * along_1[None, :]).astype(cdt)  # (L2 // 2 + 1, L1)
+        ph_hats = [h * phase for h in hats]
     # Σ_b K_b · conj(Ŝ_b) is the conjugate of the correlation's spectrum Σ_b conj(K_b) · Ŝ_b:
     # one product per kernel, and its inverse transform is the correlation reflected
     # (value at -q): read at the reflected poses
@@ -440,10 +448,14 @@ def _correlation_counts(
         n = len(kernels)
         for i, (p, b) in enumerate(kernels):
             padded[i, :, :K] = robot[p, m, b]  # columns K.. stay zero
-        half_y = sfft.rfft(padded[:n], axis=-1)  # as spectra_t: the same padded transforms
+        # the kernels' rows x0 .. x1 - 1 hold every robot cell: the others' transforms are 0
+        used = np.flatnonzero(padded[:n, :, :K].any(axis=(0, 2)))
+        x0, x1 = (int(used[0]), int(used[-1]) + 1) if used.size else (0, 0)
+        half_y = sfft.rfft(padded[:n, x0:x1], axis=-1)  # as spectra_t: the same transforms
         spec = spectra[:n]
-        spec[:, :, :K] = np.swapaxes(half_y, -1, -2)
-        spec[:, :, K:] = 0
+        spec[:, :, :x0] = 0
+        spec[:, :, x0:x1] = np.swapaxes(half_y, -1, -2)
+        spec[:, :, x1:] = 0
         spec = sfft.fft(spec, axis=-1, overwrite_x=True)
         for n_s, hat_c in enumerate(conj_hats):
             for b in range(nb):

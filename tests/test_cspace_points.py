@@ -28,6 +28,7 @@ from planners.cspace_points import (
     kernel_runs,
     occupied_at,
     row_prefix_counts,
+    stack_runs,
 )
 from planners.pallet_grasps import forklift_bands
 
@@ -67,6 +68,21 @@ def test_runs_are_the_compiled_runs(block_cells, monkeypatch) -> None:
     for s in range(7):
         a = {tuple(r) for r in mine[starts[s] : starts[s + 1]]}
         assert a == {tuple(r) for r in theirs[starts[s] : starts[s + 1]]}
+
+
+def test_reflected_runs_are_the_runs_of_the_reflected_kernels() -> None:
+    # a stack whose orientation m + M/2 is the point reflection of m: the first half's runs
+    # reflected are the second half's, in kernel_runs' order
+    rng = np.random.default_rng(8)
+    first = rng.random((2, 3, 2, 9, 9)) < 0.5
+    first[0, 1] = False  # a kernel without runs
+    first[1, 2, :, :, 0] = first[1, 2, :, :, -1] = True  # runs at both ends of the rows
+    occ = np.concatenate([first, first[:, :, :, ::-1, ::-1]], axis=1)
+    want = kernel_runs(occ.reshape(12, 2, 9, 9))
+    for a, b in zip(stack_runs(occ, half_turn=True), want, strict=True):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(stack_runs(occ), want, strict=True):
+        np.testing.assert_array_equal(a, b)
 
 
 @pytest.mark.parametrize("limit_stacks", [3, 1.02])
