@@ -118,7 +118,7 @@ def row_taps(
             pad[..., 1:-1] = mask[s0:s1]
             np.not_equal(pad[..., 1:], pad[..., :-1], out=one)
             any_change |= one
-        s, b, x, y = np.nonzero(any_change)
+        s, b, x, y = _nonzero(any_change)
         s += s0
         coef = _weights_in_rows(occ, fa_b, v_grasp, masks, s, b, x, y - 1)
         coef -= _weights_in_rows(occ, fa_b, v_grasp, masks, s, b, x, y)
@@ -128,6 +128,12 @@ def row_taps(
     starts = np.zeros(S + 1, dtype=np.int64)
     np.cumsum(counts, out=starts[1:])
     return np.concatenate(parts), starts
+
+
+def _nonzero(mask: BoolArray) -> tuple[NDArray[np.intp], ...]:
+    """``np.nonzero`` of a multi-dimensional mask (the same arrays, C order) by the flat
+    indices: numpy's own walks the cells one multi-index at a time, some ten times slower."""
+    return np.unravel_index(np.flatnonzero(mask), mask.shape)
 
 
 def _weights_in_rows(
@@ -618,7 +624,7 @@ def boundary_by_fft(
                 touch |= occupied[:, :, dx : dx + wx, dy : dy + wy]
     else:
         touch = hit[1][:, :, 1:-1, 1:-1]
-    pp, mm, ii, jj = np.nonzero(free & touch)
+    pp, mm, ii, jj = _nonzero(free & touch)
     ii = ii + r0
     jj = jj + c0
     kernel = pp * M + mm

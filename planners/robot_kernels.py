@@ -559,7 +559,8 @@ def _draw_new(items: list[_Job], th_draw: FloatArray, kgrid: Grid, nb: int) -> l
         out = []
         for n in range(len(batch)):
             part = slice(n * mdraw, (n + 1) * mdraw)
-            m, col = np.nonzero(count[part])  # in orientation, column order
+            # in orientation, column order (np.nonzero of a 2-D array, by its flat indices)
+            m, col = np.divmod(np.flatnonzero(count[part]), count.shape[1])
             runs = count[part][m, col]
             head = m * stride_m + (first[part][m, 0] + col) * size + start[part][m, col]
             along = np.arange(int(runs.sum())) - np.repeat(np.cumsum(runs) - runs, runs)
