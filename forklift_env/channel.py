@@ -125,6 +125,9 @@ class Channel:
         self._in_ready = end.in_ready
         #: the messages read so far (the sequence number of the last)
         self._read = 0
+        #: (sequence number, bytes) of a message read from the pipe but not yet counted
+        #: as read (its reading was interrupted): the next recv takes it from here
+        self._stash: tuple[int, bytes] | None = None
 
     def send(self, message: Any, arrays: Sequence[np.ndarray] = ()) -> None:
         """Hand ``message`` (any picklable value) to the other process, with ``arrays``
@@ -187,8 +190,11 @@ class Channel:
         woken = self._arrived() or self._wait()
         n = int(self._in_head[1])
         if n == _IN_PIPE:
-            with _sigint_held():
-                payload = np.frombuffer(self.pipe.recv_bytes(), dtype=np.uint8)
+            stash = self._stash
+            if stash is None or stash[0] != self._read + 1:
+                with _sigint_held():  # kept until the message counts as read
+                    stash = self._stash = (self._read + 1, self.pipe.recv_bytes())
+            payload = np.frombuffer(stash[1], dtype=np.uint8)
         else:
             payload = self._in[:n]
         size = int(payload[:_LENGTH].view(np.int64)[0])
@@ -201,6 +207,7 @@ class Channel:
         if take is not None:
             message = take(message)
         self._read += 1  # read: the next recv waits for the next message
+        self._stash = None
         if not woken:  # one wake-up per message, so that a sleeper is woken by its own
             self._in_ready.acquire(False)
         return message, arrays

@@ -170,7 +170,7 @@ def _take_tree(tree: Any, arrays: _Arrays) -> Any:
         return {key: _take_tree(value, arrays) for key, value in tree.items()}
     if isinstance(tree, tuple):
         return tuple(_take_tree(value, arrays) for value in tree)
-    if isinstance(tree, np.ndarray) and tree.dtype != object:
+    if isinstance(tree, np.ndarray) and not tree.dtype.hasobject:
         return arrays.take(tree)
     return ("object", tree)
 
@@ -198,32 +198,57 @@ def _put_tree(tree: Any, arrays: list[np.ndarray]) -> Any:
 Reply = tuple[Any, list[np.ndarray]]
 
 
+#: Types whose values cannot change in place (nor can a tuple of them).
+_IMMUTABLE = frozenset({type(None), bool, int, float, complex, str, bytes})
+
+
+def _immutable(value: Any) -> bool:
+    """Whether ``value`` cannot change in place (so that the same object is the same
+    value): None, a number, a string, or a tuple of those."""
+    if type(value) in _IMMUTABLE or isinstance(value, np.number | np.bool_):
+        return True
+    return type(value) is tuple and all(
+        type(x) in _IMMUTABLE or isinstance(x, np.number | np.bool_) for x in value
+    )
+
+
 class ListMemo:
     """A worker's last list of objects per info key, so that a reply sends only the places
     whose objects are not the very ones of its last list for that key (the infos' tuples
-    of envs in runs of free steps do not change, lists of None neither); the parent keeps
-    the lists it got (``resolved``)."""
+    of envs in runs of free steps do not change, lists of None neither) or may have
+    changed in place (any object but None, numbers, strings and tuples of them: always
+    sent); the parent keeps the lists it got (``resolved``)."""
 
     def __init__(self) -> None:
         self.lists: dict[str, list[Any]] = {}
+        #: per key, the places of its last list whose objects may change in place
+        self.mutable: dict[str, list[int]] = {}
 
-    def place(self, key: str, values: list[Any]) -> tuple[Any, ...]:
+    def place(self, key: str, values: list[Any]) -> tuple[tuple[Any, ...], list[int] | None]:
         """The place of a list column in a reply: ``("same",)``, ``("changed", places,
-        their values)`` or ``("list", values)`` (``commit`` then remembers the lists of
-        the reply, once it is made)."""
+        their values)`` or ``("list", values)``, and the places sent (None: all). ``commit``
+        then remembers the lists of the reply, once it is made."""
         last = self.lists.get(key)
         if last is None or len(last) != len(values):
-            return ("list", values)
+            return ("list", values), None
         changed = [i for i, same in enumerate(map(operator.is_, last, values)) if not same]
+        mutable = self.mutable[key]
+        if mutable:
+            changed = sorted(set(changed).union(mutable))
         if not changed:
-            return ("same",)
+            return ("same",), []
         if 4 * len(changed) > len(values):
-            return ("list", values)
-        return ("changed", changed, [values[i] for i in changed])
+            return ("list", values), None
+        return ("changed", changed, [values[i] for i in changed]), changed
 
-    def commit(self, lists: dict[str, list[Any]]) -> None:
-        """Remember the lists (by key) of a reply that is made."""
-        self.lists.update(lists)
+    def commit(self, lists: dict[str, tuple[list[Any], list[int] | None]]) -> None:
+        """Remember the lists of a reply that is made: by key, the list and the places
+        ``place`` sent of it."""
+        for key, (values, sent) in lists.items():
+            # the places not sent hold the objects of the last list, none of them mutable
+            places = range(len(values)) if sent is None else sent
+            self.mutable[key] = [i for i in places if not _immutable(values[i])]
+            self.lists[key] = values
 
     def resolved(self, meta: Any) -> Any:
         """A reply's description (a worker's, as its ``place`` made it) with every list in
@@ -261,9 +286,14 @@ def _pack_reply(
     obs_layout = _take_tree(obs, arrays)
     flag_places = [arrays.take(f) for f in flags]
     kind, data = info
-    if kind == "columns":
+    if kind == "columns":  # numeric arrays beside the message, others in it
         data = {
-            key: (("array", arrays.take(col)) if isinstance(col, np.ndarray) else col, at)
+            key: (
+                ("array", arrays.take(col))
+                if isinstance(col, np.ndarray) and not col.dtype.hasobject
+                else col,
+                at,
+            )
             for key, (col, at) in data.items()
         }
     return ("parts", obs_layout, flag_places, (kind, data)), arrays.arrays
@@ -282,14 +312,18 @@ def _fields_reply(
         return None
     arrays += flags
     columns: list[tuple[str, Any]] = []
-    lists: dict[str, list[Any]] = {}
+    lists: dict[str, tuple[list[Any], list[int] | None]] = {}
     for key, (column, _) in data.items():
         if isinstance(column, np.ndarray) and not column.dtype.hasobject:
             columns.append((key, len(arrays)))
             arrays.append(column)
         elif isinstance(column, list):
-            columns.append((key, ("list", column) if memo is None else memo.place(key, column)))
-            lists[key] = column
+            if memo is None:
+                columns.append((key, ("list", column)))
+            else:
+                place, sent = memo.place(key, column)
+                columns.append((key, place))
+                lists[key] = (column, sent)
         else:
             return None
     if memo is not None:
@@ -705,7 +739,12 @@ def _worker(
                     raise ValueError(f"unknown command {command!r}")
             except Exception as exc:  # sent to the parent, which raises it
                 reply = _WorkerError.of(exc), []
-            conn.send(*reply)
+            try:
+                conn.send(*reply)
+            except (EOFError, OSError):
+                raise
+            except Exception as exc:  # a reply that cannot be sent (pickled): raised there
+                conn.send(_WorkerError.of(exc))
     except EOFError:  # the parent is gone
         return
     finally:

@@ -158,3 +158,16 @@ def test_a_take_that_is_interrupted_leaves_the_message_unread() -> None:
     assert taken == [{"n": 1}] and message == ("taken", {"n": 1})
     np.testing.assert_array_equal(arrays[0], np.arange(3))
     assert not b.poll(0.0)  # read once
+    # the same through the pipe (a message larger than the buffer): its bytes, already
+    # taken from the pipe, are kept until the message counts as read
+    a.send("large", [np.arange(1000)])
+    with pytest.raises(KeyboardInterrupt):
+        b.recv_arrays(interrupted)
+    done = threading.Event()
+    got: list[Any] = []
+    reader = threading.Thread(target=lambda: (got.append(b.recv_arrays()), done.set()))
+    reader.daemon = True
+    reader.start()
+    assert done.wait(10.0), "the interrupted message was lost from the pipe"
+    assert got[0][0] == "large"
+    np.testing.assert_array_equal(got[0][1][0], np.arange(1000))

@@ -73,6 +73,15 @@ def actions(steps: int, n: int) -> np.ndarray:
     return out
 
 
+def _copies(tree: Any) -> Any:
+    """A deep copy of a step's answer (tuples, dicts and arrays)."""
+    if isinstance(tree, dict):
+        return {key: _copies(value) for key, value in tree.items()}
+    if isinstance(tree, tuple):
+        return tuple(_copies(value) for value in tree)
+    return np.array(tree, copy=True)
+
+
 def _closed(env: gym.Env[Any, Any]) -> bool:
     """Whether a ``ForkliftPalletEnv`` (under its wrappers) has released its world."""
     return cast(Any, env.unwrapped)._world is None
@@ -105,10 +114,16 @@ def test_batched_equals_sync_vector_env(spin_s: float, in_caller: bool, workers:
         for x, y in zip(batched.reset(seed=7), sync.reset(seed=7), strict=True):
             assert_same(x, y)
         ended = np.zeros(3, dtype=np.int64)
+        last: Any = None
         for action in actions(70, 3):
             out = batched.step(action)
-            for x, y in zip(out, sync.step(action), strict=True):
+            expected = sync.step(action)
+            for x, y in zip(out, expected, strict=True):
                 assert_same(x, y)
+            if last is not None:  # fresh arrays every step: the last step's are unchanged
+                for x, y in zip(last[0], last[1], strict=True):
+                    assert_same(x, y)
+            last = out, _copies(out)
             ended += out[2] + 2 * out[3]
         assert ended[0] >= 2 and ended[1] >= 1 and ended[2] >= 4  # collisions, time limits
     finally:
@@ -226,6 +241,20 @@ def test_lists_of_the_same_objects_are_sent_once() -> None:
         _, _, (kind, data) = wire({"x": np.zeros((8, 1))}, [], block)
         assert kind == "columns" and data["o"][0] == values
         assert (wire.same, wire.changed) == (same, changed)
+    # an object that changes in place is sent every time, not as "the same"
+    history = [1]
+    for _ in range(3):
+        block = vector._info_block([{"o": history, "f": 1.5}, {"o": None, "f": 2.5}])
+        _, _, (_, data) = wire({"x": np.zeros((2, 1))}, [], block)
+        assert data["o"][0] == [history, None]
+        history.append(len(history) + 1)
+    # arrays of objects stay in the description (not beside it, as raw bytes)
+    tags = [np.array(["a", None], dtype=object), np.array([None, (1, 2)], dtype=object)]
+    block = vector._info_block([{"tags": t} for t in tags])
+    _, _, (_, data) = wire({"x": np.zeros((2, 1))}, [], block)
+    assert data["tags"][0].dtype == object and data["tags"][0].tolist() == [
+        t.tolist() for t in tags
+    ]
 
 
 def test_block_of_other_envs_steps_like_sync_vector_env() -> None:
