@@ -165,7 +165,12 @@ def test_a_take_that_is_interrupted_leaves_the_message_unread() -> None:
         b.recv_arrays(interrupted)
     done = threading.Event()
     got: list[Any] = []
-    reader = threading.Thread(target=lambda: (got.append(b.recv_arrays()), done.set()))
+
+    def read() -> None:
+        got.append(b.recv_arrays())
+        done.set()
+
+    reader = threading.Thread(target=read)
     reader.daemon = True
     reader.start()
     assert done.wait(10.0), "the interrupted message was lost from the pipe"
