@@ -199,10 +199,11 @@ class Channel:
             payload = self._in[:n]
         size = int(payload[:_LENGTH].view(np.int64)[0])
         message, layout = pickle.loads(payload[_LENGTH : _LENGTH + size].tobytes())
-        places = _places(size, [_nbytes(dtype, shape) for dtype, shape in layout])
+        nbytes = [_nbytes(dtype, shape) for dtype, shape in layout]
+        places = _places(size, nbytes)
         arrays = [
-            payload[start : start + _nbytes(dtype, shape)].view(dtype).reshape(shape)
-            for (dtype, shape), start in zip(layout, places, strict=False)
+            payload[start : start + count].view(dtype).reshape(shape)
+            for (dtype, shape), start, count in zip(layout, places, nbytes, strict=False)
         ]
         if take is not None:
             message = take(message)
