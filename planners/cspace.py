@@ -44,6 +44,8 @@ import scipy.fft as sfft
 from numpy.typing import NDArray
 from scipy import ndimage
 
+from planners.fft_boundary import TapsAce, boundary_by_fft
+from planners.fft_boundary import work_bytes as taps_work_bytes
 from planners.raster import BoolArray, Grid, IntArray, RobotKernels, SceneBitmaps
 
 MODES = ("border", "pad", "valid")
@@ -61,17 +63,35 @@ class _Inexact(Exception):
 class GraspBoundary:
     """The grasp boundary ``CE = 0 ∧ ACE > 0`` as sparse cells (thesis eq. 4.22).
 
-    p, m, i, j : (n,) int32 spread, orientation and cell indices; ace : (n,) int64 values.
+    p, m, i, j : (n,) int32 spread, orientation and cell indices; values : (n,) int64 ACE
+    values, or a ``fft_boundary.TapsAce`` that computes them when first asked. ``ace`` is
+    the (n,) int64 values either way; ``top`` the cells a relative threshold keeps.
     """
 
     p: NDArray[np.int32]
     m: NDArray[np.int32]
     i: NDArray[np.int32]
     j: NDArray[np.int32]
-    ace: IntArray
+    values: IntArray | TapsAce
+
+    @property
+    def ace(self) -> IntArray:
+        """(n,) int64 ACE of every cell."""
+        v = self.values
+        return v.all() if isinstance(v, TapsAce) else v
 
     def __len__(self) -> int:
-        return int(self.ace.size)
+        return int(self.p.size)
+
+    def top(self, relative: float) -> tuple[NDArray[np.intp], IntArray]:
+        """Cells (ascending indices into the boundary) and their ACE: at least every cell
+        whose ACE is ``>= max(1, ceil(relative · max ACE))`` and a cell of the maximum (all
+        cells when the values are known), so the maximum and the cells above a threshold
+        read from them are those of ``ace``."""
+        v = self.values
+        if isinstance(v, TapsAce):
+            return v.top(relative)
+        return np.arange(v.size), v
 
     def slice_values(self, p: int, m: int, shape: tuple[int, int]) -> IntArray:
         """(nx, ny) int64 ACE on the boundary of slice (p, m), 0 elsewhere."""
@@ -334,13 +354,11 @@ def _taps_cspace(
     """Free stack and grasp boundary by one 0/1 FFT correlation and integer taps
     (``fft_boundary.boundary_by_fft``); with ``bounded``, None when the boundary is too
     large for the taps to beat the weighted FFT (``TAPS_PAIRS_PER_CELL``)."""
-    from planners.fft_boundary import boundary_by_fft, work_bytes
-
     nb, nx, ny = scene.e.shape
     c = kernels.centre
     window = (c, nx - c, c, ny - c) if mode == "valid" else (0, nx, 0, ny)
     P, M = kernels.occupancy.shape[:2]
-    need = stack_bytes(kernels, scene.grid, False) + work_bytes(
+    need = stack_bytes(kernels, scene.grid, False) + taps_work_bytes(
         nb, (nx, ny), window, c, P, M, workers
     )
     if need > max_bytes:
@@ -363,6 +381,7 @@ def _taps_cspace(
         workers=workers,
         max_pairs=TAPS_PAIRS_PER_CELL * P * M * L1 * L2 if bounded else None,
         half_turn=kernels.half_turn,
+        lazy_ace=True,
     )
     if out is None:
         return None

@@ -30,6 +30,7 @@ from __future__ import annotations
 import math
 import threading
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -43,11 +44,9 @@ _EPS = {np.float32: 2.0**-24, np.float64: 2.0**-53}
 _COMPLEX: dict[Any, Any] = {np.float32: np.complex64, np.float64: np.complex128}
 
 
-def touch_within_dilation(e: BoolArray, ae: NDArray[np.integer], outside: int) -> bool:
-    """True when every cell with AE* > 0 is an obstacle of its band or next to one (8
-    neighbours; outside the grid is ``outside``), as ``rasterise_scene`` makes AE*.
-
-    e : (nb, nx, ny) bool obstacles; ae : (nb, nx, ny) AE*; outside : 0 or 1."""
+def dilated(e: BoolArray, outside: int) -> BoolArray:
+    """(nb, nx, ny) bool: the obstacles of each band and their 8 neighbours (outside the
+    grid is ``outside``). e : (nb, nx, ny) bool obstacles; outside : 0 or 1."""
     nb, nx, ny = e.shape
     grown = np.full((nb, nx + 2, ny + 2), bool(outside))
     grown[:, 1:-1, 1:-1] = e
@@ -55,7 +54,15 @@ def touch_within_dilation(e: BoolArray, ae: NDArray[np.integer], outside: int) -
     for dx in range(3):
         for dy in range(3):
             near |= grown[:, dx : dx + nx, dy : dy + ny]
-    return not bool(((ae > 0) & ~near).any())
+    return near
+
+
+def touch_within_dilation(e: BoolArray, ae: NDArray[np.integer], outside: int) -> bool:
+    """True when every cell with AE* > 0 is an obstacle of its band or next to one (8
+    neighbours; outside the grid is ``outside``), as ``rasterise_scene`` makes AE*.
+
+    e : (nb, nx, ny) bool obstacles; ae : (nb, nx, ny) AE*; outside : 0 or 1."""
+    return not bool(((ae > 0) & ~dilated(e, outside)).any())
 
 
 def kernel_weights(
@@ -84,6 +91,7 @@ def row_taps(
     fa: BoolArray,
     v_grasp: int,
     levels: tuple[tuple[int, BoolArray], ...] = (),
+    less_robot: bool = False,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """The weighted kernels A* as taps on row prefix sums (summation by parts along y).
 
@@ -99,6 +107,10 @@ def row_taps(
     The weight changes only where one of the masks (robot, FA, a level) does: those
     places, found a block of kernels at a time with one comparison per cell and mask, are
     weighed (``kernel_weights`` on the cells either side) and kept where the weight changes.
+
+    less_robot : the taps of A* less the 0/1 robot (``occupancy | fa | masks``): the weight
+    above 1, ``max(V_A, V) - 1`` on FA and ``V - 1`` on a level's other cells, 0 elsewhere
+    (it changes only where FA or a level's mask does: only those masks are compared).
     """
     occ = np.asarray(occupancy, dtype=bool)
     S, nb, K, _ = occ.shape
@@ -114,14 +126,14 @@ def row_taps(
         s1 = min(S, s0 + _TAP_BLOCK)
         pad, any_change, one = padded[: s1 - s0], changed[: s1 - s0], change[: s1 - s0]
         any_change[...] = False
-        for mask in [occ, fa_b] + [m for _, m in masks]:
+        for mask in ([] if less_robot else [occ]) + [fa_b] + [m for _, m in masks]:
             pad[..., 1:-1] = mask[s0:s1]
             np.not_equal(pad[..., 1:], pad[..., :-1], out=one)
             any_change |= one
         s, b, x, y = _nonzero(any_change)
         s += s0
-        coef = _weights_in_rows(occ, fa_b, v_grasp, masks, s, b, x, y - 1)
-        coef -= _weights_in_rows(occ, fa_b, v_grasp, masks, s, b, x, y)
+        coef = _weights_in_rows(occ, fa_b, v_grasp, masks, s, b, x, y - 1, less_robot)
+        coef -= _weights_in_rows(occ, fa_b, v_grasp, masks, s, b, x, y, less_robot)
         keep = coef != 0
         parts.append(np.stack([b[keep], x[keep], y[keep], coef[keep]], axis=1).astype(np.int64))
         counts[s0:s1] = np.bincount(s[keep] - s0, minlength=s1 - s0)
@@ -145,12 +157,19 @@ def _weights_in_rows(
     b: NDArray[np.intp],
     x: NDArray[np.intp],
     y: NDArray[np.intp],
+    less_robot: bool = False,
 ) -> NDArray[np.int64]:
-    """(n,) int64 A* (``kernel_weights``) of kernels s, bands b at cells (x, y); 0 for a
-    column y outside the kernel."""
+    """(n,) int64 A* (``kernel_weights``) of kernels s, bands b at cells (x, y), less 1 on a
+    robot cell with ``less_robot``; 0 for a column y outside the kernel."""
     K = occ.shape[-1]
     at = (s, b, x, np.clip(y, 0, K - 1))
-    w = kernel_weights(occ[at], fa[at], v_grasp, tuple((v, m[at]) for v, m in levels))
+    lv = tuple((v, m[at]) for v, m in levels)
+    w = kernel_weights(occ[at], fa[at], v_grasp, lv)
+    if less_robot:
+        robot = occ[at] | fa[at]
+        for _, m in lv:
+            robot |= m
+        w -= robot
     return np.where((y >= 0) & (y < K), w, 0)
 
 
@@ -160,6 +179,7 @@ def _kernel_taps(
     v_grasp: int,
     levels: tuple[tuple[int, BoolArray], ...],
     half_turn: bool,
+    less_robot: bool = False,
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
     """``row_taps`` of the (P, M, nb, K, K) stacks flattened to P * M kernels (kernel
     p * M + m); with ``half_turn`` (orientation m + M/2 the point reflection of m in every
@@ -171,12 +191,13 @@ def _kernel_taps(
             fa.reshape(P * M, nb, K, K),
             v_grasp,
             tuple((v, np.asarray(mask, bool).reshape(P * M, nb, K, K)) for v, mask in levels),
+            less_robot,
         )
     half = M // 2
     parts, counts = [], []
     for p in range(P):
         lv = tuple((v, np.asarray(mask, bool).reshape(occ.shape)[p, :half]) for v, mask in levels)
-        taps, starts = row_taps(occ[p, :half], fa[p, :half], v_grasp, lv)
+        taps, starts = row_taps(occ[p, :half], fa[p, :half], v_grasp, lv, less_robot)
         parts += [taps, reflected_taps(taps, starts, K, nb)]
         counts += [np.diff(starts)] * 2
     starts = np.zeros(P * M + 1, dtype=np.int64)
@@ -545,7 +566,10 @@ def boundary_by_fft(
     precision: Any = None,
     max_pairs: float | None = None,
     half_turn: bool = False,
-) -> tuple[NDArray[np.uint8], tuple[NDArray[np.int32], ...], NDArray[np.int64], str] | None:
+    lazy_ace: bool = False,
+) -> (
+    tuple[NDArray[np.uint8], tuple[NDArray[np.int32], ...], NDArray[np.int64] | TapsAce, str] | None
+):
     """The free stack and the grasp boundary ``CE = 0 ∧ ACE > 0`` with ACE, exactly.
 
     e : (nb, nx, ny) bool obstacles; ae : (nb, nx, ny) non-negative integer AE*; outside the
@@ -559,8 +583,13 @@ def boundary_by_fft(
     level's mask hold there the point reflection of orientation m (``RobotKernels.
     half_turn``): the taps of the second half are then the reflected ones of the first,
     and the symmetry is not tested again.
+    lazy_ace : when every kernel of the window lies inside the grid and AE* > 0 is exactly
+    the obstacles and their 8 neighbours (``rasterise_scene``'s AE*), every free pose next
+    to an occupied one has ACE > 0: the boundary is known without its values, which are
+    returned as a ``TapsAce`` (computed when asked; ``TapsAce.top`` evaluates only the cells
+    that can reach a relative threshold). Otherwise (and by default) the values.
     Returns the packed free stack (P, M, nx, ceil(ny / 8)) uint8, the boundary's (p, m, i,
-    j) int32 arrays in (p, m, i, j) order and its ACE (n,) int64 — as
+    j) int32 arrays in (p, m, i, j) order and its ACE (n,) int64 (or a ``TapsAce``) — as
     ``bitset_cspace.boundary_by_sets`` — and the name of the floating type used.
     """
     occ = np.asarray(occupancy, dtype=bool)
@@ -581,7 +610,15 @@ def boundary_by_fft(
     for _, mask in levels:
         robot |= np.asarray(mask, dtype=bool).reshape(robot.shape)
     e_b = np.asarray(e, dtype=bool)
-    near_test = touch_within_dilation(e_b, ae, 0)
+    near = dilated(e_b, 0)
+    positive = ae > 0
+    near_test = not bool((positive & ~near).any())  # touch_within_dilation(e_b, ae, 0)
+    lazy = (
+        lazy_ace
+        and near_test
+        and (r0 >= c and r1 <= nx - c and c0 >= c and c1 <= ny - c)  # kernels inside
+        and bool(np.array_equal(positive, near))
+    )
     # poses one cell around the window (their kernels' cells: no wrap onto the grid)
     rows = np.arange(r0 - 1, r1 + 1)
     cols = np.arange(c0 - 1, c1 + 1)
@@ -589,8 +626,9 @@ def boundary_by_fft(
         _fast_len(max(K, nx - r0 + 1 + c, r1 + c + 1)),
         _fast_len(max(K, ny - c0 + 1 + c, c1 + c + 1)),
     )
-    scenes = [e_b] if near_test else [e_b, ae > 0]
-    bound = float(robot.sum(axis=(2, 3, 4)).max())
+    scenes = [e_b] if near_test else [e_b, positive]
+    robot_cells = robot.sum(axis=(2, 3, 4)).reshape(P * M)
+    bound = float(robot_cells.max())
     first = _choose_dtype(bound) if precision is None else precision
     dts = [first] if first is np.float64 or precision is not None else [first, np.float64]
     hit: list[BoolArray] | None = None
@@ -628,6 +666,17 @@ def boundary_by_fft(
     ii = ii + r0
     jj = jj + c0
     kernel = pp * M + mm
+    full = np.zeros((P, M, nx, ny), dtype=bool)
+    full[:, :, r0:r1, c0:c1] = free
+    free_bits = np.packbits(full, axis=-1)
+    if lazy:  # the boundary is the free poses touching: its values when asked
+        ace = TapsAce(
+            ae, occ, fa_b, int(v_grasp), levels, c, half_turn, robot, robot_cells, kernel, ii, jj
+        )
+        if max_pairs is not None and ace.pairs() > max_pairs:
+            return None
+        parts = tuple(a.astype(np.int32) for a in (pp, mm, ii, jj))
+        return free_bits, parts, ace, np.dtype(dt).name
     taps, starts = _kernel_taps(occ, fa_b, v_grasp, levels, half_turn)
     if max_pairs is not None:
         per_kernel = np.bincount(kernel, minlength=P * M).astype(np.float64)
@@ -635,8 +684,153 @@ def boundary_by_fft(
             return None
     vals = values_at(ae, taps, starts, kernel, ii, jj, c)
     keep = vals > 0  # the neighbours' test is wider than ACE > 0
-    full = np.zeros((P, M, nx, ny), dtype=bool)
-    full[:, :, r0:r1, c0:c1] = free
-    free_bits = np.packbits(full, axis=-1)
     parts = tuple(a[keep].astype(np.int32) for a in (pp, mm, ii, jj))
     return free_bits, parts, vals[keep], np.dtype(dt).name
+
+
+@dataclass(eq=False)
+class TapsAce:
+    """The exact ACE of grasp-boundary cells, computed when asked (``boundary_by_fft``
+    with ``lazy_ace``).
+
+    The weights split as A* = R + W: R the 0/1 robot (``occupancy | fa | masks``), W >= 0 the
+    weight above it (on FA and the levels' cells). So ACE = Σ R·AE* + Σ W·AE*, both sums
+    non-negative. The second, the "extra" part, has few taps (FA is thin): ``top`` computes
+    it at every cell. The first is at most ``Σ_b max(AE*_b) · n_b``, n_b the robot cells of
+    band b with a non-robot cell among their 8 neighbours (outside the kernel counts as
+    non-robot): at a free pose, a robot cell on a cell with AE* > 0 lies on an obstacle's
+    neighbour (AE* > 0 only there, and not on the obstacle: the pose is free), and were all
+    its 8 neighbours robot cells, one of them would lie on that obstacle. So a cell's ACE is
+    between its extra part and that plus its kernel's bound, and ``top`` evaluates exactly
+    only the cells whose bound can reach the threshold.
+
+    ae : (nb, nx, ny) AE*; occupancy, fa, v_grasp, levels, centre, half_turn : as
+    ``boundary_by_fft``; robot : (P, M, nb, K, K) bool, R; robot_cells : (P * M,) its cells
+    per kernel (all bands); kernel, i, j : (n,) each cell's kernel index p * M + m
+    (ascending) and grid cell.
+    """
+
+    ae: NDArray[np.integer]
+    occupancy: BoolArray
+    fa: BoolArray
+    v_grasp: int
+    levels: tuple[tuple[int, BoolArray], ...]
+    centre: int
+    half_turn: bool
+    robot: BoolArray
+    robot_cells: NDArray[np.integer]
+    kernel: NDArray[np.integer]
+    i: NDArray[np.integer]
+    j: NDArray[np.integer]
+    _extra_taps: tuple[NDArray[np.int64], NDArray[np.int64]] | None = field(
+        default=None, repr=False
+    )
+    _extra: NDArray[np.int64] | None = field(default=None, repr=False)
+    _all: NDArray[np.int64] | None = field(default=None, repr=False)
+
+    def all(self) -> NDArray[np.int64]:
+        """(n,) int64 ACE of every cell (``values_at`` with the kernels' taps)."""
+        if self._all is None:
+            taps, starts = _kernel_taps(
+                self.occupancy, self.fa, self.v_grasp, self.levels, self.half_turn
+            )
+            self._all = values_at(self.ae, taps, starts, self.kernel, self.i, self.j, self.centre)
+        return self._all
+
+    def extra_taps(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """``row_taps`` (less_robot) of W for every kernel."""
+        if self._extra_taps is None:
+            self._extra_taps = _kernel_taps(
+                self.occupancy, self.fa, self.v_grasp, self.levels, self.half_turn, True
+            )
+        return self._extra_taps
+
+    def pairs(self) -> float:
+        """(tap, pose) pairs the extra part reads (the cost of ``top``)."""
+        starts = self.extra_taps()[1]
+        per_kernel = np.bincount(self.kernel, minlength=starts.size - 1).astype(np.float64)
+        return float(per_kernel @ np.diff(starts).astype(np.float64))
+
+    def extra(self) -> NDArray[np.int64]:
+        """(n,) int64 Σ W·AE* of every cell (a lower bound of ACE)."""
+        if self._extra is None:
+            taps, starts = self.extra_taps()
+            self._extra = values_at(self.ae, taps, starts, self.kernel, self.i, self.j, self.centre)
+        return self._extra
+
+    def robot_bounds(self, kernels: NDArray[np.intp] | None = None) -> NDArray[np.int64]:
+        """(P * M,) int64 per kernel an upper bound of Σ R·AE* at any free pose (see the
+        class): ``Σ_b max(AE*_b) · n_b`` for the ``kernels`` given (default all), the
+        looser ``max(AE*) · |R|`` (every robot cell, ``robot_cells``) for the others."""
+        P, M, nb, K, _ = self.robot.shape
+        top = self.ae.reshape(nb, -1).max(axis=1, initial=0).astype(np.int64)
+        bounds: NDArray[np.int64] = self.robot_cells.astype(np.int64) * int(top.max(initial=0))
+        if kernels is None:
+            kernels = np.arange(P * M)
+        if kernels.size:
+            stack = self.robot.reshape(P * M, nb, K, K)[kernels]
+            edge = edge_cell_counts(stack.reshape(-1, K, K)).reshape(-1, nb)
+            bounds[kernels] = (edge * top).sum(axis=1)
+        return bounds
+
+    def top(self, relative: float) -> tuple[NDArray[np.intp], NDArray[np.int64]]:
+        """Cells (ascending indices) with their exact ACE: every cell whose ACE is at least
+        ``max(1, ceil(relative · max ACE))`` and a cell of the maximum, and perhaps others
+        (every cell once ``all`` was computed).
+
+        ACE >= its extra part (``extra``); the maximum >= the largest extra part, so a cell
+        kept has ACE >= ``max(1, ceil(relative · that))`` or is a maximum: the cells whose
+        extra part plus their kernel's bound (``robot_bounds``: the looser one first, the
+        tighter one for the kernels that pass it) reaches that, or the largest extra part
+        for ``relative > 1``, are evaluated exactly."""
+        if self._all is not None or self.kernel.size == 0:
+            return np.arange(self.kernel.size), self.all()
+        low = self.extra()
+        low_max = int(low.max())
+        need = min(max(1, int(math.ceil(relative * low_max))), low_max)
+        none = np.zeros(0, dtype=np.intp)
+        near = np.flatnonzero(low + self.robot_bounds(none)[self.kernel] >= need)
+        tight = self.robot_bounds(np.unique(self.kernel[near]))
+        at = near[low[near] + tight[self.kernel[near]] >= need]
+        return at, self.values(at)
+
+    def values(self, at: NDArray[np.intp]) -> NDArray[np.int64]:
+        """(len(at),) int64 exact ACE of the cells ``at`` (ascending indices), with the taps
+        of their kernels only."""
+        if self._all is not None:
+            return self._all[at]
+        kernel = np.asarray(self.kernel)[at]
+        used = np.unique(kernel)
+        P, M, nb, K, _ = self.occupancy.shape
+        flat = (P * M, nb, K, K)
+        occ, fa = self.occupancy.reshape(flat)[used], self.fa.reshape(flat)[used]
+        lv = tuple((v, np.asarray(m, bool).reshape(flat)[used]) for v, m in self.levels)
+        taps, starts = row_taps(occ, fa, self.v_grasp, lv)
+        return values_at(
+            self.ae,
+            taps,
+            starts,
+            np.searchsorted(used, kernel),
+            np.asarray(self.i)[at],
+            np.asarray(self.j)[at],
+            self.centre,
+        )
+
+
+def edge_cell_counts(masks: BoolArray) -> NDArray[np.int64]:
+    """(S,) int64: per (K, W) mask of the (S, K, W) stack, its cells with a cell not in the
+    mask among their 8 neighbours (beyond the mask's edges counts as not in it)."""
+    m = np.asarray(masks, dtype=bool)
+    along = m.copy()  # cells whose neighbours along the last axis are cells too
+    along[:, :, 1:] &= m[:, :, :-1]
+    along[:, :, :-1] &= m[:, :, 1:]
+    along[:, :, [0, -1]] = False
+    inner = along.copy()  # ... and those of the rows either side
+    inner[:, 1:] &= along[:, :-1]
+    inner[:, :-1] &= along[:, 1:]
+    inner[:, [0, -1]] = False
+    S = m.shape[0]
+    count: NDArray[np.int64] = np.count_nonzero(m.reshape(S, -1), axis=1) - np.count_nonzero(
+        inner.reshape(S, -1), axis=1
+    )
+    return count

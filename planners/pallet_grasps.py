@@ -382,18 +382,20 @@ def _group_grasps(
     b = cs.boundary
     if len(b) == 0:
         return [], [], 0
-    vmax = int(b.ace.max())
+    at, values = b.top(relative_threshold)  # the cells that can reach u, with their ACE
+    vmax = int(values.max())
     u = max(1, int(math.ceil(relative_threshold * vmax)))
-    top = b.ace >= u
+    top = at[values >= u]
+    ace, tp, tm, ti, tj = values[values >= u], b.p[top], b.m[top], b.i[top], b.j[top]
     grid = cs.grid
     M = cs.thetas_rad.size
     comps: list[tuple[Grasp, int]] = []
-    for p, m in np.unique(np.stack([b.p[top], b.m[top]], axis=1), axis=0):
-        sel = top & (b.p == p) & (b.m == m)
+    for p, m in np.unique(np.stack([tp, tm], axis=1), axis=0):
+        sel = (tp == p) & (tm == m)
         mask = np.zeros(grid.shape, dtype=bool)
         val = np.zeros(grid.shape, dtype=np.int64)
-        mask[b.i[sel], b.j[sel]] = True
-        val[b.i[sel], b.j[sel]] = b.ace[sel]
+        mask[ti[sel], tj[sel]] = True
+        val[ti[sel], tj[sel]] = ace[sel]
         labels, count = ndimage.label(mask, structure=EIGHT)
         for lab in range(1, count + 1):
             ii, jj = np.nonzero(labels == lab)

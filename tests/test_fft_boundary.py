@@ -3,6 +3,7 @@ equals the weighted FFT's and the direct correlation's, cell for cell and value 
 
 from __future__ import annotations
 
+import math
 import sys
 from dataclasses import replace
 
@@ -292,3 +293,94 @@ def test_bad_input_is_refused() -> None:
         fb.boundary_by_fft(np.concatenate([e, e]), np.concatenate([ae, ae]), *args)
     with pytest.raises(ValueError, match="centre"):
         fb.boundary_by_fft(e, ae, *args[:3], kern.centre + 1, kern.thetas_rad)
+
+
+def ringed_case(seed: int) -> tuple[SceneBitmaps, RobotKernels]:
+    """Random kernels (two spreads, two bands, FA and a further level) on a scene whose AE*
+    is positive exactly on the obstacles and their 8 neighbours (random weights there), as
+    ``rasterise_scene`` makes it: the boundary's values can be left to ``TapsAce``."""
+    scene, kern = weighted_case(seed, (40, 52), 2, 6, 2, 4, True)
+    rng = np.random.default_rng(seed)
+    e = scene.e != 0
+    ae = fb.dilated(e, 0) * rng.integers(1, 3001, size=e.shape)
+    return replace(scene, ae=ae.astype(np.int64)), kern
+
+
+def test_row_taps_less_robot_are_the_changes_of_the_weight_above_the_robot() -> None:
+    rng = np.random.default_rng(13)
+    occ = rng.random((5, 2, 9, 9)) < 0.5
+    fa = occ & (rng.random(occ.shape) < 0.4)
+    low = fa & (rng.random(occ.shape) < 0.5)
+    for v, lv in ((9, ()), (9, ((5, low), (40, low & (rng.random(occ.shape) < 0.5)))), (1, ())):
+        taps, starts = fb.row_taps(occ, fa, v, lv, less_robot=True)
+        robot = occ | fa
+        for _, m in lv:
+            robot = robot | m
+        w = np.zeros((5, 2, 9, 11), dtype=np.int64)
+        w[..., 1:-1] = fb.kernel_weights(occ, fa, v, lv) - robot
+        s_, b_, x_, y_ = np.nonzero(w[..., :-1] != w[..., 1:])
+        coef = w[s_, b_, x_, y_] - w[s_, b_, x_, y_ + 1]
+        np.testing.assert_array_equal(taps, np.stack([b_, x_, y_, coef], axis=1).reshape(-1, 4))
+        np.testing.assert_array_equal(starts, np.r_[0, np.cumsum(np.bincount(s_, minlength=5))])
+
+
+def test_edge_cell_counts_are_the_cells_the_erosion_drops() -> None:
+    from scipy import ndimage
+
+    rng = np.random.default_rng(14)
+    masks = rng.random((6, 8, 11)) < 0.7
+    masks[0] = True  # every cell on the mask's edge counts
+    masks[1] = False
+    want = [
+        int((m & ~ndimage.binary_erosion(m, np.ones((3, 3)), border_value=0)).sum()) for m in masks
+    ]
+    np.testing.assert_array_equal(fb.edge_cell_counts(masks), want)
+
+
+@pytest.mark.parametrize("case", [ringed_case, drawn_case])  # drawn: a half-turn robot
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_lazy_values_are_the_values_and_top_keeps_every_cell_above_a_threshold(case, seed) -> None:
+    scene, kern = case(seed)
+    lazy = compute_cspace(scene, kern, mode="valid", method="fft-taps")
+    values = lazy.boundary.values
+    assert isinstance(values, fb.TapsAce)
+    fft = compute_cspace(scene, kern, mode="valid", method="fft")
+    ace = fft.boundary.ace
+    assert len(lazy.boundary) == ace.size > 0
+    for name in ("p", "m", "i", "j"):
+        np.testing.assert_array_equal(getattr(lazy.boundary, name), getattr(fft.boundary, name))
+    # the bounds: the extra part below, plus the kernel's robot bound above
+    low = values.extra()
+    assert (low <= ace).all() and (low < ace).any()
+    for bound in (values.robot_bounds(), values.robot_bounds(np.zeros(0, np.intp))):
+        assert (ace <= low + bound[values.kernel]).all()
+    for relative in (0.0, 0.3, 0.6, 0.9, 1.0, 1.5):
+        at, got = values.top(relative)
+        assert np.all(np.diff(at) > 0)
+        np.testing.assert_array_equal(got, ace[at])  # exact where evaluated
+        u = max(1, math.ceil(relative * int(ace.max())))
+        assert set(np.flatnonzero(ace >= u)) <= set(at.tolist())
+        assert int(got.max()) == int(ace.max())
+    assert values.top(0.6)[0].size < ace.size  # fewer cells than all of them
+    np.testing.assert_array_equal(lazy.boundary.ace, ace)  # all of them, when asked
+    np.testing.assert_array_equal(lazy.boundary.top(0.6)[1], ace)
+
+
+def test_values_are_computed_when_ae_is_not_the_dilation() -> None:
+    # AE* on part of the ring: ACE > 0 is not known from the touch test, the values decide
+    scene, kern = ringed_case(0)
+    ae = scene.ae.copy()
+    ae[:, :, : ae.shape[2] // 2] *= scene.e[:, :, : ae.shape[2] // 2] != 0
+    thin = replace(scene, ae=ae)
+    taps = compute_cspace(thin, kern, mode="valid", method="fft-taps")
+    assert isinstance(taps.boundary.values, np.ndarray)
+    assert_same(taps, compute_cspace(thin, kern, mode="valid", method="fft"))
+
+
+def test_lazy_values_pickle() -> None:
+    import pickle
+
+    scene, kern = ringed_case(1)
+    lazy = compute_cspace(scene, kern, mode="valid", method="fft-taps")
+    back = pickle.loads(pickle.dumps(lazy))
+    np.testing.assert_array_equal(back.boundary.ace, lazy.boundary.ace)
