@@ -43,17 +43,25 @@ CHECK_S = 0.1
 _HEADER = 16
 #: The length written when the message went through the pipe.
 _IN_PIPE = -1
-#: A message's bytes: the length of its pickled part (int64), that part, then the bytes of
-#: each array sent beside it, each from an offset that is a multiple of ``_ALIGN``.
-_LENGTH = 8
+#: A message's bytes: a prefix (the offset and the length of its pickled part, int64
+#: each), the bytes of each array sent beside it, each from an offset that is a multiple
+#: of ``_ALIGN``, then the pickled part (the message and the arrays' layout). The arrays'
+#: places depend on their layout alone, so that both ends keep their views of the buffer
+#: per layout.
+_PREFIX = 16
 _ALIGN = 16
+#: The most layouts an end keeps the views of (more are made afresh each time).
+_LAYOUTS = 64
+
+#: The dtype and shape of each array beside a message, as pickled with it.
+Layout = tuple[tuple[str, tuple[int, ...]], ...]
 
 
-def _places(size: int, nbytes: Sequence[int]) -> list[int]:
-    """Where each array starts in a message whose pickled part has ``size`` bytes and
-    whose arrays have ``nbytes`` bytes, then the message's length."""
+def _places(nbytes: Sequence[int]) -> list[int]:
+    """Where each array of ``nbytes`` bytes starts in a message, then where its pickled
+    part starts."""
     places = []
-    at = _LENGTH + size
+    at = _PREFIX
     for count in nbytes:
         at = -(-at // _ALIGN) * _ALIGN
         places.append(at)
@@ -62,18 +70,40 @@ def _places(size: int, nbytes: Sequence[int]) -> list[int]:
     return places
 
 
-def _nbytes(dtype: str, shape: tuple[int, ...]) -> int:
-    return np.dtype(dtype).itemsize * math.prod(shape)
+@dataclass(frozen=True)
+class _Plan:
+    """The places of the arrays of one layout in a message: the layout (as pickled), each
+    array's place and byte count, and where the pickled part starts."""
+
+    layout: Layout
+    starts: tuple[int, ...]
+    counts: tuple[int, ...]
+    meta_at: int
+
+    @classmethod
+    def of(cls, layout: Layout) -> _Plan:
+        counts = [np.dtype(dtype).itemsize * math.prod(shape) for dtype, shape in layout]
+        places = _places(counts)
+        return cls(layout, tuple(places[:-1]), tuple(counts), places[-1])
+
+    def views(self, payload: np.ndarray) -> list[np.ndarray]:
+        """The arrays in the bytes ``payload`` of a message of this layout."""
+        return [
+            payload[start : start + count].view(dtype).reshape(shape)
+            for (dtype, shape), start, count in zip(
+                self.layout, self.starts, self.counts, strict=True
+            )
+        ]
 
 
-def _write(
-    out: np.ndarray, meta: bytes, arrays: Sequence[np.ndarray], places: Sequence[int]
-) -> None:
-    """A message's bytes (see ``_LENGTH``) into the bytes ``out``."""
-    out[:_LENGTH].view(np.int64)[0] = len(meta)
-    out[_LENGTH : _LENGTH + len(meta)] = np.frombuffer(meta, dtype=np.uint8)
-    for a, start in zip(arrays, places, strict=False):
-        out[start : start + a.nbytes].view(a.dtype).reshape(a.shape)[...] = a
+def _send_plan(arrays: Sequence[np.ndarray]) -> _Plan:
+    """The plan of the layout of ``arrays``; arrays of objects or records are refused."""
+    for a in arrays:
+        if a.dtype.hasobject or a.dtype.names is not None:
+            raise ValueError(
+                "Channel.send: arrays of objects or records go in the message, not beside it"
+            )
+    return _Plan.of(tuple((a.dtype.str, a.shape) for a in arrays))
 
 
 @dataclass(frozen=True)
@@ -128,27 +158,46 @@ class Channel:
         #: (sequence number, bytes) of a message read from the pipe but not yet counted
         #: as read (its reading was interrupted): the next recv takes it from here
         self._stash: tuple[int, bytes] | None = None
+        #: per layout of arrays (their dtypes and shapes), its plan and the views of the
+        #: out buffer the arrays are written into
+        self._send_plans: dict[tuple[Any, ...], tuple[_Plan, list[np.ndarray]]] = {}
+        #: per layout, the views of the in buffer its arrays are read from
+        self._recv_views: dict[Layout, list[np.ndarray]] = {}
+        self._out_prefix = self._out[:_PREFIX].view(np.int64)
+        self._in_prefix = self._in[:_PREFIX].view(np.int64)
 
     def send(self, message: Any, arrays: Sequence[np.ndarray] = ()) -> None:
         """Hand ``message`` (any picklable value) to the other process, with ``arrays``
-        (numeric numpy arrays) beside it: their bytes are copied as they are, not pickled
-        (``recv_arrays`` gives them back)."""
-        layout = tuple((a.dtype.str, a.shape) for a in arrays)
-        if any(a.dtype.hasobject for a in arrays):
-            raise ValueError("Channel.send: arrays of objects go in the message, not beside it")
-        meta = pickle.dumps((message, layout), protocol=pickle.HIGHEST_PROTOCOL)
-        places = _places(len(meta), [a.nbytes for a in arrays])
-        n = places[-1]
+        (numpy arrays of numbers or bools) beside it: their bytes are copied as they are,
+        not pickled (``recv_arrays`` gives them back)."""
+        key = tuple((a.dtype, a.shape) for a in arrays)
+        known = self._send_plans.get(key)
+        if known is None:
+            plan = _send_plan(arrays)
+            fits = plan.meta_at <= self._capacity
+            known = (plan, plan.views(self._out) if fits else [])
+            if len(self._send_plans) < _LAYOUTS:
+                self._send_plans[key] = known
+        plan, views = known
+        meta = pickle.dumps((message, plan.layout), protocol=pickle.HIGHEST_PROTOCOL)
+        n = plan.meta_at + len(meta)
         seq = int(self._out_head[0]) + 1
         if n <= self._capacity:
-            _write(self._out, meta, arrays, places)
+            for view, a in zip(views, arrays, strict=True):
+                view[...] = a
+            self._out[plan.meta_at : n] = np.frombuffer(meta, dtype=np.uint8)
+            self._out_prefix[0] = plan.meta_at
+            self._out_prefix[1] = len(meta)
             self._out_head[1] = n
             _barrier()
             self._out_head[0] = seq  # the message is sent
             self._out_ready.release()
             return
         payload = np.empty(n, dtype=np.uint8)
-        _write(payload, meta, arrays, places)
+        for view, a in zip(plan.views(payload), arrays, strict=True):
+            view[...] = a
+        payload[plan.meta_at : n] = np.frombuffer(meta, dtype=np.uint8)
+        payload[:_PREFIX].view(np.int64)[:] = (plan.meta_at, len(meta))
         with _sigint_held():  # the reader reads the pipe once told to (a full pipe blocks)
             self._out_head[1] = _IN_PIPE
             _barrier()
@@ -188,23 +237,26 @@ class Channel:
         read (interrupted, the message stays unread and is taken again by the next
         ``recv``), its answer returned instead of the message."""
         woken = self._arrived() or self._wait()
-        n = int(self._in_head[1])
-        if n == _IN_PIPE:
+        if int(self._in_head[1]) == _IN_PIPE:
             stash = self._stash
             if stash is None or stash[0] != self._read + 1:
                 with _sigint_held():  # kept until the message counts as read
                     stash = self._stash = (self._read + 1, self.pipe.recv_bytes())
             payload = np.frombuffer(stash[1], dtype=np.uint8)
+            meta_at, size = payload[:_PREFIX].view(np.int64).tolist()
+            message, layout = pickle.loads(payload[meta_at : meta_at + size].tobytes())
+            arrays = _Plan.of(layout).views(payload) if layout else []
         else:
-            payload = self._in[:n]
-        size = int(payload[:_LENGTH].view(np.int64)[0])
-        message, layout = pickle.loads(payload[_LENGTH : _LENGTH + size].tobytes())
-        nbytes = [_nbytes(dtype, shape) for dtype, shape in layout]
-        places = _places(size, nbytes)
-        arrays = [
-            payload[start : start + count].view(dtype).reshape(shape)
-            for (dtype, shape), start, count in zip(layout, places, nbytes, strict=False)
-        ]
+            meta_at, size = self._in_prefix.tolist()
+            message, layout = pickle.loads(self._in[meta_at : meta_at + size].tobytes())
+            if not layout:
+                arrays = []
+            elif (known := self._recv_views.get(layout)) is not None:
+                arrays = list(known)
+            else:
+                arrays = _Plan.of(layout).views(self._in)
+                if len(self._recv_views) < _LAYOUTS:
+                    self._recv_views[layout] = arrays
         if take is not None:
             message = take(message)
         self._read += 1  # read: the next recv waits for the next message

@@ -231,7 +231,7 @@ class ListMemo:
         last = self.lists.get(key)
         if last is None or len(last) != len(values):
             return ("list", values), None
-        changed = [i for i, same in enumerate(map(operator.is_, last, values)) if not same]
+        changed = list(itertools.compress(range(len(values)), map(operator.is_not, last, values)))
         mutable = self.mutable[key]
         if mutable:
             changed = sorted(set(changed).union(mutable))
@@ -329,6 +329,20 @@ def _fields_reply(
     if memo is not None:
         memo.commit(lists)
     return ("fields", keys, len(flags), tuple(columns)), arrays
+
+
+def _fields_shape(meta: Any, arrays: Sequence[np.ndarray]) -> tuple[Any, ...]:
+    """What replies in the fields form (``meta``, ``arrays``) must share to be joined
+    array by array: the observation keys, the number of flags, each info key with its
+    array's place (or None for a list), and each array's dtype and shape past its first
+    axis."""
+    _, keys, n_flags, columns = meta
+    return (
+        keys,
+        n_flags,
+        [(key, place if type(place) is int else None) for key, place in columns],
+        [(a.dtype, a.shape[1:]) for a in arrays],
+    )
 
 
 def _unpack_reply(reply: Reply) -> tuple[Any, list[np.ndarray], InfoBlock]:
@@ -1041,22 +1055,9 @@ class BatchedVectorEnv(VectorEnv):
         if first[0] != "fields":
             return None
         _, keys, n_flags, columns = first
+        shape = _fields_shape(first, first_arrays)
         for meta, arrays in replies[1:]:
-            if (
-                meta[0] != "fields"
-                or meta[1] != keys
-                or meta[2] != n_flags
-                or len(meta[3]) != len(columns)
-                or len(arrays) != len(first_arrays)
-                or any(
-                    key != other or type(place) is not type(at)
-                    for (key, place), (other, at) in zip(meta[3], columns, strict=True)
-                )
-                or any(
-                    a.dtype != b.dtype or a.shape[1:] != b.shape[1:]
-                    for a, b in zip(arrays, first_arrays, strict=True)
-                )
-            ):
+            if meta[0] != "fields" or _fields_shape(meta, arrays) != shape:
                 return None
         n = self.num_envs
         fields = []
@@ -1070,7 +1071,7 @@ class BatchedVectorEnv(VectorEnv):
         ones = np.ones(n, dtype=np.bool_)
         infos: dict[str, Any] = {}
         for i, (key, place) in enumerate(columns):
-            if isinstance(place, int):
+            if type(place) is int:
                 infos[key] = fields[place]
             else:
                 lists = (meta[3][i][1][1] for meta, _ in replies)

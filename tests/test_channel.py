@@ -139,6 +139,27 @@ def test_arrays_beside_a_message_keep_dtype_shape_and_bytes() -> None:
     assert b.recv_arrays() == ("plain", [])
     with pytest.raises(ValueError, match="objects"):
         a.send("x", [np.array([None, (1, 2)], dtype=object)])
+    with pytest.raises(ValueError, match="records"):
+        a.send("x", [np.zeros(2, dtype=[("a", np.int32), ("b", np.float64)])])
+
+
+def test_layouts_that_come_again_carry_the_new_bytes() -> None:
+    """Both ends keep their views of the buffer per layout of arrays: a layout sent
+    again, after others, carries that message's bytes, and a message's pickled part of
+    any length leaves the arrays where they are."""
+    a_end, b_end = channel_pair(SPAWN, capacity_bytes=1 << 14)
+    a = a_end.open(0.0, lambda: True)
+    b = b_end.open(0.0, lambda: True)
+    rng = np.random.default_rng(3)
+    layouts = [[(5, 3), (4,)], [(2,)], [(5, 3), (4,)], [(5, 3), (4,)], [(6,)], [(2,)]]
+    for t, shapes in enumerate(layouts):
+        sent = [rng.random(shape) for shape in shapes]
+        message = "m" * (1 + 97 * t)  # pickled parts of other lengths
+        a.send(message, sent)
+        got_message, got = b.recv_arrays()
+        assert got_message == message
+        for x, y in zip(sent, got, strict=True):
+            np.testing.assert_array_equal(y, x)
 
 
 def test_a_take_that_is_interrupted_leaves_the_message_unread() -> None:
