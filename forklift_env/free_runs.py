@@ -17,6 +17,7 @@ vector env's API, so an env's object may lag behind its arrays while it is in a 
 
 from __future__ import annotations
 
+import itertools
 import operator
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
@@ -40,7 +41,9 @@ OBSERVATION_SIZE = 14
 
 #: A step's results for the envs of one call: observations (m, 14) float32, achieved and
 #: desired goals (m, 5) float32, rewards (m,) float64, terminated and truncated (m,) bool,
-#: and the info's values as 12 columns (lists of m values in ``INFO_KEYS`` order).
+#: and the info's values as 12 columns in ``INFO_KEYS`` order: lists of m values, or (for
+#: a call of the whole block) arrays where every value has the one type the array stands
+#: for (``COLUMN_TYPES``): the array its list would make.
 Results = tuple[
     NDArray[np.float32],
     NDArray[np.float32],
@@ -50,6 +53,25 @@ Results = tuple[
     NDArray[np.bool_],
     list[list[Any]],
 ]
+
+
+#: Per info column (``INFO_KEYS`` order), the type of the values a column of the whole
+#: block holds as an array (bool: a bool array, float: a float64 array, np.ndarray: the
+#: float32 goals stacked), None for columns always given as lists.
+COLUMN_TYPES: tuple[type | None, ...] = (
+    bool,  # is_success
+    None,  # collision
+    None,  # collision_links
+    bool,  # attached
+    bool,  # forks_in_pockets
+    bool,  # placed
+    float,  # position_error_m
+    float,  # yaw_error_rad
+    None,  # pallet_pose
+    np.ndarray,  # previous_achieved_goal
+    float,  # stage_distance_m
+    float,  # previous_stage_distance_m
+)
 
 
 def free_actions(actions: NDArray[Any], n: int) -> bool:
@@ -97,6 +119,14 @@ class FreeRuns:
         self.yaw_error: list[Any] = [None] * n
         self.pallet_pose: list[Any] = [None] * n
         self.previous_goal: list[Any] = [None] * n  # the env's achieved goal (an array)
+        # the same as arrays, valid for env k where ``typed[k]``: its placed a bool, its
+        # errors floats, its achieved goal a float32 array of the goal's size (the
+        # previous goal is then ``achieved[k]``)
+        self.placed_array = np.zeros(n, dtype=np.bool_)
+        self.position_error_array = np.zeros(n)
+        self.yaw_error_array = np.zeros(n)
+        self.typed = [False] * n
+        self.every = np.arange(n, dtype=np.int64)
 
     # ------------------------------------------------------------------ joining, leaving
 
@@ -128,11 +158,23 @@ class FreeRuns:
         self.success[k] = success
         self.achieved[k] = env._achieved
         self.desired[k] = env._goal
-        self.placed[k] = env._placed_now
+        self.placed[k] = placed = env._placed_now
         self.position_error[k] = position
         self.yaw_error[k] = yaw
         self.pallet_pose[k] = pose
-        self.previous_goal[k] = env._achieved
+        self.previous_goal[k] = goal = env._achieved
+        self.typed[k] = typed = (
+            type(placed) is bool
+            and type(position) is float
+            and type(yaw) is float
+            and type(goal) is np.ndarray
+            and goal.dtype == np.float32
+            and goal.shape == (self.goal_size,)
+        )
+        if typed:
+            self.placed_array[k] = placed
+            self.position_error_array[k] = position
+            self.yaw_error_array[k] = yaw
         self.in_run[k] = True
         self.moved[k] = False
 
@@ -168,23 +210,29 @@ class FreeRuns:
 
     def step(self, ks: Sequence[int], actions: NDArray[Any]) -> Results:
         """Step envs ``ks`` (not ended; increasing) with the rows of ``actions``
-        (len(ks), 4; finite float32 or float64, as ``free_actions`` checks): those in a run together, the others (and those whose step is not
-        free) by their ``step_row``; then the envs whose step was free join a run."""
+        (len(ks), 4; finite float32 or float64, as ``free_actions`` checks): those in a run
+        together, the others (and those whose step is not free) by their ``step_row``; then
+        the envs whose step was free join a run."""
         from forklift_env.free_step import FALLBACK, free_steps
 
         m = len(ks)
+        whole = m == len(self.envs)  # ks is every env, in order
         obs = np.empty((m, self.observation_size), dtype=np.float32)
         achieved = np.empty((m, self.goal_size), dtype=np.float32)
         desired = np.empty((m, self.goal_size), dtype=np.float32)
         rewards = np.empty(m)
         terminated = np.zeros(m, dtype=np.bool_)
         truncated = np.zeros(m, dtype=np.bool_)
-        in_run = self.in_run
-        runs = [j for j, k in enumerate(ks) if in_run[k]]
+        in_run = self.in_run if whole else [self.in_run[k] for k in ks]
+        runs = list(itertools.compress(range(m), in_run))  # the places of envs in a run
+        outside = list(itertools.compress(range(m), map(operator.not_, in_run)))
         others: dict[int, tuple[Any, ...]] = {}  # j -> step_row's answer
         if runs:
             every = len(runs) == m  # ks are then the rows themselves
-            rows = np.array(ks if every else [ks[j] for j in runs], dtype=np.int64)
+            if every and whole:
+                rows = self.every
+            else:
+                rows = np.array(runs if whole else [ks[j] for j in runs], dtype=np.int64)
             acts = (actions if every else actions[runs]).astype(np.float64)
             run_obs = obs if every else np.empty((len(runs), OBSERVATION_SIZE), np.float32)
             out = np.empty((len(runs), 4))
@@ -193,19 +241,15 @@ class FreeRuns:
             code = out[:, 0]
             fell = code == FALLBACK
             if fell.any():
+                # not a free step: the env's own path, from its state now (free_steps left
+                # it as it was); the numbers below of its row are then overwritten by its
+                # answer, and those of its arrays unused (it left its run)
                 for i in np.flatnonzero(fell).tolist():
-                    # not a free step: the env's own path, from its state now
                     j, k = runs[i], ks[runs[i]]
                     self.leave(k)
                     env = self.envs[k]
                     env._free_fell_back = True
                     others[j] = env._python_step(actions[j])
-                keep = np.flatnonzero(~fell)
-                runs = [runs[i] for i in keep.tolist()]
-                rows, out, before, code = rows[keep], out[keep], before[keep], code[keep]
-                run_obs = run_obs[keep]
-                every = False
-        if runs:
             # the stage distance, then the reward, as ForkliftPalletEnv._free_step and
             # _step_reward compute them
             stage = np.where(
@@ -250,15 +294,12 @@ class FreeRuns:
                 terminated[runs] = success
                 truncated[runs] = limited
             ended = success | limited
-            if ended.any():
+            if ended.any():  # (an env that fell back has left its run: leave passes it)
                 for k in rows[ended].tolist():
                     self.leave(k, ended=True)
-        if len(runs) < m:
-            stepped = set(runs)
-            for j, k in enumerate(ks):
-                if j not in stepped and j not in others:
-                    others[j] = self.envs[k].step_row(actions[j])
-        columns = self._info_columns(ks, arrays=not others and m == len(self.envs))
+        for j in outside:
+            others[j] = self.envs[ks[j]].step_row(actions[j])
+        columns = self._info_columns(ks)
         for j, row in others.items():
             o, a, d, r, te, tr, info = row
             obs[j] = o
@@ -267,52 +308,73 @@ class FreeRuns:
             rewards[j] = r
             terminated[j] = te
             truncated[j] = tr
-            for column, value in zip(columns, info, strict=True):
+            for c, value in enumerate(info):
+                column = columns[c]
+                if type(column) is np.ndarray and not _fits(value, column, COLUMN_TYPES[c]):
+                    columns[c] = column = _as_list(column)
                 column[j] = value
             self.join_if_free(ks[j])
         return obs, achieved, desired, rewards, terminated, truncated, columns
 
-    def _info_columns(self, ks: Sequence[int], arrays: bool = False) -> list[Any]:
-        """The info's columns for envs ``ks``: at the places of the envs stepped in a run
-        their values (the other places are the caller's to fill). ``arrays`` (every env of
-        the block stepped in a run): the columns held as arrays here, and those of one constant,
-        given as arrays (of the dtypes their lists would make), not lists."""
+    def _info_columns(self, ks: Sequence[int]) -> list[Any]:
+        """The info's columns for envs ``ks``: at the places of the envs in a run their
+        values (the other places are the caller's to fill: for a column held as an array,
+        with a value ``_fits``, else into the column as a list). For the whole block (``ks``
+        every env in order) the columns of ``COLUMN_TYPES`` are arrays when the values of
+        the envs in a run are of that type."""
         m = len(ks)
         if m == len(self.envs):  # the whole block, in order
-            at: Any = slice(None)
-            lists = [self.placed[:], self.position_error[:], self.yaw_error[:]]
-            lists += [self.pallet_pose[:], self.previous_goal[:]]
-        else:
-            at = list(ks)
-            lists = [
-                [values[k] for k in at]
-                for values in (
-                    self.placed,
-                    self.position_error,
-                    self.yaw_error,
-                    self.pallet_pose,
-                    self.previous_goal,
-                )
-            ]
-        if arrays:
             no = np.zeros(m, dtype=np.bool_)
+            typed = all(itertools.compress(self.typed, self.in_run))
             return [
-                self.success[at].copy(),
+                self.success.copy(),
                 [None] * m,
                 [None] * m,
                 no,
                 no.copy(),
-                *lists,
-                self.stage[at].copy(),
-                self.previous_stage[at].copy(),
+                self.placed_array.copy() if typed else self.placed[:],
+                self.position_error_array.copy() if typed else self.position_error[:],
+                self.yaw_error_array.copy() if typed else self.yaw_error[:],
+                self.pallet_pose[:],
+                self.achieved.copy() if typed else self.previous_goal[:],
+                self.stage.copy(),
+                self.previous_stage.copy(),
             ]
+        at = list(ks)
+        lists = [
+            [values[k] for k in at]
+            for values in (
+                self.placed,
+                self.position_error,
+                self.yaw_error,
+                self.pallet_pose,
+                self.previous_goal,
+            )
+        ]
         return [
             self.success[at].tolist(),
             [None] * m,
             [None] * m,
             [False] * m,
             [False] * m,
-            *lists,
+            *lists[:4],
+            lists[4],
             self.stage[at].tolist(),
             self.previous_stage[at].tolist(),
         ]
+
+
+def _fits(value: Any, column: NDArray[Any], kind: type | None) -> bool:
+    """Whether ``value`` goes into the array ``column`` as its list would hold it: of the
+    column's one type (an array: of its dtype and row shape)."""
+    if type(value) is not kind:
+        return False
+    if isinstance(value, np.ndarray):
+        return bool(value.dtype == column.dtype and value.shape == column.shape[1:])
+    return True
+
+
+def _as_list(column: NDArray[Any]) -> list[Any]:
+    """An array column as the list of values it stands for (bools, floats; rows of goals
+    as arrays)."""
+    return list(column) if column.ndim > 1 else column.tolist()

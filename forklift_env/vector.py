@@ -494,6 +494,20 @@ class _Block:
             and all(step is not None for step in self.direct)
         )
         self.runs = FreeRuns(self.direct) if self.by_rows else None
+        #: whether every env's wrappers only pass a step on (``idle`` is then all True)
+        self.all_idle = False
+        #: every env of the block, in order
+        self.every = list(range(len(envs)))
+        # the time limits of envs stepped by rows, counted here (``TimeLimit`` counts
+        # them when it steps an env itself: its count is set before and read after)
+        self.elapsed = np.zeros(len(envs), dtype=np.int64)
+        self.max_elapsed = np.array(
+            [
+                np.iinfo(np.int64).max if limit is None else limit._max_episode_steps
+                for limit in self.limits
+            ],
+            dtype=np.int64,
+        )
 
     def reset(self, seeds: Sequence[int | None], options: Any) -> tuple[Any, InfoBlock]:
         if self.runs is not None:
@@ -502,6 +516,7 @@ class _Block:
             env.reset(seed=s, options=options) for env, s in zip(self.envs, seeds, strict=True)
         ]
         self.ended = [False] * len(self.envs)
+        self.elapsed[:] = 0  # as TimeLimit.reset
         return _batch(self.space, [o for o, _ in first], self.out), _info_block(
             [i for _, i in first]
         )
@@ -516,11 +531,9 @@ class _Block:
         return self._step_envs(actions)
 
     def _step_rows(self, actions: Any) -> tuple[Any, list[np.ndarray], InfoBlock]:
-        ended, idle, limits, runs = self.ended, self.idle, self.limits, self.runs
+        ended, idle, runs = self.ended, self.idle, self.runs
         assert runs is not None
         n = len(self.steps)
-        rows: list[Any] = [None] * n
-        by_rows: list[int] = []  # envs stepped by rows (together, by ``runs``)
         acts = np.asarray(actions)
         if not free_actions(acts, n):
             # an action a free step does not take (an env will refuse it, or convert it):
@@ -528,26 +541,26 @@ class _Block:
             # before one that raises have stepped, the others have not)
             runs.leave_all()
             return self._step_rows_in_order(actions)
-        for k, step in enumerate(self.steps):
+        if self.all_idle and not any(ended):  # every env by rows, together
+            stepped = runs.step(self.every, acts)
+            return self._rows_block(stepped, self._count_steps(self.every))
+        rows: list[Any] = [None] * n
+        by_rows: list[int] = []  # envs stepped by rows (together, by ``runs``)
+        for k in range(n):
             if ended[k]:
                 runs.leave(k)
-                o, info = self.resets[k]()
-                rows[k] = (*(o[key] for key in GOAL_KEYS), 0.0, False, False, info)
+                rows[k] = self._reset_row(k)
             elif idle[k] or self._check_idle(k):
                 by_rows.append(k)
             else:
                 runs.leave(k)
-                o, r, te, tr, info = step(actions[k])
+                o, r, te, tr, info = self._wrapped_step(k, actions[k])
                 rows[k] = (*(o[key] for key in GOAL_KEYS), r, te, tr, info)
+        self.all_idle = all(idle)
         limited: list[int] = []  # envs truncated by the time limit
         if by_rows:
             stepped = runs.step(by_rows, acts if len(by_rows) == n else acts[by_rows])
-            for k in by_rows:
-                limit = limits[k]
-                if limit is not None:  # as TimeLimit.step
-                    limit._elapsed_steps += 1
-                    if limit._elapsed_steps >= limit._max_episode_steps:
-                        limited.append(k)
+            limited = self._count_steps(by_rows)
             if len(by_rows) == n:
                 return self._rows_block(stepped, limited)
             o_rows, a_rows, d_rows, r_rows, te_rows, tr_rows, columns = stepped
@@ -564,6 +577,34 @@ class _Block:
                     row_info,
                 )
         return self._rows_reply(rows, limited)
+
+    def _count_steps(self, ks: list[int]) -> list[int]:
+        """Count a step of each env ``ks`` (stepped by rows) against its time limit, as
+        ``TimeLimit.step`` counts it; the envs it truncates."""
+        if len(ks) == len(self.steps):
+            self.elapsed += 1
+            return np.flatnonzero(self.elapsed >= self.max_elapsed).tolist()
+        at = np.array(ks, dtype=np.int64)
+        self.elapsed[at] += 1
+        return at[self.elapsed[at] >= self.max_elapsed[at]].tolist()
+
+    def _reset_row(self, k: int) -> tuple[Any, ...]:
+        """Reset env ``k`` (an autoreset: no seed, no options); its row."""
+        o, info = self.resets[k]()
+        self.elapsed[k] = 0  # as TimeLimit.reset
+        return (*(o[key] for key in GOAL_KEYS), 0.0, False, False, info)
+
+    def _wrapped_step(self, k: int, action: Any) -> Any:
+        """Env ``k``'s ``step`` through its wrappers, its ``TimeLimit`` counting from
+        this block's count."""
+        limit = self.limits[k]
+        if limit is None:
+            return self.steps[k](action)
+        limit._elapsed_steps = int(self.elapsed[k])
+        try:
+            return self.steps[k](action)
+        finally:
+            self.elapsed[k] = limit._elapsed_steps
 
     def _rows_reply(
         self, rows: list[tuple[Any, ...]], limited: list[int]
@@ -593,22 +634,17 @@ class _Block:
 
     def _step_rows_in_order(self, actions: Any) -> tuple[Any, list[np.ndarray], InfoBlock]:
         """``_step_rows`` env by env in order, each by its own ``step_row``."""
-        ended, idle, direct, limits = self.ended, self.idle, self.direct, self.limits
+        ended, idle, direct = self.ended, self.idle, self.direct
         rows: list[tuple[Any, ...]] = []
         limited: list[int] = []  # envs truncated by the time limit
-        for k, step in enumerate(self.steps):
+        for k in range(len(self.steps)):
             if ended[k]:
-                o, info = self.resets[k]()
-                rows.append((*(o[key] for key in GOAL_KEYS), 0.0, False, False, info))
+                rows.append(self._reset_row(k))
             elif idle[k] or self._check_idle(k):
                 rows.append(direct[k].step_row(actions[k]))
-                limit = limits[k]
-                if limit is not None:  # as TimeLimit.step
-                    limit._elapsed_steps += 1
-                    if limit._elapsed_steps >= limit._max_episode_steps:
-                        limited.append(k)
+                limited += self._count_steps([k])
             else:
-                o, r, te, tr, info = step(actions[k])
+                o, r, te, tr, info = self._wrapped_step(k, actions[k])
                 rows.append((*(o[key] for key in GOAL_KEYS), r, te, tr, info))
         return self._rows_reply(rows, limited)
 
