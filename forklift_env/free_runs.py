@@ -235,7 +235,7 @@ class FreeRuns:
                 rows = np.array(runs if whole else [ks[j] for j in runs], dtype=np.int64)
             acts = (actions if every else actions[runs]).astype(np.float64)
             run_obs = obs if every else np.empty((len(runs), OBSERVATION_SIZE), np.float32)
-            out = np.empty((len(runs), 4))
+            out = np.zeros((len(runs), 4))  # a row that falls back keeps its zeros
             before = self.stage[rows]
             free_steps(self.params, self.sizes, rows, acts, self.state, run_obs, out)
             code = out[:, 0]

@@ -331,6 +331,17 @@ def _fields_reply(
     return ("fields", keys, len(flags), tuple(columns)), arrays
 
 
+@dataclass(frozen=True)
+class _Join:
+    """A join of replies in the fields form begun with the first block's: its
+    description, its ``_fields_shape`` (the others must have the same) and the arrays for
+    all the envs, that block's rows written."""
+
+    meta: Any
+    shape: tuple[Any, ...]
+    fields: list[np.ndarray]
+
+
 def _fields_shape(meta: Any, arrays: Sequence[np.ndarray]) -> tuple[Any, ...]:
     """What replies in the fields form (``meta``, ``arrays``) must share to be joined
     array by array: the observation keys, the number of flags, each info key with its
@@ -1081,27 +1092,42 @@ class BatchedVectorEnv(VectorEnv):
             infos[f"_{key}"] = mask
         return infos
 
+    def _start_join(self, first: Reply | BaseException | None) -> _Join | None:
+        """The join of replies in the fields form begun with the first block's reply
+        (the caller's own, made while the workers step theirs): arrays for all the envs,
+        that block's rows written; None for another form (then joined part by part)."""
+        if not isinstance(first, tuple) or first[0][0] != "fields":
+            return None
+        meta, arrays = first
+        n = self.num_envs
+        start, stop = self._blocks[0]
+        fields = []
+        for a in arrays:
+            field = np.empty((n, *a.shape[1:]), dtype=a.dtype)
+            field[start:stop] = a
+            fields.append(field)
+        return _Join(meta, _fields_shape(meta, arrays), fields)
+
     def _joined_fields(
-        self, replies: Sequence[Reply]
+        self, replies: Sequence[Reply], join: _Join | None = None
     ) -> tuple[Any, list[np.ndarray], dict[str, Any]] | None:
         """(observations, flags, infos) of replies in the fields form and of one layout,
-        each array written block after block into a new one for all the envs; None for
-        other replies (then joined part by part)."""
-        first, first_arrays = replies[0]
-        if first[0] != "fields":
-            return None
-        _, keys, n_flags, columns = first
-        shape = _fields_shape(first, first_arrays)
-        for meta, arrays in replies[1:]:
-            if meta[0] != "fields" or _fields_shape(meta, arrays) != shape:
+        each array written block after block into a new one for all the envs (``join``:
+        begun with the first reply, else begun here); None for other replies (then joined
+        part by part)."""
+        if join is None:
+            join = self._start_join(replies[0])
+            if join is None:
                 return None
+        for meta, arrays in replies[1:]:
+            if meta[0] != "fields" or _fields_shape(meta, arrays) != join.shape:
+                return None
+        fields = join.fields
+        for (_, arrays), (start, stop) in zip(replies[1:], self._blocks[1:], strict=True):
+            for field, a in zip(fields, arrays, strict=True):
+                field[start:stop] = a
         n = self.num_envs
-        fields = []
-        for i, a in enumerate(first_arrays):
-            field = np.empty((n, *a.shape[1:]), dtype=a.dtype)
-            for (_, arrays), (start, stop) in zip(replies, self._blocks, strict=True):
-                field[start:stop] = arrays[i]
-            fields.append(field)
+        _, keys, n_flags, columns = join.meta
         n_obs = 1 if keys is None else len(keys)
         obs = fields[0] if keys is None else dict(zip(keys, fields[:n_obs], strict=True))
         ones = np.ones(n, dtype=np.bool_)
@@ -1179,12 +1205,13 @@ class BatchedVectorEnv(VectorEnv):
         """Step every env with its row of ``actions`` (one message per worker)."""
         acts = np.asarray(actions)
         self._send([("step", acts[a:b]) for a, b in self._remote])
-        local = None
+        local = join = None
         if self._local is not None:  # while the workers step theirs
             start, stop = self._blocks[0]
             local = self._local_reply(self._local.step, acts[start:stop])
+            join = self._start_join(local)
         raw = self._replies(local)
-        joined = self._joined_fields(raw)
+        joined = self._joined_fields(raw, join)
         if joined is not None:
             obs, flags, infos = joined
             return obs, flags[0], flags[1], flags[2], infos
