@@ -151,7 +151,8 @@ def test_layouts_that_come_again_carry_the_new_bytes() -> None:
     a = a_end.open(0.0, lambda: True)
     b = b_end.open(0.0, lambda: True)
     rng = np.random.default_rng(3)
-    layouts = [[(5, 3), (4,)], [(2,)], [(5, 3), (4,)], [(5, 3), (4,)], [(6,)], [(2,)]]
+    layouts: list[list[tuple[int, ...]]] = [[(5, 3), (4,)], [(2,)], [(5, 3), (4,)]]
+    layouts += [[(5, 3), (4,)], [(6,)], [(2,)]]
     for t, shapes in enumerate(layouts):
         sent = [rng.random(shape) for shape in shapes]
         message = "m" * (1 + 97 * t)  # pickled parts of other lengths
