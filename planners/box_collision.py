@@ -75,6 +75,7 @@ class BoxCollisionTest:
         c = float(clearance_m)
         self._bounds = None if bounds is None else tuple(float(v) for v in bounds)
         self._corners = np.vstack([b.footprint() for b in robot])  # (4R, 2), ungrown
+        self._corner_radius = float(np.hypot(self._corners[:, 0], self._corners[:, 1]).max())
         self._local = np.stack(
             [
                 Box(
@@ -141,10 +142,18 @@ class BoxCollisionTest:
         free = np.ones(k, dtype=bool)
         if self._bounds is not None:
             b = self._bounds
-            px, py = self._corners[:, 0], self._corners[:, 1]
-            wx = c[:, None] * px - s[:, None] * py + x[:, None]
-            wy = s[:, None] * px + c[:, None] * py + y[:, None]
-            free &= ~((wx < b[0]) | (wx > b[2]) | (wy < b[1]) | (wy > b[3])).any(axis=1)
+            # a pose whose corners' circle (and a margin far above the round-off) lies on
+            # the floor has every corner on it: the others' corners are placed
+            rim = self._corner_radius + _BROAD_MARGIN_M
+            edge = np.flatnonzero(
+                (x - rim < b[0]) | (x + rim > b[2]) | (y - rim < b[1]) | (y + rim > b[3])
+            )
+            if edge.size:
+                px, py = self._corners[:, 0], self._corners[:, 1]
+                ce, se, xe, ye = c[edge, None], s[edge, None], x[edge, None], y[edge, None]
+                wx = ce * px - se * py + xe
+                wy = se * px + ce * py + ye
+                free[edge] = ~((wx < b[0]) | (wx > b[2]) | (wy < b[1]) | (wy > b[3])).any(axis=1)
         _, _, _, centres, reach = self._solids
         near = np.hypot(x[:, None] - centres[None, :, 0], y[:, None] - centres[None, :, 1]) < reach
         near &= free[:, None]
@@ -174,12 +183,9 @@ class BoxCollisionTest:
         vx, vy, normals, has_normal = px[j], py[j], pn[j], ph[j]  # (T, V), (T, V, 2), (T, V)
         sep = _separated(rx, ry, vx, vy, rx[:, 1] - rx[:, 0], ry[:, 1] - ry[:, 0])
         sep |= _separated(rx, ry, vx, vy, rx[:, 3] - rx[:, 0], ry[:, 3] - ry[:, 0])
-        for e in range(vx.shape[1]):
-            undecided = ~sep & has_normal[:, e]
-            if not undecided.any():
-                continue
-            t = np.flatnonzero(undecided)
-            sep[t] = _separated(rx[t], ry[t], vx[t], vy[t], normals[t, e, 0], normals[t, e, 1])
+        t = np.flatnonzero(~sep)  # then the solids' edge normals, all at once
+        if t.size:
+            sep[t] = _separated_on_normals(rx[t], ry[t], vx[t], vy[t], normals[t], has_normal[t])
         hit = np.zeros(k, dtype=bool)
         hit[i[~sep]] = True
         return free & ~hit
@@ -344,6 +350,27 @@ def _separated(
     r_lo, r_hi = _column_extremes(pr)
     p_lo, p_hi = _column_extremes(pp)
     return (r_hi <= p_lo) | (p_hi <= r_lo)
+
+
+def _separated_on_normals(
+    rx: FloatArray,
+    ry: FloatArray,
+    vx: FloatArray,
+    vy: FloatArray,
+    normals: FloatArray,
+    has_normal: BoolArray,
+) -> BoolArray:
+    """(T,) bool: ``_separated`` on some axis among each polygon's edge normals (T, V, 2)
+    that ``has_normal`` (T, V) marks: the same projections and comparisons, every edge at
+    once."""
+    ax, ay = normals[..., 0:1], normals[..., 1:2]  # (T, V, 1)
+    pr = rx[:, None, :] * ax + ry[:, None, :] * ay  # (T, V, 4)
+    pp = vx[:, None, :] * ax + vy[:, None, :] * ay  # (T, V, V)
+    r_lo, r_hi = pr.min(axis=2), pr.max(axis=2)
+    p_lo, p_hi = pp.min(axis=2), pp.max(axis=2)
+    apart = (r_hi <= p_lo) | (p_hi <= r_lo)
+    out: BoolArray = (apart & has_normal).any(axis=1)
+    return out
 
 
 def _column_extremes(a: FloatArray) -> tuple[FloatArray, FloatArray]:

@@ -392,20 +392,26 @@ def _group_grasps(
     comps: list[tuple[Grasp, int]] = []
     for p, m in np.unique(np.stack([tp, tm], axis=1), axis=0):
         sel = (tp == p) & (tm == m)
-        mask = np.zeros(grid.shape, dtype=bool)
-        val = np.zeros(grid.shape, dtype=np.int64)
-        mask[ti[sel], tj[sel]] = True
-        val[ti[sel], tj[sel]] = ace[sel]
+        # the slice's cells within their bounding box (its components, numbered in the same
+        # raster order as on the whole grid), cell indices of the grid
+        i0, j0 = int(ti[sel].min()), int(tj[sel].min())
+        shape = (int(ti[sel].max()) - i0 + 1, int(tj[sel].max()) - j0 + 1)
+        mask = np.zeros(shape, dtype=bool)
+        val = np.zeros(shape, dtype=np.int64)
+        mask[ti[sel] - i0, tj[sel] - j0] = True
+        val[ti[sel] - i0, tj[sel] - j0] = ace[sel]
         labels, count = ndimage.label(mask, structure=EIGHT)
         for lab in range(1, count + 1):
             ii, jj = np.nonzero(labels == lab)
+            ii, jj = ii + i0, jj + j0
             ci, cj = ii.mean(), jj.mean()
             k = int(np.argmin((ii - ci) ** 2 + (jj - cj) ** 2))
             i, j = int(ii[k]), int(jj[k])
             x, y = grid.cell_centre(i, j)
             px, py, pt = compose(frame, (x, y, float(cs.thetas_rad[m])))
             pose = (float(px), float(py), float(pt))
-            g = Grasp(pose, float(cs.spreads_m[p]), int(val[i, j]), (i, j, int(m), int(p)))
+            quality = int(val[i - i0, j - j0])
+            g = Grasp(pose, float(cs.spreads_m[p]), quality, (i, j, int(m), int(p)))
             comps.append((g, int(ii.size)))
     # Group components of neighbouring orientations at nearby places (one approach).
     parent = list(range(len(comps)))

@@ -79,3 +79,25 @@ def test_kept_tests_remember_their_answers() -> None:
     both = test.are_free(poses)  # 200 remembered, 100 new
     np.testing.assert_array_equal(both, test.are_free_reference(poses))
     np.testing.assert_array_equal(first, both[:200])
+
+
+def test_poses_near_the_floor_edge_check_their_corners() -> None:
+    # the numpy triples place the corners only of poses whose corners' circle reaches the
+    # floor's edge: poses just inside and just outside that circle, corners on the edge
+    robot = [Box((0.3, 0.1, 0.5), (1.0, 0.6, 1.0))]
+    test = BoxCollisionTest(robot, [], bounds=(0.0, 0.0, 10.0, 10.0))
+    radius = float(np.hypot(*robot[0].footprint().T).max())
+    d = np.array([-1e-6, -1e-12, 0.0, 1e-12, 1e-6, 0.05])
+    rng = np.random.default_rng(4)
+    poses = []
+    for theta in rng.uniform(-np.pi, np.pi, 40):
+        poses += [(radius + v, 5.0, theta) for v in d] + [
+            (5.0, 10.0 - radius - v, theta) for v in d
+        ]
+        c, s = np.cos(theta), np.sin(theta)
+        corner = robot[0].footprint() @ np.array([[c, s], [-s, c]])  # rotated by theta
+        poses += [(-corner[:, 0].min() + v, 5.0, theta) for v in d]  # a corner on x = 0
+    q = np.array(poses)
+    want = test.are_free_reference(q)
+    np.testing.assert_array_equal(test.are_free_numpy(q), want)
+    assert 0.1 < want.mean() < 0.95
