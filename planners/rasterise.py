@@ -338,14 +338,14 @@ def outside_polygon(polygon: FloatArray, grid: Grid) -> BoolArray:
     """(nx, ny) bool: cells not entirely inside the convex ``polygon`` (k, 2) m, CCW or CW."""
     p = np.asarray(polygon, dtype=float)
     r = grid.resolution_m
-    xs = grid.origin_m[0] + np.arange(grid.shape[0] + 1) * r
+    xs = grid.origin_m[0] + np.arange(grid.shape[0] + 1) * r  # the cells' corners
     ys = grid.origin_m[1] + np.arange(grid.shape[1] + 1) * r
-    X, Y = np.meshgrid(xs, ys, indexing="ij")
     area = 0.5 * float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1]))
-    sign = 1.0 if area >= 0 else -1.0
-    inside = np.ones(X.shape, dtype=bool)
+    inside = np.ones((xs.size, ys.size), dtype=bool)
     for a, b in zip(p, np.roll(p, -1, axis=0), strict=False):
-        cross = (b[0] - a[0]) * (Y - a[1]) - (b[1] - a[1]) * (X - a[0])
-        inside &= sign * cross >= -1e-12
+        # the edge's cross product at corner (X, Y), (b - a) x ((X, Y) - a), as an outer
+        # difference of its two terms; on the inner side (or within 1e-12) of a CCW edge
+        cross = ((b[0] - a[0]) * (ys - a[1]))[None, :] - ((b[1] - a[1]) * (xs - a[0]))[:, None]
+        inside &= cross >= -1e-12 if area >= 0 else cross <= 1e-12
     corners = inside[:-1, :-1] & inside[1:, :-1] & inside[:-1, 1:] & inside[1:, 1:]
     return ~corners

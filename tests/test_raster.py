@@ -22,6 +22,7 @@ from planners.raster import (
     convex_batch_columns,
     exterior_boundary,
     orientations,
+    outside_polygon,
     rasterise_convex_batch,
     rasterise_polygons,
     rasterise_scene,
@@ -536,3 +537,29 @@ def test_planners_import_neither_pybullet_nor_forklift_env() -> None:
         "assert not bad, bad\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_outside_polygon_marks_the_cells_with_a_corner_outside() -> None:
+    # every cell corner against every edge (the cross product of the corner and the edge,
+    # 1e-12 of slack), CCW and CW, corners on the grid's lines, a polygon past the grid
+    rng = np.random.default_rng(21)
+    grid = Grid((-1.05, -0.95), 0.1, (23, 19))
+    xs = grid.origin_m[0] + np.arange(24) * 0.1
+    ys = grid.origin_m[1] + np.arange(20) * 0.1
+    X, Y = np.meshgrid(xs, ys, indexing="ij")
+    square = np.array([[xs[3], ys[2]], [xs[15], ys[2]], [xs[15], ys[17]], [xs[3], ys[17]]])
+    triangle = np.array([[0.0, 0.0], [1.7, 0.0], [1.0, 1.2]])
+    turned = [
+        triangle @ np.array([[c, s], [-s, c]]) + rng.uniform(-1.5, 1.5, 2)
+        for c, s in [(0.6, 0.8), (-0.8, 0.6), (0.28, -0.96)]
+    ]
+    for p in [square, square[::-1], *turned, turned[0][::-1]]:
+        area = 0.5 * np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])
+        inside = np.ones(X.shape, dtype=bool)
+        for a, b in zip(p, np.roll(p, -1, axis=0), strict=True):
+            cross = (b[0] - a[0]) * (Y - a[1]) - (b[1] - a[1]) * (X - a[0])
+            inside &= np.sign(area) * cross >= -1e-12
+        want = ~(inside[:-1, :-1] & inside[1:, :-1] & inside[:-1, 1:] & inside[1:, 1:])
+        got = outside_polygon(p, grid)
+        np.testing.assert_array_equal(got, want)
+        assert got.any() and not got.all()
