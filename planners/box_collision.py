@@ -76,14 +76,7 @@ class BoxCollisionTest:
         self._bounds = None if bounds is None else tuple(float(v) for v in bounds)
         self._corners = np.vstack([b.footprint() for b in robot])  # (4R, 2), ungrown
         self._corner_radius = float(np.hypot(self._corners[:, 0], self._corners[:, 1]).max())
-        self._local = np.stack(
-            [
-                Box(
-                    b.center_m, (b.size_m[0] + 2 * c, b.size_m[1] + 2 * c, b.size_m[2]), b.yaw_rad
-                ).footprint()
-                for b in robot
-            ]
-        )  # (R, 4, 2)
+        self._local = np.stack([_grown_footprint(b, c) for b in robot])  # (R, 4, 2)
         self._rz = np.array([(b.z_min_m, b.z_max_m) for b in robot])
         self._radius = float(np.hypot(self._local[..., 0], self._local[..., 1]).max())
         # each grown box's centre (robot frame) and the radius of its corners about it
@@ -242,6 +235,27 @@ class BoxCollisionTest:
         return self.are_free(poses)
 
 
+#: Grown footprints by (centre, size, yaw, clearance): a plan builds tests of the same
+#: truck's boxes many times (``_grown_footprint``).
+_GROWN: dict[tuple[object, ...], FloatArray] = {}
+_GROWN_MAX = 10_000
+
+
+def _grown_footprint(box: Box, clearance_m: float) -> FloatArray:
+    """(4, 2) footprint of ``box`` grown by ``clearance_m`` on its sides (read-only)."""
+    key = (box.center_m, box.size_m, box.yaw_rad, clearance_m)
+    corners = _GROWN.get(key)
+    if corners is None:
+        c = clearance_m
+        size = (box.size_m[0] + 2 * c, box.size_m[1] + 2 * c, box.size_m[2])
+        corners = Box(box.center_m, size, box.yaw_rad).footprint()
+        corners.flags.writeable = False
+        if len(_GROWN) >= _GROWN_MAX:
+            _GROWN.clear()
+        _GROWN[key] = corners
+    return corners
+
+
 def kept_box_test(
     robot: Sequence[Box],
     solids: Sequence[Solid],
@@ -328,14 +342,14 @@ def _padded_polygons(
     vy = np.zeros((n_s, v_max))
     normals = np.zeros((n_s, v_max, 2))
     has = np.zeros((n_s, v_max), dtype=bool)
-    for k in range(n_s):
-        poly = verts[starts[k] : starts[k + 1]]
-        n = poly.shape[0]
-        vx[k], vy[k] = poly[0, 0], poly[0, 1]
-        vx[k, :n], vy[k, :n] = poly[:, 0], poly[:, 1]
-        nxt = np.roll(poly, -1, axis=0)
-        normals[k, :n, 0] = -(nxt[:, 1] - poly[:, 1])
-        normals[k, :n, 1] = nxt[:, 0] - poly[:, 0]
+    for n in np.unique(counts):  # the polygons of n vertices at once
+        k = np.flatnonzero(counts == n)
+        poly = verts[starts[k][:, None] + np.arange(n)]  # (g, n, 2)
+        nxt = np.roll(poly, -1, axis=1)
+        vx[k], vy[k] = poly[:, :1, 0], poly[:, :1, 1]
+        vx[k, :n], vy[k, :n] = poly[..., 0], poly[..., 1]
+        normals[k, :n, 0] = -(nxt[..., 1] - poly[..., 1])
+        normals[k, :n, 1] = nxt[..., 0] - poly[..., 0]
         has[k, :n] = (normals[k, :n, 0] != 0.0) | (normals[k, :n, 1] != 0.0)
     return vx, vy, normals, has
 
