@@ -459,14 +459,17 @@ def _polygon_jobs(
             )
             local = big.footprint()
             dil = margins.translation_m
-            segs = [big.face_segment(f) for f in big.grasp_faces]
         else:
             local = s.vertices_m
             dil = margins.translation_m + d
-            segs = grasp_segments(s)
         jobs.setdefault((local.shape[0], dil), []).append((u, -1, local))
         if not grasp_zones:
             continue
+        segs = (
+            [big.face_segment(f) for f in big.grasp_faces]
+            if isinstance(s, Box)
+            else grasp_segments(s)
+        )
         # grasp faces often lie on cell edges: a quarter cell more catches the cells on
         # both sides, and the part's own cells among them are its FA cells
         for n_s, seg in enumerate(segs):
