@@ -730,10 +730,32 @@ def solids_overlap(
             return Polygon(s.footprint())
         return MultiPoint(s.vertices_m[:, :2]).convex_hull
 
-    shapes_b = [(shape(s), s.z_min_m, s.z_max_m) for s in b]
-    for s in a:
+    def bounds(s: Solid) -> tuple[float, float, float, float]:
+        pts = s.footprint() if isinstance(s, Box) else s.vertices_m[:, :2]
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+    if not a or not b:
+        return False
+    # pairs whose footprints' bounding boxes are apart cannot intersect: shapely decides
+    # only the others
+    box_a, box_b = np.array([bounds(s) for s in a]), np.array([bounds(s) for s in b])
+    near = (
+        (box_a[:, None, 0] <= box_b[None, :, 2])
+        & (box_b[None, :, 0] <= box_a[:, None, 2])
+        & (box_a[:, None, 1] <= box_b[None, :, 3])
+        & (box_b[None, :, 1] <= box_a[:, None, 3])
+    )
+    shapes_b: dict[int, tuple[Any, float, float]] = {}
+    for i, s in enumerate(a):
+        if not near[i].any():
+            continue
         pa, za0, za1 = shape(s), s.z_min_m, s.z_max_m
-        for pb, zb0, zb1 in shapes_b:
+        for j in np.flatnonzero(near[i]):
+            if int(j) not in shapes_b:
+                t = b[int(j)]
+                shapes_b[int(j)] = (shape(t), t.z_min_m, t.z_max_m)
+            pb, zb0, zb1 = shapes_b[int(j)]
             if min(za1, zb1) - max(za0, zb0) <= 1e-9:
                 continue
             if not pa.intersects(pb):

@@ -269,3 +269,52 @@ def test_mesh_path_that_is_a_folder_or_garbage(tmp_path: Path) -> None:
 def test_empty_scene_name() -> None:
     with pytest.raises(SceneError, match=r"^scene: empty scene name"):
         load_scene("")
+
+
+def test_solids_overlap_is_any_pair_sharing_volume() -> None:
+    # random boxes and a mesh, touching and apart: the pairs' shapely test, pair by pair
+    import numpy as np
+    from shapely.geometry import MultiPoint, Polygon
+
+    from forklift_env.scene import OVERLAP_TOLERANCE_M2, solids_overlap
+    from planners.geometry import Box, Mesh
+
+    rng = np.random.default_rng(8)
+
+    def random_box() -> Box:
+        return Box(
+            (*rng.uniform(-3, 3, 2), rng.uniform(0.2, 1.0)),
+            (*rng.uniform(0.1, 1.5, 2), rng.uniform(0.1, 1.0)),
+            float(rng.choice([0.0, rng.uniform(-3, 3)])),
+        )
+
+    tetra = Mesh(
+        np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.5, 1.0, 0.0], [0.5, 0.3, 1.0]]),
+        np.array([[0, 1, 2], [0, 1, 3], [1, 2, 3], [0, 2, 3]]),
+    )
+
+    def shape(s):
+        if isinstance(s, Box):
+            return Polygon(s.footprint())
+        return MultiPoint(s.vertices_m[:, :2]).convex_hull
+
+    def want(a, b) -> bool:
+        return any(
+            min(p.z_max_m, q.z_max_m) - max(p.z_min_m, q.z_min_m) > 1e-9
+            and shape(p).intersects(shape(q))
+            and shape(p).intersection(shape(q)).area > OVERLAP_TOLERANCE_M2
+            for p in a
+            for q in b
+        )
+
+    found = set()
+    for _ in range(60):
+        a = [random_box() for _ in range(int(rng.integers(1, 4)))]
+        b = [random_box() for _ in range(int(rng.integers(0, 4)))] + [tetra]
+        got = solids_overlap(a, b)
+        assert got == want(a, b)
+        found.add(got)
+    assert found == {True, False}
+    side = Box((1.0, 0.0, 0.5), (1.0, 1.0, 1.0))  # faces touching: no shared volume
+    assert not solids_overlap([Box((0.0, 0.0, 0.5), (1.0, 1.0, 1.0))], [side])
+    assert not solids_overlap([], [side]) and not solids_overlap([side], [])
