@@ -11,7 +11,7 @@ from __future__ import annotations
 import sys
 import threading
 from collections import OrderedDict
-from collections.abc import Sequence
+from collections.abc import Hashable, Sequence
 from typing import Any
 
 import numpy as np
@@ -40,7 +40,7 @@ _BROAD_MARGIN_M = 1e-9
 REMEMBER_POSES = 20_000
 #: Tests ``kept_box_test`` keeps (least recently used dropped).
 KEEP_TESTS = 64
-_kept: OrderedDict[str, BoxCollisionTest] = OrderedDict()
+_kept: OrderedDict[Hashable, BoxCollisionTest] = OrderedDict()
 _kept_lock = threading.Lock()
 
 
@@ -264,15 +264,15 @@ def kept_box_test(
 ) -> BoxCollisionTest:
     """``BoxCollisionTest(robot, solids, clearance_m, bounds)``, the same test (and its
     remembered answers) for the same robot among the same solids: a second plan of a scene
-    asks the same poses (kept in memory, ``KEEP_TESTS`` at most)."""
-    from planners.cache import content_key
-
-    key = content_key(
+    asks the same poses (kept in memory, ``KEEP_TESTS`` at most). Keyed by the solids
+    themselves (boxes compare by value, meshes by identity; the key holds them), or by
+    their content hash when one does not hash."""
+    key = _value_key(
         "box_test",
-        list(robot),
-        list(solids),
+        tuple(robot),
+        tuple(solids),
         float(clearance_m),
-        None if bounds is None else [float(v) for v in bounds],
+        None if bounds is None else tuple(float(v) for v in bounds),
     )
     with _kept_lock:
         test = _kept.get(key)
@@ -291,7 +291,6 @@ def _solid_tables(solids: Sequence[Solid]) -> tuple[Any, ...]:
     """The solids' footprints (polygon, z0, z1, centre, radius), packed (``pack_solids``
     with a robot radius of 0) and padded (``_padded_polygons``), kept for the same solids
     (the tests of one scene share them)."""
-    from planners.cache import cached, content_key
 
     def compute() -> tuple[Any, ...]:
         shapes: list[tuple[FloatArray, float, float, FloatArray, float]] = []
@@ -303,7 +302,35 @@ def _solid_tables(solids: Sequence[Solid]) -> tuple[Any, ...]:
         packed = pack_solids(shapes, 0.0)
         return shapes, packed, _padded_polygons(packed[0], packed[1])
 
-    return cached("box_solids", content_key("box_solids", list(solids)), compute, disk=False)
+    key = _value_key("box_solids", tuple(solids))
+    with _kept_lock:
+        tables = _tables.get(key)
+        if tables is not None:
+            _tables.move_to_end(key)
+            return tables
+    tables = compute()
+    with _kept_lock:
+        _tables[key] = tables
+        while len(_tables) > KEEP_TESTS:
+            _tables.popitem(last=False)
+    return tables
+
+
+#: The solids' tables of ``_solid_tables`` (least recently used dropped beyond
+#: ``KEEP_TESTS``): the tests of one scene share them.
+_tables: OrderedDict[Hashable, tuple[Any, ...]] = OrderedDict()
+
+
+def _value_key(*parts: Any) -> Hashable:
+    """``parts`` as a dictionary key when they hash (a tuple of numbers, strings and
+    frozen solids), else their ``planners.cache.content_key``."""
+    try:
+        hash(parts)
+    except TypeError:
+        from planners.cache import content_key
+
+        return content_key(*(list(p) if isinstance(p, tuple) else p for p in parts))
+    return parts
 
 
 def pack_solids(

@@ -101,3 +101,25 @@ def test_poses_near_the_floor_edge_check_their_corners() -> None:
     want = test.are_free_reference(q)
     np.testing.assert_array_equal(test.are_free_numpy(q), want)
     assert 0.1 < want.mean() < 0.95
+
+
+def test_kept_tests_are_keyed_by_the_solids_values() -> None:
+    from planners.box_collision import kept_box_test
+
+    scene = load_scene("thesis")
+    spaces = SceneSpaces(scene)
+    truck = spaces.truck
+    solids = spaces.others + spaces.pallet_boxes
+    test = kept_box_test(truck.parts(truck.insert_lift_m, 0.4), solids, bounds=scene.bounds)
+    anew = truck.parts(truck.insert_lift_m, 0.4)  # equal boxes, other objects
+    assert kept_box_test(anew, list(solids), bounds=scene.bounds) is test
+    assert kept_box_test(anew, solids, bounds=scene.bounds, clearance_m=0.003) is not test
+    moved = truck.parts(truck.insert_lift_m, 0.41)
+    assert kept_box_test(moved, solids, bounds=scene.bounds) is not test
+    tetra = Mesh(
+        np.array([[3.0, 0, 0], [4, 0, 0], [3.5, 1, 0], [3.5, 0.5, 1]]), np.array([[0, 1, 2]])
+    )
+    with_mesh = kept_box_test(anew, [*solids, tetra], bounds=scene.bounds)
+    assert kept_box_test(anew, [*solids, tetra], bounds=scene.bounds) is with_mesh
+    same_mesh = Mesh(tetra.vertices_m.copy(), tetra.faces.copy())  # a mesh: by identity
+    assert kept_box_test(anew, [*solids, same_mesh], bounds=scene.bounds) is not with_mesh
