@@ -286,11 +286,12 @@ def robot_kernels(
     th_draw = th[: th.size // 2] if mirror else th
     items, meshes = _polygon_jobs(uniq, users, kgrid, bands, margins, grasp_zones)
     drawn = _draw_polygons(items, th_draw, kgrid, mirror, len(bands))
-    levels = _accumulate(uniq, users, drawn, bands, occ, fa)
-    if mirror:  # orientation m + M/2 of the polygons: the point reflection of m
-        half = th.size // 2
-        for stack in (occ, fa, *levels.values()) if grasp_zones else (occ,):  # else FA empty
-            stack[:, half:] = stack[:, :half, :, ::-1, ::-1]
+    # with the mirror, orientation m + M/2 of the polygons: the point reflection of m (the
+    # few FA cells reflected one by one, the occupancy as a whole)
+    half = th.size // 2 if mirror else 0
+    levels = _accumulate(uniq, users, drawn, bands, occ, fa, half)
+    if mirror:
+        occ[:, half:] = occ[:, :half, :, ::-1, ::-1]
     for u in meshes:  # drawn at every orientation and band
         for m, theta in enumerate(th):
             cells3, _, _ = _draw_part(uniq[u], float(theta), kgrid, bands, margins)
@@ -584,12 +585,23 @@ def _accumulate(
     bands: Sequence[Band],
     occ: BoolArray,
     fa: BoolArray,
+    half: int = 0,
 ) -> dict[float, BoolArray]:
     """OR every drawn part into the occupancy of its bands and spreads; its cells under its
     grasp segments into FA. Returns, per ``grasp_weight`` other than 1, the FA cells of the
-    parts of that weight (shaped like ``fa``)."""
+    parts of that weight (shaped like ``fa``). With ``half`` > 0 the parts were drawn at
+    the first ``half`` orientations: each FA cell (m, i, j) is also set at orientation m +
+    half, point-reflected to (K - 1 - i, K - 1 - j) (its flat index within the K x K
+    kernel, c, becomes K² - 1 - c); the caller reflects the occupancy."""
     P, M, nb, K, _ = occ.shape
     kk = K * K
+
+    def with_mirror(cells: IntArray) -> IntArray:
+        if not half:
+            return cells
+        within = cells % kk
+        return np.concatenate([cells, cells + (half * nb * kk + kk - 1) - 2 * within])
+
     occ_flat = occ.reshape(-1)  # views: the stacks are contiguous
     fa_flat = fa.reshape(-1)
     marks = np.zeros(M * nb * kk, dtype=bool)  # one spread's stack, for intersections
@@ -610,14 +622,15 @@ def _accumulate(
         weight = float(getattr(s, "grasp_weight", 1.0))
         if fa_cells is not None and weight != 1.0 and weight not in levels:
             levels[weight] = np.zeros_like(fa)
+        fa_both = with_mirror(fa_cells) if fa_cells is not None else None
         for p in users[u]:
             for b in in_bands:
                 shift = (p * M * nb + b) * kk
                 occ_flat[cells + shift] = True
-                if fa_cells is not None:
-                    fa_flat[fa_cells + shift] = True
+                if fa_both is not None:
+                    fa_flat[fa_both + shift] = True
                     if weight != 1.0:
-                        levels[weight].reshape(-1)[fa_cells + shift] = True
+                        levels[weight].reshape(-1)[fa_both + shift] = True
     return levels
 
 
