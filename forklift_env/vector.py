@@ -34,6 +34,7 @@ import multiprocessing
 import operator
 import os
 import pickle
+import signal
 import traceback
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -43,7 +44,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium.error import ClosedEnvironmentError
 from gymnasium.vector import AutoresetMode, VectorEnv
-from gymnasium.vector.utils import batch_space, concatenate, create_empty_array
+from gymnasium.vector.utils import batch_space, concatenate, create_empty_array, iterate
 
 from forklift_env.channel import Channel, ChannelEnd, channel_pair
 from forklift_env.free_runs import FreeRuns, Results, free_actions
@@ -491,6 +492,7 @@ class _Block:
         self.steps = [env.step for env in envs]
         self.resets = [env.reset for env in envs]
         self.space = envs[0].observation_space
+        self.action_batch = batch_space(envs[0].action_space, len(envs))
         self.out = _empty(self.space, len(envs))  # packed (copied) into each reply
         self.rows = _rows(self.space, self.out)
         self.ended = [False] * len(envs)
@@ -537,6 +539,8 @@ class _Block:
         is reset instead (next-step autoreset, as ``SyncVectorEnv``: reward 0, not
         terminated, not truncated). Returns the observations, [rewards, terminations,
         truncations] and the infos."""
+        if isinstance(actions, dict | tuple):  # a Dict or Tuple space's batch: per env
+            actions = list(iterate(self.action_batch, actions))
         if self.by_rows:
             return self._step_rows(actions)
         return self._step_envs(actions)
@@ -765,7 +769,10 @@ def _worker(
     end: ChannelEnd, env_id: str, count: int, kwargs: dict[str, Any], spin_s: float, parent: int
 ) -> None:
     """Hold ``count`` envs and answer the parent's messages until ``close`` (or until
-    the parent is gone)."""
+    the parent is gone). A Ctrl-C in a terminal reaches every process of its group: the
+    worker ignores it, the caller's call is interrupted (the worker's answer is read by the
+    caller's next call) and the caller closes the worker."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     import forklift_env  # noqa: F401  (registers the ids)
 
     conn = end.open(spin_s, lambda: os.getppid() == parent)  # parent: the caller's pid
@@ -1203,12 +1210,12 @@ class BatchedVectorEnv(VectorEnv):
 
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         """Step every env with its row of ``actions`` (one message per worker)."""
-        acts = np.asarray(actions)
-        self._send([("step", acts[a:b]) for a, b in self._remote])
+        acts = actions if isinstance(actions, dict | tuple) else np.asarray(actions)
+        self._send([("step", _action_rows(acts, a, b)) for a, b in self._remote])
         local = join = None
         if self._local is not None:  # while the workers step theirs
             start, stop = self._blocks[0]
-            local = self._local_reply(self._local.step, acts[start:stop])
+            local = self._local_reply(self._local.step, _action_rows(acts, start, stop))
             join = self._start_join(local)
         raw = self._replies(local)
         joined = self._joined_fields(raw, join)
@@ -1272,6 +1279,16 @@ class BatchedVectorEnv(VectorEnv):
             proc.join(timeout=10)
             if proc.is_alive():
                 proc.terminate()
+
+
+def _action_rows(actions: Any, start: int, stop: int) -> Any:
+    """Rows ``start:stop`` of a batch of actions (an array, or the dicts and tuples of
+    arrays of a Dict or Tuple space's batch)."""
+    if isinstance(actions, dict):
+        return {key: _action_rows(value, start, stop) for key, value in actions.items()}
+    if isinstance(actions, tuple):
+        return tuple(_action_rows(value, start, stop) for value in actions)
+    return np.asarray(actions)[start:stop]
 
 
 def _unbatched(columns: dict[str, tuple[Any, list[int] | None]], n: int) -> list[dict[str, Any]]:

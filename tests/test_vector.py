@@ -291,6 +291,52 @@ def test_block_of_other_envs_steps_like_sync_vector_env() -> None:
 
 
 @pytest.mark.parametrize("in_caller", [False, True])
+def test_dict_actions_are_split_by_rows(in_caller: bool) -> None:
+    """A Dict action space's batch (a dict of arrays) is split into each block's rows and
+    each env's own action, as SyncVectorEnv gives them."""
+    env_id = "vector_probe_envs:DictAction-v0"
+    batched = BatchedVectorEnv(env_id, num_envs=3, workers=2, in_caller=in_caller)
+    sync = gym.vector.SyncVectorEnv([lambda: gym.make(env_id)] * 3)
+    try:
+        assert batched.action_space == sync.action_space
+        for x, y in zip(batched.reset(seed=3), sync.reset(seed=3), strict=True):
+            assert_same(x, y)
+        sync.action_space.seed(4)
+        for _ in range(6):  # an episode's end and autoreset included
+            action = sync.action_space.sample()
+            for x, y in zip(batched.step(action), sync.step(action), strict=True):
+                assert_same(x, y)
+    finally:
+        batched.close()
+        sync.close()
+
+
+def test_a_ctrl_c_of_the_terminal_leaves_the_workers_working() -> None:
+    """SIGINT sent to a worker process (a terminal's Ctrl-C reaches the whole process
+    group) is ignored there: the worker lives on and answers."""
+    import os
+    import signal
+    import time
+
+    batched = BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, workers=2, **KWARGS)
+    sync = sync_env(2)
+    try:
+        batched.reset(seed=0)
+        sync.reset(seed=0)
+        (proc,) = batched._procs
+        os.kill(proc.pid, signal.SIGINT)
+        time.sleep(0.2)  # time for a signal to act
+        assert proc.is_alive()
+        for action in actions(3, 2):
+            for x, y in zip(batched.step(action), sync.step(action), strict=True):
+                assert_same(x, y)
+    finally:
+        batched.close()
+        sync.close()
+    assert proc.exitcode == 0
+
+
+@pytest.mark.parametrize("in_caller", [False, True])
 def test_partial_reset_and_worker_errors_are_clear(in_caller: bool) -> None:
     """What a worker cannot do is raised in the caller, with the worker's message, and
     the vector env goes on working (or closes cleanly)."""
