@@ -324,6 +324,7 @@ def test_a_ctrl_c_of_the_terminal_leaves_the_workers_working() -> None:
         batched.reset(seed=0)
         sync.reset(seed=0)
         (proc,) = batched._procs
+        assert proc.pid is not None
         os.kill(proc.pid, signal.SIGINT)
         time.sleep(0.2)  # time for a signal to act
         assert proc.is_alive()

@@ -33,4 +33,4 @@ class DictAction(gym.Env[np.ndarray, dict[str, Any]]):
         return obs, float(gear), False, self.t >= 4, {"gear": gear}
 
 
-gym.register("DictAction-v0", entry_point=DictAction)
+gym.register("DictAction-v0", entry_point=f"{__name__}:DictAction")
