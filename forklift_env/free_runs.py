@@ -224,6 +224,9 @@ class FreeRuns:
         terminated = np.zeros(m, dtype=np.bool_)
         truncated = np.zeros(m, dtype=np.bool_)
         in_run = self.in_run if whole else [self.in_run[k] for k in ks]
+        # whether the values of every env in a run are of the columns' types: those that
+        # stay in it, and those whose run ends at this step, answer from the arrays
+        typed = whole and all(itertools.compress(self.typed, in_run))
         runs = list(itertools.compress(range(m), in_run))  # the places of envs in a run
         outside = list(itertools.compress(range(m), map(operator.not_, in_run)))
         others: dict[int, tuple[Any, ...]] = {}  # j -> step_row's answer
@@ -299,7 +302,7 @@ class FreeRuns:
                     self.leave(k, ended=True)
         for j in outside:
             others[j] = self.envs[ks[j]].step_row(actions[j])
-        columns = self._info_columns(ks)
+        columns = self._info_columns(ks, typed)
         for j, row in others.items():
             o, a, d, r, te, tr, info = row
             obs[j] = o
@@ -316,16 +319,16 @@ class FreeRuns:
             self.join_if_free(ks[j])
         return obs, achieved, desired, rewards, terminated, truncated, columns
 
-    def _info_columns(self, ks: Sequence[int]) -> list[Any]:
+    def _info_columns(self, ks: Sequence[int], typed: bool = False) -> list[Any]:
         """The info's columns for envs ``ks``: at the places of the envs in a run their
         values (the other places are the caller's to fill: for a column held as an array,
         with a value ``_fits``, else into the column as a list). For the whole block (``ks``
-        every env in order) the columns of ``COLUMN_TYPES`` are arrays when the values of
-        the envs in a run are of that type."""
+        every env in order) the columns of ``COLUMN_TYPES`` are arrays, those of the values
+        that hold during a run only where ``typed`` (the values of every env that answers
+        from the arrays are of the columns' types)."""
         m = len(ks)
         if m == len(self.envs):  # the whole block, in order
             no = np.zeros(m, dtype=np.bool_)
-            typed = all(itertools.compress(self.typed, self.in_run))
             return [
                 self.success.copy(),
                 [None] * m,

@@ -525,11 +525,11 @@ class _Block:
     def reset(self, seeds: Sequence[int | None], options: Any) -> tuple[Any, InfoBlock]:
         if self.runs is not None:
             self.runs.leave_all()
-        first = [
-            env.reset(seed=s, options=options) for env, s in zip(self.envs, seeds, strict=True)
-        ]
+        first = []
+        for k, (env, s) in enumerate(zip(self.envs, seeds, strict=True)):
+            self.elapsed[k] = 0  # as TimeLimit.reset, before its env resets (or raises)
+            first.append(env.reset(seed=s, options=options))
         self.ended = [False] * len(self.envs)
-        self.elapsed[:] = 0  # as TimeLimit.reset
         return _batch(self.space, [o for o, _ in first], self.out), _info_block(
             [i for _, i in first]
         )
@@ -1017,7 +1017,11 @@ class BatchedVectorEnv(VectorEnv):
             while conn.pending():  # the answer to a call that was interrupted
                 self._recv(k)
             try:
-                if isinstance(payload, np.ndarray) and not payload.dtype.hasobject:
+                if (
+                    isinstance(payload, np.ndarray)
+                    and not payload.dtype.hasobject
+                    and payload.dtype.names is None
+                ):  # numbers beside the message (objects and records in it)
                     conn.send((command, None), [payload])
                 else:
                     conn.send((command, payload))
@@ -1211,6 +1215,11 @@ class BatchedVectorEnv(VectorEnv):
     def step(self, actions: Any) -> tuple[Any, Any, Any, Any, dict[str, Any]]:
         """Step every env with its row of ``actions`` (one message per worker)."""
         acts = actions if isinstance(actions, dict | tuple) else np.asarray(actions)
+        if isinstance(acts, np.ndarray) and (acts.ndim == 0 or len(acts) != self.num_envs):
+            raise ValueError(
+                f"actions must have one row per env ({self.num_envs}), got an array of "
+                f"shape {acts.shape}"
+            )
         self._send([("step", _action_rows(acts, a, b)) for a, b in self._remote])
         local = join = None
         if self._local is not None:  # while the workers step theirs

@@ -290,6 +290,43 @@ def test_block_of_other_envs_steps_like_sync_vector_env() -> None:
         sync.close()
 
 
+def test_a_refused_reset_and_bad_actions_leave_it_as_sync_vector_env() -> None:
+    """A reset refused (an unknown option) zeroes env 0's time-limit count in both, as
+    TimeLimit.reset does before its env raises (one block: with several, the first env of
+    each tries the reset); actions of records are refused by the env (not by the
+    channel), too few rows by a clear error."""
+    kwargs: dict[str, Any] = {"scene": "thesis", "max_episode_steps": 6}
+    batched = BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, workers=1, **kwargs)
+    sync = gym.vector.SyncVectorEnv([lambda: gym.make("ForkliftPallet-v0", **kwargs)] * 2)
+    rng = np.random.default_rng(0)
+    try:
+        batched.reset(seed=0)
+        sync.reset(seed=0)
+        for t in range(12):
+            if t == 3:
+                for env in (batched, sync):
+                    with pytest.raises(ValueError, match="bogus"):
+                        env.reset(seed=0, options={"bogus": 1})
+            action = rng.uniform(-0.3, 0.3, (2, 4)).astype(np.float32)
+            for x, y in zip(batched.step(action), sync.step(action), strict=True):
+                assert_same(x, y)
+    finally:
+        batched.close()
+    two = BatchedVectorEnv("ForkliftPallet-v0", num_envs=2, workers=2, **kwargs)
+    try:  # a worker process: actions go to it through the channel
+        two.reset(seed=0)
+        records = np.zeros(2, dtype=[("a", "f4", (4,))])
+        with pytest.raises(ValueError) as expected:
+            sync.step(records)
+        with pytest.raises(ValueError, match=re.escape(str(expected.value)[:20])):
+            two.step(records)
+        with pytest.raises(ValueError, match="one row per env"):
+            two.step(np.zeros((1, 4), dtype=np.float32))
+    finally:
+        two.close()
+        sync.close()
+
+
 @pytest.mark.parametrize("in_caller", [False, True])
 def test_dict_actions_are_split_by_rows(in_caller: bool) -> None:
     """A Dict action space's batch (a dict of arrays) is split into each block's rows and
@@ -601,3 +638,67 @@ def test_worker_processes_stop_when_the_caller_is_killed(tmp_path: Path, when: s
     else:
         os.kill(pid, 9)
         pytest.fail(f"worker process {pid} still runs after its caller was killed")
+
+
+def _wide_goal(env: gym.Env[Any, Any]) -> None:
+    """The env's achieved goal (the pallet's, kept while the pallet does not move) made
+    float64: its info's previous goals are then float64 arrays, not the float32 arrays a
+    block's free runs hold (SyncVectorEnv's column takes env 0's dtype)."""
+    u = cast(Any, env.unwrapped)
+    key, goal = u._pallet_goal_cache
+    assert u._achieved is goal
+    wide = goal.astype(np.float64)
+    u._pallet_goal_cache = (key, wide)
+    u._achieved = wide
+
+
+@pytest.mark.parametrize("free", [True, False])
+def test_info_values_of_another_type_keep_sync_vector_envs_dtype(free: bool) -> None:
+    """Env 0's previous goals of another dtype (float64) than the block's arrays: in a run
+    of free steps (``free``) its info columns are lists, not the block's float32 arrays;
+    stepped by its own path beside envs in runs (not ``free``) its values do not fit the
+    block's arrays. Either way the info is SyncVectorEnv's (a float64 column)."""
+    from forklift_env import vector
+
+    kwargs: dict[str, Any] = {"scene": "thesis", "max_episode_steps": 60}
+    n = 3
+
+    def make() -> gym.Env[Any, Any]:
+        return gym.make("ForkliftPallet-v0", **kwargs)
+
+    envs = [make() for _ in range(n)]
+    block = vector._Block(envs)
+    assert block.runs is not None
+    sync = gym.vector.SyncVectorEnv([make] * n)
+    parent = object.__new__(BatchedVectorEnv)
+    parent.num_envs, parent._blocks = n, [(0, n)]
+    parent.single_observation_space = envs[0].observation_space
+    wire = Wire()
+    rng = np.random.default_rng(11)
+    in_run = outside = 0
+    try:
+        obs, info = block.reset(list(range(n)), None)
+        sync.reset(seed=0)
+        for t in range(33):
+            if t == 3:  # the wrappers' checks done (they would warn of a float64 goal)
+                block.runs.leave_all()  # the env objects up to date, out of their runs
+                for env in (envs[0], sync.envs[0]):
+                    _wide_goal(env)
+                    if not free:  # env 0 by its own path only (never in a run)
+                        cast(Any, env.unwrapped)._free_steps = False
+            action = rng.uniform(-0.4, 0.4, (n, 4)).astype(np.float32)
+            whole = block.all_idle and not any(block.ended)
+            reply = wire(*block.step(action))
+            got = (parent._observations([reply[0]]), *reply[1], parent._infos([reply[2]]))
+            expected = sync.step(action)
+            for x, y in zip(got, expected, strict=True):
+                assert_same(x, y)
+            assert t < 4 or expected[4]["previous_achieved_goal"].dtype == np.float64
+            if whole:
+                in_run += block.runs.in_run[0]
+                outside += not block.runs.in_run[0] and any(block.runs.in_run[1:])
+        assert (in_run if free else outside) > 10  # the case asked for was stepped
+    finally:
+        for env in envs:
+            env.close()
+        sync.close()
