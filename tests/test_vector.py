@@ -87,6 +87,15 @@ def _closed(env: gym.Env[Any, Any]) -> bool:
     return cast(Any, env.unwrapped)._world is None
 
 
+def _joiner(envs: list[gym.Env[Any, Any]]) -> BatchedVectorEnv:
+    """A vector env without processes that joins the replies of one block of ``envs``
+    (its ``_observations`` and ``_infos``)."""
+    parent = object.__new__(BatchedVectorEnv)
+    parent.num_envs, parent._blocks = len(envs), [(0, len(envs))]
+    parent.single_observation_space = envs[0].observation_space
+    return parent
+
+
 def sync_env(n: int) -> gym.vector.SyncVectorEnv:
     return gym.vector.SyncVectorEnv([lambda: gym.make("ForkliftPallet-v0", **KWARGS)] * n)
 
@@ -141,9 +150,7 @@ def test_block_steps_rows_like_sync_vector_env() -> None:
     envs = [gym.make("ForkliftPallet-v0", **KWARGS) for _ in range(n)]
     block = vector._Block(envs)
     assert all(step is not None for step in block.direct)
-    parent = object.__new__(BatchedVectorEnv)
-    parent.num_envs, parent._blocks = n, [(0, n)]
-    parent.single_observation_space = envs[0].observation_space
+    parent = _joiner(envs)
     sync = sync_env(n)
 
     wire = Wire()
@@ -271,9 +278,7 @@ def test_block_of_other_envs_steps_like_sync_vector_env() -> None:
     envs = [make() for _ in range(n)]
     block = vector._Block(envs)
     assert not block.by_rows
-    parent = object.__new__(BatchedVectorEnv)
-    parent.num_envs, parent._blocks = n, [(0, n)]
-    parent.single_observation_space = envs[0].observation_space
+    parent = _joiner(envs)
     sync = gym.vector.SyncVectorEnv([make] * n)
     wire = Wire()
     try:
@@ -536,9 +541,7 @@ def test_runs_of_free_steps_equal_sync_vector_env(
     block = vector._Block(envs)
     assert block.runs is not None
     sync = gym.vector.SyncVectorEnv([make] * n)
-    parent = object.__new__(BatchedVectorEnv)
-    parent.num_envs, parent._blocks = n, [(0, n)]
-    parent.single_observation_space = envs[0].observation_space
+    parent = _joiner(envs)
     rng = np.random.default_rng(5)
     moves = rng.uniform(-1.0, 1.0, (steps, n, 4)).astype(np.float32)
     moves[:, :, 0] = np.abs(moves[:, :, 0]) * np.where(np.arange(n) % 2, 1.0, -1.0)
@@ -670,9 +673,7 @@ def test_info_values_of_another_type_keep_sync_vector_envs_dtype(free: bool) -> 
     block = vector._Block(envs)
     assert block.runs is not None
     sync = gym.vector.SyncVectorEnv([make] * n)
-    parent = object.__new__(BatchedVectorEnv)
-    parent.num_envs, parent._blocks = n, [(0, n)]
-    parent.single_observation_space = envs[0].observation_space
+    parent = _joiner(envs)
     wire = Wire()
     rng = np.random.default_rng(11)
     in_run = outside = 0
