@@ -48,6 +48,9 @@ def build_config(args: argparse.Namespace) -> Any:
             num_env_runners=args.env_runners,
             num_envs_per_env_runner=1,
             rollout_fragment_length="auto",
+            # wait for every runner's samples: RLlib's default drops those that take more
+            # than 60 s, so that a loaded machine would train on other samples
+            sample_timeout_s=None,
         )
         .learners(num_learners=0)
         .training(
