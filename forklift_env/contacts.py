@@ -23,9 +23,12 @@ Box = tuple[float, float, float, float]
 #: Conservative advancement never moves less than this (m) between two contact queries;
 #: thinner than any part in the warehouse (the thinnest, a pallet board, is 22 mm).
 MIN_ADVANCE_M = 0.005
-#: How much larger (m, on every side) than a step's swept box the broad phase remembers a
-#: box with nothing near: the next steps inside it need no broad phase.
-FREE_BOX_SLACK_M = 0.5
+#: The broad phase remembers a box around a step's swept box with nothing near (no body's
+#: box within the margin): the next steps inside it need no broad phase. The box stops this
+#: far (m) short of the margin around the nearest bodies, so that the broad phase's own
+#: sums (a side plus the margin) find nothing in it whatever their rounding; a body counts
+#: as beside a side when it is nearer than half this beyond the margin.
+FREE_BOX_GAP_M = 1e-6
 #: Links of the truck that may touch the pallet they are engaged in (their blades only).
 FORK_LINKS = frozenset({"fork_left", "fork_right"})
 #: A fork link's contact with the engaged pallet counts when its point lies this far (m)
@@ -73,6 +76,7 @@ class ContactMonitor:
         self._margin_m = margin_m
         self.task_body = PALLET_PREFIX + scene.task.pallet
         self.truck_rect_m = truck_rectangle(scene.forklift.model)
+        self.floor_m: Box = scene.bounds
         self.fork_thickness_m = scene.forklift.model.fork_thickness_m
         pallet = scene.task_pallet.model
         self.pallet_half_m = (0.5 * pallet.length_m, 0.5 * pallet.width_m)
@@ -163,12 +167,52 @@ class ContactMonitor:
         ):
             return ()
         names = self.candidates((swept,))
-        if not names:  # remember a larger box with nothing within the margin
-            s = FREE_BOX_SLACK_M
-            grown = (swept[0] - s, swept[1] - s, swept[2] + s, swept[3] + s)
+        if not names:  # remember the largest box around it with nothing within the margin
+            grown = self.free_box_around(swept)
             if not self.candidates((grown,)):
                 self._free_box = grown
         return names
+
+    def free_box_around(self, swept: Box) -> Box:
+        """A box containing ``swept`` (which has no body within ``margin_m``) grown as far
+        as the bodies let it: on every side by the same amount first, up to the margin
+        around the nearest body (less ``FREE_BOX_GAP_M``), then each side in turn as far
+        as the bodies beside it let it; no side beyond the floor's edge (a free step does
+        not leave the floor). The bodies are the static ones and the task pallet where it
+        rests."""
+        m = self.margin_m + FREE_BOX_GAP_M  # where a side stops short of a body
+        band = self.margin_m + 0.5 * FREE_BOX_GAP_M  # a body nearer across an axis is beside
+        bodies = [body[1:] for body in self.static]
+        if self.task_aabb is not None:
+            bodies.append(self.task_aabb)
+        x0, y0, x1, y1 = swept
+        f0, g0, f1, g1 = self.floor_m
+        # the same growth on every side: a body's box and the grown box meet when the
+        # growth reaches their larger gap along the two axes
+        grow = max(x0 - f0, y0 - g0, f1 - x1, g1 - y1, 0.0)
+        for a0, b0, a1, b1 in bodies:
+            grow = min(grow, max(a0 - x1, x0 - a1, b0 - y1, y0 - b1) - m)
+        grow = max(grow, 0.0)
+        x0, y0 = max(x0 - grow, min(x0, f0)), max(y0 - grow, min(y0, g0))
+        x1, y1 = min(x1 + grow, max(x1, f1)), min(y1 + grow, max(y1, g1))
+        # then each side in turn, up to the nearest body beside it
+        left, right = min(x0, f0), max(x1, f1)
+        for a0, b0, a1, b1 in bodies:
+            if b0 <= y1 + band and b1 >= y0 - band:  # beside the box along x
+                if a1 < x0:
+                    left = max(left, a1 + m)
+                elif a0 > x1:
+                    right = min(right, a0 - m)
+        x0, x1 = min(x0, left), max(x1, right)
+        below, above = min(y0, g0), max(y1, g1)
+        for a0, b0, a1, b1 in bodies:
+            if a0 <= x1 + band and a1 >= x0 - band:  # beside the box along y
+                if b1 < y0:
+                    below = max(below, b1 + m)
+                elif b0 > y1:
+                    above = min(above, b0 - m)
+        y0, y1 = min(y0, below), max(y1, above)
+        return (x0, y0, x1, y1)
 
     # ------------------------------------------------------------------ queries
 

@@ -293,6 +293,36 @@ def test_contacts_among_candidates_equal_contacts_ignoring_the_rest() -> None:
         assert hits >= 5
 
 
+@pytest.mark.parametrize("scene", ["thesis", "aisles", "loading"])
+def test_free_box_has_nothing_near_and_no_side_can_grow(scene: str) -> None:
+    """The broad phase's remembered box: it holds the swept box, no body's box comes within
+    the margin, and every side stops at a body's margin or at the floor's edge."""
+    env = gym.make("ForkliftPallet-v0", scene=scene)
+    env.reset(seed=3)
+    monitor = env.unwrapped._monitor
+    f0, g0, f1, g1 = monitor.floor_m
+    rng = np.random.default_rng(4)
+    boxes = 0
+    for _ in range(300):
+        pose = (rng.uniform(f0, f1), rng.uniform(g0, g1), rng.uniform(-math.pi, math.pi))
+        swept = monitor.box(pose, monitor.truck_rect_m)
+        if monitor.candidates((swept,)):
+            continue
+        box = monitor.free_box_around(swept)
+        assert box[0] <= swept[0] and box[1] <= swept[1], (swept, box)
+        assert box[2] >= swept[2] and box[3] >= swept[3], (swept, box)
+        assert monitor.candidates((box,)) == ()
+        step = 1e-4  # m: more than the box's gap to the margin
+        for side, edge in enumerate((f0, g0, f1, g1)):
+            grown = list(box)
+            grown[side] += step if side >= 2 else -step
+            beyond = grown[side] > edge if side >= 2 else grown[side] < edge
+            assert beyond or monitor.candidates((tuple(grown),)), (scene, swept, box, side)
+        boxes += 1
+    env.close()
+    assert boxes >= 30
+
+
 def test_rays_skip_the_truck_and_restore_its_groups() -> None:
     with World(load_scene("thesis")) as world:
         x, y, _ = world.forklift_pose()

@@ -76,10 +76,10 @@ def _step_both(fast: Any, slow: Any, action: Any, where: str) -> bool:
 @pytest.mark.parametrize(
     ("env_id", "scene", "forward", "kwargs", "steps"),
     [
-        ("ForkliftPallet-v0", "thesis", 0.0, {"max_episode_steps": 250}, 700),
+        ("ForkliftPallet-v0", "thesis", -0.6, {"max_episode_steps": 250}, 700),
         ("ForkliftPallet-v0", "aisles", 0.4, {"reward_type": "sparse"}, 700),
         ("ForkliftPallet-v0", "loading", 0.2, {"max_episode_steps": 120}, 700),
-        ("ForkliftApproach-v0", "thesis", -0.3, {"max_episode_steps": 100}, 300),
+        ("ForkliftApproach-v0", "thesis", 0.6, {"max_episode_steps": 100}, 300),
         ("ForkliftPick-v0", "aisles", -0.3, {"max_episode_steps": 100}, 300),
     ],
 )
