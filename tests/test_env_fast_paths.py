@@ -299,7 +299,10 @@ def test_free_box_has_nothing_near_and_no_side_can_grow(scene: str) -> None:
     the margin, and every side stops at a body's margin or at the floor's edge."""
     env = gym.make("ForkliftPallet-v0", scene=scene)
     env.reset(seed=3)
-    monitor = env.unwrapped._monitor
+    inner = env.unwrapped
+    assert isinstance(inner, ForkliftPalletEnv)
+    monitor = inner._monitor
+    assert monitor is not None
     f0, g0, f1, g1 = monitor.floor_m
     rng = np.random.default_rng(4)
     boxes = 0
@@ -314,10 +317,11 @@ def test_free_box_has_nothing_near_and_no_side_can_grow(scene: str) -> None:
         assert monitor.candidates((box,)) == ()
         step = 1e-4  # m: more than the box's gap to the margin
         for side, edge in enumerate((f0, g0, f1, g1)):
-            grown = list(box)
-            grown[side] += step if side >= 2 else -step
-            beyond = grown[side] > edge if side >= 2 else grown[side] < edge
-            assert beyond or monitor.candidates((tuple(grown),)), (scene, swept, box, side)
+            sides = list(box)
+            sides[side] += step if side >= 2 else -step
+            grown: Box = (sides[0], sides[1], sides[2], sides[3])
+            beyond = sides[side] > edge if side >= 2 else sides[side] < edge
+            assert beyond or monitor.candidates((grown,)), (scene, swept, box, side)
         boxes += 1
     env.close()
     assert boxes >= 30
