@@ -163,13 +163,22 @@ class Channel:
         self._send_plans: dict[tuple[Any, ...], tuple[_Plan, list[np.ndarray]]] = {}
         #: per layout, the views of the in buffer its arrays are read from
         self._recv_views: dict[Layout, list[np.ndarray]] = {}
+        #: (message, layout, their pickled bytes) of the last message sent with ``reuse``
+        self._sent: tuple[Any, Any, bytes] | None = None
+        #: (pickled bytes, (message, layout)) of the last message received, if ``reuse``
+        #: accepted it
+        self._received: tuple[bytes, tuple[Any, Any]] | None = None
+        #: (place, bytes) of the pickled part the out buffer holds
+        self._written: tuple[int, bytes] | None = None
         self._out_prefix = self._out[:_PREFIX].view(np.int64)
         self._in_prefix = self._in[:_PREFIX].view(np.int64)
 
-    def send(self, message: Any, arrays: Sequence[np.ndarray] = ()) -> None:
+    def send(self, message: Any, arrays: Sequence[np.ndarray] = (), reuse: bool = False) -> None:
         """Hand ``message`` (any picklable value) to the other process, with ``arrays``
         (numpy arrays of numbers or bools) beside it: their bytes are copied as they are,
-        not pickled (``recv_arrays`` gives them back)."""
+        not pickled (``recv_arrays`` gives them back). ``reuse``: ``message`` cannot have
+        changed since it was last sent with ``reuse`` if it is the very same object (the
+        bytes pickled then are sent again)."""
         key = tuple((a.dtype, a.shape) for a in arrays)
         known = self._send_plans.get(key)
         if known is None:
@@ -179,13 +188,20 @@ class Channel:
             if len(self._send_plans) < _LAYOUTS:
                 self._send_plans[key] = known
         plan, views = known
-        meta = pickle.dumps((message, plan.layout), protocol=pickle.HIGHEST_PROTOCOL)
+        last = self._sent
+        if reuse and last is not None and last[0] is message and last[1] is plan.layout:
+            meta = last[2]
+        else:
+            meta = pickle.dumps((message, plan.layout), protocol=pickle.HIGHEST_PROTOCOL)
+            self._sent = (message, plan.layout, meta) if reuse else None
         n = plan.meta_at + len(meta)
         seq = int(self._out_head[0]) + 1
         if n <= self._capacity:
             for view, a in zip(views, arrays, strict=True):
                 view[...] = a
-            self._out[plan.meta_at : n] = np.frombuffer(meta, dtype=np.uint8)
+            if self._written != (plan.meta_at, meta):  # (bytes compared only if not these)
+                self._out[plan.meta_at : n] = np.frombuffer(meta, dtype=np.uint8)
+                self._written = (plan.meta_at, meta)
             self._out_prefix[0] = plan.meta_at
             self._out_prefix[1] = len(meta)
             self._out_head[1] = n
@@ -229,13 +245,20 @@ class Channel:
         is gone."""
         return self.recv_arrays()[0]
 
-    def recv_arrays(self, take: Callable[[Any], Any] | None = None) -> tuple[Any, list[np.ndarray]]:
+    def recv_arrays(
+        self,
+        take: Callable[[Any], Any] | None = None,
+        reuse: Callable[[Any], bool] | None = None,
+    ) -> tuple[Any, list[np.ndarray]]:
         """The other process's next message and the arrays sent beside it, as ``recv``.
         The arrays are views of the shared buffer, valid until the other process sends
         again (in a channel used call and answer: until this end's next ``send``); copy
         what must outlive that. ``take``: applied to the message before it counts as
         read (interrupted, the message stays unread and is taken again by the next
-        ``recv``), its answer returned instead of the message."""
+        ``recv``), its answer returned instead of the message. ``reuse``: whether a message
+        may be given again (one that neither end changes, nor anything it holds): a message
+        whose pickled bytes are those of the last one received, which ``reuse`` accepted,
+        is that very object (not unpickled again)."""
         woken = self._arrived() or self._wait()
         if int(self._in_head[1]) == _IN_PIPE:
             stash = self._stash
@@ -248,7 +271,14 @@ class Channel:
             arrays = _Plan.of(layout).views(payload) if layout else []
         else:
             meta_at, size = self._in_prefix.tolist()
-            message, layout = pickle.loads(self._in[meta_at : meta_at + size].tobytes())
+            meta = self._in[meta_at : meta_at + size].tobytes()
+            last = self._received
+            if reuse is not None and last is not None and last[0] == meta:
+                message, layout = last[1]
+            else:
+                message, layout = pickle.loads(meta)
+                kept = reuse is not None and reuse(message)
+                self._received = (meta, (message, layout)) if kept else None
             if not layout:
                 arrays = []
             elif (known := self._recv_views.get(layout)) is not None:

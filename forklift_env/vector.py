@@ -213,6 +213,20 @@ def _immutable(value: Any) -> bool:
     )
 
 
+_SAME = ("same",)
+
+
+def _plain(message: Any) -> bool:
+    """Whether ``message`` is a reply's description in the fields form that holds no
+    objects of an env: each info key's place an array's index or ``("same",)``."""
+    return (
+        type(message) is tuple
+        and len(message) == 4
+        and message[0] == "fields"
+        and all(type(place) is int or place == _SAME for _, place in message[3])
+    )
+
+
 class ListMemo:
     """A worker's last list of objects per info key, so that a reply sends only the places
     whose objects are not the very ones of its last list for that key (the infos' tuples
@@ -224,6 +238,21 @@ class ListMemo:
         self.lists: dict[str, list[Any]] = {}
         #: per key, the places of its last list whose objects may change in place
         self.mutable: dict[str, list[int]] = {}
+        #: the last description ``kept`` gave that holds no objects (see ``_plain``)
+        self.message: Any = None
+        #: the last description ``resolved`` took that holds no objects, and its answer
+        self.taken: tuple[Any, Any] | None = None
+
+    def kept(self, message: Any) -> Any:
+        """``message`` (a worker's reply's description), or the very object last given
+        here when it is equal to that and holds no objects of an env (``_plain``): sent
+        with ``reuse``, its pickled bytes are sent again."""
+        if not _plain(message):
+            self.message = None
+            return message
+        if message != self.message:
+            self.message = message
+        return self.message
 
     def place(self, key: str, values: list[Any]) -> tuple[tuple[Any, ...], list[int] | None]:
         """The place of a list column in a reply: ``("same",)``, ``("changed", places,
@@ -257,6 +286,9 @@ class ListMemo:
         the same reply again gives the same answer (a read that was interrupted)."""
         if type(meta) is not tuple or type(meta[0]) is not str or meta[0] != "fields":
             return meta
+        taken = self.taken
+        if taken is not None and taken[0] is meta:  # (its lists are the ones kept here)
+            return taken[1]
         kind, keys, n_flags, columns = meta
         out = []
         for key, place in columns:
@@ -272,7 +304,9 @@ class ListMemo:
                 else:
                     self.lists[key] = place[1]
             out.append((key, place))
-        return kind, keys, n_flags, tuple(out)
+        answer = kind, keys, n_flags, tuple(out)
+        self.taken = (meta, answer) if _plain(meta) else None
+        return answer
 
 
 def _pack_reply(
@@ -327,9 +361,11 @@ def _fields_reply(
                 lists[key] = (column, sent)
         else:
             return None
+    message = ("fields", keys, len(flags), tuple(columns))
     if memo is not None:
         memo.commit(lists)
-    return ("fields", keys, len(flags), tuple(columns)), arrays
+        message = memo.kept(message)
+    return message, arrays
 
 
 @dataclass(frozen=True)
@@ -808,7 +844,8 @@ def _worker(
             except Exception as exc:  # sent to the parent, which raises it
                 reply = _WorkerError.of(exc), []
             try:
-                conn.send(*reply)
+                message, beside = reply  # unchanged descriptions: ListMemo.kept
+                conn.send(message, beside, reuse=True)
             except (EOFError, OSError):
                 raise
             except Exception as exc:  # a reply that cannot be sent (pickled): raised there
@@ -950,6 +987,11 @@ class BatchedVectorEnv(VectorEnv):
         self._conns: list[Channel] = []
         #: per worker process, its lists of objects as its replies gave them
         self._memos: list[ListMemo] = []
+        #: per reply (of ``_replies``), its last description in the fields form and its
+        #: ``_fields_shape``
+        self._shapes: dict[int, tuple[Any, tuple[Any, ...]]] = {}
+        #: per info key whose values are objects, the blocks' last lists and their array
+        self._columns: dict[str, tuple[list[list[Any]], Any]] = {}
         self._procs = []
         # the caller polls for the replies only when it steps a block itself (else it is
         # one process more than the workers, and its polling would take their cores)
@@ -1003,7 +1045,7 @@ class BatchedVectorEnv(VectorEnv):
         """Worker process ``k``'s next message and the arrays beside it (views of the
         channel's buffer until the next message to it), its lists of objects in place."""
         try:  # resolved before the reply counts as read (an interrupt leaves it unread)
-            return self._conns[k].recv_arrays(self._memos[k].resolved)
+            return self._conns[k].recv_arrays(self._memos[k].resolved, reuse=_plain)
         except (EOFError, OSError):
             raise self._lost(k) from None
 
@@ -1130,8 +1172,8 @@ class BatchedVectorEnv(VectorEnv):
             join = self._start_join(replies[0])
             if join is None:
                 return None
-        for meta, arrays in replies[1:]:
-            if meta[0] != "fields" or _fields_shape(meta, arrays) != join.shape:
+        for i, (meta, arrays) in enumerate(replies[1:], 1):
+            if meta[0] != "fields" or self._reply_shape(i, meta, arrays) != join.shape:
                 return None
         fields = join.fields
         for (_, arrays), (start, stop) in zip(replies[1:], self._blocks[1:], strict=True):
@@ -1141,16 +1183,44 @@ class BatchedVectorEnv(VectorEnv):
         _, keys, n_flags, columns = join.meta
         n_obs = 1 if keys is None else len(keys)
         obs = fields[0] if keys is None else dict(zip(keys, fields[:n_obs], strict=True))
-        ones = np.ones(n, dtype=np.bool_)
+        masks = np.ones((len(columns), n), dtype=np.bool_)  # every env has every key
         infos: dict[str, Any] = {}
         for i, (key, place) in enumerate(columns):
             if type(place) is int:
                 infos[key] = fields[place]
             else:
-                lists = (meta[3][i][1][1] for meta, _ in replies)
-                infos[key] = _info_array(list(itertools.chain.from_iterable(lists)), n, slice(None))
-            infos[f"_{key}"] = ones.copy()
+                infos[key] = self._object_column(key, [meta[3][i][1][1] for meta, _ in replies])
+            infos[f"_{key}"] = masks[i]
         return obs, fields[n_obs : n_obs + n_flags], infos
+
+    def _reply_shape(self, i: int, meta: Any, arrays: Sequence[np.ndarray]) -> tuple[Any, ...]:
+        """``_fields_shape`` of reply ``i`` (of ``_replies``), kept while its description
+        is the very same object (a worker's unchanged reply, ``ListMemo.kept``: of the
+        same arrays' layout too)."""
+        kept = self._shapes.get(i)
+        if kept is not None and kept[0] is meta:
+            return kept[1]
+        shape = _fields_shape(meta, arrays)
+        self._shapes[i] = (meta, shape)
+        return shape
+
+    def _object_column(self, key: str, lists: list[list[Any]]) -> Any:
+        """The array of info ``key`` for all the envs from its list of objects of every
+        block (``_info_array``); a copy of the last one while every block gives the very
+        same objects again."""
+        kept = self._columns.get(key)
+        if (
+            kept is not None
+            and len(kept[0]) == len(lists)
+            and all(
+                len(a) == len(b) and all(map(operator.is_, a, b))
+                for a, b in zip(kept[0], lists, strict=True)
+            )
+        ):
+            return kept[1].copy()
+        array = _info_array(list(itertools.chain.from_iterable(lists)), self.num_envs, slice(None))
+        self._columns[key] = ([list(values) for values in lists], array.copy())
+        return array
 
     def _joined(self, blocks: Sequence[dict[str, tuple[Any, Any]]]) -> dict[str, Any] | None:
         """``_infos`` when every env has every key and each key's columns are arrays of one

@@ -198,3 +198,47 @@ def test_a_take_that_is_interrupted_leaves_the_message_unread() -> None:
     assert done.wait(10.0), "the interrupted message was lost from the pipe"
     assert got[0][0] == "large"
     np.testing.assert_array_equal(got[0][1][0], np.arange(1000))
+
+
+def test_messages_given_again_only_where_both_ends_allow_it() -> None:
+    """``reuse``: the sender sends the pickled bytes again for the very object it sent
+    last; the receiver gives the very object again for the same bytes only where its
+    ``reuse`` accepted the message. Without it (the default) every message is pickled
+    and unpickled anew, so a changed object carries its new content."""
+    a_end, b_end = channel_pair(SPAWN, capacity_bytes=1 << 12)
+    a = a_end.open(0.0, lambda: True)
+    b = b_end.open(0.0, lambda: True)
+    plain = ("fields", ("x",), 2)
+    first: list[Any] = []
+    for _ in range(2):
+        a.send(plain, [np.arange(3)], reuse=True)
+        message, arrays = b.recv_arrays(reuse=lambda m: m[0] == "fields")
+        assert message == plain
+        np.testing.assert_array_equal(arrays[0], np.arange(3))
+        first.append(message)
+    assert first[1] is first[0]  # accepted: not unpickled again
+    a.send(plain, [np.arange(3)])
+    again, _ = b.recv_arrays()  # not asked to: unpickled
+    assert again == plain and again is not first[0]
+    for _ in range(2):  # not accepted: unpickled every time
+        a.send(plain, [np.arange(3)], reuse=True)
+        message, _ = b.recv_arrays(reuse=lambda m: False)
+        assert message == plain and message is not again
+        again = message
+    # another layout's arrays over the place of the pickled part, then the first again
+    a.send(plain, [np.arange(3)], reuse=True)
+    assert b.recv_arrays(reuse=lambda m: True)[0] == plain
+    a.send("other", [np.full(200, 7)], reuse=True)
+    message, arrays = b.recv_arrays(reuse=lambda m: True)
+    assert message == "other" and (arrays[0] == 7).all()
+    a.send(plain, [np.arange(3)], reuse=True)
+    message, arrays = b.recv_arrays(reuse=lambda m: True)
+    assert message == plain
+    np.testing.assert_array_equal(arrays[0], np.arange(3))
+    # a mutable message changed in place and sent again without reuse: its new content
+    box = {"n": 1}
+    a.send(box)
+    assert b.recv_arrays(reuse=lambda m: True)[0] == {"n": 1}
+    box["n"] = 2
+    a.send(box)
+    assert b.recv_arrays(reuse=lambda m: True)[0] == {"n": 2}

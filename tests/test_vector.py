@@ -56,8 +56,8 @@ class Wire:
             kinds = [place[0] for _, place in meta[3] if isinstance(place, tuple)]
             self.same += kinds.count("same")
             self.changed += kinds.count("changed")
-        self.worker.send(meta, arrays)
-        message, views = self.caller.recv_arrays()
+        self.worker.send(meta, arrays, reuse=True)
+        message, views = self.caller.recv_arrays(reuse=vector._plain)
         return vector._unpack_reply((self.caller_memo.resolved(message), views))
 
 
@@ -135,6 +135,31 @@ def test_batched_equals_sync_vector_env(spin_s: float, in_caller: bool, workers:
             last = out, _copies(out)
             ended += out[2] + 2 * out[3]
         assert ended[0] >= 2 and ended[1] >= 1 and ended[2] >= 4  # collisions, time limits
+    finally:
+        batched.close()
+        sync.close()
+
+
+def test_infos_changed_by_the_caller_leave_the_next_steps_as_sync_vector_envs() -> None:
+    """The info arrays of a step are the caller's to change: the arrays of objects kept
+    for the next steps (while the envs give the very same objects) and the masks are
+    copies, not shared with later steps."""
+    batched = BatchedVectorEnv("ForkliftPallet-v0", num_envs=4, workers=2, **KWARGS)
+    sync = sync_env(4)
+    try:
+        for x, y in zip(batched.reset(seed=3), sync.reset(seed=3), strict=True):
+            assert_same(x, y)
+        for action in actions(40, 4):
+            out = batched.step(action)
+            for x, y in zip(out, sync.step(action), strict=True):
+                assert_same(x, y)
+            infos = out[4]
+            for key, value in infos.items():
+                if key.startswith("_"):
+                    value[:] = False
+                elif value.dtype == object:
+                    value[:] = "changed"
+        assert "pallet_pose" in batched._columns  # the kept arrays of objects were used
     finally:
         batched.close()
         sync.close()
