@@ -30,6 +30,7 @@ it overlapped an obstacle, that overlap would mark a common cell and CE there wo
 from __future__ import annotations
 
 import math
+import weakref
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
@@ -45,7 +46,12 @@ from planners.cspace import (
     resolve_mode,
     stack_bytes,
 )
-from planners.cspace_points import POINTWISE_STACKS, DenseFreeBits, PointwiseFreeBits
+from planners.cspace_points import (
+    POINTWISE_STACKS,
+    DenseFreeBits,
+    PointwiseFreeBits,
+    row_prefix_counts,
+)
 from planners.geometry import FloatArray
 from planners.raster import (
     ALL_HEIGHTS,
@@ -273,9 +279,26 @@ def pointwise_cspace(
     scene: SceneBitmaps, kernels: RobotKernels, margins: RobotMargins, max_bytes: float
 ) -> CSpace:
     """The ``CSpace`` of ``kernels`` on ``scene`` (collision only) answered pose by pose
-    (``PointwiseFreeBits``); the checks and errors of ``compute_cspace``."""
-    mode = resolve_mode(scene, kernels, None)
-    check_fits(scene, kernels, mode)
+    (``PointwiseFreeBits``); the checks and errors of ``compute_cspace``.
+
+    When the grid's border ring is an obstacle in every band and every kernel's union over
+    bands holds its origin cell, the border handling needs no connectivity test: a pose on
+    the grid then has a robot cell on the grid, and a path of 8-connected robot cells from
+    it to one beyond the grid passes a ring cell, so a connected robot is occupied under
+    "border" (outside free) exactly where it is under "pad" (outside an obstacle), and
+    "pad" is ``resolve_mode``'s answer for any other robot: the poses are answered as
+    "pad". ``check_fits`` asks the room of "border" first (it fits under "pad" whenever it
+    fits so) and the mode itself only when that fails.
+    """
+    if _ring_in_every_band(scene.e) and _covers_origin(kernels):
+        mode = "pad"
+        try:
+            check_fits(scene, kernels, "border")
+        except ValueError:
+            check_fits(scene, kernels, resolve_mode(scene, kernels, None))
+    else:
+        mode = resolve_mode(scene, kernels, None)
+        check_fits(scene, kernels, mode)
     need = POINTWISE_STACKS * stack_bytes(kernels, scene.grid, False)
     if need > max_bytes:
         raise ValueError(
@@ -284,10 +307,47 @@ def pointwise_cspace(
         )
     # FA cells are robot cells: kernels drawn without grasp zones are their occupancy
     robot = kernels.occupancy | kernels.fa if kernels.grasp_zones else kernels.occupancy
+    outside = 1 if mode == "pad" else 0
+    e, prefix = _scene_rows(scene, kernels.centre, outside)
     bits = PointwiseFreeBits(
-        scene.e != 0, robot, kernels.centre, 1 if mode == "pad" else 0, kernels.half_turn
+        e, robot, kernels.centre, outside, kernels.half_turn, prefix_counts=prefix
     )
     return _wrap(scene.grid, kernels.thetas_rad, kernels.spreads_m, bits, margins, kernels.radius_m)
+
+
+#: Per scene, its obstacles and their ``row_prefix_counts`` by (centre, outside), read-only:
+#: the navigation spaces of a plan share two scenes (the transit spaces of its spreads, the
+#: transfer spaces of its grasps).
+_SCENE_ROWS: weakref.WeakKeyDictionary[
+    SceneBitmaps, dict[tuple[int, int], tuple[BoolArray, NDArray[np.int32]]]
+] = weakref.WeakKeyDictionary()
+
+
+def _scene_rows(
+    scene: SceneBitmaps, centre: int, outside: int
+) -> tuple[BoolArray, NDArray[np.int32]]:
+    """``scene.e != 0`` and its ``row_prefix_counts(·, centre, outside)``, kept per scene."""
+    kept = _SCENE_ROWS.setdefault(scene, {})
+    key = (int(centre), int(outside))
+    if key not in kept:
+        e = scene.e != 0
+        prefix = row_prefix_counts(e, centre, outside)
+        e.flags.writeable = False
+        prefix.flags.writeable = False
+        kept[key] = (e, prefix)
+    return kept[key]
+
+
+def _ring_in_every_band(e: NDArray[np.integer]) -> bool:
+    """Whether the outer ring of cells of the (nb, nx, ny) bitmaps is set in every band."""
+    return bool(e[:, 0, :].all() and e[:, -1, :].all() and e[:, :, 0].all() and e[:, :, -1].all())
+
+
+def _covers_origin(kernels: RobotKernels) -> bool:
+    """Whether every kernel's union over bands (occupancy and FA) holds its origin cell."""
+    c = kernels.centre
+    cells = kernels.occupancy[:, :, :, c, c] | kernels.fa[:, :, :, c, c]  # (P, M, nb)
+    return bool(cells.any(axis=2).all())
 
 
 def from_result(result: CSpaceResult, margins: RobotMargins, radius_m: float) -> CSpace:

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 import os
 import threading
-from dataclasses import dataclass, field
+from dataclasses import InitVar, dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -201,14 +201,20 @@ class PointwiseFreeBits:
     #: sorted flat indices ``(kernel * nx + i) * ny + j`` and whether each is free
     known: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64), repr=False)
     found_free: BoolArray = field(default_factory=lambda: np.zeros(0, bool), repr=False)
+    #: ``row_prefix_counts(e, centre, outside)`` if already known (read only)
+    prefix_counts: InitVar[NDArray[np.int32] | None] = None
     prefix: NDArray[np.int32] = field(init=False, repr=False)
     runs: NDArray[np.int32] = field(init=False, repr=False)
     starts: NDArray[np.int64] = field(init=False, repr=False)
     run_at: tuple[NDArray[np.int64], NDArray[np.int64]] = field(init=False, repr=False)
     _lock: threading.Lock = field(init=False, repr=False)
 
-    def __post_init__(self) -> None:
-        self.prefix = row_prefix_counts(self.e, self.centre, self.outside)
+    def __post_init__(self, prefix_counts: NDArray[np.int32] | None = None) -> None:
+        self.prefix = (
+            prefix_counts
+            if prefix_counts is not None
+            else row_prefix_counts(self.e, self.centre, self.outside)
+        )
         self.runs, self.starts = stack_runs(self.occupancy, self.half_turn)
         self.run_at = run_offsets(self.prefix.shape, self.runs)
         self._lock = threading.Lock()

@@ -415,11 +415,17 @@ def _correlation_counts(
         half_y = sfft.rfft(stack, n=L2, axis=-1)
         return np.asarray(sfft.fft(np.swapaxes(half_y, -1, -2), n=L1, axis=-1), dtype=cdt)
 
+    if nx > L1 or ny > L2:
+        raise ValueError(f"transform size {fft_shape} smaller than the grid {(nx, ny)}")
+    # each scene rolled by the kernel centre (cell (i, j) at ((i + c) % L1, (j + c) % L2)),
+    # zero-padded to the transform size
+    at_rows, at_cols = np.ix_((np.arange(nx) + c) % L1, (np.arange(ny) + c) % L2)
     hats = []
     for scene in scenes:
         big = np.zeros((nb, L1, L2), dtype=dt)
-        big[:, :nx, :ny] = scene
-        hats.append(spectra_t(np.roll(big, (c, c), axis=(1, 2))))
+        big[:, at_rows, at_cols] = scene
+        hats.append(spectra_t(big))
+        del big
     sym = _half_turn_symmetric(robot, np.asarray(thetas_rad)) if half_turn is None else half_turn
     half = M // 2
     base = list(range(half)) if sym else list(range(M))
@@ -434,10 +440,13 @@ def _correlation_counts(
     conj_hats = [np.conjugate(h) for h in hats]
     shared = np.ones((M, nb), dtype=bool)
     for p in range(1, P):  # the drawn half (the reflected one follows it)
-        shared[base] &= np.all(robot[p, base] == robot[0, base], axis=(2, 3))
+        for m in base:
+            for b in range(nb):
+                shared[m, b] &= bool(np.array_equal(robot[p, m, b], robot[0, m, b]))
     outs = [np.zeros((P, M, rows.size, cols.size), dtype=dt) for _ in scenes]
     x_sel, y_sel = rows % L1, cols % L2
     x_ref, y_ref = (-rows) % L1, (-cols) % L2
+    n_scenes = len(scenes)
 
     def inverse(x: NDArray[Any], at_x: NDArray[Any], at_y: NDArray[Any]) -> NDArray[Any]:
         """(..., L2h, L1) spectra -> real values at the cells at_x x at_y."""
@@ -446,61 +455,64 @@ def _correlation_counts(
         return back[..., at_y]
 
     def todo(m: int) -> list[tuple[int, int]]:
-        """The (spread, band) kernels of orientation m to transform (shared bands once)."""
+        """The (spread, band) kernels of orientation m to transform (shared bands once), in
+        band order (each spread's sums add the bands in order)."""
         return [(p, b) for b in range(nb) for p in ((0,) if shared[m, b] else range(P))]
 
-    n_max = max(len(todo(m)) for m in base)
     L2h = L2 // 2 + 1
     local = threading.local()
 
     def workspace() -> tuple[NDArray[Any], ...]:
-        """This thread's buffers, reused for every orientation (temporaries allocated and
-        freed per orientation would make the allocator return and fetch their pages
-        each time): kernels zero-padded along y, their spectra, the sums, one product."""
+        """This thread's buffers, reused for every kernel and orientation (temporaries
+        allocated and freed each time would make the allocator return and fetch their
+        pages): a kernel zero-padded along y, its spectrum, the sums per scene and spread,
+        one product."""
         ws: tuple[NDArray[Any], ...] | None = getattr(local, "ws", None)
         if ws is None:
             ws = local.ws = (
-                np.zeros((n_max, K, L2), dtype=dt),
-                np.empty((n_max, L2h, L1), dtype=cdt),
-                np.empty((P, L2h, L1), dtype=cdt),
-                np.empty((P, L2h, L1), dtype=cdt),
+                np.zeros((K, L2), dtype=dt),
+                np.empty((L2h, L1), dtype=cdt),
+                np.empty((n_scenes, P, L2h, L1), dtype=cdt),
+                np.empty((n_scenes, P, L2h, L1), dtype=cdt),
                 np.empty((L2h, L1), dtype=cdt),
             )
         return ws
 
     def chunk(m: int) -> None:
-        kernels = todo(m)
-        where = {key: n for n, key in enumerate(kernels)}
-        padded, spectra, acc, acc2, product = workspace()
-        n = len(kernels)
-        for i, (p, b) in enumerate(kernels):
-            padded[i, :, :K] = robot[p, m, b]  # columns K.. stay zero
-        # the kernels' rows x0 .. x1 - 1 hold every robot cell: the others' transforms are 0
-        used = np.flatnonzero(padded[:n, :, :K].any(axis=(0, 2)))
-        x0, x1 = (int(used[0]), int(used[-1]) + 1) if used.size else (0, 0)
-        half_y = sfft.rfft(padded[:n, x0:x1], axis=-1)  # as spectra_t: the same transforms
-        spec = spectra[:n]
-        spec[:, :, :x0] = 0
-        spec[:, :, x0:x1] = np.swapaxes(half_y, -1, -2)
-        spec[:, :, x1:] = 0
-        spec = sfft.fft(spec, axis=-1, overwrite_x=True)
-        for n_s, hat_c in enumerate(conj_hats):
-            for b in range(nb):
-                for p in range(P):
-                    k = spec[where[(0 if shared[m, b] else p, b)]]
-                    if b == 0:  # the first band's products start the sums
-                        np.multiply(k, hat_c[b], out=acc[p])
-                        if sym:
-                            np.multiply(k, ph_hats[n_s][b], out=acc2[p])
-                        continue
-                    np.multiply(k, hat_c[b], out=product)
-                    acc[p] += product
-                    if sym:
-                        np.multiply(k, ph_hats[n_s][b], out=product)
-                        acc2[p] += product
-            outs[n_s][:, m] = inverse(acc, x_ref, y_ref)
+        padded, spectrum, acc, acc2, product = workspace()
+        started: set[int] = set()  # spreads whose sums hold a band's products
+        for p_k, b in todo(m):
+            kernel = robot[p_k, m, b]
+            # its rows x0 .. x1 - 1 hold every robot cell: the others' transforms are 0
+            used = np.flatnonzero(kernel.any(axis=1))
+            if used.size == 0:
+                continue
+            x0, x1 = int(used[0]), int(used[-1]) + 1
+            padded[x0:x1, :K] = kernel[x0:x1]  # columns K.. stay zero
+            half_y = sfft.rfft(padded[x0:x1], axis=-1)  # as spectra_t: the same transforms
+            spectrum[:, :x0] = 0
+            spectrum[:, x0:x1] = half_y.T
+            spectrum[:, x1:] = 0
+            spec = sfft.fft(spectrum, axis=-1, overwrite_x=True)
+            for p in range(P) if shared[m, b] else (p_k,):
+                first = p not in started
+                started.add(p)
+                for n_s in range(n_scenes):
+                    for sums, hat in ((acc, conj_hats), (acc2, ph_hats if sym else None)):
+                        if hat is None:
+                            continue
+                        if first:
+                            np.multiply(spec, hat[n_s][b], out=sums[n_s, p])
+                        else:
+                            np.multiply(spec, hat[n_s][b], out=product)
+                            sums[n_s, p] += product
+        for p in set(range(P)) - started:  # no robot cell in any band
+            acc[:, p] = 0
+            acc2[:, p] = 0
+        for n_s in range(n_scenes):
+            outs[n_s][:, m] = inverse(acc[n_s], x_ref, y_ref)
             if sym:
-                outs[n_s][:, m + half] = inverse(acc2, x_sel, y_sel)
+                outs[n_s][:, m + half] = inverse(acc2[n_s], x_sel, y_sel)
 
     try:
         if pool is not None:
@@ -517,11 +529,12 @@ def _correlation_counts(
 
 def _counts(values: NDArray[np.floating]) -> BoolArray:
     """``values > 1/2`` (an integer count is positive); raises _Inexact when a value is more
-    than a quarter from an integer."""
+    than a quarter from an integer. ``values`` is overwritten (with the residuals)."""
     r = np.rint(values)
-    if np.abs(values - r).max(initial=0.0) > 0.25:
-        raise _Inexact
     out: BoolArray = r > 0.5
+    np.subtract(values, r, out=values)
+    if np.abs(values, out=values).max(initial=0.0) > 0.25:
+        raise _Inexact
     return out
 
 
@@ -627,7 +640,7 @@ def boundary_by_fft(
         _fast_len(max(K, ny - c0 + 1 + c, c1 + c + 1)),
     )
     scenes = [e_b] if near_test else [e_b, positive]
-    robot_cells = robot.sum(axis=(2, 3, 4)).reshape(P * M)
+    robot_cells = cells_per_slice(robot.reshape(P * M, -1))
     bound = float(robot_cells.max())
     first = _choose_dtype(bound) if precision is None else precision
     dts = [first] if first is np.float64 or precision is not None else [first, np.float64]
@@ -666,9 +679,10 @@ def boundary_by_fft(
     ii = ii + r0
     jj = jj + c0
     kernel = pp * M + mm
-    full = np.zeros((P, M, nx, ny), dtype=bool)
-    full[:, :, r0:r1, c0:c1] = free
-    free_bits = np.packbits(full, axis=-1)
+    rows_free = np.zeros((P, M, r1 - r0, ny), dtype=bool)  # the window's rows, packed
+    rows_free[:, :, :, c0:c1] = free
+    free_bits = np.zeros((P, M, nx, (ny + 7) // 8), dtype=np.uint8)
+    free_bits[:, :, r0:r1] = np.packbits(rows_free, axis=-1)
     if lazy:  # the boundary is the free poses touching: its values when asked
         ace = TapsAce(
             ae, occ, fa_b, int(v_grasp), levels, c, half_turn, robot, robot_cells, kernel, ii, jj
@@ -830,7 +844,14 @@ def edge_cell_counts(masks: BoolArray) -> NDArray[np.int64]:
     inner[:, :-1] &= along[:, 1:]
     inner[:, [0, -1]] = False
     S = m.shape[0]
-    count: NDArray[np.int64] = np.count_nonzero(m.reshape(S, -1), axis=1) - np.count_nonzero(
-        inner.reshape(S, -1), axis=1
+    count: NDArray[np.int64] = cells_per_slice(m.reshape(S, -1)) - cells_per_slice(
+        inner.reshape(S, -1)
     )
     return count
+
+
+def cells_per_slice(masks: BoolArray) -> NDArray[np.int64]:
+    """(S,) int64 the set cells of each row of an (S, n) bool array (a count per row: some
+    times faster than a sum or count along an axis, which widen every cell to an integer)."""
+    m = np.asarray(masks, dtype=bool)
+    return np.fromiter((np.count_nonzero(row) for row in m), dtype=np.int64, count=m.shape[0])

@@ -389,16 +389,17 @@ def _distinct_parts(part_lists: list[list[Shape]]) -> tuple[list[Shape], list[li
     spread indices that use it."""
     uniq: list[Shape] = []
     users: list[list[int]] = []
+    index: dict[object, int] = {}  # a box by its value, any other part by its identity
     for p, pl in enumerate(part_lists):
         for s in pl:
-            for u, known in enumerate(uniq):
-                if known is s or (isinstance(s, Box) and s == known):
-                    if p not in users[u]:
-                        users[u].append(p)
-                    break
-            else:
+            key: object = s if isinstance(s, Box) else ("part", id(s))
+            u = index.get(key)
+            if u is None:
+                index[key] = len(uniq)
                 uniq.append(s)
                 users.append([p])
+            elif p not in users[u]:
+                users[u].append(p)
     return uniq, users
 
 
@@ -443,29 +444,58 @@ def _polygon_jobs(
     jobs: dict[tuple[int, float], list[tuple[int, int, FloatArray]]] = {}
     meshes: list[int] = []
     for u, s in enumerate(uniq):
-        in_bands = [b for b, band in enumerate(bands) if band.overlaps(*z_range(s))]
-        if not in_bands:
-            continue
-        d = margins.inflation_m(shape_radius(s))
         if isinstance(s, Mesh):
-            meshes.append(u)
+            if any(band.overlaps(*z_range(s)) for band in bands):
+                meshes.append(u)
             continue
-        if isinstance(s, Box):
-            dx, dy = margins.box_inflation_m(s)
-            big = Box(
-                s.center_m,
-                (s.size_m[0] + 2 * dx, s.size_m[1] + 2 * dy, s.size_m[2]),
-                s.yaw_rad,
-                grasp_faces=s.grasp_faces,
-            )
-            local = big.footprint()
-            dil = margins.translation_m
-        else:
-            local = s.vertices_m
-            dil = margins.translation_m + d
-        jobs.setdefault((local.shape[0], dil), []).append((u, -1, local))
-        if not grasp_zones:
-            continue
+        key = (s, tuple(bands), margins, r, grasp_zones) if isinstance(s, Box) else None
+        polys = _PART_JOBS.get(key) if key is not None else None
+        if polys is None:
+            polys = _part_polygons(s, bands, margins, r, grasp_zones)
+            if key is not None:
+                if len(_PART_JOBS) >= _PART_JOBS_MAX:
+                    _PART_JOBS.clear()
+                _PART_JOBS[key] = polys
+        for n_s, local, dil in polys:
+            jobs.setdefault((local.shape[0], dil), []).append((u, n_s, local))
+    items = [(u, n_s, loc, dil) for (_k, dil), group in jobs.items() for u, n_s, loc in group]
+    return items, meshes
+
+
+#: ``_part_polygons`` of boxes, by the box (its value), the bands, margins, cell side and
+#: whether grasp zones are drawn: the robots of a plan share most of their parts.
+_PART_JOBS: dict[tuple[object, ...], tuple[tuple[int, FloatArray, float], ...]] = {}
+_PART_JOBS_MAX = 4096
+
+
+def _part_polygons(
+    s: Box | Prism,
+    bands: Sequence[Band],
+    margins: RobotMargins,
+    r: float,
+    grasp_zones: bool,
+) -> tuple[tuple[int, FloatArray, float], ...]:
+    """The polygons ``_polygon_jobs`` draws for one box or prism part: ``(n_s, (k, 2)
+    polygon in the robot frame (read-only), dilation m)``, n_s = -1 for the part grown by
+    the margins, n_s >= 0 for its grasp segments (none without ``grasp_zones``); nothing
+    when the part meets no band. A box's polygons are new arrays, read-only."""
+    if not any(band.overlaps(*z_range(s)) for band in bands):
+        return ()
+    if isinstance(s, Box):
+        dx, dy = margins.box_inflation_m(s)
+        big = Box(
+            s.center_m,
+            (s.size_m[0] + 2 * dx, s.size_m[1] + 2 * dy, s.size_m[2]),
+            s.yaw_rad,
+            grasp_faces=s.grasp_faces,
+        )
+        local = big.footprint()
+        dil = margins.translation_m
+    else:
+        local = np.asarray(s.vertices_m)
+        dil = margins.translation_m + margins.inflation_m(shape_radius(s))
+    out = [(-1, local, dil)]
+    if grasp_zones:
         segs = (
             [big.face_segment(f) for f in big.grasp_faces]
             if isinstance(s, Box)
@@ -473,10 +503,11 @@ def _polygon_jobs(
         )
         # grasp faces often lie on cell edges: a quarter cell more catches the cells on
         # both sides, and the part's own cells among them are its FA cells
-        for n_s, seg in enumerate(segs):
-            jobs.setdefault((2, dil + 0.25 * r), []).append((u, n_s, seg))
-    items = [(u, n_s, loc, dil) for (_k, dil), group in jobs.items() for u, n_s, loc in group]
-    return items, meshes
+        out += [(n_s, seg, dil + 0.25 * r) for n_s, seg in enumerate(segs)]
+    if isinstance(s, Box):  # new arrays, kept in ``_PART_JOBS``
+        for _, poly, _ in out:
+            poly.flags.writeable = False
+    return tuple(out)
 
 
 def _draw_polygons(

@@ -23,6 +23,7 @@ from planners import cache, collision, cspace_points
 from planners.bitset_cspace import free_bits_by_sets
 from planners.bitset_cspace import kernel_runs as compiled_runs
 from planners.collision import build_cspace
+from planners.cspace import compute_cspace
 from planners.cspace_points import (
     PointwiseFreeBits,
     kernel_runs,
@@ -31,6 +32,14 @@ from planners.cspace_points import (
     stack_runs,
 )
 from planners.pallet_grasps import forklift_bands
+from planners.raster import (
+    NO_MARGINS,
+    Grid,
+    RobotKernels,
+    SceneBitmaps,
+    bands_from_breaks,
+    orientations,
+)
 
 
 @pytest.mark.parametrize("outside", [0, 1])
@@ -202,3 +211,55 @@ def test_a_plan_loads_no_compiled_code() -> None:
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["False", "False"]
+
+
+def _bordered(nb: int, n: tuple[int, int], full_ring: bool) -> SceneBitmaps:
+    """A random scene whose outer ring is an obstacle in every band (or in all but band 0)."""
+    e = np.random.default_rng(3).random((nb, *n)) < 0.03
+    for b in range(nb) if full_ring else range(1, nb):
+        e[b, [0, -1], :] = True
+        e[b, :, [0, -1]] = True
+    none = np.zeros(e.shape, dtype=bool)
+    bands = bands_from_breaks([0.5 * (b + 1) for b in range(nb - 1)])
+    grid = Grid((0.0, 0.0), 0.1, n)
+    return SceneBitmaps(grid, bands, e.astype(np.uint8), e.astype(np.int64), none, none, 1)
+
+
+@pytest.mark.parametrize(
+    "robot, full_ring",
+    [("connected", True), ("apart", True), ("off_origin", True), ("connected", False)],
+)
+def test_border_handling_needs_no_connectivity_test_on_the_origin(robot, full_ring) -> None:
+    # a bordered scene and robots holding their origin cell: "border" and "pad" answer
+    # alike for a connected robot, a robot in two pieces is answered as "pad"; a robot off
+    # its origin, or a ring missing in a band, takes the connectivity test. Every time the
+    # pose-by-pose space is the stack computed with resolve_mode's border handling
+    k, M, nb = 4, 6, 2
+    scene = _bordered(nb, (23, 29), full_ring)
+    rng = np.random.default_rng(4)
+    occ = np.zeros((1, M, nb, 2 * k + 1, 2 * k + 1), dtype=bool)
+    for m in range(M):
+        x0, y0 = rng.integers(0, k + 1, 2)
+        x1, y1 = rng.integers(k + 1, 2 * k + 2, 2)
+        if robot == "off_origin":  # beside the origin, up to the kernel's edge
+            x0, x1 = k + 1, 2 * k + 1
+        occ[0, m, m % nb, x0:x1, y0:y1] = True
+        if robot == "apart":
+            occ[0, m, (m + 1) % nb, 0, 2 * k] = True
+    th = orientations(M)
+    kernels = RobotKernels(
+        0.1, th, np.zeros(1), scene.bands, occ, occ & False, k, 1, NO_MARGINS, 1.0
+    )
+    assert collision._covers_origin(kernels) == (robot != "off_origin")
+    assert kernels.union_connected() == (robot != "apart")
+    e = scene.e != 0
+    if robot == "connected" and full_ring:
+        np.testing.assert_array_equal(
+            free_bits_by_sets(e, occ, k, outside=0), free_bits_by_sets(e, occ, k, outside=1)
+        )
+    lazy = collision.pointwise_cspace(scene, kernels, NO_MARGINS, 1e9)
+    whole = compute_cspace(scene, kernels, with_ace=False, method="sets")
+    np.testing.assert_array_equal(lazy.free_bits, whole.free_bits)
+    if robot == "off_origin":  # where the robot lies wholly beyond the grid, "border" is free
+        padded = compute_cspace(scene, kernels, with_ace=False, method="sets", mode="pad")
+        assert not np.array_equal(padded.free_bits, whole.free_bits)

@@ -254,14 +254,18 @@ def test_parts_drawn_before_give_the_same_kernels(monkeypatch) -> None:
 
     def all_runs(n: int) -> list:
         rk._DRAWN.clear()
+        rk._PART_JOBS.clear()
         return [robot_kernels(r, res, t, bands=b, margins=g) for r, res, t, b, g in runs[:n]]
 
     shared = all_runs(2)
     assert len(rk._DRAWN) == 3 + 2 + 1  # the truck's polygons and grasp faces once, the deck
     shared = all_runs(len(runs))
     assert shared[-1].size == shared[0].size  # only the dilation differs
+    # the boxes' polygons kept by box, bands, margins and cell side (not by orientations)
+    assert len(rk._PART_JOBS) == 3 + 4 + 0 + 3 + 3 + 3
     for kern, (robot, res, t, b, g) in zip(shared, runs, strict=True):
         rk._DRAWN.clear()
+        rk._PART_JOBS.clear()
         alone = robot_kernels(robot, res, t, bands=b, margins=g)
         np.testing.assert_array_equal(kern.occupancy, alone.occupancy)
         np.testing.assert_array_equal(kern.fa, alone.fa)
