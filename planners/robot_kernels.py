@@ -443,6 +443,7 @@ def _polygon_jobs(
     r = kgrid.resolution_m
     jobs: dict[tuple[int, float], list[tuple[int, int, FloatArray]]] = {}
     meshes: list[int] = []
+    polygons: dict[int, tuple[tuple[int, FloatArray, float], ...]] = {}
     for u, s in enumerate(uniq):
         if isinstance(s, Mesh):
             if any(band.overlaps(*z_range(s)) for band in bands):
@@ -456,10 +457,89 @@ def _polygon_jobs(
                 if len(_PART_JOBS) >= _PART_JOBS_MAX:
                     _PART_JOBS.clear()
                 _PART_JOBS[key] = polys
+        polygons[u] = polys
+    covered = _covered_parts(uniq, users, polygons, bands)
+    for u, polys in polygons.items():
+        if u in covered:
+            continue
         for n_s, local, dil in polys:
             jobs.setdefault((local.shape[0], dil), []).append((u, n_s, local))
     items = [(u, n_s, loc, dil) for (_k, dil), group in jobs.items() for u, n_s, loc in group]
     return items, meshes
+
+
+#: How far (m) inside another part's grown polygon a part's must lie for ``_covered_parts``:
+#: far above the round-off of the polygons' rotated corners and of the rasteriser.
+_COVER_MARGIN_M = 1e-9
+
+
+def _covered_parts(
+    uniq: list[Shape],
+    users: list[list[int]],
+    polygons: dict[int, tuple[tuple[int, FloatArray, float], ...]],
+    bands: Sequence[Band],
+) -> set[int]:
+    """The box and prism parts whose cells another part's cells hold at every orientation,
+    so that they need no drawing: a part without grasp polygons whose grown polygon lies
+    ``_COVER_MARGIN_M`` inside the grown polygon of another, drawn with the same dilation,
+    in every band and for every spread it is drawn in.
+
+    The rasteriser marks a cell from the polygon's extent clipped to the cell's column
+    strip (and whether it reaches into the strip); a polygon A inside B shrunk by δ has,
+    in every strip, an extent inside B's shrunk by δ (the point of A at its top, moved up
+    by δ, is a point of B in the same strip), and both turn by the same rotation: with δ
+    far above the round-off, every cell of A at any orientation is a cell of B. The cells
+    of a covered part are then OR-ed into the stacks by its cover (or by the cover's own
+    cover) anyway. A part with grasp polygons (FA) is always drawn."""
+    plain = {u: polys[0] for u, polys in polygons.items() if len(polys) == 1 and polys[0][0] == -1}
+    if len(plain) < 2:
+        return set()
+    in_bands = {
+        u: {b for b, band in enumerate(bands) if band.overlaps(*z_range(uniq[u]))} for u in plain
+    }
+    keys = list(plain)
+    lo = np.array([plain[u][1].min(axis=0) for u in keys])  # (n, 2) bounding boxes
+    hi = np.array([plain[u][1].max(axis=0) for u in keys])
+    # pairs (a inside b) whose bounding boxes nest: a polygon inside another is inside its box
+    nest = np.all(lo[None, :] < lo[:, None], axis=2) & np.all(hi[:, None] < hi[None, :], axis=2)
+    covered: set[int] = set()
+    for a, b in zip(*np.nonzero(nest), strict=True):
+        u, v = keys[int(a)], keys[int(b)]
+        if u in covered:
+            continue
+        (_, poly, dil), (_, outer, dil_v) = plain[u], plain[v]
+        if (
+            dil_v == dil
+            and in_bands[u] <= in_bands[v]
+            and set(users[u]) <= set(users[v])
+            and _inside(poly, outer, _COVER_MARGIN_M)
+        ):
+            covered.add(u)
+    return covered
+
+
+def _inside(poly: FloatArray, outer: FloatArray, margin_m: float) -> bool:
+    """Whether every vertex of ``poly`` (k, 2) lies more than ``margin_m`` inside the
+    convex polygon ``outer`` (n, 2), its vertices in either order, m (a few vertices:
+    plain floats)."""
+    q = np.asarray(outer, dtype=float).tolist()
+    pts = np.asarray(poly, dtype=float).tolist()
+    n = len(q)
+    area = sum(q[e][0] * q[(e + 1) % n][1] - q[(e + 1) % n][0] * q[e][1] for e in range(n))
+    if area == 0.0:
+        return False
+    side = 1.0 if area > 0.0 else -1.0
+    for e in range(n):
+        (ax, ay), (bx, by) = q[e], q[(e + 1) % n]
+        ex, ey = bx - ax, by - ay
+        length = math.hypot(ex, ey)
+        if length == 0.0:
+            return False
+        # distance of each vertex to the edge's line, positive on the inner side
+        for px, py in pts:
+            if side * (ex * (py - ay) - ey * (px - ax)) / length <= margin_m:
+                return False
+    return True
 
 
 #: ``_part_polygons`` of boxes, by the box (its value), the bands, margins, cell side and

@@ -15,6 +15,7 @@ from planners.raster import (
     Band,
     Grid,
     Prism,
+    RobotKernels,
     RobotMargins,
     SceneSolid,
     bands_from_breaks,
@@ -567,3 +568,53 @@ def test_outside_polygon_marks_the_cells_with_a_corner_outside() -> None:
         got = outside_polygon(p, grid)
         np.testing.assert_array_equal(got, want)
         assert got.any() and not got.all()
+
+
+def test_parts_inside_others_are_not_drawn_and_change_no_cell(monkeypatch) -> None:
+    # boxes strictly inside another box's grown footprint, in no band or spread beyond it
+    # and without grasp faces, are left out: the same stacks as every part drawn, with
+    # growth, at orientations with and without the half-turn symmetry, at two spreads
+    import planners.robot_kernels as rk
+
+    body = Box((0.0, 0.0, 0.5), (1.2, 0.7, 1.0), 0.05, name="body")
+    inner = Box((0.2, 0.1, 0.4), (0.3, 0.2, 0.4), 0.4, name="inner")
+    flush = Box((0.45, 0.0, 0.5), (0.3, 0.7, 1.0), 0.05, name="flush")  # shares body's edges
+    higher = Box((-0.2, 0.0, 1.5), (0.3, 0.2, 0.4), name="higher")  # above the body
+    faced = Box((-0.3, -0.1, 0.5), (0.2, 0.2, 0.2), name="faced", grasp_faces=("+x",))
+    seat = Box((-0.3, 0.15, 0.6), (0.2, 0.2, 0.2), name="seat")  # inside body, not higher
+
+    def robot(spread: float) -> list:
+        blade = Box((0.8, spread, 0.05), (0.4, 0.08, 0.04), name="blade", grasp_faces=("-y",))
+        # the tip inside the blade at one spread only: not inside at every spread it is in
+        tip = Box((0.9, 0.0, 0.05), (0.1, 0.04, 0.04), name="tip")
+        return [body, inner, flush, higher, faced, seat, blade, tip]
+
+    bands = bands_from_breaks([0.1, 1.2])
+    margins = RobotMargins(translation_m=0.025, rotation_rad=math.pi / 16, clearance_m=0.01)
+    left_out: list[set[str]] = []
+    original = rk._covered_parts
+
+    def spy(uniq, *a):
+        found = original(uniq, *a)
+        left_out.append({uniq[u].name for u in found})
+        return found
+
+    monkeypatch.setattr(rk, "_covered_parts", spy)
+
+    def draw(th: np.ndarray, zones: bool) -> RobotKernels:
+        rk._DRAWN.clear()
+        rk._PART_JOBS.clear()
+        return robot_kernels(robot, 0.05, th, (0.0, 0.2), bands, margins=margins, grasp_zones=zones)
+
+    for th in (orientations(16), orientations(12) + 0.1):
+        for zones in (True, False):
+            left_out.clear()
+            fewer = draw(th, zones)
+            assert left_out == [{"inner", "seat"} | (set() if zones else {"faced"})]
+            monkeypatch.setattr(rk, "_COVER_MARGIN_M", math.inf)  # nothing left out
+            every = draw(th, zones)
+            monkeypatch.setattr(rk, "_COVER_MARGIN_M", 1e-9)
+            assert left_out[-1] == set()
+            np.testing.assert_array_equal(fewer.occupancy, every.occupancy)
+            np.testing.assert_array_equal(fewer.fa, every.fa)
+            assert fewer.occupancy.any() and (fewer.fa.any() == zones)
