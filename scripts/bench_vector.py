@@ -15,6 +15,11 @@ Rows (random actions, seeded; the same total number of env steps for every row):
 * a worker's block of the largest E envs stepped in this process (what the workers do
   without the messages and the waits between them; its CPU in the main-process column).
 
+``--pairs N`` adds a table of N alternating pairs of windows of one env and the default
+vector env held side by side (``paired``): on a shared machine whose speed changes from
+minute to minute, the ratio within a pair is steadier than that of rows timed apart
+(``--only-pairs``: that table only).
+
 Wall time (the point is parallelism); the CPU time of the main process and of the worker
 processes per env-step says where it goes, and env-steps per CPU-second (all processes
 together) what the vector env costs against one env whatever else runs on the machine: two
@@ -124,6 +129,70 @@ def block_here(scene: str, steps: int, envs: int, warmup: int) -> Row:
     return env_steps / elapsed, cpu, 0.0
 
 
+def paired(scene: str, steps: int, envs: int, workers: int, warmup: int, pairs: int) -> None:
+    """One env and the default ``BatchedVectorEnv`` (the caller + ``workers - 1`` worker
+    processes, ``envs`` envs) held side by side in this process and timed in alternating
+    windows of ``steps`` env steps each (one env first, then the vector env, then the other
+    way round): the machine's speed, which changes from minute to minute on a shared host,
+    is nearly the same within a pair, so the ratios of the pairs say what the vector env
+    gains better than rows timed minutes apart. Prints a table of the rates and the
+    ratios' quartiles."""
+    env = gym.make(ENV_ID, scene=scene)
+    env.action_space.seed(1)
+    env.reset(seed=1)
+    vec = BatchedVectorEnv(ENV_ID, num_envs=envs, workers=workers, scene=scene)
+    vec.action_space.seed(1)
+    vec.reset(seed=1)
+    rounds = max(1, steps // envs)
+
+    def one(count: int) -> float:
+        acts = [env.action_space.sample() for _ in range(count)]
+        t0 = time.perf_counter()
+        for a in acts:
+            _, _, term, trunc, _ = env.step(a)
+            if term or trunc:
+                env.reset()
+        return count / (time.perf_counter() - t0)
+
+    def batched(count: int) -> float:
+        acts = [vec.action_space.sample() for _ in range(count)]
+        t0 = time.perf_counter()
+        for a in acts:
+            vec.step(a)
+        return count * envs / (time.perf_counter() - t0)
+
+    one(warmup)  # untimed, as the rows above
+    batched(max(1, warmup // envs))
+    rates = []
+    for k in range(pairs):
+        if k % 2 == 0:
+            a = one(steps)
+            b = batched(rounds)
+        else:
+            b = batched(rounds)
+            a = one(steps)
+        rates.append((a, b))
+    vec.close()
+    env.close()
+    one_rates, vec_rates = (np.array(r) for r in zip(*rates, strict=True))
+    ratios = vec_rates / one_rates
+    q1, median, q3 = np.percentile(ratios, [25, 50, 75])
+    print(
+        f"\n# {pairs} pairs of windows of {steps:,} env steps: one env, then BatchedVectorEnv "
+        f"(the caller + {workers - 1} worker process{'es' if workers != 2 else ''} x "
+        f"{envs // workers} envs, its defaults), alternating which goes first"
+    )
+    print(
+        "| one env, median env-steps/s | vector env, median env-steps/s "
+        "| ratio, median of the pairs | lower quartile | upper quartile | lowest | highest |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    print(
+        f"| {np.median(one_rates):,.0f} | {np.median(vec_rates):,.0f} | {median:.2f}x "
+        f"| {q1:.2f}x | {q3:.2f}x | {ratios.min():.2f}x | {ratios.max():.2f}x |"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="thesis")
@@ -153,6 +222,16 @@ def main() -> None:
         "comma-separated, a row per value",
     )
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument(
+        "--pairs",
+        type=int,
+        default=0,
+        help="then time one env and the default vector env of the largest --envs in this "
+        "many alternating pairs of windows (a table of the ratios' quartiles)",
+    )
+    ap.add_argument(
+        "--only-pairs", action="store_true", help="the pairs only (no rows, no --repeat)"
+    )
     args = ap.parse_args()
     w = args.workers
     warmup = args.steps if args.warmup is None else args.warmup
@@ -197,8 +276,13 @@ def main() -> None:
     print(
         f"# {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, "
         f"gymnasium {gym.__version__}, load average at start {os.getloadavg()[0]:.2f}; "
-        f"scene {args.scene}, random actions, best of {args.repeat}"
+        f"scene {args.scene}, random actions"
+        + ("" if args.only_pairs else f", best of {args.repeat}")
     )
+    if args.only_pairs:
+        paired(args.scene, args.steps, max(totals), w, warmup, max(1, args.pairs))
+        print(f"# load average at the end {os.getloadavg()[0]:.2f}")
+        return
     best: dict[str, Row] = {name: (0.0, 0.0, 0.0) for name in rows}
     for _ in range(args.repeat):
         for name, run in rows.items():
@@ -217,6 +301,8 @@ def main() -> None:
             f"| {name} | {rate:,.0f} | {rate / anchor:.2f}x | {parent:.1f} us | {workers:.1f} us "
             f"| {cpu_rate:,.0f} | {cpu_rate / per_cpu:.2f}x |"
         )
+    if args.pairs > 0:
+        paired(args.scene, args.steps, max(totals), w, warmup, args.pairs)
     print(f"# load average at the end {os.getloadavg()[0]:.2f}")
 
 
