@@ -72,18 +72,16 @@ class BoxCollisionTest:
         clearance_m: float = EXACT_CLEARANCE_M,
         bounds: Sequence[float] | None = None,
     ):
-        c = float(clearance_m)
         self._bounds = None if bounds is None else tuple(float(v) for v in bounds)
-        self._corners = np.vstack([b.footprint() for b in robot])  # (4R, 2), ungrown
-        self._corner_radius = float(np.hypot(self._corners[:, 0], self._corners[:, 1]).max())
-        self._local = np.stack([_grown_footprint(b, c) for b in robot])  # (R, 4, 2)
-        self._rz = np.array([(b.z_min_m, b.z_max_m) for b in robot])
-        self._radius = float(np.hypot(self._local[..., 0], self._local[..., 1]).max())
-        # each grown box's centre (robot frame) and the radius of its corners about it
-        self._box_centres = self._local.mean(axis=1)  # (R, 2)
-        self._box_radii = np.hypot(
-            *(self._local - self._box_centres[:, None, :]).transpose(2, 0, 1)
-        ).max(axis=1)
+        (
+            self._corners,
+            self._corner_radius,
+            self._local,
+            self._rz,
+            self._radius,
+            self._box_centres,
+            self._box_radii,
+        ) = _robot_tables(robot, float(clearance_m))
         self._shapes, packed, self._padded = _solid_tables(solids)
         verts, starts, z, centres, radii = packed
         self._solids = (verts, starts, z, centres, self._radius + radii)
@@ -235,6 +233,38 @@ class BoxCollisionTest:
         return self.are_free(poses)
 
 
+def _robot_tables(robot: Sequence[Box], clearance_m: float) -> tuple[Any, ...]:
+    """A robot's tables for ``BoxCollisionTest``, kept per robot (its boxes, by value) and
+    clearance (the tests of a plan share a few robots): the ungrown
+    corners (4R, 2) and their largest radius, the grown footprints (R, 4, 2), the height
+    intervals (R, 2), the grown corners' largest radius, each grown box's centre (R, 2)
+    and the radius of its corners about it (R,); the tests only read them."""
+    key = (tuple(robot), clearance_m)
+    with _kept_lock:
+        known = _robots.get(key)
+    if known is not None:
+        return known
+    corners = np.vstack([b.footprint() for b in robot])  # (4R, 2), ungrown
+    corner_radius = float(np.hypot(corners[:, 0], corners[:, 1]).max())
+    local = np.stack([_grown_footprint(b, clearance_m) for b in robot])  # (R, 4, 2)
+    rz = np.array([(b.z_min_m, b.z_max_m) for b in robot])
+    radius = float(np.hypot(local[..., 0], local[..., 1]).max())
+    # each grown box's centre (robot frame) and the radius of its corners about it
+    box_centres = local.mean(axis=1)  # (R, 2)
+    box_radii = np.hypot(*(local - box_centres[:, None, :]).transpose(2, 0, 1)).max(axis=1)
+    tables = (corners, corner_radius, local, rz, radius, box_centres, box_radii)
+    with _kept_lock:
+        _robots[key] = tables
+        while len(_robots) > KEEP_TESTS:
+            _robots.popitem(last=False)
+    return tables
+
+
+#: ``_robot_tables`` by robot and clearance (least recently added dropped beyond
+#: ``KEEP_TESTS``).
+_robots: OrderedDict[Hashable, tuple[Any, ...]] = OrderedDict()
+
+
 #: Grown footprints by (centre, size, yaw, clearance): a plan builds tests of the same
 #: truck's boxes many times (``_grown_footprint``).
 _GROWN: dict[tuple[object, ...], FloatArray] = {}
@@ -293,12 +323,7 @@ def _solid_tables(solids: Sequence[Solid]) -> tuple[Any, ...]:
     (the tests of one scene share them)."""
 
     def compute() -> tuple[Any, ...]:
-        shapes: list[tuple[FloatArray, float, float, FloatArray, float]] = []
-        for s in solids:
-            poly = s.footprint() if isinstance(s, Box) else convex_hull(s.vertices_m[:, :2])
-            centre = poly.mean(axis=0)
-            radius = float(np.hypot(*(poly - centre).T).max())
-            shapes.append((poly, float(s.z_min_m), float(s.z_max_m), centre, radius))
+        shapes = [_solid_shape(s) for s in solids]
         packed = pack_solids(shapes, 0.0)
         return shapes, packed, _padded_polygons(packed[0], packed[1])
 
@@ -314,6 +339,29 @@ def _solid_tables(solids: Sequence[Solid]) -> tuple[Any, ...]:
         while len(_tables) > KEEP_TESTS:
             _tables.popitem(last=False)
     return tables
+
+
+def _solid_shape(s: Solid) -> tuple[FloatArray, float, float, FloatArray, float]:
+    """A solid's footprint (polygon (n, 2), z0, z1, centre (2,), radius), m; a box's kept
+    in ``_SHAPES`` (read-only arrays: the scenes of a plan share most of their boxes)."""
+    known = _SHAPES.get(s) if isinstance(s, Box) else None
+    if known is not None:
+        return known
+    poly = s.footprint() if isinstance(s, Box) else convex_hull(s.vertices_m[:, :2])
+    centre = poly.mean(axis=0)
+    radius = float(np.hypot(*(poly - centre).T).max())
+    shape = (poly, float(s.z_min_m), float(s.z_max_m), centre, radius)
+    if isinstance(s, Box):
+        poly.flags.writeable = False
+        centre.flags.writeable = False
+        if len(_SHAPES) >= _GROWN_MAX:
+            _SHAPES.clear()
+        _SHAPES[s] = shape
+    return shape
+
+
+#: ``_solid_shape`` of boxes, by the box (its value).
+_SHAPES: dict[Box, tuple[FloatArray, float, float, FloatArray, float]] = {}
 
 
 #: The solids' tables of ``_solid_tables`` (least recently used dropped beyond

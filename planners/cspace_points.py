@@ -8,7 +8,9 @@ s is occupied iff some run of robot cells (band b, kernel row a_x, first column 
 L) covers an obstacle cell of the padded scene row ``q_x + a_x`` in ``[q_y + a_y, q_y + a_y +
 L)``. With ``P[b, x, y]`` the number of obstacle cells of padded row x before column y, that
 is ``P[b, x, q_y + a_y + L] - P[b, x, q_y + a_y] > 0``: integer arithmetic, so the answer is
-the full stack's bit, exactly (a test compares both).
+the full stack's bit, exactly (a test compares both). A pose whose runs' bounding box holds
+no obstacle cell in any band is free without its runs: four reads a band from the scene's
+summed-area table (``clear_of_obstacles``: the poses in the open).
 
 ``PointwiseFreeBits`` answers look-ups this way and, once it has been asked more than
 ``MATERIALISE_POSES`` poses (a search's free grid, say), computes the whole stack once and
@@ -125,6 +127,62 @@ def run_offsets(
     return at, runs[:, 3].astype(np.int64)
 
 
+def run_boxes(runs: NDArray[np.int32], starts: NDArray[np.int64], nb: int) -> NDArray[np.int64]:
+    """(S, nb, 4) int64: per kernel and band the bounding box (x0, x1, y0, y1) of its runs
+    (``kernel_runs``, grouped by kernel and band): at pose (i, j) they lie in the padded
+    rows ``i + x0 .. i + x1 - 1`` and columns ``j + y0 .. j + y1 - 1``; (0, 0, 0, 0) for a
+    band without runs."""
+    S = starts.size - 1
+    out = np.zeros((S, nb, 4), dtype=np.int64)
+    if runs.shape[0] == 0:
+        return out
+    kernel = np.repeat(np.arange(S, dtype=np.int64), np.diff(starts))
+    key = kernel * nb + runs[:, 0]
+    first = np.flatnonzero(np.r_[True, key[1:] != key[:-1]])  # each (kernel, band) group
+    flat = out.reshape(S * nb, 4)
+    at = key[first]
+    flat[at, 0] = np.minimum.reduceat(runs[:, 1], first)
+    flat[at, 1] = np.maximum.reduceat(runs[:, 1], first) + 1
+    flat[at, 2] = np.minimum.reduceat(runs[:, 2], first)
+    flat[at, 3] = np.maximum.reduceat(runs[:, 2] + runs[:, 3], first)
+    return out
+
+
+def area_counts(prefix: NDArray[np.int32]) -> NDArray[np.int32]:
+    """(nb, rows + 1, cols) int32 from a ``row_prefix_counts`` array (nb, rows, cols): the
+    obstacle cells of the padded scene in rows before X and columns before Y at [b, X, Y]."""
+    nb, rows, cols = prefix.shape
+    out = np.zeros((nb, rows + 1, cols), dtype=np.int32)
+    np.cumsum(prefix, axis=1, out=out[:, 1:])
+    return out
+
+
+def clear_of_obstacles(
+    areas: NDArray[np.int32],
+    boxes: NDArray[np.int64],
+    kernel: NDArray[np.int64],
+    i: NDArray[np.int64],
+    j: NDArray[np.int64],
+) -> BoolArray:
+    """(k,) bool: pose k (grid cell (i[k], j[k]), kernel index kernel[k]) has no obstacle
+    cell in the bounding box of its runs in any band (``areas`` from ``area_counts``,
+    ``boxes`` from ``run_boxes``), four reads a band: such a pose is free (every run lies
+    in its band's box). A pose not clear may be free or not (``occupied_at`` decides)."""
+    nb, rows, cols = areas.shape
+    box = boxes[kernel]  # (k, nb, 4)
+    r0 = (np.asarray(i, np.int64)[:, None] + box[..., 0]) * cols
+    r1 = (np.asarray(i, np.int64)[:, None] + box[..., 1]) * cols
+    c0 = np.asarray(j, np.int64)[:, None] + box[..., 2]
+    c1 = np.asarray(j, np.int64)[:, None] + box[..., 3]
+    band = (np.arange(nb, dtype=np.int64) * (rows * cols))[None, :]
+    flat = areas.reshape(-1)
+    count = (
+        flat[band + r1 + c1] - flat[band + r0 + c1] - flat[band + r1 + c0] + flat[band + r0 + c0]
+    )
+    clear: BoolArray = ~(count != 0).any(axis=1)
+    return clear
+
+
 def occupied_at(
     prefix: NDArray[np.int32],
     runs: NDArray[np.int32],
@@ -207,6 +265,10 @@ class PointwiseFreeBits:
     runs: NDArray[np.int32] = field(init=False, repr=False)
     starts: NDArray[np.int64] = field(init=False, repr=False)
     run_at: tuple[NDArray[np.int64], NDArray[np.int64]] = field(init=False, repr=False)
+    #: ``area_counts`` of the prefix and ``run_boxes`` of the runs: poses whose runs' boxes
+    #: hold no obstacle are free without their runs (``clear_of_obstacles``)
+    areas: NDArray[np.int32] = field(init=False, repr=False)
+    boxes: NDArray[np.int64] = field(init=False, repr=False)
     _lock: threading.Lock = field(init=False, repr=False)
 
     def __post_init__(self, prefix_counts: NDArray[np.int32] | None = None) -> None:
@@ -217,6 +279,8 @@ class PointwiseFreeBits:
         )
         self.runs, self.starts = stack_runs(self.occupancy, self.half_turn)
         self.run_at = run_offsets(self.prefix.shape, self.runs)
+        self.areas = area_counts(self.prefix)
+        self.boxes = run_boxes(self.runs, self.starts, self.e.shape[0])
         self._lock = threading.Lock()
 
     @property
@@ -269,9 +333,21 @@ class PointwiseFreeBits:
                 free = np.zeros(key.size, dtype=bool)
             new = np.flatnonzero(~was_known)
             if new.size:
-                occupied = occupied_at(
-                    self.prefix, self.runs, self.starts, kernel[new], i[new], j[new], self.run_at
+                k_new, i_new, j_new = kernel[new], i[new], j[new]
+                occupied = np.zeros(new.size, dtype=bool)
+                near = np.flatnonzero(
+                    ~clear_of_obstacles(self.areas, self.boxes, k_new, i_new, j_new)
                 )
+                if near.size:
+                    occupied[near] = occupied_at(
+                        self.prefix,
+                        self.runs,
+                        self.starts,
+                        k_new[near],
+                        i_new[near],
+                        j_new[near],
+                        self.run_at,
+                    )
                 free[new] = ~occupied
                 self._remember(key[new], ~occupied)
         return free

@@ -288,37 +288,38 @@ def _strip_extents(
     ax, ay, bx, by = (v[..., None] for v in (px, py, qx, qy))  # (B, k, 1)
     dxe = bx - ax
     vertical = dxe == 0.0
-    with np.errstate(divide="ignore"):
-        inv = np.where(vertical, 0.0, 1.0 / np.where(vertical, 1.0, dxe))
+    # a vertical edge's inverse and slope are NaN: its t compares false, so it never counts
+    # as crossing a line (its own test below takes it where it lies on the line)
+    inv = np.where(vertical, np.nan, 1.0 / np.where(vertical, 1.0, dxe))
     slope = (by - ay) * inv
+    vertical_rows = [np.flatnonzero(vertical[:, e, 0]) for e in range(k)]
 
-    def crossing(lines: FloatArray) -> tuple[FloatArray, FloatArray]:
-        # edge by edge: (B, L) arrays, extremes taken as they come (min / max are exact)
-        lo = np.full(lines.shape, np.inf)
-        hi = np.full(lines.shape, -np.inf)
+    # the extremes over the edges' crossings of both sides of each strip and the vertices
+    # inside it, taken as they come (min / max are exact); (B, nx) each
+    lo = np.full(xa.shape, np.inf)
+    hi = np.full(xa.shape, -np.inf)
+    for lines in (xa, xb):
         for e in range(k):
-            d = lines - ax[:, e]  # (B, L)
+            d = lines - ax[:, e]  # (B, nx)
             t = d * inv[:, e]
             yi = ay[:, e] + d * slope[:, e]
-            ok = (t >= 0.0) & (t <= 1.0) & ~vertical[:, e]
-            np.minimum(lo, np.where(ok, yi, np.inf), out=lo)
-            np.maximum(hi, np.where(ok, yi, -np.inf), out=hi)
-            vert = vertical[:, e] & (np.abs(d) <= 1e-12)
-            if vert.any():
-                np.minimum(lo, np.where(vert, np.minimum(ay[:, e], by[:, e]), np.inf), out=lo)
-                np.maximum(hi, np.where(vert, np.maximum(ay[:, e], by[:, e]), -np.inf), out=hi)
-        return lo, hi  # (B, L)
-
-    lo_a, hi_a = crossing(xa)
-    lo_b, hi_b = crossing(xb)
-    lo_v = np.full(xa.shape, np.inf)  # the vertices inside each strip
-    hi_v = np.full(xa.shape, -np.inf)
-    for e in range(k):
-        inside = (px[:, e, None] >= xa) & (px[:, e, None] <= xb)
-        np.minimum(lo_v, np.where(inside, py[:, e, None], np.inf), out=lo_v)
-        np.maximum(hi_v, np.where(inside, py[:, e, None], -np.inf), out=hi_v)
-    lo = np.minimum(np.minimum(lo_a, lo_b), lo_v)  # (B, nx)
-    hi = np.maximum(np.maximum(hi_a, hi_b), hi_v)
+            # the crossings (NaN elsewhere: fmin and fmax pass over NaN)
+            at = np.where((t >= 0.0) & (t <= 1.0), yi, np.nan)
+            np.fmin(lo, at, out=lo)
+            np.fmax(hi, at, out=hi)
+            rows = vertical_rows[e]  # the polygons whose edge e is vertical
+            if rows.size:
+                vert = np.abs(d[rows]) <= 1e-12
+                if vert.any():
+                    a_e, b_e = ay[rows, e], by[rows, e]
+                    low = np.where(vert, np.minimum(a_e, b_e), np.inf)
+                    high = np.where(vert, np.maximum(a_e, b_e), -np.inf)
+                    lo[rows] = np.minimum(lo[rows], low)
+                    hi[rows] = np.maximum(hi[rows], high)
+    for e in range(k):  # the vertices inside each strip
+        at = np.where((px[:, e, None] >= xa) & (px[:, e, None] <= xb), py[:, e, None], np.nan)
+        np.fmin(lo, at, out=lo)
+        np.fmax(hi, at, out=hi)
     reach = (px.max(axis=1)[:, None] > xa + tol) & (px.min(axis=1)[:, None] < xb - tol)
     return reach, lo, hi, ya, yb, tol
 

@@ -123,3 +123,35 @@ def test_kept_tests_are_keyed_by_the_solids_values() -> None:
     assert kept_box_test(anew, [*solids, tetra], bounds=scene.bounds) is with_mesh
     same_mesh = Mesh(tetra.vertices_m.copy(), tetra.faces.copy())  # a mesh: by identity
     assert kept_box_test(anew, [*solids, same_mesh], bounds=scene.bounds) is not with_mesh
+
+
+def test_tests_sharing_a_robot_and_solids_answer_as_tests_made_alone() -> None:
+    # the robot's tables (by its boxes and clearance) and the solids' shapes (boxes by
+    # value) are kept across tests: a test made after others answers as one made alone
+    from planners import box_collision as bc
+
+    scene = load_scene("thesis")
+    spaces = SceneSpaces(scene)
+    truck = spaces.truck
+    robot = truck.parts(truck.insert_lift_m, 0.4)
+    rng = np.random.default_rng(6)
+    x0, y0, x1, y1 = scene.bounds
+    poses = np.column_stack(
+        [rng.uniform(x0, x1, 500), rng.uniform(y0, y1, 500), rng.uniform(-np.pi, np.pi, 500)]
+    )
+    kinds = [
+        (robot, spaces.others + spaces.pallet_boxes, 0.002),
+        (robot, spaces.others, 0.002),
+        (robot, spaces.others, 0.01),
+        (carried_parts(truck, spaces.pallet, (1.2, 0.0, 0.0), 0.4), spaces.others, 0.002),
+    ]
+    shared = [BoxCollisionTest(r, s, c, scene.bounds).are_free_numpy(poses) for r, s, c in kinds]
+    assert len(bc._robots) >= 3
+    for (r, s, c), got in zip(kinds, shared, strict=True):
+        bc._robots.clear()
+        bc._SHAPES.clear()
+        bc._tables.clear()
+        test = BoxCollisionTest(r, s, c, scene.bounds)
+        np.testing.assert_array_equal(got, test.are_free_numpy(poses))
+        np.testing.assert_array_equal(got, test.are_free_reference(poses))
+    assert shared[0].mean() < shared[1].mean() < 1.0  # the pallet is in the way

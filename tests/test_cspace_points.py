@@ -26,9 +26,12 @@ from planners.collision import build_cspace
 from planners.cspace import compute_cspace
 from planners.cspace_points import (
     PointwiseFreeBits,
+    area_counts,
+    clear_of_obstacles,
     kernel_runs,
     occupied_at,
     row_prefix_counts,
+    run_boxes,
     stack_runs,
 )
 from planners.pallet_grasps import forklift_bands
@@ -263,3 +266,39 @@ def test_border_handling_needs_no_connectivity_test_on_the_origin(robot, full_ri
     if robot == "off_origin":  # where the robot lies wholly beyond the grid, "border" is free
         padded = compute_cspace(scene, kernels, with_ace=False, method="sets", mode="pad")
         assert not np.array_equal(padded.free_bits, whole.free_bits)
+
+
+@pytest.mark.parametrize("outside", [0, 1])
+def test_poses_with_no_obstacle_in_their_runs_boxes_are_free(outside) -> None:
+    # each kernel's and band's box of runs, and the poses with no obstacle cell in any of
+    # their boxes (four reads a band), by brute force; those poses are free
+    rng = np.random.default_rng(9)
+    S, nb, k, n = 5, 3, 4, (25, 33)
+    K = 2 * k + 1
+    e = rng.random((nb, *n)) < 0.02
+    occ = np.cumsum(rng.random((S, nb, K, K)) < 0.15, axis=-1) % 2 == 1
+    occ[1, 2] = False  # a band without runs
+    runs, starts = kernel_runs(occ)
+    boxes = run_boxes(runs, starts, nb)
+    padded = np.full((nb, n[0] + 2 * k, n[1] + 2 * k), bool(outside))
+    padded[:, k:-k, k:-k] = e
+    s, i, j = (a.ravel() for a in np.meshgrid(np.arange(S), *map(np.arange, n), indexing="ij"))
+    want = np.ones(s.size, dtype=bool)
+    for kern in range(S):
+        for b in range(nb):
+            rows, cols = np.nonzero(occ[kern, b])
+            if rows.size == 0:
+                assert boxes[kern, b].tolist() == [0, 0, 0, 0]
+                continue
+            x0, x1, y0, y1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+            assert boxes[kern, b].tolist() == [x0, x1, y0, y1]
+            at = np.flatnonzero(s == kern)
+            for q in at:
+                if padded[b, i[q] + x0 : i[q] + x1, j[q] + y0 : j[q] + y1].any():
+                    want[q] = False
+    prefix = row_prefix_counts(e, k, outside)
+    clear = clear_of_obstacles(area_counts(prefix), boxes, s, i, j)
+    np.testing.assert_array_equal(clear, want)
+    occupied = occupied_at(prefix, runs, starts, s, i, j)
+    assert not (clear & occupied).any()
+    assert 0 < clear.sum() < (~occupied).sum()

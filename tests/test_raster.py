@@ -80,7 +80,16 @@ def test_rasterisation_is_conservative_and_only_marks_overlapped_cells() -> None
 
 @pytest.mark.parametrize("dilate", [0.0, 0.03])
 def test_batch_scanline_equals_separating_axis_rasteriser(dilate: float) -> None:
-    for poly in random_polygons(2, 150):
+    # also vertical edges lying on the strips' sides (a strip's left and right sides are
+    # column boundaries less and plus the dilation), and a vertical segment on one
+    r, x0 = GRID.resolution_m, GRID.origin_m[0]
+    left, right = x0 + 4 * r - dilate, x0 + 9 * r + dilate
+    on_sides = [
+        np.array([[left, -0.31], [right, -0.31], [right, 0.22], [left, 0.22]]),
+        np.array([[left, -0.2], [x0 + 11 * r - dilate, 0.1], [left, 0.4]]),
+        np.array([[right, -0.5], [right, 0.35]]),
+    ]
+    for poly in random_polygons(2, 150) + on_sides:
         a = rasterise_polygons([poly], GRID, dilate_m=dilate)
         b = rasterise_convex_batch(poly[None], GRID, dilate_m=dilate)[0]
         np.testing.assert_array_equal(a, b)
