@@ -197,11 +197,13 @@ class Channel:
         n = plan.meta_at + len(meta)
         seq = int(self._out_head[0]) + 1
         if n <= self._capacity:
+            keep = self._written == (plan.meta_at, meta)  # the same bytes: no array over them
+            self._written = None  # until the buffer holds this message whole (an interrupt)
             for view, a in zip(views, arrays, strict=True):
                 view[...] = a
-            if self._written != (plan.meta_at, meta):  # (bytes compared only if not these)
+            if not keep:
                 self._out[plan.meta_at : n] = np.frombuffer(meta, dtype=np.uint8)
-                self._written = (plan.meta_at, meta)
+            self._written = (plan.meta_at, meta)
             self._out_prefix[0] = plan.meta_at
             self._out_prefix[1] = len(meta)
             self._out_head[1] = n
@@ -258,7 +260,8 @@ class Channel:
         ``recv``), its answer returned instead of the message. ``reuse``: whether a message
         may be given again (one that neither end changes, nor anything it holds): a message
         whose pickled bytes are those of the last one received, which ``reuse`` accepted,
-        is that very object (not unpickled again)."""
+        is that very object (not unpickled again, nor asked to ``reuse`` again: pass the
+        same ``reuse`` every time)."""
         woken = self._arrived() or self._wait()
         if int(self._in_head[1]) == _IN_PIPE:
             stash = self._stash

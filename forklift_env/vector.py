@@ -1206,8 +1206,8 @@ class BatchedVectorEnv(VectorEnv):
 
     def _object_column(self, key: str, lists: list[list[Any]]) -> Any:
         """The array of info ``key`` for all the envs from its list of objects of every
-        block (``_info_array``); a copy of the last one while every block gives the very
-        same objects again."""
+        block (``_info_array``); a copy of the last one (an array of the objects
+        themselves) while every block gives the very same objects again."""
         kept = self._columns.get(key)
         if (
             kept is not None
@@ -1219,7 +1219,10 @@ class BatchedVectorEnv(VectorEnv):
         ):
             return kept[1].copy()
         array = _info_array(list(itertools.chain.from_iterable(lists)), self.num_envs, slice(None))
-        self._columns[key] = ([list(values) for values in lists], array.copy())
+        if array.dtype == object:  # the objects themselves: the same objects, the same array
+            self._columns[key] = ([list(values) for values in lists], array.copy())
+        else:  # their values copied (a number or an array first): one may change in place
+            self._columns.pop(key, None)
         return array
 
     def _joined(self, blocks: Sequence[dict[str, tuple[Any, Any]]]) -> dict[str, Any] | None:

@@ -242,3 +242,36 @@ def test_messages_given_again_only_where_both_ends_allow_it() -> None:
     box["n"] = 2
     a.send(box)
     assert b.recv_arrays(reuse=lambda m: True)[0] == {"n": 2}
+
+
+def test_a_send_interrupted_over_the_last_pickled_part_leaves_it_rewritten() -> None:
+    """A send interrupted (a Ctrl-C) after its arrays were written over the place where the
+    buffer held the last message's pickled part: a later message with those same bytes
+    is written again, not read as the arrays' bytes."""
+    a_end, b_end = channel_pair(SPAWN, capacity_bytes=1 << 12)
+    a = a_end.open(0.0, lambda: True)
+    b = b_end.open(0.0, lambda: True)
+    plain = ("reset", (None, None))
+    actions = np.full((4, 4), 0.5, np.float32)
+    a.send(plain)
+    assert b.recv() == plain
+    a.send(("step", None), [actions])
+    assert b.recv() == ("step", None)
+    a.send(plain)  # its pickled part where the arrays go
+    assert b.recv() == plain
+    key = next(key for key in a._send_plans if key)
+    plan, views = a._send_plans[key]
+
+    class Interrupted:
+        """The view of the array: written, then a Ctrl-C."""
+
+        def __setitem__(self, index: Any, value: Any) -> None:
+            views[0][index] = value
+            raise KeyboardInterrupt
+
+    a._send_plans[key] = (plan, [Interrupted()])  # type: ignore[list-item]
+    with pytest.raises(KeyboardInterrupt):
+        a.send(("step", None), [actions])
+    a._send_plans[key] = (plan, views)
+    a.send(plain)
+    assert b.recv() == plain

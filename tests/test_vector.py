@@ -378,6 +378,26 @@ def test_dict_actions_are_split_by_rows(in_caller: bool) -> None:
         sync.close()
 
 
+@pytest.mark.parametrize(("num_envs", "workers"), [(2, 1), (4, 2)])
+def test_info_values_changed_in_place_are_read_every_step(num_envs: int, workers: int) -> None:
+    """Envs that give the same array object every step, changed in place, in a column of
+    several dtypes (a list): every step's values, not the first's kept."""
+    env_id = "vector_probe_envs:InPlaceInfo-v0"
+    batched = BatchedVectorEnv(env_id, num_envs=num_envs, workers=workers)
+    sync = gym.vector.SyncVectorEnv([lambda: gym.make(env_id)] * num_envs)
+    try:
+        for x, y in zip(batched.reset(seed=1), sync.reset(seed=1), strict=True):
+            assert_same(x, y)
+        action = np.zeros((num_envs, 1), dtype=np.float32)
+        for _ in range(6):
+            out, expected = batched.step(action), sync.step(action)
+            for x, y in zip(out, expected, strict=True):
+                assert_same(x, y)
+    finally:
+        batched.close()
+        sync.close()
+
+
 def test_a_ctrl_c_of_the_terminal_leaves_the_workers_working() -> None:
     """SIGINT sent to a worker process (a terminal's Ctrl-C reaches the whole process
     group) is ignored there: the worker lives on and answers."""
