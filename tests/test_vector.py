@@ -154,6 +154,9 @@ def test_infos_changed_by_the_caller_leave_the_next_steps_as_sync_vector_envs() 
             for x, y in zip(out, sync.step(action), strict=True):
                 assert_same(x, y)
             infos = out[4]
+            masks = [key for key in infos if key.startswith("_")]
+            infos[masks[0]][:] = False  # one key's mask, not the others'
+            assert all(infos[key].all() for key in masks[1:])
             for key, value in infos.items():
                 if key.startswith("_"):
                     value[:] = False
