@@ -36,6 +36,25 @@ FORK_LINKS = frozenset({"fork_left", "fork_right"})
 SHANK_TOLERANCE_M = 0.005
 
 
+def _grown_along(
+    axis: int, bodies: Sequence[Box], box: Box, floor: Box, m: float, band: float
+) -> tuple[float, float]:
+    """The two sides of ``box`` along ``axis`` (0: x, 1: y), each moved out up to ``m``
+    short of the nearest of ``bodies`` beside it (a body nearer than ``band`` across the
+    other axis) and no farther than the ``floor``'s edge (a side already beyond it stays)."""
+    other = 1 - axis
+    lo, hi = box[axis], box[axis + 2]
+    across_lo, across_hi = box[other] - band, box[other + 2] + band
+    low, high = min(lo, floor[axis]), max(hi, floor[axis + 2])
+    for body in bodies:
+        if body[other] <= across_hi and body[other + 2] >= across_lo:  # beside the box
+            if body[axis + 2] < lo:
+                low = max(low, body[axis + 2] + m)
+            elif body[axis] > hi:
+                high = min(high, body[axis] - m)
+    return min(lo, low), max(hi, high)
+
+
 class MovingState(NamedTuple):
     """The bodies that move in one step: truck pose and joints, the carried pallet (its
     pose relative to the truck and the height of its underside), and what may touch."""
@@ -196,22 +215,8 @@ class ContactMonitor:
         x0, y0 = max(x0 - grow, min(x0, f0)), max(y0 - grow, min(y0, g0))
         x1, y1 = min(x1 + grow, max(x1, f1)), min(y1 + grow, max(y1, g1))
         # then each side in turn, up to the nearest body beside it
-        left, right = min(x0, f0), max(x1, f1)
-        for a0, b0, a1, b1 in bodies:
-            if b0 <= y1 + band and b1 >= y0 - band:  # beside the box along x
-                if a1 < x0:
-                    left = max(left, a1 + m)
-                elif a0 > x1:
-                    right = min(right, a0 - m)
-        x0, x1 = min(x0, left), max(x1, right)
-        below, above = min(y0, g0), max(y1, g1)
-        for a0, b0, a1, b1 in bodies:
-            if a0 <= x1 + band and a1 >= x0 - band:  # beside the box along y
-                if b1 < y0:
-                    below = max(below, b1 + m)
-                elif b0 > y1:
-                    above = min(above, b0 - m)
-        y0, y1 = min(y0, below), max(y1, above)
+        x0, x1 = _grown_along(0, bodies, (x0, y0, x1, y1), self.floor_m, m, band)
+        y0, y1 = _grown_along(1, bodies, (x0, y0, x1, y1), self.floor_m, m, band)
         return (x0, y0, x1, y1)
 
     # ------------------------------------------------------------------ queries
