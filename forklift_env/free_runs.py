@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import itertools
 import operator
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -127,6 +127,24 @@ class FreeRuns:
         self.yaw_error_array = np.zeros(n)
         self.typed = [False] * n
         self.every = np.arange(n, dtype=np.int64)
+        #: ``free_step.run_results``'s weights and the arrays it updates (these arrays
+        #: are never replaced)
+        self.weights = np.array([TRUCK_YAW_WEIGHT_M_PER_RAD, PICKUP_STAGE_M])
+        self.arrays = (
+            self.stage,
+            self.previous_stage,
+            self.distance,
+            self.bound,
+            self.sparse,
+            self.goal_success,
+            self.collision_value,
+            self.steps,
+            self.max_steps,
+            self.success,
+            self.moved,
+            self.achieved,
+            self.desired,
+        )
 
     # ------------------------------------------------------------------ joining, leaving
 
@@ -208,12 +226,22 @@ class FreeRuns:
 
     # ------------------------------------------------------------------ stepping
 
-    def step(self, ks: Sequence[int], actions: NDArray[Any]) -> Results:
+    def step(
+        self,
+        ks: Sequence[int],
+        actions: NDArray[Any],
+        given: Mapping[int, tuple[Any, ...]] | None = None,
+    ) -> Results:
         """Step envs ``ks`` (not ended; increasing) with the rows of ``actions``
         (len(ks), 4; finite float32 or float64, as ``free_actions`` checks): those in a run
         together, the others (and those whose step is not free) by their ``step_row``; then
-        the envs whose step was free join a run."""
-        from forklift_env.free_step import FALLBACK, free_steps
+        the envs whose step was free join a run.
+
+        ``given``: places j of ``ks`` whose answer is already made (a row in
+        ``step_row``'s form: the reset of an env that ended, reset instead of stepped; it
+        must not be in a run): put into the results as an answer of ``step_row`` is, the
+        env neither stepped nor joined to a run (its next step is its ``step_row``)."""
+        from forklift_env.free_step import FALLBACK, free_steps, run_results
 
         m = len(ks)
         whole = m == len(self.envs)  # ks is every env, in order
@@ -228,7 +256,10 @@ class FreeRuns:
         # stay in it, and those whose run ends at this step, answer from the arrays
         typed = whole and all(itertools.compress(self.typed, in_run))
         runs = list(itertools.compress(range(m), in_run))  # the places of envs in a run
-        outside = list(itertools.compress(range(m), map(operator.not_, in_run)))
+        given = {} if given is None else given
+        outside = [
+            j for j in itertools.compress(range(m), map(operator.not_, in_run)) if j not in given
+        ]
         others: dict[int, tuple[Any, ...]] = {}  # j -> step_row's answer
         if runs:
             every = len(runs) == m  # ks are then the rows themselves
@@ -239,7 +270,6 @@ class FreeRuns:
             acts = (actions if every else actions[runs]).astype(np.float64)
             run_obs = obs if every else np.empty((len(runs), OBSERVATION_SIZE), np.float32)
             out = np.zeros((len(runs), 4))  # a row that falls back keeps its zeros
-            before = self.stage[rows]
             free_steps(self.params, self.sizes, rows, acts, self.state, run_obs, out)
             code = out[:, 0]
             fell = code == FALLBACK
@@ -255,55 +285,25 @@ class FreeRuns:
                     others[j] = env._python_step(actions[j])
             # the stage distance, then the reward, as ForkliftPalletEnv._free_step and
             # _step_reward compute them
-            stage = np.where(
-                code == 0.0,
-                0.0,
-                out[:, 1]
-                + TRUCK_YAW_WEIGHT_M_PER_RAD * np.abs(np.arctan2(out[:, 2], out[:, 3]))
-                + PICKUP_STAGE_M,
-            )
-            self.previous_stage[rows] = before
-            self.stage[rows] = stage
-            distance = self.distance[rows]
-            d_now = distance + stage
-            d_before = distance + before
-            shaped = -0.5 - 0.5 * (d_now - d_before) / self.bound[rows]
-            shaped = np.where(-1.0 > shaped, -1.0, shaped)  # max(shaped, -1.0)
-            shaped = np.where(0.0 < shaped, 0.0, shaped)  # min(..., 0.0)
-            goal_success = self.goal_success[rows]
-            reward = np.where(
-                self.sparse[rows],
-                np.where(goal_success, 0.0, -1.0),
-                np.where(goal_success, 0.0, shaped),
-            )
-            reward = reward + self.collision_value[rows] * 0.0
-            steps = self.steps[rows] + 1
-            self.steps[rows] = steps
-            success = self.success[rows]
-            limit = self.max_steps[rows]
-            limited = ~success & (limit >= 0) & (steps >= limit)
-            self.moved[rows] = True
-            if every:
-                achieved[:] = self.achieved[rows]
-                desired[:] = self.desired[rows]
-                rewards[:] = reward
-                terminated[:] = success
-                truncated[:] = limited
-            else:
-                obs[runs] = run_obs
-                achieved[runs] = self.achieved[rows]
-                desired[runs] = self.desired[rows]
-                rewards[runs] = reward
-                terminated[runs] = success
-                truncated[runs] = limited
-            ended = success | limited
-            if ended.any():  # (an env that fell back has left its run: leave passes it)
+            places = self.every[:m] if every else np.array(runs, dtype=np.int64)
+            ended = np.empty(len(runs), dtype=np.bool_)
+            if run_results(
+                rows,
+                places,
+                out,
+                np.arctan2(out[:, 2], out[:, 3]),
+                self.weights,
+                self.arrays,
+                (achieved, desired, rewards, terminated, truncated, ended),
+            ):  # (an env that fell back has left its run: leave passes it)
                 for k in rows[ended].tolist():
                     self.leave(k, ended=True)
+            if not every:
+                obs[runs] = run_obs
         for j in outside:
             others[j] = self.envs[ks[j]].step_row(actions[j])
         columns = self._info_columns(ks, typed)
-        for j, row in others.items():
+        for j, row in itertools.chain(others.items(), given.items()):
             o, a, d, r, te, tr, info = row
             obs[j] = o
             achieved[j] = a
@@ -316,7 +316,8 @@ class FreeRuns:
                 if type(column) is np.ndarray and not _fits(value, column, COLUMN_TYPES[c]):
                     columns[c] = column = _as_list(column)
                 column[j] = value
-            self.join_if_free(ks[j])
+            if j not in given:
+                self.join_if_free(ks[j])
         return obs, achieved, desired, rewards, terminated, truncated, columns
 
     def _info_columns(self, ks: Sequence[int], typed: bool = False) -> list[Any]:

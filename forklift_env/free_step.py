@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import Any
 
 import numba
 import numpy as np
@@ -338,3 +339,84 @@ def parameters(
         raise ValueError(f"{P_SIZE} parameters expected, got {len(values)}")
     flat = [v for g in grasps for v in g]
     return np.array([*values, *flat], dtype=np.float64)
+
+
+@numba.njit(cache=True, nogil=True)
+def run_results(
+    rows: NDArray[np.int64],
+    places: NDArray[np.int64],
+    out: NDArray[np.float64],
+    angles: NDArray[np.float64],
+    weights: NDArray[np.float64],
+    runs: tuple[NDArray[Any], ...],
+    results: tuple[NDArray[Any], ...],
+) -> int:
+    """The stage distance, reward and episode end of the free steps ``free_steps`` made,
+    as ``ForkliftPalletEnv._free_step`` and ``_step_reward`` compute them (the same
+    float64 operations in the same order), the runs' arrays updated and the results
+    written; the number of envs whose episode ended.
+
+    For each j, env ``i = rows[j]`` with ``out[j]`` (code, r, s, c) its free step's
+    answer and ``angles[j]`` numpy's ``arctan2(s, c)`` (rad: numpy's rounding, as the
+    env's step takes it), answering at ``places[j]`` of the results. ``weights``: (the truck's yaw
+    weight in the stage distance (m/rad), the pickup stage's offset (m)). ``runs``: the
+    arrays of ``FreeRuns`` by env: stage, previous stage, distance (m; float64 (n,)),
+    bound (float64 (n,)), sparse, goal success (bool (n,)), collision value (float64
+    (n,)), steps, max steps (int64 (n,); -1: no limit), success, moved (bool (n,)),
+    achieved, desired (float32 (n, g)). ``results``: achieved, desired (float32 (m, g)),
+    rewards (float64 (m,)), terminated, truncated, ended (bool (m,))."""
+    (
+        stage,
+        previous_stage,
+        distance,
+        bound,
+        sparse,
+        goal_success,
+        collision_value,
+        steps,
+        max_steps,
+        success,
+        moved,
+        achieved,
+        desired,
+    ) = runs
+    achieved_out, desired_out, rewards, terminated, truncated, ended = results
+    yaw_weight, pickup = weights[0], weights[1]
+    count = 0
+    for j in range(rows.shape[0]):
+        i = rows[j]
+        p = places[j]
+        o = out[j]
+        if o[0] == 0.0:
+            now = 0.0
+        else:
+            now = o[1] + yaw_weight * abs(angles[j]) + pickup
+        before = stage[i]
+        previous_stage[i] = before
+        stage[i] = now
+        d_now = distance[i] + now
+        d_before = distance[i] + before
+        shaped = -0.5 - 0.5 * (d_now - d_before) / bound[i]
+        if -1.0 > shaped:  # max(shaped, -1.0)
+            shaped = -1.0
+        if 0.0 < shaped:  # min(..., 0.0)
+            shaped = 0.0
+        if goal_success[i]:
+            reward = 0.0
+        elif sparse[i]:
+            reward = -1.0
+        else:
+            reward = shaped
+        rewards[p] = reward + collision_value[i] * 0.0
+        count_i = steps[i] + 1
+        steps[i] = count_i
+        limit = max_steps[i]
+        limited = not success[i] and limit >= 0 and count_i >= limit
+        moved[i] = True
+        achieved_out[p] = achieved[i]
+        desired_out[p] = desired[i]
+        terminated[p] = success[i]
+        truncated[p] = limited
+        ended[j] = success[i] or limited
+        count += ended[j]
+    return count

@@ -592,15 +592,30 @@ class _Block:
             # before one that raises have stepped, the others have not)
             runs.leave_all()
             return self._step_rows_in_order(actions)
-        if self.all_idle and not any(ended):  # every env by rows, together
-            stepped = runs.step(self.every, acts)
-            return self._rows_block(stepped, self._count_steps(self.every))
         rows: list[Any] = [None] * n
+        if self.all_idle:  # every env by rows, together; those that ended reset first
+            if not any(ended):
+                stepped = runs.step(self.every, acts)
+                return self._rows_block(stepped, self._count_steps(self.every))
+            given: dict[int, tuple[Any, ...]] = {}
+            for k in itertools.compress(range(n), ended):
+                runs.leave(k)
+                rows[k] = self._reset_row(k)
+                info = _row(rows[k][-1], self.info_keys)
+                if info is None:  # another info: the rows' reply below
+                    given.clear()
+                    break
+                given[k] = (*rows[k][:-1], info)
+            else:
+                stepped = runs.step(self.every, acts, given)
+                counted = [k for k in self.every if k not in given]
+                return self._rows_block(stepped, self._count_steps(counted))
         by_rows: list[int] = []  # envs stepped by rows (together, by ``runs``)
         for k in range(n):
             if ended[k]:
-                runs.leave(k)
-                rows[k] = self._reset_row(k)
+                if rows[k] is None:
+                    runs.leave(k)
+                    rows[k] = self._reset_row(k)
             elif idle[k] or self._check_idle(k):
                 by_rows.append(k)
             else:
