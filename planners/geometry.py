@@ -57,6 +57,30 @@ class Box:
     grasp_faces: tuple[str, ...] = field(default=())
     grasp_weight: float = 1.0
 
+    def __hash__(self) -> int:
+        """The hash of the fields (as the dataclass's own), computed once per box: boxes key
+        many caches, a plan hashing each of its boxes hundreds of times."""
+        known: int | None = self.__dict__.get("_hash")
+        if known is None:
+            known = hash(
+                (
+                    self.center_m,
+                    self.size_m,
+                    self.yaw_rad,
+                    self.name,
+                    self.grasp_faces,
+                    self.grasp_weight,
+                )
+            )
+            self.__dict__["_hash"] = known  # not a field, and never pickled
+        return known
+
+    def __getstate__(self) -> dict[str, object]:
+        """The box's attributes without its hash (string hashes differ between processes)."""
+        state = dict(self.__dict__)
+        state.pop("_hash", None)
+        return state
+
     @property
     def z_min_m(self) -> float:
         return self.center_m[2] - 0.5 * self.size_m[2]

@@ -643,8 +643,9 @@ def _draw_new(items: list[_Job], th_draw: FloatArray, kgrid: Grid, nb: int) -> l
     prepared = []
     for n, (_, _, loc, dil) in enumerate(items):
         polys = np.einsum("kd,med->mke", loc, rots)  # (M', k, 2)
-        lo = np.floor((polys.min(axis=1) - dil - kgrid.origin_m[0]) / r).astype(np.int64) - 1
-        hi = np.ceil((polys.max(axis=1) + dil - kgrid.origin_m[0]) / r).astype(np.int64) + 1
+        low, high = _vertex_extremes(polys)
+        lo = np.floor((low - dil - kgrid.origin_m[0]) / r).astype(np.int64) - 1
+        hi = np.ceil((high + dil - kgrid.origin_m[0]) / r).astype(np.int64) + 1
         w = int(min(size, (hi - lo).max() + 1))
         prepared.append((polys.shape[1], dil, w, n, polys, lo))
     # batches of jobs with the same vertex count and dilation, similar windows: one
@@ -687,6 +688,18 @@ def _draw_new(items: list[_Job], th_draw: FloatArray, kgrid: Grid, nb: int) -> l
         for q, cells in zip(batch, draw(batch), strict=True):
             out[q[3]] = cells
     return out
+
+
+def _vertex_extremes(polys: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """(M, 2) smallest and largest x and y over the vertices of (M, k, 2) polygons, vertex
+    by vertex (the values of ``min`` / ``max`` along axis 1, which numpy reduces slowly
+    over so short an axis)."""
+    low = polys[:, 0].copy()
+    high = low.copy()
+    for v in range(1, polys.shape[1]):
+        np.minimum(low, polys[:, v], out=low)
+        np.maximum(high, polys[:, v], out=high)
+    return low, high
 
 
 def _accumulate(

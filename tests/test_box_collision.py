@@ -85,3 +85,27 @@ def test_footprint_is_computed_once_and_handed_out_as_a_copy() -> None:
     again = pickle.loads(pickle.dumps(box))
     assert again == box
     np.testing.assert_array_equal(again.footprint(), want)
+
+
+def test_box_hash_is_that_of_its_fields_and_is_not_pickled() -> None:
+    import os
+    import pickle
+    import subprocess
+    import sys
+
+    box = Box((1.5, -0.25, 0.4), (1.2, 0.8, 0.8), 0.7, "deck", ("+x",), 2.0)
+    fields = (box.center_m, box.size_m, box.yaw_rad, box.name, box.grasp_faces, box.grasp_weight)
+    assert hash(box) == hash(fields) and hash(box) == hash(fields)  # computed, then kept
+    assert "_hash" not in pickle.loads(pickle.dumps(box)).__dict__
+    # a box pickled here keys a dictionary in a process with other string hashes
+    script = (
+        "import pickle, sys; from planners.geometry import Box; "
+        "b = pickle.loads(sys.stdin.buffer.read()); "
+        "print({Box(b.center_m, b.size_m, b.yaw_rad, b.name, b.grasp_faces, b.grasp_weight): 1}"
+        ".get(b, 0))"
+    )
+    env = {**os.environ, "PYTHONHASHSEED": "12345"}
+    out = subprocess.run(
+        [sys.executable, "-c", script], input=pickle.dumps(box), capture_output=True, env=env
+    )
+    assert out.stdout.decode().strip() == "1", out.stderr.decode()

@@ -627,3 +627,14 @@ def test_parts_inside_others_are_not_drawn_and_change_no_cell(monkeypatch) -> No
             np.testing.assert_array_equal(fewer.occupancy, every.occupancy)
             np.testing.assert_array_equal(fewer.fa, every.fa)
             assert fewer.occupancy.any() and (fewer.fa.any() == zones)
+
+
+def test_vertex_extremes_equal_numpys_reductions() -> None:
+    from planners.robot_kernels import _vertex_extremes
+
+    rng = np.random.default_rng(12)
+    for k in (1, 2, 4, 7):
+        polys = rng.normal(0.0, 3.0, (33, k, 2))
+        low, high = _vertex_extremes(polys)
+        np.testing.assert_array_equal(low, polys.min(axis=1))
+        np.testing.assert_array_equal(high, polys.max(axis=1))
