@@ -3,6 +3,7 @@ autoresets included; bad arguments are refused."""
 
 from __future__ import annotations
 
+import functools
 import re
 from pathlib import Path
 from typing import Any, cast
@@ -747,6 +748,66 @@ def test_info_values_of_another_type_keep_sync_vector_envs_dtype(free: bool) -> 
                 in_run += block.runs.in_run[0]
                 outside += not block.runs.in_run[0] and any(block.runs.in_run[1:])
         assert (in_run if free else outside) > 10  # the case asked for was stepped
+    finally:
+        for env in envs:
+            env.close()
+        sync.close()
+
+
+def test_resets_of_another_info_beside_runs_equal_sync_vector_env() -> None:
+    """An env whose reset's info has a key more than its step's (first: the count of its
+    resets), reset while the others are in runs of free steps: the block resets it once
+    as an env of another info (the others stepped by rows without it, some in runs) and
+    gives what ``SyncVectorEnv`` gives. Time limits of their own end the envs' episodes at
+    different steps."""
+    import itertools
+
+    from forklift_env import vector
+
+    limits = (9, 14, 23, 31)
+    n = len(limits)
+
+    def make(k: int) -> gym.Env[Any, Any]:
+        env = gym.make("ForkliftPallet-v0", scene="thesis", max_episode_steps=limits[k])
+        if k == 1:
+            reset, resets = env.reset, itertools.count()
+
+            def tagged(**kwargs: Any) -> Any:
+                obs, info = reset(**kwargs)
+                return obs, {"resets": next(resets), **info}
+
+            env.reset = tagged  # type: ignore[method-assign]
+        return env
+
+    envs = [make(k) for k in range(n)]
+    block = vector._Block(envs)
+    runs = block.runs
+    assert runs is not None
+    sync = gym.vector.SyncVectorEnv([functools.partial(make, k) for k in range(n)])
+    parent = _joiner(envs)
+    beside = 0  # calls of some envs of the block with envs in runs among them
+    step = runs.step
+
+    def spied(ks: Any, *rest: Any) -> Any:
+        nonlocal beside
+        beside += len(ks) < n and any(runs.in_run[k] for k in ks)
+        return step(ks, *rest)
+
+    runs.step = spied  # type: ignore[method-assign, assignment]
+    rng = np.random.default_rng(3)
+    moves = rng.uniform(-1.0, 1.0, (100, n, 4)).astype(np.float32)
+    moves[:, :, 0] = np.abs(moves[:, :, 0]) * np.where(np.arange(n) % 2, 1.0, -1.0)
+    try:
+        obs, info = block.reset(list(range(n)), None)
+        merged = parent._observations([obs]), parent._infos([info])
+        for x, y in zip(merged, sync.reset(seed=0), strict=True):
+            assert_same(x, y)
+        for action in moves:
+            got = vector._unpack_reply(vector._pack_reply(*block.step(action)))
+            out = (parent._observations([got[0]]), *got[1], parent._infos([got[2]]))
+            for x, y in zip(out, sync.step(action), strict=True):
+                assert_same(x, y)
+        assert beside >= 3
     finally:
         for env in envs:
             env.close()
