@@ -127,6 +127,10 @@ class FreeRuns:
         self.yaw_error_array = np.zeros(n)
         self.typed = [False] * n
         self.every = np.arange(n, dtype=np.int64)
+        #: env steps ``step`` made by the env's own path (``step_row``), and of them the
+        #: steps of an env in a run that the compiled step handed back (not free)
+        self.own_steps = 0
+        self.fallbacks = 0
         #: ``free_step.run_results``'s weights and the arrays it updates (these arrays
         #: are never replaced)
         self.weights = np.array([TRUCK_YAW_WEIGHT_M_PER_RAD, PICKUP_STAGE_M])
@@ -274,6 +278,7 @@ class FreeRuns:
             code = out[:, 0]
             fell = code == FALLBACK
             if fell.any():
+                self.fallbacks += int(fell.sum())
                 # not a free step: the env's own path, from its state now (free_steps left
                 # it as it was); the numbers below of its row are then overwritten by its
                 # answer, and those of its arrays unused (it left its run)
@@ -302,6 +307,7 @@ class FreeRuns:
                 obs[runs] = run_obs
         for j in outside:
             others[j] = self.envs[ks[j]].step_row(actions[j])
+        self.own_steps += len(others)
         columns = self._info_columns(ks, typed)
         for j, row in itertools.chain(others.items(), given.items()):
             o, a, d, r, te, tr, info = row

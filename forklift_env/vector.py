@@ -574,7 +574,13 @@ class _Block:
         """Step every env with its row of ``actions``; an env that ended at the last step
         is reset instead (next-step autoreset, as ``SyncVectorEnv``: reward 0, not
         terminated, not truncated). Returns the observations, [rewards, terminations,
-        truncations] and the infos."""
+        truncations] and the infos.
+
+        If an env raises, the exception goes to the caller and the step's answer is lost,
+        as in ``SyncVectorEnv``; which of the other envs had stepped by then may differ:
+        envs stepped together by rows step after every reset of the step, so a reset that
+        raises leaves them unstepped even where ``SyncVectorEnv`` (in env order) would have
+        stepped those before it."""
         if isinstance(actions, dict | tuple):  # a Dict or Tuple space's batch: per env
             actions = list(iterate(self.action_batch, actions))
         if self.by_rows:

@@ -13,7 +13,10 @@ Rows (random actions, seeded; the same total number of env steps for every row):
   processes step theirs (``in_caller=True``, the default). One row per total in
   ``--envs``, value of ``--in-caller`` and polling time in ``--spin-ms``;
 * a worker's block of the largest E envs stepped in this process (what the workers do
-  without the messages and the waits between them; its CPU in the main-process column).
+  without the messages and the waits between them; its CPU in the main-process column),
+  and a line after the table: how many env steps per block step took the env's own Python
+  path instead of the block's compiled runs of free steps (``FreeRuns.own_steps``,
+  ``FreeRuns.fallbacks``).
 
 ``--pairs N`` adds a table of N alternating pairs of windows of one env and the default
 vector env held side by side (``paired``): on a shared machine whose speed changes from
@@ -52,6 +55,10 @@ ENV_ID = "ForkliftPallet-v0"
 
 #: A row's (env-steps/s, parent CPU us per env-step, workers' CPU us per env-step).
 Row = tuple[float, float, float]
+
+#: Of the block's last timed run: (block steps, env steps by the env's own Python path,
+#: of them steps of an env in a run of free steps that the compiled step handed back).
+block_paths: list[tuple[int, int, int]] = []
 
 
 def one_env(scene: str, steps: int, warmup: int) -> Row:
@@ -118,12 +125,16 @@ def block_here(scene: str, steps: int, envs: int, warmup: int) -> Row:
     actions = [space.sample() for _ in range(max(1, steps // envs))]
     for _ in range(max(1, warmup // envs)):  # untimed, as in ``vector``
         block.step(space.sample())
+    runs = block.runs
+    own0, fell0 = (runs.own_steps, runs.fallbacks) if runs is not None else (0, 0)
     cpu0, t0 = time.process_time(), time.perf_counter()
     for a in actions:
         block.step(a)
     elapsed = time.perf_counter() - t0
     env_steps = len(actions) * envs
     cpu = (time.process_time() - cpu0) / env_steps * 1e6
+    if runs is not None:
+        block_paths[:] = [(len(actions), runs.own_steps - own0, runs.fallbacks - fell0)]
     for env in block.envs:
         env.close()
     return env_steps / elapsed, cpu, 0.0
@@ -300,6 +311,12 @@ def main() -> None:
         print(
             f"| {name} | {rate:,.0f} | {rate / anchor:.2f}x | {parent:.1f} us | {workers:.1f} us "
             f"| {cpu_rate:,.0f} | {cpu_rate / per_cpu:.2f}x |"
+        )
+    for rounds, own, fell in block_paths:
+        print(
+            f"# the block of {largest} envs, its last timed run: {own / rounds:.2f} env steps "
+            f"per block step by the env's own (Python) path, {fell / rounds:.2f} of them "
+            "handed back by the compiled step of a run of free steps"
         )
     if args.pairs > 0:
         paired(args.scene, args.steps, max(totals), w, warmup, args.pairs)
