@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import platform
 import statistics
 import sys
@@ -144,7 +145,9 @@ def main() -> None:
     args = ap.parse_args()
 
     print(
-        f"{platform.processor() or platform.machine()}, Python {platform.python_version()}, numpy {np.__version__}"
+        f"{platform.processor() or platform.machine()}, {os.cpu_count()} cores, Python "
+        f"{platform.python_version()}, numpy {np.__version__}, load average at start "
+        f"{os.getloadavg()[0]:.2f}"
     )
     print(f"\nWhole plan, median of {args.repeats} runs (s):\n")
     print(
@@ -192,6 +195,7 @@ def main() -> None:
     if args.png:
         draw_plan(load_scene("thesis"), plans["thesis"], args.png)
         print(f"\nwrote {args.png}")
+    print(f"\nload average at the end {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":
