@@ -642,7 +642,7 @@ def _draw_new(items: list[_Job], th_draw: FloatArray, kgrid: Grid, nb: int) -> l
     # every job's polygon at every orientation and its window (first cell, side)
     prepared = []
     for n, (_, _, loc, dil) in enumerate(items):
-        polys = np.einsum("kd,med->mke", loc, rots)  # (M', k, 2)
+        polys = _rotated_polygons(loc, rots)  # (M', k, 2)
         low, high = _vertex_extremes(polys)
         lo = np.floor((low - dil - kgrid.origin_m[0]) / r).astype(np.int64) - 1
         hi = np.ceil((high + dil - kgrid.origin_m[0]) / r).astype(np.int64) + 1
@@ -687,6 +687,19 @@ def _draw_new(items: list[_Job], th_draw: FloatArray, kgrid: Grid, nb: int) -> l
     for batch in batches:  # in this thread: numpy calls this small gain nothing from threads
         for q, cells in zip(batch, draw(batch), strict=True):
             out[q[3]] = cells
+    return out
+
+
+def _rotated_polygons(local: FloatArray, rots: FloatArray) -> FloatArray:
+    """(M, k, 2) the polygon ``local`` (k, 2) turned by each of the rotations ``rots``
+    (M, 2, 2), m: the values of ``np.einsum("kd,med->mke", local, rots)`` (the two
+    products summed, then 0.0 added: einsum's sums start from +0.0, so a sum of -0.0 is
+    +0.0), without einsum's set-up, which costs more than so small a product."""
+    out: FloatArray = (
+        local[None, :, None, 0] * rots[:, None, :, 0]
+        + local[None, :, None, 1] * rots[:, None, :, 1]
+    )
+    out += 0.0
     return out
 
 

@@ -638,3 +638,24 @@ def test_vertex_extremes_equal_numpys_reductions() -> None:
         low, high = _vertex_extremes(polys)
         np.testing.assert_array_equal(low, polys.min(axis=1))
         np.testing.assert_array_equal(high, polys.max(axis=1))
+
+
+def test_rotated_polygons_are_einsums_values() -> None:
+    # the drawn polygons' vertices, bit for bit (signed zeros too: einsum's sums of -0.0
+    # are +0.0), at the kernels' orientations and at random ones
+    from planners.robot_kernels import _rotated_polygons
+
+    rng = np.random.default_rng(4)
+    for n in range(40):
+        local = rng.uniform(-2.0, 2.0, (int(rng.integers(2, 7)), 2))
+        if n % 3 == 0:
+            local[0] = (0.0, -0.0)
+            local[-1] = (-0.0, -0.0)
+        th = orientations(16) if n % 2 else rng.uniform(-math.pi, math.pi, 9)
+        rots = np.stack(
+            [np.stack([np.cos(th), -np.sin(th)], -1), np.stack([np.sin(th), np.cos(th)], -1)], -2
+        )
+        want = np.einsum("kd,med->mke", local, rots)
+        got = _rotated_polygons(local, rots)
+        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(np.signbit(got), np.signbit(want))
