@@ -161,27 +161,30 @@ def polygon_window(
     x0, y0 = grid.origin_m
     nx, ny = grid.shape
     p = np.asarray(poly, dtype=float)
-    lo, hi = p.min(axis=0), p.max(axis=0)
+    # a few vertices: plain floats (the same values as numpy's, without its per-call cost)
+    xs, ys = p[:, 0].tolist(), p[:, 1].tolist()
+    lo_x, hi_x, lo_y, hi_y = min(xs), max(xs), min(ys), max(ys)
     # cells whose grown square overlaps the bounding box by more than tol
-    i0 = max(0, math.floor((lo[0] - h - x0) / r - 0.5) + 1)
-    i1 = min(nx - 1, math.ceil((hi[0] + h - x0) / r - 0.5) - 1)
-    j0 = max(0, math.floor((lo[1] - h - y0) / r - 0.5) + 1)
-    j1 = min(ny - 1, math.ceil((hi[1] + h - y0) / r - 0.5) - 1)
+    i0 = max(0, math.floor((lo_x - h - x0) / r - 0.5) + 1)
+    i1 = min(nx - 1, math.ceil((hi_x + h - x0) / r - 0.5) - 1)
+    j0 = max(0, math.floor((lo_y - h - y0) / r - 0.5) + 1)
+    j1 = min(ny - 1, math.ceil((hi_y + h - y0) / r - 0.5) - 1)
     if i1 < i0 or j1 < j0:
         return None
     cx = x0 + (np.arange(i0, i1 + 1) + 0.5) * r
     cy = y0 + (np.arange(j0, j1 + 1) + 0.5) * r
-    sel = ((cx[:, None] + h - lo[0]) > tol) & ((hi[0] - (cx[:, None] - h)) > tol)
-    sel = sel & ((cy[None, :] + h - lo[1]) > tol) & ((hi[1] - (cy[None, :] - h)) > tol)
-    edges = np.roll(p, -1, axis=0) - p
-    if len(p) == 2:
-        edges = edges[:1]
-    for e in edges:
-        if e[0] == 0.0 or e[1] == 0.0:
+    # the bounding box's test, a row and a column at a time
+    in_x = ((cx + h - lo_x) > tol) & ((hi_x - (cx - h)) > tol)
+    in_y = ((cy + h - lo_y) > tol) & ((hi_y - (cy - h)) > tol)
+    sel = in_x[:, None] & in_y[None, :]
+    k = len(xs)
+    for v in range(1 if k == 2 else k):
+        ex, ey = xs[(v + 1) % k] - xs[v], ys[(v + 1) % k] - ys[v]
+        if ex == 0.0 or ey == 0.0:
             # an axis-aligned edge's normal is exactly (0, ±1) or (±1, 0): its test is the
             # bounding box's on that axis, term for term (the same values and comparisons)
             continue
-        n = np.array([-e[1], e[0]])
+        n = np.array([-ey, ex])
         norm = math.hypot(n[0], n[1])
         if norm <= 1e-15:
             continue
@@ -275,52 +278,62 @@ def _strip_extents(
     else:
         first = np.asarray(windows[0], dtype=np.int64).reshape(B, 2)
         nx, ny = windows[1]
-    # (B, nx) strip left and right sides, (B, ny) row bottoms and tops
-    xa: FloatArray = np.asarray(x0 + (first[:, :1] + np.arange(nx)) * r - d, dtype=float)
-    xb: FloatArray = xa + (r + 2 * d)
+    # (B, ny) row bottoms and tops; the strips' sides column by column, (2 nx, B): the
+    # left sides, then the right ones. Every per-polygon value below is a row broadcast
+    # along the (long, contiguous) polygon axis
     ya: FloatArray = np.asarray(y0 + (first[:, 1:] + np.arange(ny)) * r - d, dtype=float)
     yb: FloatArray = ya + (r + 2 * d)
-    px, py = poly[..., 0], poly[..., 1]  # (B, k)
-    qx, qy = np.roll(px, -1, axis=1), np.roll(py, -1, axis=1)
+    sides = np.empty((2 * nx, B))
+    xa_t, xb_t = sides[:nx], sides[nx:]
+    xa_t[...] = x0 + (first[:, 0] + np.arange(nx)[:, None]) * r - d
+    np.add(xa_t, r + 2 * d, out=xb_t)
+    px, py = np.ascontiguousarray(poly[..., 0].T), np.ascontiguousarray(poly[..., 1].T)  # (k, B)
+    qx, qy = np.roll(px, -1, axis=0), np.roll(py, -1, axis=0)
     if k == 2:
-        qx, qy = qx.copy(), qy.copy()
-        qx[:, 1], qy[:, 1] = px[:, 1], py[:, 1]  # one edge, the second degenerate
-    ax, ay, bx, by = (v[..., None] for v in (px, py, qx, qy))  # (B, k, 1)
-    dxe = bx - ax
+        qx[1], qy[1] = px[1], py[1]  # one edge, the second degenerate
+    dxe = qx - px
     vertical = dxe == 0.0
     # a vertical edge's inverse and slope are NaN: its t compares false, so it never counts
     # as crossing a line (its own test below takes it where it lies on the line)
     inv = np.where(vertical, np.nan, 1.0 / np.where(vertical, 1.0, dxe))
-    slope = (by - ay) * inv
-    vertical_rows = [np.flatnonzero(vertical[:, e, 0]) for e in range(k)]
+    slope = (qy - py) * inv
 
     # the extremes over the edges' crossings of both sides of each strip and the vertices
-    # inside it, taken as they come (min / max are exact); (B, nx) each
-    lo = np.full(xa.shape, np.inf)
-    hi = np.full(xa.shape, -np.inf)
-    for lines in (xa, xb):
-        for e in range(k):
-            d = lines - ax[:, e]  # (B, nx)
-            t = d * inv[:, e]
-            yi = ay[:, e] + d * slope[:, e]
-            # the crossings (NaN elsewhere: fmin and fmax pass over NaN)
-            at = np.where((t >= 0.0) & (t <= 1.0), yi, np.nan)
-            np.fmin(lo, at, out=lo)
-            np.fmax(hi, at, out=hi)
-            rows = vertical_rows[e]  # the polygons whose edge e is vertical
-            if rows.size:
-                vert = np.abs(d[rows]) <= 1e-12
-                if vert.any():
-                    a_e, b_e = ay[rows, e], by[rows, e]
-                    low = np.where(vert, np.minimum(a_e, b_e), np.inf)
-                    high = np.where(vert, np.maximum(a_e, b_e), -np.inf)
-                    lo[rows] = np.minimum(lo[rows], low)
-                    hi[rows] = np.maximum(hi[rows], high)
+    # inside it, taken as they come (min / max are exact): per side (2 nx, B), then per
+    # strip the smaller and the larger of its two sides'
+    lo2 = np.full(sides.shape, np.inf)
+    hi2 = np.full(sides.shape, -np.inf)
+    dd, t, at = (np.empty(sides.shape) for _ in range(3))
+    on, on2 = np.empty(sides.shape, dtype=bool), np.empty(sides.shape, dtype=bool)
+    for e in range(k):
+        np.subtract(sides, px[e], out=dd)
+        np.multiply(dd, inv[e], out=t)
+        np.greater_equal(t, 0.0, out=on)
+        np.less_equal(t, 1.0, out=on2)
+        on &= on2  # the crossings
+        np.multiply(dd, slope[e], out=at)
+        at += py[e]
+        np.fmin(lo2, at, out=lo2, where=on)
+        np.fmax(hi2, at, out=hi2, where=on)
+        rows = np.flatnonzero(vertical[e])  # the polygons whose edge e is vertical
+        if rows.size:
+            vert = np.abs(dd[:, rows]) <= 1e-12
+            if vert.any():
+                a_e, b_e = py[e, rows], qy[e, rows]
+                low = np.where(vert, np.minimum(a_e, b_e), np.inf)
+                high = np.where(vert, np.maximum(a_e, b_e), -np.inf)
+                lo2[:, rows] = np.minimum(lo2[:, rows], low)
+                hi2[:, rows] = np.maximum(hi2[:, rows], high)
+    lo, hi = np.minimum(lo2[:nx], lo2[nx:]), np.maximum(hi2[:nx], hi2[nx:])
+    ins, ins2 = on[:nx], on2[:nx]
     for e in range(k):  # the vertices inside each strip
-        at = np.where((px[:, e, None] >= xa) & (px[:, e, None] <= xb), py[:, e, None], np.nan)
-        np.fmin(lo, at, out=lo)
-        np.fmax(hi, at, out=hi)
-    reach = (px.max(axis=1)[:, None] > xa + tol) & (px.min(axis=1)[:, None] < xb - tol)
+        np.greater_equal(px[e], xa_t, out=ins)
+        np.less_equal(px[e], xb_t, out=ins2)
+        ins &= ins2
+        np.fmin(lo, py[e], out=lo, where=ins)
+        np.fmax(hi, py[e], out=hi, where=ins)
+    reach_t = (px.max(axis=0) > xa_t + tol) & (px.min(axis=0) < xb_t - tol)
+    reach, lo, hi = (np.ascontiguousarray(v.T) for v in (reach_t, lo, hi))
     return reach, lo, hi, ya, yb, tol
 
 
