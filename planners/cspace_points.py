@@ -93,15 +93,35 @@ def stack_runs(
     for p in range(P):
         runs, starts = kernel_runs(occ[p, :half])
         n = np.diff(starts)
-        kernel = np.repeat(np.arange(half, dtype=np.int64), n)
-        back = runs[starts[kernel] + starts[kernel + 1] - 1 - np.arange(runs.shape[0])]
-        back[:, 1] = K - 1 - back[:, 1]
-        back[:, 2] = K - back[:, 2] - back[:, 3]
-        parts += [runs, back[np.argsort(kernel * nb + back[:, 0], kind="stable")]]
+        parts += [runs, reflected_runs(runs, starts, K, nb)]
         counts += [n, n]
     starts = np.zeros(P * M + 1, dtype=np.int64)
     np.cumsum(np.concatenate(counts), out=starts[1:])
     return np.concatenate(parts), starts
+
+
+def reflected_runs(
+    runs: NDArray[np.int32], starts: NDArray[np.int64], size: int, nb: int
+) -> NDArray[np.int32]:
+    """The ``kernel_runs`` of the point reflections of the kernels (cell (x, y) to (K - 1 -
+    x, K - 1 - y), K = ``size``), kernel by kernel in the same order (so with the same
+    ``starts``): run (b, x, y, L) becomes (b, K - 1 - x, K - y - L, L), and within a
+    kernel and band the reflected runs come in the reverse order (rows and columns both
+    turn round), so each (kernel, band) group of runs is read backwards."""
+    n = runs.shape[0]
+    if n == 0:
+        return runs.copy()
+    kernel = np.repeat(np.arange(starts.size - 1, dtype=np.int64), np.diff(starts))
+    key = kernel * nb + runs[:, 0]  # non-decreasing: runs come by kernel, then band
+    edges = np.flatnonzero(key[1:] != key[:-1]) + 1
+    first = np.concatenate(([0], edges))  # each group's first run and one past its last
+    stop = np.concatenate((edges, [n]))
+    size_of = stop - first
+    back = np.repeat(first + stop - 1, size_of) - np.arange(n)  # read each group backwards
+    out = runs[back]
+    out[:, 1] = size - 1 - out[:, 1]
+    out[:, 2] = size - out[:, 2] - out[:, 3]
+    return out
 
 
 def row_prefix_counts(e: BoolArray, centre: int, outside: int) -> NDArray[np.int32]:

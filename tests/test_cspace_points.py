@@ -88,6 +88,7 @@ def test_reflected_runs_are_the_runs_of_the_reflected_kernels() -> None:
     rng = np.random.default_rng(8)
     first = rng.random((2, 3, 2, 9, 9)) < 0.5
     first[0, 1] = False  # a kernel without runs
+    first[1, 0, 0] = False  # a band without runs
     first[1, 2, :, :, 0] = first[1, 2, :, :, -1] = True  # runs at both ends of the rows
     occ = np.concatenate([first, first[:, :, :, ::-1, ::-1]], axis=1)
     want = kernel_runs(occ.reshape(12, 2, 9, 9))
