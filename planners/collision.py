@@ -50,6 +50,7 @@ from planners.cspace_points import (
     POINTWISE_STACKS,
     DenseFreeBits,
     PointwiseFreeBits,
+    area_counts,
     row_prefix_counts,
 )
 from planners.geometry import FloatArray
@@ -308,33 +309,42 @@ def pointwise_cspace(
     # FA cells are robot cells: kernels drawn without grasp zones are their occupancy
     robot = kernels.occupancy | kernels.fa if kernels.grasp_zones else kernels.occupancy
     outside = 1 if mode == "pad" else 0
-    e, prefix = _scene_rows(scene, kernels.centre, outside)
+    e, prefix, areas = _scene_rows(scene, kernels.centre, outside)
     bits = PointwiseFreeBits(
-        e, robot, kernels.centre, outside, kernels.half_turn, prefix_counts=prefix
+        e,
+        robot,
+        kernels.centre,
+        outside,
+        kernels.half_turn,
+        prefix_counts=prefix,
+        prefix_areas=areas,
     )
     return _wrap(scene.grid, kernels.thetas_rad, kernels.spreads_m, bits, margins, kernels.radius_m)
 
 
-#: Per scene, its obstacles and their ``row_prefix_counts`` by (centre, outside), read-only:
-#: the navigation spaces of a plan share two scenes (the transit spaces of its spreads, the
-#: transfer spaces of its grasps).
+#: Per scene, its obstacles, their ``row_prefix_counts`` by (centre, outside) and the
+#: ``area_counts`` of those, read-only: the navigation spaces of a plan share two scenes
+#: (the transit spaces of its spreads, the transfer spaces of its grasps).
 _SCENE_ROWS: weakref.WeakKeyDictionary[
-    SceneBitmaps, dict[tuple[int, int], tuple[BoolArray, NDArray[np.int32]]]
+    SceneBitmaps,
+    dict[tuple[int, int], tuple[BoolArray, NDArray[np.int32], NDArray[np.int32]]],
 ] = weakref.WeakKeyDictionary()
 
 
 def _scene_rows(
     scene: SceneBitmaps, centre: int, outside: int
-) -> tuple[BoolArray, NDArray[np.int32]]:
-    """``scene.e != 0`` and its ``row_prefix_counts(·, centre, outside)``, kept per scene."""
+) -> tuple[BoolArray, NDArray[np.int32], NDArray[np.int32]]:
+    """``scene.e != 0``, its ``row_prefix_counts(·, centre, outside)`` and their
+    ``area_counts``, kept per scene."""
     kept = _SCENE_ROWS.setdefault(scene, {})
     key = (int(centre), int(outside))
     if key not in kept:
         e = scene.e != 0
         prefix = row_prefix_counts(e, centre, outside)
-        e.flags.writeable = False
-        prefix.flags.writeable = False
-        kept[key] = (e, prefix)
+        areas = area_counts(prefix)
+        for a in (e, prefix, areas):
+            a.flags.writeable = False
+        kept[key] = (e, prefix, areas)
     return kept[key]
 
 

@@ -279,8 +279,10 @@ class PointwiseFreeBits:
     #: sorted flat indices ``(kernel * nx + i) * ny + j`` and whether each is free
     known: NDArray[np.int64] = field(default_factory=lambda: np.zeros(0, np.int64), repr=False)
     found_free: BoolArray = field(default_factory=lambda: np.zeros(0, bool), repr=False)
-    #: ``row_prefix_counts(e, centre, outside)`` if already known (read only)
+    #: ``row_prefix_counts(e, centre, outside)`` and its ``area_counts``, if already known
+    #: (read only)
     prefix_counts: InitVar[NDArray[np.int32] | None] = None
+    prefix_areas: InitVar[NDArray[np.int32] | None] = None
     prefix: NDArray[np.int32] = field(init=False, repr=False)
     runs: NDArray[np.int32] = field(init=False, repr=False)
     starts: NDArray[np.int64] = field(init=False, repr=False)
@@ -291,7 +293,11 @@ class PointwiseFreeBits:
     boxes: NDArray[np.int64] = field(init=False, repr=False)
     _lock: threading.Lock = field(init=False, repr=False)
 
-    def __post_init__(self, prefix_counts: NDArray[np.int32] | None = None) -> None:
+    def __post_init__(
+        self,
+        prefix_counts: NDArray[np.int32] | None = None,
+        prefix_areas: NDArray[np.int32] | None = None,
+    ) -> None:
         self.prefix = (
             prefix_counts
             if prefix_counts is not None
@@ -299,7 +305,11 @@ class PointwiseFreeBits:
         )
         self.runs, self.starts = stack_runs(self.occupancy, self.half_turn)
         self.run_at = run_offsets(self.prefix.shape, self.runs)
-        self.areas = area_counts(self.prefix)
+        self.areas = (
+            prefix_areas
+            if prefix_counts is not None and prefix_areas is not None
+            else area_counts(self.prefix)  # the areas given are those of the prefix given
+        )
         self.boxes = run_boxes(self.runs, self.starts, self.e.shape[0])
         self._lock = threading.Lock()
 
