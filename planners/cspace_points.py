@@ -392,9 +392,16 @@ class PointwiseFreeBits:
             known, found = known[:0], found[:0]
             if keys.size > limit:
                 keys, first = keys[:limit], first[:limit]
-        place = np.searchsorted(known, keys)
-        self.known = np.insert(known, place, keys)
-        self.found_free = np.insert(found, place, free[first])
+        # the new keys (sorted, none known) merged in: ``np.insert`` at their places,
+        # shared by both arrays
+        at = np.searchsorted(known, keys) + np.arange(keys.size)
+        old = np.ones(known.size + keys.size, dtype=bool)
+        old[at] = False
+        merged_keys = np.empty(old.size, dtype=np.int64)
+        merged_keys[at], merged_keys[old] = keys, known
+        merged_free = np.empty(old.size, dtype=bool)
+        merged_free[at], merged_free[old] = free[first], found
+        self.known, self.found_free = merged_keys, merged_free
 
     def __getstate__(self) -> dict[str, object]:
         state = dict(self.__dict__)
