@@ -63,7 +63,6 @@ from planners.raster import (
     RobotMargins,
     SceneBitmaps,
     SceneSolid,
-    SceneWeights,
     Shape,
     orientations,
     rasterise_scene,
@@ -249,10 +248,10 @@ def build_cspace(
                 scene_solids,
                 grid,
                 bands,
-                weights=SceneWeights(v_grasp=1),
                 border=True,
                 floor_polygon_m=floor_polygon_m,
                 max_bytes=max_bytes,
+                augmented=False,  # a collision test reads E* alone
             ),
             disk=False,
         )

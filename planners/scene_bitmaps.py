@@ -157,6 +157,7 @@ def rasterise_scene(
     border: bool = True,
     floor_polygon_m: FloatArray | None = None,
     max_bytes: float = 2e9,
+    augmented: bool = True,
 ) -> SceneBitmaps:
     """E*, AE*, movable and FM bitmaps of ``solids`` on ``grid`` for each band.
 
@@ -165,6 +166,9 @@ def rasterise_scene(
         FFT correlation equal to the zero-padded one for connected robots).
     floor_polygon_m : optional convex (k, 2) polygon of the floor in grid coordinates; cells
         not entirely on the floor are obstacles.
+    augmented : False for a collision test alone (a navigation C-space, which reads E*
+        only): no exterior boundaries nor grasp zones are drawn, ``ae`` is E* itself (1 on
+        obstacles and movable objects), ``fm`` is empty and ``v_grasp`` 1.
     An empty scene is allowed (only the border, if any). A grid whose bitmaps would exceed
     ``max_bytes`` is refused before allocating.
     """
@@ -185,8 +189,8 @@ def rasterise_scene(
     for s in solids:
         if not isinstance(s, SceneSolid):
             raise ValueError(f"solids must be SceneSolid, got {type(s).__name__}")
-        segs = [np.asarray(g, dtype=float) for g in s.grasp_segments_m]
-        segs += grasp_segments(s.shape)
+        segs = [np.asarray(g, dtype=float) for g in s.grasp_segments_m] if augmented else []
+        segs += grasp_segments(s.shape) if augmented else []
         near = None
         target = mov if s.role == "movable" else obst
         # a box or prism has the same cells in every band it meets: drawn once, in its
@@ -220,6 +224,10 @@ def rasterise_scene(
         obst[:, 0, :] = obst[:, -1, :] = True
         obst[:, :, 0] = obst[:, :, -1] = True
     e = (obst | mov).astype(np.uint8)
+    if not augmented:
+        return SceneBitmaps(
+            grid, tuple(bands), e, e.astype(np.int64), mov, np.zeros(shape, dtype=bool), 1
+        )
     ae = np.zeros(shape, dtype=np.int64)
     ring_m = np.zeros(shape, dtype=bool)
     for b in range(nb):

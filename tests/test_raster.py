@@ -185,6 +185,29 @@ def test_mesh_is_rasterised_with_its_section_filled() -> None:
     assert not rasterise_shape(mesh, GRID, Band(1.5, 2.0)).any()
 
 
+def test_scene_without_augmentation_keeps_the_obstacles() -> None:
+    # a collision test's scene (augmented=False): the same E* (obstacles, movable objects,
+    # floor outline and border) in every band, AE* = E*, no grasp zones
+    g = Grid((0.0, 0.0), 0.5, (24, 22))
+    seg = np.array([[5.0, 5.0], [5.0, 8.0]])
+    solids = [
+        SceneSolid(
+            Box((6.5, 6.5, 0.5), (3.0, 3.0, 1.0), 0.3, grasp_faces=("-x",)), "movable", (seg,)
+        ),
+        SceneSolid(Prism(np.array([[2.0, 7.0], [5.0, 8.0], [3.0, 10.0]]), 0.0, 0.3)),
+        SceneSolid(Box((3.0, 3.0, 1.5), (1.0, 2.0, 1.0), -0.7)),
+    ]
+    bands = (Band(0.0, 0.25, "low"), Band(0.25, 1.2, "mid"), Band(1.2, 3.0, "high"))
+    floor = np.array([[0.2, 0.1], [11.8, 0.3], [11.5, 10.8], [0.4, 10.6]])
+    full = rasterise_scene(solids, g, bands, floor_polygon_m=floor)
+    bare = rasterise_scene(solids, g, bands, floor_polygon_m=floor, augmented=False)
+    np.testing.assert_array_equal(bare.e, full.e)
+    np.testing.assert_array_equal(bare.movable, full.movable)
+    np.testing.assert_array_equal(bare.ae, full.e.astype(np.int64))
+    assert not bare.fm.any() and full.fm.any() and bare.v_grasp == 1
+    assert bare.e[1].any() and not np.array_equal(bare.e[0], bare.e[2])
+
+
 def test_scene_values_and_grasp_zone_on_the_exterior_boundary() -> None:
     g = Grid((0.0, 0.0), 1.0, (20, 20))
     seg = np.array([[5.0, 5.0], [5.0, 8.0]])  # the movable's -x face
