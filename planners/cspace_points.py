@@ -48,8 +48,8 @@ def kernel_runs(occupancy: BoolArray) -> tuple[NDArray[np.int32], NDArray[np.int
     The same runs as ``planners.bitset_cspace.kernel_runs`` (which orders them by length).
 
     Each row, a cleared cell before and after it, changes value at the first cell of a
-    run and one past its last, in pairs: one comparison per cell, a block of kernels at a
-    time.
+    run and one past its last, in pairs: one comparison per cell, over the rows of a block
+    of kernels laid end to end.
     """
     occ = np.asarray(occupancy, dtype=bool)
     S, nb, K, width = occ.shape
@@ -61,8 +61,11 @@ def kernel_runs(occupancy: BoolArray) -> tuple[NDArray[np.int32], NDArray[np.int
         s1 = min(S, s0 + block)
         rows = padded[: (s1 - s0) * per_kernel]
         rows[:, 1:-1] = occ[s0:s1].reshape(-1, width)
-        change = np.flatnonzero(rows[:, 1:] != rows[:, :-1])  # (row, y) of the changes
-        row, y = np.divmod(change[0::2], width + 1)
+        # the changes along the rows laid end to end (their cleared ends never differ):
+        # change f lies between cells f and f + 1 of the flat rows, in row f // (width + 2)
+        flat = rows.reshape(-1)
+        change = np.flatnonzero(flat[1:] != flat[:-1])
+        row, y = np.divmod(change[0::2], width + 2)
         kernel_band, x = np.divmod(row, K)
         s, b = np.divmod(kernel_band, nb)
         run = np.empty((row.size, 5), dtype=np.int64)
