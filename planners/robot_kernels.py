@@ -639,15 +639,21 @@ def _draw_new(items: list[_Job], th_draw: FloatArray, kgrid: Grid, nb: int) -> l
     mdraw = th_draw.size
     stride_m = nb * size * size
 
-    # every job's polygon at every orientation and its window (first cell, side)
+    # every job's polygon at every orientation and its window (first cell, side), the
+    # jobs of a vertex count at once (each value as computed job by job)
     prepared = []
-    for n, (_, _, loc, dil) in enumerate(items):
-        polys = _rotated_polygons(loc, rots)  # (M', k, 2)
-        low, high = _vertex_extremes(polys)
+    by_count: dict[int, list[int]] = {}
+    for n, (_, _, loc, _) in enumerate(items):
+        by_count.setdefault(loc.shape[0], []).append(n)
+    for ns in by_count.values():
+        polys = _rotated_polygons(np.stack([items[n][2] for n in ns]), rots)  # (J, M', k, 2)
+        dil = np.array([items[n][3] for n in ns], dtype=float)[:, None, None]
+        low, high = _vertex_extremes(polys)  # (J, M', 2)
         lo = np.floor((low - dil - kgrid.origin_m[0]) / r).astype(np.int64) - 1
         hi = np.ceil((high + dil - kgrid.origin_m[0]) / r).astype(np.int64) + 1
-        w = int(min(size, (hi - lo).max() + 1))
-        prepared.append((polys.shape[1], dil, w, n, polys, lo))
+        w = np.minimum(size, (hi - lo).max(axis=(1, 2)) + 1)
+        for a, n in enumerate(ns):
+            prepared.append((polys.shape[2], items[n][3], int(w[a]), n, polys[a], lo[a]))
     # batches of jobs with the same vertex count and dilation, similar windows: one
     # rasterisation each (a window larger than a polygon's marks the same cells)
     prepared.sort(key=lambda q: (q[0], q[1], q[2]))
@@ -691,27 +697,28 @@ def _draw_new(items: list[_Job], th_draw: FloatArray, kgrid: Grid, nb: int) -> l
 
 
 def _rotated_polygons(local: FloatArray, rots: FloatArray) -> FloatArray:
-    """(M, k, 2) the polygon ``local`` (k, 2) turned by each of the rotations ``rots``
-    (M, 2, 2), m: the values of ``np.einsum("kd,med->mke", local, rots)`` (the two
-    products summed, then 0.0 added: einsum's sums start from +0.0, so a sum of -0.0 is
-    +0.0), without einsum's set-up, which costs more than so small a product."""
+    """(..., M, k, 2) the polygons ``local`` (..., k, 2) turned by each of the rotations
+    ``rots`` (M, 2, 2), m: for one polygon the values of ``np.einsum("kd,med->mke", local,
+    rots)`` (the two products summed, then 0.0 added: einsum's sums start from +0.0, so a
+    sum of -0.0 is +0.0), without einsum's set-up, which costs more than so small a
+    product."""
     out: FloatArray = (
-        local[None, :, None, 0] * rots[:, None, :, 0]
-        + local[None, :, None, 1] * rots[:, None, :, 1]
+        local[..., None, :, None, 0] * rots[:, None, :, 0]
+        + local[..., None, :, None, 1] * rots[:, None, :, 1]
     )
     out += 0.0
     return out
 
 
 def _vertex_extremes(polys: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """(M, 2) smallest and largest x and y over the vertices of (M, k, 2) polygons, vertex
-    by vertex (the values of ``min`` / ``max`` along axis 1, which numpy reduces slowly
-    over so short an axis)."""
-    low = polys[:, 0].copy()
+    """(..., 2) smallest and largest x and y over the vertices of (..., k, 2) polygons,
+    vertex by vertex (the values of ``min`` / ``max`` along axis -2, which numpy reduces
+    slowly over so short an axis)."""
+    low = polys[..., 0, :].copy()
     high = low.copy()
-    for v in range(1, polys.shape[1]):
-        np.minimum(low, polys[:, v], out=low)
-        np.maximum(high, polys[:, v], out=high)
+    for v in range(1, polys.shape[-2]):
+        np.minimum(low, polys[..., v, :], out=low)
+        np.maximum(high, polys[..., v, :], out=high)
     return low, high
 
 

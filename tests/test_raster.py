@@ -661,6 +661,10 @@ def test_vertex_extremes_equal_numpys_reductions() -> None:
         low, high = _vertex_extremes(polys)
         np.testing.assert_array_equal(low, polys.min(axis=1))
         np.testing.assert_array_equal(high, polys.max(axis=1))
+        many = rng.normal(0.0, 3.0, (5, 33, k, 2))  # several jobs' polygons at once
+        low, high = _vertex_extremes(many)
+        np.testing.assert_array_equal(low, many.min(axis=2))
+        np.testing.assert_array_equal(high, many.max(axis=2))
 
 
 def test_rotated_polygons_are_einsums_values() -> None:
@@ -682,3 +686,8 @@ def test_rotated_polygons_are_einsums_values() -> None:
         got = _rotated_polygons(local, rots)
         np.testing.assert_array_equal(got, want)
         np.testing.assert_array_equal(np.signbit(got), np.signbit(want))
+        both = _rotated_polygons(np.stack([local, -local]), rots)  # several polygons at once
+        for a, poly in enumerate((local, -local)):
+            want = np.einsum("kd,med->mke", poly, rots)
+            np.testing.assert_array_equal(both[a], want)
+            np.testing.assert_array_equal(np.signbit(both[a]), np.signbit(want))
