@@ -678,16 +678,18 @@ def _draw_new(items: list[_Job], th_draw: FloatArray, kgrid: Grid, nb: int) -> l
             polys, kgrid, dilate_m=batch[0][1], windows=(first, (w, w))
         )
         count = np.maximum(stop - start, 0)  # (n M', w) cells per column
-        out = []
-        for n in range(len(batch)):
-            part = slice(n * mdraw, (n + 1) * mdraw)
-            # in orientation, column order (np.nonzero of a 2-D array, by its flat indices)
-            m, col = np.divmod(np.flatnonzero(count[part]), count.shape[1])
-            runs = count[part][m, col]
-            head = m * stride_m + (first[part][m, 0] + col) * size + start[part][m, col]
-            along = np.arange(int(runs.sum())) - np.repeat(np.cumsum(runs) - runs, runs)
-            out.append(np.repeat(head, runs) + along)  # rows upwards within each column
-        return out
+        # every job's columns at once, in job, orientation, column order (np.nonzero of a
+        # 2-D array, by its flat indices); then split job by job
+        at = np.flatnonzero(count)
+        row, col = np.divmod(at, count.shape[1])
+        runs = count.reshape(-1)[at]
+        m = row % mdraw
+        head = m * stride_m + (first[row, 0] + col) * size + start.reshape(-1)[at]
+        ends = np.cumsum(runs)
+        along = np.arange(int(ends[-1]) if ends.size else 0) - np.repeat(ends - runs, runs)
+        cells = np.repeat(head, runs) + along  # rows upwards within each column
+        per_job = np.bincount(row // mdraw, weights=runs, minlength=len(batch))
+        return np.split(cells, np.cumsum(per_job[:-1]).astype(np.int64))
 
     out: list[IntArray] = [np.zeros(0, np.int64)] * len(items)
     for batch in batches:  # in this thread: numpy calls this small gain nothing from threads
