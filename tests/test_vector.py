@@ -812,3 +812,46 @@ def test_resets_of_another_info_beside_runs_equal_sync_vector_env() -> None:
         for env in envs:
             env.close()
         sync.close()
+
+
+def test_block_counts_the_steps_that_took_the_envs_own_path() -> None:
+    """``FreeRuns.own_steps`` counts the env steps made by the env's own path (its
+    ``step_row``, or its Python step where the compiled step of a run handed it back),
+    ``FreeRuns.fallbacks`` the latter; the other steps were stepped together in runs."""
+    from forklift_env import vector
+
+    n = 3
+    block = vector._Block([gym.make("ForkliftPallet-v0", **KWARGS) for _ in range(n)])
+    runs = block.runs
+    assert runs is not None
+    calls = {"row": 0, "fell": 0}
+    inside = [False]
+
+    def counted(env: Any) -> None:
+        row, python_step = env.step_row, env._python_step
+
+        def step_row(action: Any) -> Any:
+            calls["row"] += 1
+            inside[0] = True
+            try:
+                return row(action)
+            finally:
+                inside[0] = False
+
+        def fell_back(action: Any) -> Any:
+            if not inside[0]:
+                calls["fell"] += 1
+            return python_step(action)
+
+        env.step_row, env._python_step = step_row, fell_back
+
+    for env in runs.envs:
+        counted(env)
+    block.reset(list(range(n)), None)
+    steps = 0
+    for action in actions(120, n):
+        block.step(action)
+        steps += n
+    assert runs.own_steps == calls["row"] + calls["fell"]
+    assert runs.fallbacks == calls["fell"]
+    assert 0 < calls["row"] and runs.own_steps < steps  # some steps in runs, some not
