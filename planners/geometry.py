@@ -10,7 +10,7 @@ re-exported here.
 from __future__ import annotations
 
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 from numpy.typing import NDArray
@@ -62,16 +62,7 @@ class Box:
         many caches, a plan hashing each of its boxes hundreds of times."""
         known: int | None = self.__dict__.get("_hash")
         if known is None:
-            known = hash(
-                (
-                    self.center_m,
-                    self.size_m,
-                    self.yaw_rad,
-                    self.name,
-                    self.grasp_faces,
-                    self.grasp_weight,
-                )
-            )
+            known = hash(tuple(getattr(self, f.name) for f in fields(self)))
             self.__dict__["_hash"] = known  # not a field, and never pickled
         return known
 
