@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 
 from planners import dubins, reeds_shepp
 from planners.paths import Path
-from planners.plan_records import Plan, Segment, Trial
+from planners.plan_records import DETOUR_NOTE_PREFIX, Plan, Segment, Trial
 from planners.poses import BoolArray, FloatArray, Pose, compose, relative, wrap_angle
 from planners.search import SearchConfig, SearchResult, hybrid_astar
 from planners.swept import crossing_poses, lattice_of
@@ -601,13 +601,14 @@ def improve_by_search(
 
 
 def _improved(run: _Run, phase: str, gi: int, leg: Leg, fn: CollisionFn) -> Leg:
-    """``improve_by_search`` within the phase's search budget, the search recorded."""
+    """``improve_by_search`` within the phase's search budget, the search recorded (a
+    ``{phase}_search`` trial whose note begins with ``DETOUR_NOTE_PREFIX``)."""
     left = run.cfg.search_budget_expansions - run.search_used.get(phase, 0)
     out, result = improve_by_search(leg, fn, run.task.turn_radius_m, run.task.bounds, run.cfg, left)
     if result is not None:
         run.search_used[phase] = run.search_used.get(phase, 0) + result.nodes_expanded
         note = (
-            f"detour {result.reason}: {result.nodes_expanded} expansions"
+            f"{DETOUR_NOTE_PREFIX}{result.reason}: {result.nodes_expanded} expansions"
             f"{', driven' if out is not leg else ''}"
         )
         run.record(

@@ -27,7 +27,7 @@ SEGMENT_KINDS = ("transit", "insert", "lift", "transfer", "lower", "retreat")
 REASONS = ("no_grasp", "no_transit", "no_transfer")
 #: Phases of a ``Trial``: the curves to a pre-grasp pose, the straight fork insertion, the
 #: lifting of the pallet at the grasp, the curves to the placement pose, the lowering there,
-#: the straight reverse-out, and the fallback searches.
+#: the straight reverse-out, and the searches of the two legs (see ``Trial.search_kind``).
 PHASES = (
     "transit",
     "insert",
@@ -38,6 +38,12 @@ PHASES = (
     "transit_search",
     "transfer_search",
 )
+#: How the note of a detour search's trial begins. The detour search runs beside a chosen
+#: free curve that is a long way round (``PlannerConfig.detour_ratio``); every other
+#: ``*_search`` trial is the fallback search's, run where no single curve was free.
+DETOUR_NOTE_PREFIX = "detour "
+#: The kinds of search a ``*_search`` trial records (``Trial.search_kind``).
+SEARCH_KINDS = ("fallback", "detour")
 
 
 def _pose_tuple(q: Sequence[float]) -> Pose:
@@ -142,6 +148,16 @@ class Trial:
         object.__setattr__(self, "goal", _pose_tuple(self.goal))
         if self.first_collision is not None:
             object.__setattr__(self, "first_collision", _pose_tuple(self.first_collision))
+
+    @property
+    def search_kind(self) -> str | None:
+        """Which search this trial records: ``"fallback"`` (the search run where no single
+        curve was free), ``"detour"`` (the search run beside a free curve that is a long way
+        round, its note beginning with ``DETOUR_NOTE_PREFIX``), or None for a trial that
+        is no search (a curve, a straight move, a vertical move)."""
+        if not self.phase.endswith("_search"):
+            return None
+        return "detour" if self.note.startswith(DETOUR_NOTE_PREFIX) else "fallback"
 
 
 @dataclass(frozen=True)

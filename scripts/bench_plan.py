@@ -9,7 +9,9 @@ random warehouses, and the thesis's tables 5.2 / 5.3.
 2. The fallback search (hybrid A*) alone on each built-in scene, on the same C-spaces as
    the plan: from the start to the chosen pre-grasp pose (transit) and from the grasp to
    the placement poses (transfer) — what it costs where no single curve is free.
-3. ``--random N``: plans found for ``random:0`` … ``random:N-1``, and their times.
+3. ``--random N``: plans found for ``random:0`` … ``random:N-1``, their times, and in how
+   many of them the fallback search ran (no single curve was free) and the detour search
+   ran (a chosen free curve was a long way round; ``PlannerConfig.detour_ratio``).
 4. ``--tables``: the thesis comparison — Dubins words only, every curve of every grasp
    checked (``tabulate_all``), per grasp the words in the order evaluated, feasible or the
    first colliding pose.
@@ -44,7 +46,7 @@ from planners.manipulation import (  # noqa: E402
     placement_poses,
     standoff_m,
 )
-from planners.plan_records import Plan  # noqa: E402
+from planners.plan_records import SEARCH_KINDS, Plan  # noqa: E402
 from planners.poses import compose, relative  # noqa: E402
 from planners.search import SearchConfig, hybrid_astar  # noqa: E402
 
@@ -175,18 +177,22 @@ def main() -> None:
 
     if args.random:
         found, totals, failed = 0, [], []
-        searches = 0
+        searches = dict.fromkeys(SEARCH_KINDS, 0)
         for seed in range(args.random):
             plan = plan_scene(load_scene(f"random:{seed}"))
             found += plan.found
             totals.append(plan.timings_s["total"])
-            searches += any(t.phase.endswith("search") for t in plan.tried)
+            for kind in SEARCH_KINDS:
+                searches[kind] += any(t.search_kind == kind for t in plan.tried)
             if not plan.found:
                 failed.append((seed, plan.reason))
+        slowest = max(range(args.random), key=lambda i: totals[i])
         print(
             f"\nrandom:0..{args.random - 1}: {found}/{args.random} plans found "
             f"({100.0 * found / args.random:.0f} %), total median {statistics.median(totals):.3f} s, "
-            f"max {max(totals):.3f} s, fallback search used in {searches}; failures: {failed or 'none'}"
+            f"max {max(totals):.3f} s (random:{slowest}), fallback search used in "
+            f"{searches['fallback']}, detour search in {searches['detour']}; "
+            f"failures: {failed or 'none'}"
         )
 
     if args.tables:

@@ -412,7 +412,25 @@ def test_transit_falls_back_to_the_search() -> None:
     assert not any(t.feasible for t in plan.trials("transit"))
     assert plan.trials("transit_search") and plan.trials("transit_search")[0].feasible
     assert plan.segments[0].word == "search"
+    # every search trial is the fallback's (the transit never had a free curve)
+    assert {t.search_kind for t in plan.tried if t.phase.endswith("_search")} == {"fallback"}
+    assert all(t.search_kind is None for t in plan.tried if not t.phase.endswith("_search"))
     check_plan(plan, task, spaces)
+
+
+def test_a_long_free_curve_is_also_searched_as_a_detour() -> None:
+    # a column by the start: the free transfer curve is a long way round, so a detour search
+    # runs beside it (and is driven); no fallback search runs, as a free curve exists
+    task = thesis_like_task()
+    spaces = thesis_like_spaces([box(-4.5, -4.5, 1.0, 1.0)])
+    plan = plan_manipulation(task, hand_grasps(PALLET), spaces, PlannerConfig(search=FAST_SEARCH))
+    check_plan(plan, task, spaces)
+    assert any(t.feasible for t in plan.trials("transit"))
+    assert any(t.feasible for t in plan.trials("transfer"))
+    searches = [t for t in plan.tried if t.phase.endswith("_search")]
+    assert searches and {t.search_kind for t in searches} == {"detour"}
+    assert plan.segments[3].word == "search"
+    assert all(t.search_kind is None for t in plan.tried if not t.phase.endswith("_search"))
 
 
 def test_the_placement_may_shift_within_the_goal_tolerance() -> None:
