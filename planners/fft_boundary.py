@@ -17,8 +17,11 @@ fraction of the FFT's work: one single-precision correlation instead of a single
 double one. The correlation takes the orientations' half-turn symmetry and the bands shared
 by every spread as the FFT path does; its transforms run along the last axis only (the
 kernels' and scene's spectra stored transposed, (L2 // 2 + 1, L1)), and the inverse
-transform along y only for the rows the boundary needs. numpy and scipy only (no compiled
-code to load: the cold plan's way to the grasp window).
+transform along y only for the rows the boundary needs. The transforms are as short as the
+scenes' cells, the kernels' and the poses allow (``circular_length``): in a grasp window,
+whose pallet lies in the middle of the grid, much shorter than the grid and the kernels
+together. numpy and scipy only (no compiled code to load: the cold plan's way to the grasp
+window).
 
 The precision rule is the FFT path's (``cspace._choose_dtype``: single precision while
 eight unit round-offs of the largest possible count stay below a half), and every value
@@ -366,6 +369,80 @@ def _fast_len(n: int) -> int:
     return int(sfft.next_fast_len(int(n), real=True))
 
 
+def _extent(mask: BoolArray) -> tuple[int, int] | None:
+    """(first, last) index of the set cells of a 1-D bool array, None when there are none."""
+    at = np.flatnonzero(mask)
+    return (int(at[0]), int(at[-1])) if at.size else None
+
+
+def circular_length(
+    support: tuple[int, int] | None,
+    span: tuple[int, int] | None,
+    poses: tuple[int, int],
+    centre: int,
+) -> int:
+    """The transform length L along one axis from which on the circular correlation of
+    ``_correlation_counts`` equals the linear one at every pose (at L - 1 a scene cell of
+    the extents wraps onto a kernel cell, unless the kernel's or the scene's cells need L).
+
+    That correlation at pose q is ``Σ_s S[s] · k[(s + c - q) mod L]`` (the scene rolled by
+    c, a kernel k at its own cells 0 .. K - 1). With the scenes' cells in ``support`` = [s0,
+    s1], the kernels' in ``span`` = [k0, k1] and the poses in ``poses`` = [q0, q1], the
+    offsets d = s + c - q lie in [s0 + c - q1, s1 + c - q0]; the circular value is the
+    linear one when no offset meets a kernel cell other than its own by a multiple of L:
+    L > k1 - min d and L > max d - k0. L also holds the kernel's cells (L > k1) and the
+    scene's without overlap (L > s1 - s0).
+
+    support, span : (first, last) cell along the axis, None when there is none; poses :
+    (first, last) pose (may lie outside the grid); centre : c. Returns L >= 1.
+    """
+    if span is None:
+        return 1
+    k0, k1 = span
+    if support is None:
+        return k1 + 1
+    s0, s1 = support
+    q0, q1 = poses
+    c = int(centre)
+    return max(k1 + 1, s1 - s0 + 1, k1 - (s0 + c - q1) + 1, s1 + c - q0 - k0 + 1)
+
+
+def transform_shape(
+    scenes: list[BoolArray],
+    robot: BoolArray,
+    centre: int,
+    rows: NDArray[np.integer],
+    cols: NDArray[np.integer],
+) -> tuple[int, int]:
+    """(L1, L2) of ``_correlation_counts`` for the poses ``rows`` x ``cols`` (contiguous,
+    ascending): the fast lengths (``scipy.fft.next_fast_len``, real) from ``circular_length``
+    along x and y, from the cells of the (nb, nx, ny) bool ``scenes`` (all of them) and of
+    ``robot`` (..., K, K) bool (every kernel).
+
+    A scene that fills only part of the grid (the pallet of a grasp window) needs shorter
+    transforms than the grid and kernel sizes alone would ask for."""
+    K = robot.shape[-1]
+    cells = np.logical_or.reduce(robot.reshape(-1, K, K), axis=0)
+    x0, x1, y0, y1 = _support_box(scenes)
+    along_x = (x0, x1 - 1) if x1 > x0 else None
+    along_y = (y0, y1 - 1) if y1 > y0 else None
+    span_x, span_y = _extent(cells.any(axis=1)), _extent(cells.any(axis=0))
+    return (
+        _fast_len(circular_length(along_x, span_x, (int(rows[0]), int(rows[-1])), centre)),
+        _fast_len(circular_length(along_y, span_y, (int(cols[0]), int(cols[-1])), centre)),
+    )
+
+
+def _support_box(scenes: list[BoolArray]) -> tuple[int, int, int, int]:
+    """(x0, x1, y0, y1): rows x0 .. x1 - 1 and columns y0 .. y1 - 1 hold every set cell of
+    the (nb, nx, ny) bool scenes (an empty box at the origin when there are none)."""
+    cells = np.logical_or.reduce([np.logical_or.reduce(s, axis=0) for s in scenes])
+    ex, ey = _extent(cells.any(axis=1)), _extent(cells.any(axis=0))
+    if ex is None or ey is None:
+        return 0, 0, 0, 0
+    return ex[0], ex[1] + 1, ey[0], ey[1] + 1
+
+
 class _Inexact(Exception):
     """A rounding residual above a quarter: rerun in double precision."""
 
@@ -398,13 +475,12 @@ def _correlation_counts(
     """Per scene ``Σ_b Σ_a robot[p, m, b, a] · scene_b[q + a - c]`` (zero outside the grid) at
     the poses q in ``rows`` x ``cols`` (they may lie outside the grid), not rounded.
 
-    scenes : (nb, nx, ny) bool each; robot : (P, M, nb, K, K) bool; fft_shape (L1, L2) must
-    hold every pose's kernel without wrapping onto the grid. Returns (P, M, len(rows),
+    scenes : (nb, nx, ny) bool each; robot : (P, M, nb, K, K) bool; fft_shape (L1, L2): no
+    scene cell may wrap onto a pose's kernel (``transform_shape``). Returns (P, M, len(rows),
     len(cols)) arrays of ``dt``. half_turn : whether orientation m + M/2 is the point
     reflection of m (None: tested here).
     """
     P, M, nb, K, _ = robot.shape
-    nx, ny = scenes[0].shape[1:]
     L1, L2 = fft_shape
     c = int(centre)
     cdt = _COMPLEX[dt]
@@ -415,15 +491,16 @@ def _correlation_counts(
         half_y = sfft.rfft(stack, n=L2, axis=-1)
         return np.asarray(sfft.fft(np.swapaxes(half_y, -1, -2), n=L1, axis=-1), dtype=cdt)
 
-    if nx > L1 or ny > L2:
-        raise ValueError(f"transform size {fft_shape} smaller than the grid {(nx, ny)}")
+    sx0, sx1, sy0, sy1 = _support_box(scenes)  # every scene cell is in this box
+    if sx1 - sx0 > L1 or sy1 - sy0 > L2:
+        raise ValueError(f"transform size {fft_shape} smaller than the scenes' cells")
     # each scene rolled by the kernel centre (cell (i, j) at ((i + c) % L1, (j + c) % L2)),
     # zero-padded to the transform size
-    at_rows, at_cols = np.ix_((np.arange(nx) + c) % L1, (np.arange(ny) + c) % L2)
+    at_rows, at_cols = np.ix_((np.arange(sx0, sx1) + c) % L1, (np.arange(sy0, sy1) + c) % L2)
     hats = []
     for scene in scenes:
         big = np.zeros((nb, L1, L2), dtype=dt)
-        big[:, at_rows, at_cols] = scene
+        big[:, at_rows, at_cols] = scene[:, sx0:sx1, sy0:sy1]
         hats.append(spectra_t(big))
         del big
     sym = _half_turn_symmetric(robot, np.asarray(thetas_rad)) if half_turn is None else half_turn
@@ -460,6 +537,7 @@ def _correlation_counts(
         return [(p, b) for b in range(nb) for p in ((0,) if shared[m, b] else range(P))]
 
     L2h = L2 // 2 + 1
+    width = min(K, L2)  # a kernel's columns width.. hold no cell (fft_shape holds them)
     local = threading.local()
 
     def workspace() -> tuple[NDArray[Any], ...]:
@@ -488,7 +566,7 @@ def _correlation_counts(
             if used.size == 0:
                 continue
             x0, x1 = int(used[0]), int(used[-1]) + 1
-            padded[x0:x1, :K] = kernel[x0:x1]  # columns K.. stay zero
+            padded[x0:x1, :width] = kernel[x0:x1, :width]  # the others stay zero
             half_y = sfft.rfft(padded[x0:x1], axis=-1)  # as spectra_t: the same transforms
             spectrum[:, :x0] = 0
             spectrum[:, x0:x1] = half_y.T
@@ -635,11 +713,8 @@ def boundary_by_fft(
     # poses one cell around the window (their kernels' cells: no wrap onto the grid)
     rows = np.arange(r0 - 1, r1 + 1)
     cols = np.arange(c0 - 1, c1 + 1)
-    shape = (
-        _fast_len(max(K, nx - r0 + 1 + c, r1 + c + 1)),
-        _fast_len(max(K, ny - c0 + 1 + c, c1 + c + 1)),
-    )
     scenes = [e_b] if near_test else [e_b, positive]
+    shape = transform_shape(scenes, robot, c, rows, cols)
     robot_cells = cells_per_slice(robot.reshape(P * M, -1))
     bound = float(robot_cells.max())
     first = _choose_dtype(bound) if precision is None else precision

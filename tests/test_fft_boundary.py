@@ -123,6 +123,118 @@ def test_grasp_window_identical_to_fft() -> None:
     assert len(res.grasps) > 0
 
 
+def circular(scene: np.ndarray, kernel: np.ndarray, c: int, L: int, poses: range) -> list[int]:
+    """Σ_s scene[s] · k[(s + c - q) mod L] per pose q: k the kernel at its cells 0 .. K - 1
+    (its cells from L on are empty)."""
+    k = np.zeros(L, dtype=np.int64)
+    width = min(L, kernel.size)
+    assert not kernel[width:].any()
+    k[:width] = kernel[:width]
+    s = np.arange(scene.size)
+    return [int(scene @ k[(s + c - q) % L]) for q in poses]
+
+
+def linear(scene: np.ndarray, kernel: np.ndarray, c: int, poses: range) -> list[int]:
+    """Σ_s scene[s] · kernel[s + c - q] (0 outside the kernel) per pose q."""
+    s = np.arange(scene.size)
+    out = []
+    for q in poses:
+        d = s + c - q
+        inside = (d >= 0) & (d < kernel.size)
+        out.append(int(scene[inside] @ kernel[d[inside]]))
+    return out
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_circular_length_gives_the_linear_values_and_one_less_does_not(seed) -> None:
+    rng = np.random.default_rng(seed)
+    shorter = 0
+    for _ in range(300):
+        c = int(rng.integers(1, 7))
+        K, n = 2 * c + 1, int(rng.integers(1, 25))
+        k0 = int(rng.integers(0, K))
+        k1 = int(rng.integers(k0, K))
+        s0 = int(rng.integers(0, n))
+        s1 = int(rng.integers(s0, n))
+        q0 = int(rng.integers(-c - 1, n + 1))
+        q1 = int(rng.integers(q0, n + c + 2))
+        L = fb.circular_length((s0, s1), (k0, k1), (q0, q1), c)
+        scene = np.zeros(n, dtype=np.int64)  # every cell of the extents set: the worst case
+        scene[s0 : s1 + 1] = 1
+        kernel = np.zeros(K, dtype=np.int64)
+        kernel[k0 : k1 + 1] = 1
+        poses = range(q0, q1 + 1)
+        want = linear(scene, kernel, c, poses)
+        for length in (L, L + 1, L + 5):
+            assert circular(scene, kernel, c, length, poses) == want
+        if L - 1 >= max(k1 + 1, s1 - s0 + 1):  # the kernel and the scene fit: it wraps
+            assert circular(scene, kernel, c, L - 1, poses) != want
+            shorter += 1
+    assert shorter > 30
+    assert fb.circular_length(None, (2, 5), (0, 9), 3) == 6  # an empty scene: the kernel
+    assert fb.circular_length((0, 4), None, (0, 9), 3) == 1  # an empty robot
+
+
+@pytest.mark.parametrize("centre", [(2.2, 2.4), (1.9, 2.9), (2.6, 2.1)])
+def test_a_small_scene_takes_shorter_transforms_and_gives_the_same_boundary(centre) -> None:
+    # one box in the middle of a grid larger than the robot (a pallet in its grasp window):
+    # transforms shorter than the grid, and the free stack and boundary those of the
+    # weighted FFT and of direct sums
+    _, kern = blocky_scene(border=False)
+    grid = Grid((0.0, 0.0), 0.1, (45, 49))
+    box = Box((*centre, 0.5), (0.5, 0.3, 1.0), 0.3, grasp_faces=("+x",))
+    scene = rasterise_scene([SceneSolid(box, "movable")], grid, kern.bands, border=False)
+    nx, ny = grid.shape
+    c = kern.centre
+    rows, cols = np.arange(c - 1, nx - c + 1), np.arange(c - 1, ny - c + 1)
+    robot = kern.occupancy | kern.fa
+    L1, L2 = fb.transform_shape([scene.e != 0], robot, c, rows, cols)
+    assert L1 < nx and L2 < ny
+    taps = compute_cspace(scene, kern, mode="valid", method="fft-taps")
+    assert_same(taps, compute_cspace(scene, kern, mode="valid", method="fft"))
+    assert len(taps.boundary) > 0
+    for m in range(kern.thetas_rad.size):
+        w = kern.weights(0, m)
+        ce = np.sum([correlate_direct(scene.e[b], w[b]) for b in range(len(kern.bands))], axis=0)
+        free = taps.free(0, m)[c : nx - c, c : ny - c]
+        np.testing.assert_array_equal(free, (ce == 0)[c : nx - c, c : ny - c])
+
+
+def test_kernels_with_empty_edges_take_transforms_shorter_than_the_kernels() -> None:
+    # the robot's cells within 3 cells of the origin of 21-cell kernels, a 9 x 9 window:
+    # the transforms (13 cells along y) hold the robot, not the kernels
+    rng = np.random.default_rng(5)
+    P, M, nb, c = 2, 4, 2, 10
+    K = 2 * c + 1
+    occ = np.zeros((P, M, nb, K, K), dtype=bool)
+    occ[..., c - 3 : c + 4, c - 2 : c + 3] = rng.random((P, M, nb, 7, 5)) < 0.6
+    fa = occ & (rng.random(occ.shape) < 0.3)
+    e = np.zeros((nb, 40, 40), dtype=bool)
+    e[:, 18:23, 19:21] = rng.random((nb, 5, 2)) < 0.8
+    ae = fb.dilated(e, 0).astype(np.int64)
+    window = (16, 25, 16, 25)
+    rows, cols = np.arange(15, 26), np.arange(15, 26)
+    assert fb.transform_shape([e], occ | fa, c, rows, cols)[1] < K
+    thetas = np.linspace(-np.pi, np.pi, M, endpoint=False)
+    out = fb.boundary_by_fft(e, ae, occ, fa, 5, c, thetas, window=window)
+    assert out is not None
+    free_bits, (p, m, i, j), ace, _ = out
+    assert isinstance(ace, np.ndarray) and p.size > 0
+    for pp in range(P):
+        for mm in range(M):
+            w = fb.kernel_weights(occ[pp, mm], fa[pp, mm], 5)
+            ce = np.sum([correlate_direct(e[b], w[b]) for b in range(nb)], axis=0)
+            want = np.sum([correlate_direct(ae[b], w[b]) for b in range(nb)], axis=0)
+            free = np.unpackbits(free_bits[pp, mm], axis=-1, count=40).astype(bool)
+            np.testing.assert_array_equal(free[16:25, 16:25], (ce == 0)[16:25, 16:25])
+            sel = (p == pp) & (m == mm)
+            bnd = (ce == 0) & (want > 0)
+            bnd[:16] = bnd[25:] = False
+            bnd[:, :16] = bnd[:, 25:] = False
+            np.testing.assert_array_equal(np.stack([i[sel], j[sel]]), np.nonzero(bnd))
+            np.testing.assert_array_equal(ace[sel], want[bnd])
+
+
 def test_auto_takes_the_taps_without_numba(monkeypatch) -> None:
     scene, kern = drawn_case(0)
     monkeypatch.delitem(sys.modules, "numba", raising=False)
