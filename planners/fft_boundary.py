@@ -715,7 +715,7 @@ def boundary_by_fft(
     cols = np.arange(c0 - 1, c1 + 1)
     scenes = [e_b] if near_test else [e_b, positive]
     shape = transform_shape(scenes, robot, c, rows, cols)
-    robot_cells = cells_per_slice(robot.reshape(P * M, -1))
+    robot_cells = _cells_per_kernel(robot, M // 2 if half_turn and M % 2 == 0 and M > 1 else M)
     bound = float(robot_cells.max())
     first = _choose_dtype(bound) if precision is None else precision
     dts = [first] if first is np.float64 or precision is not None else [first, np.float64]
@@ -762,7 +762,7 @@ def boundary_by_fft(
         ace = TapsAce(
             ae, occ, fa_b, int(v_grasp), levels, c, half_turn, robot, robot_cells, kernel, ii, jj
         )
-        if max_pairs is not None and ace.pairs() > max_pairs:
+        if max_pairs is not None and ace.pairs_exceed(max_pairs):
             return None
         parts = tuple(a.astype(np.int32) for a in (pp, mm, ii, jj))
         return free_bits, parts, ace, np.dtype(dt).name
@@ -784,14 +784,19 @@ class TapsAce:
 
     The weights split as A* = R + W: R the 0/1 robot (``occupancy | fa | masks``), W >= 0 the
     weight above it (on FA and the levels' cells). So ACE = Σ R·AE* + Σ W·AE*, both sums
-    non-negative. The second, the "extra" part, has few taps (FA is thin): ``top`` computes
-    it at every cell. The first is at most ``Σ_b max(AE*_b) · n_b``, n_b the robot cells of
-    band b with a non-robot cell among their 8 neighbours (outside the kernel counts as
-    non-robot): at a free pose, a robot cell on a cell with AE* > 0 lies on an obstacle's
-    neighbour (AE* > 0 only there, and not on the obstacle: the pose is free), and were all
-    its 8 neighbours robot cells, one of them would lie on that obstacle. So a cell's ACE is
-    between its extra part and that plus its kernel's bound, and ``top`` evaluates exactly
-    only the cells whose bound can reach the threshold.
+    non-negative. The second, the "extra" part, has few taps (FA is thin). The first is at
+    most ``Σ_b max(AE*_b) · n_b``, n_b the robot cells of band b with a non-robot cell among
+    their 8 neighbours (outside the kernel counts as non-robot): at a free pose, a robot cell
+    on a cell with AE* > 0 lies on an obstacle's neighbour (AE* > 0 only there, and not on
+    the obstacle: the pose is free), and were all its 8 neighbours robot cells, one of them
+    would lie on that obstacle. So a cell's ACE is between its extra part and that plus its
+    kernel's bound, and ``top`` evaluates exactly only the cells whose bound can reach the
+    threshold.
+
+    The extra part is needed exactly only where it can be large: AE*'s largest value (the
+    grasp zones FM of ``rasterise_scene``) lies on a few cells, and a cell whose W keeps
+    clear of them (``hot_hits``) has a small extra part; ``top`` computes it exactly at
+    the other cells, and at every cell only when that bound does not settle the threshold.
 
     ae : (nb, nx, ny) AE*; occupancy, fa, v_grasp, levels, centre, half_turn : as
     ``boundary_by_fft``; robot : (P, M, nb, K, K) bool, R; robot_cells : (P * M,) its cells
@@ -816,6 +821,9 @@ class TapsAce:
     )
     _extra: NDArray[np.int64] | None = field(default=None, repr=False)
     _all: NDArray[np.int64] | None = field(default=None, repr=False)
+    _w_cells: NDArray[np.int64] | None = field(default=None, repr=False)
+    _bounds: NDArray[np.int64] | None = field(default=None, repr=False)
+    _tight: NDArray[np.bool_] | None = field(default=None, repr=False)
 
     def all(self) -> NDArray[np.int64]:
         """(n,) int64 ACE of every cell (``values_at`` with the kernels' taps)."""
@@ -835,10 +843,86 @@ class TapsAce:
         return self._extra_taps
 
     def pairs(self) -> float:
-        """(tap, pose) pairs the extra part reads (the cost of ``top``)."""
+        """(tap, pose) pairs the extra part reads at every cell (``extra``)."""
         starts = self.extra_taps()[1]
         per_kernel = np.bincount(self.kernel, minlength=starts.size - 1).astype(np.float64)
         return float(per_kernel @ np.diff(starts).astype(np.float64))
+
+    def pairs_exceed(self, limit: float) -> bool:
+        """``pairs() > limit``, without the taps when a bound settles it: a mask changes at
+        most twice per cell along its rows, so a kernel has at most 2 · ``w_cells`` taps."""
+        per_kernel = np.bincount(self.kernel, minlength=self.robot_cells.size)
+        if float(per_kernel.astype(np.float64) @ (2.0 * self.w_cells())) <= limit:
+            return False
+        return self.pairs() > limit
+
+    def w_cells(self) -> NDArray[np.int64]:
+        """(P * M,) int64 per kernel the cells of FA plus those of each level's mask (at
+        least the cells where W > 0)."""
+        if self._w_cells is None:
+            masks = [self.fa] + [m for _, m in self.levels]
+            self._w_cells = sum(
+                (
+                    _cells_per_kernel(np.asarray(m, bool).reshape(self.robot.shape), self._drawn())
+                    for m in masks
+                ),
+                start=np.zeros(self.robot_cells.size, dtype=np.int64),
+            )
+        return self._w_cells
+
+    def _drawn(self) -> int:
+        """The orientations whose kernels are looked at: the first M / 2 with ``half_turn``
+        (orientation m + M/2 the point reflection of m), else all M."""
+        M = self.robot.shape[1]
+        return M // 2 if self.half_turn and M % 2 == 0 and M > 1 else M
+
+    def hot_hits(self) -> tuple[NDArray[np.bool_], NDArray[np.int64]]:
+        """The cells whose W may meet AE*'s largest values, and a bound of the extra part of
+        the others.
+
+        With t the largest value of AE* below its maximum (0 when it has one value), the
+        "hot" cells are those above t. A cell whose W cells (FA and the levels' masks; by
+        their bounding box in each band) miss the bounding box of the band's hot cells
+        reads values <= t only: its extra part is at most t · (max weight - 1) · ``w_cells``.
+
+        Returns hit (n,) bool (the cells that may meet a hot cell) and that bound (P * M,)
+        int64 per kernel.
+        """
+        P, M, nb, K, _ = self.robot.shape
+        c, half = int(self.centre), self._drawn()
+        ae = np.ascontiguousarray(self.ae)
+        at = np.flatnonzero(ae > 0)  # near the obstacles only: few cells
+        values = ae.reshape(-1)[at]
+        hi = int(values.max(initial=0))
+        t = int(values.max(where=values < hi, initial=0))
+        hot_b, hot_x, hot_y = np.unravel_index(at[values > t], ae.shape)
+        w_max = max([int(self.v_grasp)] + [int(v) for v, _ in self.levels]) - 1
+        cap = self.w_cells() * (t * w_max)
+        hit = np.zeros(self.kernel.size, dtype=bool)
+        i, j, s = (np.asarray(a, dtype=np.int64) for a in (self.i, self.j, self.kernel))
+        for b in np.unique(hot_b):
+            sel = hot_b == b
+            hx0, hx1 = int(hot_x[sel].min()), int(hot_x[sel].max())
+            hy0, hy1 = int(hot_y[sel].min()), int(hot_y[sel].max())
+            w = np.asarray(self.fa, dtype=bool)[:, :half, b]
+            for _, mask in self.levels:
+                w = w | np.asarray(mask, dtype=bool).reshape(self.robot.shape)[:, :half, b]
+            rows, cols = np.any(w, axis=3), np.any(w, axis=2)  # (P, half, K) each
+            x0, x1 = _first_last(rows.reshape(-1, K))
+            y0, y1 = _first_last(cols.reshape(-1, K))
+            has = np.any(rows, axis=2).reshape(-1)
+            if half < M:  # the reflected orientations: cell x of m is K - 1 - x of m + M/2
+                x0, x1 = _reflected_extents(x0, x1, P, half, K)
+                y0, y1 = _reflected_extents(y0, y1, P, half, K)
+                has = np.tile(has.reshape(P, half), (1, 2)).reshape(-1)
+            hit |= (
+                has[s]
+                & (i + x1[s] - c >= hx0)
+                & (i + x0[s] - c <= hx1)
+                & (j + y1[s] - c >= hy0)
+                & (j + y0[s] - c <= hy1)
+            )
+        return hit, cap
 
     def extra(self) -> NDArray[np.int64]:
         """(n,) int64 Σ W·AE* of every cell (a lower bound of ACE)."""
@@ -871,30 +955,70 @@ class TapsAce:
         kept has ACE >= ``max(1, ceil(relative · that))`` or is a maximum: the cells whose
         extra part plus their kernel's bound (``robot_bounds``: the looser one first, the
         tighter one for the kernels that pass it) reaches that, or the largest extra part
-        for ``relative > 1``, are evaluated exactly."""
+        for ``relative > 1``, are evaluated exactly.
+
+        The extra part is computed at the cells that may meet AE*'s largest values
+        (``hot_hits``) first: when the others' bound plus their kernels' looser bound stays
+        below what those cells ask for, the others are dropped without their extra part
+        (they would be: their extra part is below that bound, and the largest extra part is
+        one of the first cells'), and the result is the same."""
         if self._all is not None or self.kernel.size == 0:
             return np.arange(self.kernel.size), self.all()
+        if self._extra is None:
+            hit, cap = self.hot_hits()
+            first = np.flatnonzero(hit)
+            low = self._values_of(first, less_robot=True)
+            need = _need(relative, int(low.max(initial=0)))
+            rest = self.kernel[~hit]
+            loose = self._known_bounds(np.zeros(0, dtype=np.intp))
+            bounds = self._known_bounds(np.unique(rest[cap[rest] + loose[rest] >= need]))
+            if not bool((cap[rest] + bounds[rest] >= need).any()):
+                return self._top_of(first, low, need)
         low = self.extra()
-        low_max = int(low.max())
-        need = min(max(1, int(math.ceil(relative * low_max))), low_max)
-        none = np.zeros(0, dtype=np.intp)
-        near = np.flatnonzero(low + self.robot_bounds(none)[self.kernel] >= need)
-        tight = self.robot_bounds(np.unique(self.kernel[near]))
-        at = near[low[near] + tight[self.kernel[near]] >= need]
+        return self._top_of(np.arange(low.size), low, _need(relative, int(low.max())))
+
+    def _top_of(
+        self, cells: NDArray[np.intp], low: NDArray[np.int64], need: int
+    ) -> tuple[NDArray[np.intp], NDArray[np.int64]]:
+        """``top`` from the extra parts ``low`` of the cells ``cells`` (ascending): those
+        whose extra part plus their kernel's bound (the one known, then the tighter one)
+        reaches ``need``, with their exact ACE."""
+        known = self._known_bounds(np.zeros(0, dtype=np.intp))
+        keep = low + known[self.kernel[cells]] >= need
+        near, low_near = cells[keep], low[keep]
+        tight = self._known_bounds(np.unique(self.kernel[near]))
+        at = near[low_near + tight[self.kernel[near]] >= need]
         return at, self.values(at)
+
+    def _known_bounds(self, kernels: NDArray[np.intp]) -> NDArray[np.int64]:
+        """(P * M,) int64 ``robot_bounds``: the tighter bound for ``kernels`` and every
+        kernel asked for before, the looser one for the others (each computed once)."""
+        if self._bounds is None or self._tight is None:
+            self._bounds = self.robot_bounds(np.zeros(0, dtype=np.intp))
+            self._tight = np.zeros(self._bounds.size, dtype=bool)
+        new = kernels[~self._tight[kernels]]
+        if new.size:
+            self._bounds[new] = self.robot_bounds(new)[new]
+            self._tight[new] = True
+        return self._bounds
 
     def values(self, at: NDArray[np.intp]) -> NDArray[np.int64]:
         """(len(at),) int64 exact ACE of the cells ``at`` (ascending indices), with the taps
         of their kernels only."""
         if self._all is not None:
             return self._all[at]
+        return self._values_of(at)
+
+    def _values_of(self, at: NDArray[np.intp], less_robot: bool = False) -> NDArray[np.int64]:
+        """(len(at),) int64 ACE (``less_robot``: the extra part) of the cells ``at``
+        (ascending indices), with the taps of their kernels only."""
         kernel = np.asarray(self.kernel)[at]
         used = np.unique(kernel)
         P, M, nb, K, _ = self.occupancy.shape
         flat = (P * M, nb, K, K)
         occ, fa = self.occupancy.reshape(flat)[used], self.fa.reshape(flat)[used]
         lv = tuple((v, np.asarray(m, bool).reshape(flat)[used]) for v, m in self.levels)
-        taps, starts = row_taps(occ, fa, self.v_grasp, lv)
+        taps, starts = row_taps(occ, fa, self.v_grasp, lv, less_robot)
         return values_at(
             self.ae,
             taps,
@@ -904,6 +1028,41 @@ class TapsAce:
             np.asarray(self.j)[at],
             self.centre,
         )
+
+
+def _need(relative: float, low_max: int) -> int:
+    """The ACE a cell must be able to reach to be kept by ``TapsAce.top``, from the largest
+    extra part: ``max(1, ceil(relative · low_max))``, at most ``low_max``."""
+    return min(max(1, int(math.ceil(relative * low_max))), low_max)
+
+
+def _reflected_extents(
+    first: NDArray[np.intp], last: NDArray[np.intp], P: int, half: int, K: int
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """(P * 2 half,) first and last cells of the kernels p * 2 half + m from those (P *
+    half,) of the first half of each spread's orientations: orientation m + half reflects
+    m (cell x to K - 1 - x)."""
+    f, la = first.reshape(P, half), last.reshape(P, half)
+    return (
+        np.concatenate([f, K - 1 - la], axis=1).reshape(-1),
+        np.concatenate([la, K - 1 - f], axis=1).reshape(-1),
+    )
+
+
+def _first_last(masks: BoolArray) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """(S,) first and last set index of each row of an (S, K) bool array (0 and K - 1 for
+    a row without one)."""
+    K = masks.shape[1]
+    return np.argmax(masks, axis=1), K - 1 - np.argmax(masks[:, ::-1], axis=1)
+
+
+def _cells_per_kernel(masks: BoolArray, drawn: int) -> NDArray[np.int64]:
+    """(P * M,) int64 the set cells of each (p, m) kernel of a (P, M, ...) bool stack,
+    counted for the first ``drawn`` orientations of each spread and repeated for the others
+    (``drawn`` = M / 2: orientation m + M/2 a reflection of m, with as many cells)."""
+    P, M = masks.shape[:2]
+    counts = np.stack([cells_per_slice(masks[p, :drawn].reshape(drawn, -1)) for p in range(P)])
+    return np.tile(counts, (1, M // drawn)).reshape(-1)
 
 
 def edge_cell_counts(masks: BoolArray) -> NDArray[np.int64]:

@@ -3,6 +3,7 @@ equals the weighted FFT's and the direct correlation's, cell for cell and value 
 
 from __future__ import annotations
 
+import copy
 import math
 import sys
 from dataclasses import replace
@@ -476,6 +477,73 @@ def test_lazy_values_are_the_values_and_top_keeps_every_cell_above_a_threshold(c
     assert values.top(0.6)[0].size < ace.size  # fewer cells than all of them
     np.testing.assert_array_equal(lazy.boundary.ace, ace)  # all of them, when asked
     np.testing.assert_array_equal(lazy.boundary.top(0.6)[1], ace)
+
+
+def thesis_window_values() -> fb.TapsAce:
+    """The lazy ACE of the thesis scene's grasp window (8 orientations)."""
+    scene = load_scene("thesis")
+    truck = scene.forklift.model
+    res = synthesise_pallet_grasps(
+        lambda s: truck.parts(truck.insert_lift_m, s),
+        scene.task_pallet.boxes(),
+        scene.task_pallet.pose,
+        grasp_obstacles(scene),
+        floor_bounds_m=scene.bounds,
+        spread_limits_m=(truck.spread_min_m, truck.spread_max_m),
+        n_theta=8,
+        cspace_method="fft-taps",
+    )
+    values = res.cspace.boundary.values
+    assert isinstance(values, fb.TapsAce)
+    return copy.copy(values)
+
+
+@pytest.mark.parametrize("case", [ringed_case, drawn_case])
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_extra_part_away_from_the_largest_ae_is_below_its_bound(case, seed) -> None:
+    scene, kern = case(seed)
+    values = compute_cspace(scene, kern, mode="valid", method="fft-taps").boundary.values
+    assert isinstance(values, fb.TapsAce)
+    hit, cap = values.hot_hits()
+    low = values.extra()
+    away = ~hit
+    assert away.any() and (low[away] > 0).any()
+    assert (low[away] <= cap[values.kernel[away]]).all()
+    P, M = kern.fa.shape[:2]
+    masks = [kern.fa] + [np.asarray(m, dtype=bool) for _, m in kern.fa_levels]
+    want = sum(m.reshape(P * M, -1).sum(axis=1) for m in masks)
+    np.testing.assert_array_equal(values.w_cells(), want)
+    pairs = values.pairs()  # the gate of the boundary's size: the bound first
+    for limit in (0.0, pairs - 1, pairs, 2 * pairs, float(2 * want @ np.bincount(values.kernel))):
+        assert copy.copy(values).pairs_exceed(limit) == (pairs > limit)
+
+
+def test_top_leaves_out_the_extra_part_that_cannot_reach_the_threshold_and_keeps_its_cells() -> (
+    None
+):
+    # the thesis window (FM weights on the pallet's faces) and drawn scenes (FM on a face):
+    # the pruned top gives the cells and values of the top from every cell's extra part
+    cases = [thesis_window_values()]
+    for seed in (0, 1, 2):
+        scene, kern = drawn_case(seed)
+        lazy = compute_cspace(scene, kern, mode="valid", method="fft-taps").boundary.values
+        assert isinstance(lazy, fb.TapsAce)
+        cases.append(copy.copy(lazy))
+    pruned_somewhere = False
+    for values in cases:
+        ace = copy.copy(values).all()
+        for relative in (0.3, 0.6, 0.9, 1.2):
+            pruned, full = copy.copy(values), copy.copy(values)
+            full.extra()  # every cell's extra part known: top reads them all
+            at, got = pruned.top(relative)
+            want_at, want = full.top(relative)
+            np.testing.assert_array_equal(at, want_at)
+            np.testing.assert_array_equal(got, want)
+            np.testing.assert_array_equal(got, ace[at])
+            pruned_somewhere |= pruned._extra is None
+        assert copy.copy(values).top(0.6)[0].size < ace.size
+    assert cases[0].top(0.6) is not None and cases[0]._extra is None  # the thesis: pruned
+    assert pruned_somewhere
 
 
 def test_values_are_computed_when_ae_is_not_the_dilation() -> None:
