@@ -36,6 +36,9 @@ _Z_EPS = 1e-9
 #: A robot box and a solid whose bounding circles are this far apart (m) or more are
 #: separated (the circles bound them with a margin far above the round-off).
 _BROAD_MARGIN_M = 1e-9
+#: A robot box and a solid whose centres are farther apart than their radii and this (m)
+#: are separated by the squared distances alone (far above their round-off).
+_FAR_MARGIN_M = 1e-6
 #: Answers a test remembers (then it forgets them all and starts again).
 REMEMBER_POSES = 20_000
 #: Tests ``kept_box_test`` keeps (least recently used dropped).
@@ -91,7 +94,32 @@ class BoxCollisionTest:
         self._pairs = (self._rz[:, None, 0] < z[None, :, 1] - _Z_EPS) & (
             self._rz[:, None, 1] > z[None, :, 0] + _Z_EPS
         )  # (R, S): robot box r and solid j share heights
+        self._init_triple_tables(centres)
         self._answers: dict[bytes, bool] = {}
+
+    def _init_triple_tables(self, centres: FloatArray) -> None:
+        """The tables of ``_placed``, ``_close_triples`` and ``_separated_triples``: the
+        grown boxes' corners and centre x and y (5, 1, R); the robot boxes sharing each
+        solid's heights listed solid by solid (``_pair_boxes``, from ``_pair_starts`` (S,),
+        ``_pair_counts`` (S,) long) with their radii sums (``_pair_radii``) and those grown
+        by ``_FAR_MARGIN_M`` and squared (``_pair_far2``); the solids' centres (2, S) and
+        polygons (4, V, S) (vertex x, vertex y, edge normal x, edge normal y) with
+        ``_has_normal`` (V, S)."""
+        n_s = self._pairs.shape[1]
+        points = np.concatenate([self._local, self._box_centres[:, None, :]], axis=1)
+        self._placed_x = np.ascontiguousarray(points[..., 0].T[:, None, :])  # (5, 1, R)
+        self._placed_y = np.ascontiguousarray(points[..., 1].T[:, None, :])
+        solid_of_pair, self._pair_boxes = np.nonzero(self._pairs.T)
+        self._pair_counts = np.bincount(solid_of_pair, minlength=n_s)
+        self._pair_starts = np.cumsum(self._pair_counts) - self._pair_counts
+        self._pair_radii = self._radii_sums[self._pair_boxes * n_s + solid_of_pair]
+        self._pair_far2 = (self._pair_radii + _FAR_MARGIN_M) ** 2
+        self._centres_t = np.ascontiguousarray(centres.T)  # (2, S)
+        px, py, pn, has = self._padded
+        self._has_normal = np.ascontiguousarray(has.T)  # (V, S)
+        self._polygons = np.ascontiguousarray(
+            np.stack([px, py, pn[..., 0], pn[..., 1]]).transpose(0, 2, 1)
+        )  # (4, V, S)
 
     def are_free(self, poses: FloatArray) -> BoolArray:
         """(k,) bool: which poses (k, 3) are free, remembered per pose (``REMEMBER_POSES``
@@ -125,61 +153,112 @@ class BoxCollisionTest:
 
     def are_free_numpy(self, poses: FloatArray) -> BoolArray:
         """``are_free`` in numpy, every (pose, solid, robot box) triple at once: the compiled
-        test's arithmetic, term by term, without its early exits."""
+        test's arithmetic, term by term, without its early exits. The triples are those of
+        a pose and a solid whose bounding circles meet (pose on the floor), a robot box
+        sharing the solid's heights, and the box's circle meeting the solid's; each is then
+        decided on every axis at once (the box's two edges, the solid's edge normals)."""
         q = np.asarray(poses, dtype=float).reshape(-1, 3)
-        k = q.shape[0]
         x, y = q[:, 0], q[:, 1]
         c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
-        free = np.ones(k, dtype=bool)
-        if self._bounds is not None:
-            b = self._bounds
-            # a pose whose corners' circle (and a margin far above the round-off) lies on
-            # the floor has every corner on it: the others' corners are placed
-            rim = self._corner_radius + _BROAD_MARGIN_M
-            edge = np.flatnonzero(
-                (x - rim < b[0]) | (x + rim > b[2]) | (y - rim < b[1]) | (y + rim > b[3])
-            )
-            if edge.size:
-                px, py = self._corners[:, 0], self._corners[:, 1]
-                ce, se, xe, ye = c[edge, None], s[edge, None], x[edge, None], y[edge, None]
-                wx = ce * px - se * py + xe
-                wy = se * px + ce * py + ye
-                free[edge] = ~((wx < b[0]) | (wx > b[2]) | (wy < b[1]) | (wy > b[3])).any(axis=1)
+        free = self._on_floor(x, y, c, s)
+        placed = self._placed(x, y, c, s)
+        at, j = self._close_triples(x, y, free, placed[:, 4])
+        if j.size == 0:
+            return free
+        overlap = ~self._separated_triples(placed[:, :4], at, j)
+        free[at[overlap] // self._local.shape[0]] = False
+        return free
+
+    def _placed(self, x: FloatArray, y: FloatArray, c: FloatArray, s: FloatArray) -> FloatArray:
+        """(2, 5, k * R): x and y (m) of the grown robot boxes' corners 0-3 and centre (row
+        4) at the poses (x, y (k,) m; cos, sin of the yaw (k,)), pose by pose and box by box
+        (column ``i * R + r``): ``c * px - s * py + x`` and ``s * px + c * py + y``."""
+        k, n_r = x.shape[0], self._local.shape[0]
+        px, py = self._placed_x, self._placed_y  # (5, 1, R)
+        cc, ss = c[None, :, None], s[None, :, None]
+        out = np.empty((2, 5, k, n_r))
+        np.add(cc * px - ss * py, x[None, :, None], out=out[0])
+        np.add(ss * px + cc * py, y[None, :, None], out=out[1])
+        return out.reshape(2, 5, k * n_r)
+
+    def _on_floor(self, x: FloatArray, y: FloatArray, c: FloatArray, s: FloatArray) -> BoolArray:
+        """(k,) bool: the poses (x, y (k,) m; cos, sin of the yaw (k,)) whose robot corners
+        (ungrown) all lie on the floor ``bounds`` (every pose when there are none)."""
+        free = np.ones(x.shape[0], dtype=bool)
+        if self._bounds is None:
+            return free
+        b = self._bounds
+        # a pose whose corners' circle (and a margin far above the round-off) lies on the
+        # floor has every corner on it: the others' corners are placed
+        rim = self._corner_radius + _BROAD_MARGIN_M
+        edge = np.flatnonzero(
+            (x - rim < b[0]) | (x + rim > b[2]) | (y - rim < b[1]) | (y + rim > b[3])
+        )
+        if edge.size:
+            px, py = self._corners[:, 0], self._corners[:, 1]
+            ce, se, xe, ye = c[edge, None], s[edge, None], x[edge, None], y[edge, None]
+            wx = ce * px - se * py + xe
+            wy = se * px + ce * py + ye
+            free[edge] = ~((wx < b[0]) | (wx > b[2]) | (wy < b[1]) | (wy > b[3])).any(axis=1)
+        return free
+
+    def _close_triples(
+        self, x: FloatArray, y: FloatArray, free: BoolArray, centres_w: FloatArray
+    ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+        """The triples (pose i, solid j, robot box r) that may overlap, in (i, j, r) order,
+        as the columns ``i * R + r`` of ``_placed`` (T,) and the solids j (T,): pose i
+        ``free`` (on the floor) and its bounding circle meeting solid j's, box r sharing
+        the solid's heights, and the box's circle (its centre placed, ``centres_w``
+        (2, k * R)) meeting the solid's (their gap under ``_BROAD_MARGIN_M``). The squared
+        centre distances discard the triples far apart first (with a margin of 1 um on the
+        radii, far above their round-off); the gaps of the others are the exact test's."""
         _, _, _, centres, reach = self._solids
         near = np.hypot(x[:, None] - centres[None, :, 0], y[:, None] - centres[None, :, 1]) < reach
         near &= free[:, None]
-        n_s, n_r = centres.shape[0], self._pairs.shape[0]
-        triple = np.flatnonzero(near[:, :, None] & self._pairs.T[None, :, :])  # (i, j, r)
-        if triple.size == 0:
-            return free
-        pose_solid, r = np.divmod(triple, n_r)
-        i, j = np.divmod(pose_solid, n_s)
-        # a robot box farther from a solid than their two radii (and a margin far above the
-        # round-off) cannot overlap it: the triple is separated without its axes (the
-        # boxes' centres placed once per pose, the same terms in the same order)
-        bcx, bcy = self._box_centres[:, 0], self._box_centres[:, 1]
-        at = i * n_r + r
-        wx = (c[:, None] * bcx - s[:, None] * bcy + x[:, None]).reshape(-1)[at]
-        wy = (s[:, None] * bcx + c[:, None] * bcy + y[:, None]).reshape(-1)[at]
-        gap = np.hypot(wx - centres[j, 0], wy - centres[j, 1]) - self._radii_sums[r * n_s + j]
-        close = gap < _BROAD_MARGIN_M
-        i, j, r = i[close], j[close], r[close]
-        if i.size == 0:
-            return free
-        loc = self._local[r]  # (T, 4, 2)
-        ci, si, xi, yi = c[i, None], s[i, None], x[i, None], y[i, None]
-        rx = ci * loc[..., 0] - si * loc[..., 1] + xi  # (T, 4)
-        ry = si * loc[..., 0] + ci * loc[..., 1] + yi
-        px, py, pn, ph = self._padded
-        vx, vy, normals, has_normal = px[j], py[j], pn[j], ph[j]  # (T, V), (T, V, 2), (T, V)
-        sep = _separated(rx, ry, vx, vy, rx[:, 1] - rx[:, 0], ry[:, 1] - ry[:, 0])
-        sep |= _separated(rx, ry, vx, vy, rx[:, 3] - rx[:, 0], ry[:, 3] - ry[:, 0])
-        t = np.flatnonzero(~sep)  # then the solids' edge normals, all at once
-        if t.size:
-            sep[t] = _separated_on_normals(rx[t], ry[t], vx[t], vy[t], normals[t], has_normal[t])
-        hit = np.zeros(k, dtype=bool)
-        hit[i[~sep]] = True
-        return free & ~hit
+        i, j = np.nonzero(near)
+        # each (pose, solid) pair with the boxes sharing the solid's heights (listed solid by
+        # solid, entries ``_pair_starts[j]`` on), in (i, j, r) order
+        counts = self._pair_counts[j]
+        ends = np.cumsum(counts)
+        n = int(ends[-1]) if ends.size else 0
+        if n == 0:
+            return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
+        entry = np.repeat(self._pair_starts[j] + counts - ends, counts)
+        entry += np.arange(n)
+        at = np.repeat(i * self._local.shape[0], counts)
+        at += self._pair_boxes[entry]
+        j = np.repeat(j, counts)
+        d = np.take(centres_w, at, axis=1)
+        d -= np.take(self._centres_t, j, axis=1)  # (2, n): the centres' dx, dy
+        sq = d * d
+        keep = np.flatnonzero(sq[0] + sq[1] < self._pair_far2[entry])
+        d = np.take(d, keep, axis=1)
+        gap = np.hypot(d[0], d[1]) - self._pair_radii[entry[keep]]
+        close = keep[gap < _BROAD_MARGIN_M]
+        return at[close], j[close]
+
+    def _separated_triples(
+        self, corners_w: FloatArray, at: NDArray[np.intp], j: NDArray[np.intp]
+    ) -> BoolArray:
+        """(T,) bool: robot box r (grown, its corners placed at pose i: columns ``at``
+        (T,) of ``corners_w`` (2, 4, k * R)) separated from solid j's footprint (T,) on one
+        of the axes of the separating-axis test (the box's edges 0-1 and 0-3, the solid's
+        nonzero edge normals); touching counts as separated. Every projection is
+        ``x * ax + y * ay``; the triples run along the last axis of every array (the
+        extremes taken across whole rows)."""
+        rc = np.take(corners_w, at, axis=2)  # (2, 4, T)
+        poly = np.take(self._polygons, j, axis=2)  # (4, V, T): vertex x, y, normal x, y
+        # (2, A, T) axes: the box's two edges, then the solid's edge normals
+        axes = np.concatenate([rc[:, 1::2] - rc[:, :1], poly[2:]], axis=1)
+        points = np.concatenate([rc, poly[:2]], axis=1)  # (2, 4 + V, T)
+        proj = points[0, :, None] * axes[0]
+        proj += points[1, :, None] * axes[1]  # (4 + V, A, T)
+        pr, pp = proj[:4], proj[4:]
+        apart = pr.max(axis=0) <= pp.min(axis=0)
+        apart |= pp.max(axis=0) <= pr.min(axis=0)
+        apart[2:] &= np.take(self._has_normal, j, axis=1)
+        out: BoolArray = apart.any(axis=0)
+        return out
 
     def are_free_compiled(self, poses: FloatArray) -> BoolArray:
         """``are_free`` compiled (``planners.box_overlap``, numba; imported on first use)."""
@@ -427,50 +506,6 @@ def _padded_polygons(
         normals[k, :n, 1] = nxt[..., 0] - poly[..., 0]
         has[k, :n] = (normals[k, :n, 0] != 0.0) | (normals[k, :n, 1] != 0.0)
     return vx, vy, normals, has
-
-
-def _separated(
-    rx: FloatArray, ry: FloatArray, vx: FloatArray, vy: FloatArray, ax: FloatArray, ay: FloatArray
-) -> BoolArray:
-    """(T,) bool: the projections of rectangles (T, 4 corners) and polygons (T, V) on the
-    axes (T,) do not overlap (touching counts as separated)."""
-    pr = rx * ax[:, None] + ry * ay[:, None]
-    pp = vx * ax[:, None] + vy * ay[:, None]
-    r_lo, r_hi = _column_extremes(pr)
-    p_lo, p_hi = _column_extremes(pp)
-    return (r_hi <= p_lo) | (p_hi <= r_lo)
-
-
-def _separated_on_normals(
-    rx: FloatArray,
-    ry: FloatArray,
-    vx: FloatArray,
-    vy: FloatArray,
-    normals: FloatArray,
-    has_normal: BoolArray,
-) -> BoolArray:
-    """(T,) bool: ``_separated`` on some axis among each polygon's edge normals (T, V, 2)
-    that ``has_normal`` (T, V) marks: the same projections and comparisons, every edge at
-    once."""
-    ax, ay = normals[..., 0:1], normals[..., 1:2]  # (T, V, 1)
-    pr = rx[:, None, :] * ax + ry[:, None, :] * ay  # (T, V, 4)
-    pp = vx[:, None, :] * ax + vy[:, None, :] * ay  # (T, V, V)
-    r_lo, r_hi = pr.min(axis=2), pr.max(axis=2)
-    p_lo, p_hi = pp.min(axis=2), pp.max(axis=2)
-    apart = (r_hi <= p_lo) | (p_hi <= r_lo)
-    out: BoolArray = (apart & has_normal).any(axis=1)
-    return out
-
-
-def _column_extremes(a: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """(T,) minimum and maximum of the rows of a (T, n) array, column by column (exact:
-    the same values as ``min``/``max`` along axis 1, faster for a few columns)."""
-    lo = a[:, 0].copy()
-    hi = lo.copy()
-    for k in range(1, a.shape[1]):
-        np.minimum(lo, a[:, k], out=lo)
-        np.maximum(hi, a[:, k], out=hi)
-    return lo, hi
 
 
 def _cross(a: FloatArray, b: FloatArray) -> float:
