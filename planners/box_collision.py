@@ -41,6 +41,8 @@ _BROAD_MARGIN_M = 1e-9
 _FAR_MARGIN_M = 1e-6
 #: Answers a test remembers (then it forgets them all and starts again).
 REMEMBER_POSES = 20_000
+#: A pose (x, y, yaw float64) as one opaque item: its bytes key the remembered answers.
+_POSE_BYTES = np.dtype((np.void, 24))
 #: Tests ``kept_box_test`` keeps (least recently used dropped).
 KEEP_TESTS = 64
 _kept: OrderedDict[Hashable, BoxCollisionTest] = OrderedDict()
@@ -99,27 +101,27 @@ class BoxCollisionTest:
 
     def _init_triple_tables(self, centres: FloatArray) -> None:
         """The tables of ``_placed``, ``_close_triples`` and ``_separated_triples``: the
-        grown boxes' corners and centre x and y (5, 1, R); the robot boxes sharing each
-        solid's heights listed solid by solid (``_pair_boxes``, from ``_pair_starts`` (S,),
-        ``_pair_counts`` (S,) long) with their radii sums (``_pair_radii``) and those grown
-        by ``_FAR_MARGIN_M`` and squared (``_pair_far2``); the solids' centres (2, S) and
-        polygons (4, V, S) (vertex x, vertex y, edge normal x, edge normal y) with
-        ``_has_normal`` (V, S)."""
-        n_s = self._pairs.shape[1]
+        grown boxes' corners 0-3 and centres, x and y (5 R,), corner by corner; the robot
+        boxes sharing each solid's heights listed solid by solid (entries from
+        ``_pair_starts`` (S,), ``_pair_counts`` (S,) long): their rows in a pose's block of
+        ``_placed`` (the centres'), their solids, the solids' centres (E, 2), the radii
+        sums (E,) and those grown by ``_FAR_MARGIN_M`` and squared (E,);
+        the rows back from a centre to corners 0-3 (4, 1); the solids' polygons (S, 4, V)
+        (vertex x, vertex y, edge normal x, edge normal y) with ``_has_normal`` (S, V)."""
+        n_r, n_s = self._pairs.shape
         points = np.concatenate([self._local, self._box_centres[:, None, :]], axis=1)
-        self._placed_x = np.ascontiguousarray(points[..., 0].T[:, None, :])  # (5, 1, R)
-        self._placed_y = np.ascontiguousarray(points[..., 1].T[:, None, :])
-        solid_of_pair, self._pair_boxes = np.nonzero(self._pairs.T)
-        self._pair_counts = np.bincount(solid_of_pair, minlength=n_s)
+        self._placed_x = np.ascontiguousarray(points[..., 0].T).reshape(-1)  # (5 R,)
+        self._placed_y = np.ascontiguousarray(points[..., 1].T).reshape(-1)
+        self._pair_solids, boxes = np.nonzero(self._pairs.T)
+        self._pair_counts = np.bincount(self._pair_solids, minlength=n_s)
         self._pair_starts = np.cumsum(self._pair_counts) - self._pair_counts
-        self._pair_radii = self._radii_sums[self._pair_boxes * n_s + solid_of_pair]
+        self._pair_rows = 4 * n_r + boxes
+        self._pair_centres = np.ascontiguousarray(centres[self._pair_solids])
+        self._pair_radii = self._radii_sums[boxes * n_s + self._pair_solids]
         self._pair_far2 = (self._pair_radii + _FAR_MARGIN_M) ** 2
-        self._centres_t = np.ascontiguousarray(centres.T)  # (2, S)
-        px, py, pn, has = self._padded
-        self._has_normal = np.ascontiguousarray(has.T)  # (V, S)
-        self._polygons = np.ascontiguousarray(
-            np.stack([px, py, pn[..., 0], pn[..., 1]]).transpose(0, 2, 1)
-        )  # (4, V, S)
+        self._corner_rows = (4 - np.arange(4))[:, None] * n_r
+        px, py, pn, self._has_normal = self._padded
+        self._polygons = np.stack([px, py, pn[..., 0], pn[..., 1]], axis=1)  # (S, 4, V)
 
     def are_free(self, poses: FloatArray) -> BoolArray:
         """(k,) bool: which poses (k, 3) are free, remembered per pose (``REMEMBER_POSES``
@@ -127,22 +129,17 @@ class BoxCollisionTest:
         ``are_free_reference``) answer the first ``NUMPY_POSES`` poses of a process, the
         compiled one (``are_free_compiled``) the rest; all give the same answers."""
         q = np.ascontiguousarray(poses, dtype=float).reshape(-1, 3)
-        keys = [row.tobytes() for row in q]
-        out = np.empty(q.shape[0], dtype=bool)
-        ask = []
-        for n, key in enumerate(keys):
-            known = self._answers.get(key)
-            if known is None:
-                ask.append(n)
-            else:
-                out[n] = known
+        keys: list[Any] = q.view(_POSE_BYTES).reshape(-1).tolist()  # each row's bytes
+        answers = [self._answers.get(key) for key in keys]
+        ask = [n for n, known in enumerate(answers) if known is None]
         if ask:
-            fresh = self._decide(q[ask])
-            out[ask] = fresh
+            fresh = self._decide(q if len(ask) == len(keys) else q[ask]).tolist()
             if len(self._answers) + len(ask) > REMEMBER_POSES:
                 self._answers.clear()
-            self._answers.update(zip((keys[n] for n in ask), fresh.tolist(), strict=True))
-        return out
+            for n, free in zip(ask, fresh, strict=True):
+                answers[n] = free
+                self._answers[keys[n]] = free
+        return np.array(answers, dtype=bool).reshape(-1)
 
     def _decide(self, q: FloatArray) -> BoolArray:
         if _compiled_wanted(q.shape[0]):
@@ -162,24 +159,24 @@ class BoxCollisionTest:
         c, s = np.cos(q[:, 2]), np.sin(q[:, 2])
         free = self._on_floor(x, y, c, s)
         placed = self._placed(x, y, c, s)
-        at, j = self._close_triples(x, y, free, placed[:, 4])
+        at, j = self._close_triples(x, y, free, placed)
         if j.size == 0:
             return free
-        overlap = ~self._separated_triples(placed[:, :4], at, j)
-        free[at[overlap] // self._local.shape[0]] = False
+        overlap = ~self._separated_triples(placed, at, j)
+        free[at[overlap] // (5 * self._local.shape[0])] = False
         return free
 
     def _placed(self, x: FloatArray, y: FloatArray, c: FloatArray, s: FloatArray) -> FloatArray:
-        """(2, 5, k * R): x and y (m) of the grown robot boxes' corners 0-3 and centre (row
-        4) at the poses (x, y (k,) m; cos, sin of the yaw (k,)), pose by pose and box by box
-        (column ``i * R + r``): ``c * px - s * py + x`` and ``s * px + c * py + y``."""
-        k, n_r = x.shape[0], self._local.shape[0]
-        px, py = self._placed_x, self._placed_y  # (5, 1, R)
-        cc, ss = c[None, :, None], s[None, :, None]
-        out = np.empty((2, 5, k, n_r))
-        np.add(cc * px - ss * py, x[None, :, None], out=out[0])
-        np.add(ss * px + cc * py, y[None, :, None], out=out[1])
-        return out.reshape(2, 5, k * n_r)
+        """(k * 5 * R, 2): x and y (m) of the grown robot boxes' corners 0-3 and centres at
+        the poses (x, y (k,) m; cos, sin of the yaw (k,)): row ``(i * 5 + m) * R + r`` is
+        corner m (the centre for m = 4) of box r at pose i, ``c * px - s * py + x`` and
+        ``s * px + c * py + y``."""
+        px, py = self._placed_x, self._placed_y  # (5 R,)
+        cc, ss = c[:, None], s[:, None]
+        out = np.empty((x.shape[0], px.shape[0], 2))
+        np.add(cc * px - ss * py, x[:, None], out=out[..., 0])
+        np.add(ss * px + cc * py, y[:, None], out=out[..., 1])
+        return out.reshape(-1, 2)
 
     def _on_floor(self, x: FloatArray, y: FloatArray, c: FloatArray, s: FloatArray) -> BoolArray:
         """(k,) bool: the poses (x, y (k,) m; cos, sin of the yaw (k,)) whose robot corners
@@ -203,15 +200,15 @@ class BoxCollisionTest:
         return free
 
     def _close_triples(
-        self, x: FloatArray, y: FloatArray, free: BoolArray, centres_w: FloatArray
+        self, x: FloatArray, y: FloatArray, free: BoolArray, placed: FloatArray
     ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
         """The triples (pose i, solid j, robot box r) that may overlap, in (i, j, r) order,
-        as the columns ``i * R + r`` of ``_placed`` (T,) and the solids j (T,): pose i
-        ``free`` (on the floor) and its bounding circle meeting solid j's, box r sharing
-        the solid's heights, and the box's circle (its centre placed, ``centres_w``
-        (2, k * R)) meeting the solid's (their gap under ``_BROAD_MARGIN_M``). The squared
-        centre distances discard the triples far apart first (with a margin of 1 um on the
-        radii, far above their round-off); the gaps of the others are the exact test's."""
+        as the rows of their box centres in ``placed`` (``_placed``; (T,)) and the solids
+        j (T,): pose i ``free`` (on the floor) and its bounding circle meeting solid j's,
+        box r sharing the solid's heights, and the box's circle meeting the solid's (their
+        gap under ``_BROAD_MARGIN_M``). The squared centre distances discard the triples
+        far apart first (with a margin of 1 um on the radii, far above their round-off);
+        the gaps of the others are the exact test's."""
         _, _, _, centres, reach = self._solids
         near = np.hypot(x[:, None] - centres[None, :, 0], y[:, None] - centres[None, :, 1]) < reach
         near &= free[:, None]
@@ -225,30 +222,31 @@ class BoxCollisionTest:
             return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
         entry = np.repeat(self._pair_starts[j] + counts - ends, counts)
         entry += np.arange(n)
-        at = np.repeat(i * self._local.shape[0], counts)
-        at += self._pair_boxes[entry]
-        j = np.repeat(j, counts)
-        d = np.take(centres_w, at, axis=1)
-        d -= np.take(self._centres_t, j, axis=1)  # (2, n): the centres' dx, dy
+        at = np.repeat(i * self._placed_x.shape[0], counts)
+        at += np.take(self._pair_rows, entry)
+        d = np.take(placed, at, axis=0)
+        d -= np.take(self._pair_centres, entry, axis=0)  # (n, 2): the centres' dx, dy
         sq = d * d
-        keep = np.flatnonzero(sq[0] + sq[1] < self._pair_far2[entry])
-        d = np.take(d, keep, axis=1)
-        gap = np.hypot(d[0], d[1]) - self._pair_radii[entry[keep]]
+        keep = np.flatnonzero(sq[:, 0] + sq[:, 1] < np.take(self._pair_far2, entry))
+        d = np.take(d, keep, axis=0)
+        gap = np.hypot(d[:, 0], d[:, 1]) - np.take(self._pair_radii, np.take(entry, keep))
         close = keep[gap < _BROAD_MARGIN_M]
-        return at[close], j[close]
+        return at[close], np.take(self._pair_solids, entry[close])
 
     def _separated_triples(
-        self, corners_w: FloatArray, at: NDArray[np.intp], j: NDArray[np.intp]
+        self, placed: FloatArray, at: NDArray[np.intp], j: NDArray[np.intp]
     ) -> BoolArray:
-        """(T,) bool: robot box r (grown, its corners placed at pose i: columns ``at``
-        (T,) of ``corners_w`` (2, 4, k * R)) separated from solid j's footprint (T,) on one
-        of the axes of the separating-axis test (the box's edges 0-1 and 0-3, the solid's
-        nonzero edge normals); touching counts as separated. Every projection is
+        """(T,) bool: robot box r (grown, its centre at row ``at`` (T,) of ``placed``, its
+        corners 4 R, 3 R, 2 R and R rows before) separated from solid j's footprint (T,) on
+        one of the axes of the separating-axis test (the box's edges 0-1 and 0-3, the
+        solid's nonzero edge normals); touching counts as separated. Every projection is
         ``x * ax + y * ay``; the triples run along the last axis of every array (the
         extremes taken across whole rows)."""
-        rc = np.take(corners_w, at, axis=2)  # (2, 4, T)
-        poly = np.take(self._polygons, j, axis=2)  # (4, V, T): vertex x, y, normal x, y
-        # (2, A, T) axes: the box's two edges, then the solid's edge normals
+        rows = at - self._corner_rows  # (4, T)
+        rc = np.take(placed, rows, axis=0).transpose(2, 0, 1)  # (2, 4, T)
+        poly = np.take(self._polygons, j, axis=0).transpose(1, 2, 0)  # (4, V, T)
+        # (2, A, T) axes: the box's two edges, then the solid's edge normals (x, y, normal
+        # x, normal y of the polygon's vertices)
         axes = np.concatenate([rc[:, 1::2] - rc[:, :1], poly[2:]], axis=1)
         points = np.concatenate([rc, poly[:2]], axis=1)  # (2, 4 + V, T)
         proj = points[0, :, None] * axes[0]
@@ -256,7 +254,7 @@ class BoxCollisionTest:
         pr, pp = proj[:4], proj[4:]
         apart = pr.max(axis=0) <= pp.min(axis=0)
         apart |= pp.max(axis=0) <= pr.min(axis=0)
-        apart[2:] &= np.take(self._has_normal, j, axis=1)
+        apart[2:] &= np.take(self._has_normal, j, axis=0).T
         out: BoolArray = apart.any(axis=0)
         return out
 
