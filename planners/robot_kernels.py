@@ -416,11 +416,14 @@ def _half_turn_symmetric(th: FloatArray) -> bool:
 #: Cells (orientations x window cells) rasterised per call when jobs are batched.
 _BATCH_CELLS = 2_000_000
 
+#: A job's cells as column intervals ``(key, count)`` (``_draw_polygons``).
+_Columns = tuple[IntArray, IntArray]
+
 #: Polygons drawn before, by everything their cells depend on (the polygon's vertices and
 #: dilation, the kernel grid, the orientations drawn, the mirror and the band count): robots
 #: that share parts (the truck alone and carrying a pallet, at any lift) draw each once.
-#: Insertion-ordered; the oldest entries go when the cells held exceed ``_DRAWN_BYTES``.
-_DRAWN: dict[tuple[object, ...], IntArray] = {}
+#: Insertion-ordered; the oldest entries go when the arrays held exceed ``_DRAWN_BYTES``.
+_DRAWN: dict[tuple[object, ...], _Columns] = {}
 _DRAWN_BYTES = 64_000_000
 _drawn_bytes = 0
 
@@ -592,18 +595,20 @@ def _part_polygons(
 
 def _draw_polygons(
     items: list[_Job], th_draw: FloatArray, kgrid: Grid, mirror: bool, nb: int
-) -> dict[tuple[int, int], IntArray]:
+) -> dict[tuple[int, int], _Columns]:
     """The cells of every job's polygon at the orientations ``th_draw``, each drawn in its
     window (with ``mirror``, the first half of the robot's orientations: the caller
-    reflects them onto the second half).
+    reflects them onto the second half), as column intervals.
 
-    Returns per job the flat indices ``(m * nb * K + i) * K + j`` of its cells (i, j) at
-    orientation m: with a spread p and band b added (``(p * M * nb + b) * K * K``) they
-    index the (P, M, nb, K, K) stacks (read-only arrays: a polygon drawn before, by this
-    or another robot, is taken from ``_DRAWN``).
+    Returns per job ``(key, count)``, (n,) int64 each, one entry per column (i) holding
+    cells at an orientation m, in orientation, column order: the column's cells are (i, j)
+    for j in [j0, j0 + count), with ``key = (((m << S) | i) << S) | j0``, S =
+    ``_index_bits(K)`` bits (``_cells_of`` gives the cells' flat indices into the stacks).
+    Read-only arrays: a polygon drawn before, by this or another robot, is taken from
+    ``_DRAWN``.
     """
     context = (kgrid.origin_m, kgrid.resolution_m, kgrid.shape, th_draw.tobytes(), mirror, nb)
-    drawn: dict[tuple[int, int], IntArray] = {}
+    drawn: dict[tuple[int, int], _Columns] = {}
     todo = []
     for u, n_s, loc, dil in items:
         known = _DRAWN.get((np.asarray(loc, dtype=float).tobytes(), loc.shape, dil, context))
@@ -611,33 +616,63 @@ def _draw_polygons(
             todo.append((u, n_s, loc, dil))
         else:
             drawn[(u, n_s)] = known
-    for (u, n_s, loc, dil), cells in zip(todo, _draw_new(todo, th_draw, kgrid, nb), strict=True):
-        cells.flags.writeable = False
-        drawn[(u, n_s)] = cells
-        _remember((np.asarray(loc, dtype=float).tobytes(), loc.shape, dil, context), cells)
+    for (u, n_s, loc, dil), cols in zip(todo, _draw_new(todo, th_draw, kgrid, nb), strict=True):
+        for a in cols:
+            a.flags.writeable = False
+        drawn[(u, n_s)] = cols
+        _remember((np.asarray(loc, dtype=float).tobytes(), loc.shape, dil, context), cols)
     return drawn
 
 
-def _remember(key: tuple[object, ...], cells: IntArray) -> None:
-    """Keep ``cells`` in ``_DRAWN``, dropping the oldest entries beyond ``_DRAWN_BYTES``."""
+def _remember(key: tuple[object, ...], cols: _Columns) -> None:
+    """Keep ``cols`` in ``_DRAWN``, dropping the oldest entries beyond ``_DRAWN_BYTES``."""
     global _drawn_bytes
     old = _DRAWN.pop(key, None)
-    _drawn_bytes -= 0 if old is None else old.nbytes
-    _DRAWN[key] = cells
-    _drawn_bytes += cells.nbytes
+    _drawn_bytes -= 0 if old is None else old[0].nbytes + old[1].nbytes
+    _DRAWN[key] = cols
+    _drawn_bytes += cols[0].nbytes + cols[1].nbytes
     while _drawn_bytes > _DRAWN_BYTES and len(_DRAWN) > 1:
-        _drawn_bytes -= _DRAWN.pop(next(iter(_DRAWN))).nbytes
+        key_cols, count = _DRAWN.pop(next(iter(_DRAWN)))
+        _drawn_bytes -= key_cols.nbytes + count.nbytes
 
 
-def _draw_new(items: list[_Job], th_draw: FloatArray, kgrid: Grid, nb: int) -> list[IntArray]:
-    """``_draw_polygons`` of polygons not drawn before: per job its cells' flat indices."""
+def _index_bits(size: int) -> int:
+    """Bits S of a row, column or cell count of a (K, K) kernel in the keys of
+    ``_draw_polygons``: K < 2**S."""
+    return int(size).bit_length()
+
+
+def _cells_of(columns: list[_Columns], size: int, nb: int) -> list[IntArray]:
+    """Per ``(key, count)`` of ``_draw_polygons``, the flat indices ``(m * nb * K + i) * K +
+    j`` of its cells (i, j) at orientation m (with a spread p and band b added, ``(p * M * nb
+    + b) * K * K``, they index the (P, M, nb, K, K) stacks), column by column, rows upwards
+    within each; all expanded at once."""
+    if not columns:
+        return []
+    bits = _index_bits(size)
+    mask = (1 << bits) - 1
+    key = np.concatenate([c[0] for c in columns])
+    runs = np.concatenate([c[1] for c in columns])
+    head = ((key >> (2 * bits)) * (nb * size) + ((key >> bits) & mask)) * size + (key & mask)
+    ends = np.cumsum(runs)
+    along = np.arange(int(ends[-1]) if ends.size else 0) - np.repeat(ends - runs, runs)
+    cells = np.repeat(head, runs) + along
+    # the cells before each job's first column: where to split
+    bounds = np.concatenate(([0], ends))[
+        np.cumsum([c[1].size for c in columns[:-1]], dtype=np.int64)
+    ]
+    return np.split(cells, bounds)
+
+
+def _draw_new(items: list[_Job], th_draw: FloatArray, kgrid: Grid, nb: int) -> list[_Columns]:
+    """``_draw_polygons`` of polygons not drawn before: per job its column intervals."""
     if not items:
         return []
     r = kgrid.resolution_m
     size = kgrid.shape[0]
     rots = np.stack([rotation_2d(float(t)) for t in th_draw])  # (M', 2, 2)
     mdraw = th_draw.size
-    stride_m = nb * size * size
+    bits = _index_bits(size)
 
     # every job's polygon at every orientation and its window (first cell, side), the
     # jobs of a vertex count at once (each value as computed job by job)
@@ -670,7 +705,7 @@ def _draw_new(items: list[_Job], th_draw: FloatArray, kgrid: Grid, nb: int) -> l
         else:
             batches.append([q])
 
-    def draw(batch: list[tuple[int, float, int, int, FloatArray, IntArray]]) -> list[IntArray]:
+    def draw(batch: list[tuple[int, float, int, int, FloatArray, IntArray]]) -> list[_Columns]:
         w = max(q[2] for q in batch)
         polys = np.concatenate([q[4] for q in batch])  # (n M', k, 2)
         first = np.clip(np.concatenate([q[5] for q in batch]), 0, size - w)
@@ -684,17 +719,14 @@ def _draw_new(items: list[_Job], th_draw: FloatArray, kgrid: Grid, nb: int) -> l
         row, col = np.divmod(at, count.shape[1])
         runs = count.reshape(-1)[at]
         m = row % mdraw
-        head = m * stride_m + (first[row, 0] + col) * size + start.reshape(-1)[at]
-        ends = np.cumsum(runs)
-        along = np.arange(int(ends[-1]) if ends.size else 0) - np.repeat(ends - runs, runs)
-        cells = np.repeat(head, runs) + along  # rows upwards within each column
-        per_job = np.bincount(row // mdraw, weights=runs, minlength=len(batch))
-        return np.split(cells, np.cumsum(per_job[:-1]).astype(np.int64))
+        key = (((m << bits) | (first[row, 0] + col)) << bits) | start.reshape(-1)[at]
+        per_job = np.cumsum(np.bincount(row // mdraw, minlength=len(batch))[:-1])
+        return list(zip(np.split(key, per_job), np.split(runs, per_job), strict=True))
 
-    out: list[IntArray] = [np.zeros(0, np.int64)] * len(items)
+    out: list[_Columns] = [(np.zeros(0, np.int64), np.zeros(0, np.int64))] * len(items)
     for batch in batches:  # in this thread: numpy calls this small gain nothing from threads
-        for q, cells in zip(batch, draw(batch), strict=True):
-            out[q[3]] = cells
+        for q, cols in zip(batch, draw(batch), strict=True):
+            out[q[3]] = cols
     return out
 
 
@@ -727,7 +759,7 @@ def _vertex_extremes(polys: FloatArray) -> tuple[FloatArray, FloatArray]:
 def _accumulate(
     uniq: list[Shape],
     users: list[list[int]],
-    drawn: dict[tuple[int, int], IntArray],
+    drawn: dict[tuple[int, int], _Columns],
     bands: Sequence[Band],
     occ: BoolArray,
     fa: BoolArray,
@@ -748,15 +780,17 @@ def _accumulate(
         within = cells % kk
         return np.concatenate([cells, cells + (half * nb * kk + kk - 1) - 2 * within])
 
+    keys = list(drawn)
+    flat_cells = dict(zip(keys, _cells_of([drawn[key] for key in keys], K, nb), strict=True))
     occ_flat = occ.reshape(-1)  # views: the stacks are contiguous
     fa_flat = fa.reshape(-1)
     marks = np.zeros(M * nb * kk, dtype=bool)  # one spread's stack, for intersections
     levels: dict[float, BoolArray] = {}
     for u, s in enumerate(uniq):
-        if (u, -1) not in drawn:
+        if (u, -1) not in flat_cells:
             continue
-        cells = drawn[(u, -1)]
-        hits = [drawn[key] for key in drawn if key[0] == u and key[1] >= 0]
+        cells = flat_cells[(u, -1)]
+        hits = [flat_cells[key] for key in flat_cells if key[0] == u and key[1] >= 0]
         fa_cells = None
         if hits:
             for h in hits:
