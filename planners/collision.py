@@ -44,12 +44,12 @@ from planners.cspace import (
     check_fits,
     compute_cspace,
     resolve_mode,
-    stack_bytes,
 )
 from planners.cspace_points import (
     POINTWISE_STACKS,
     DenseFreeBits,
     PointwiseFreeBits,
+    RunStack,
     area_counts,
     row_prefix_counts,
 )
@@ -67,6 +67,7 @@ from planners.raster import (
     orientations,
     rasterise_scene,
 )
+from planners.robot_kernels import CollisionKernels, collision_kernels
 from planners.swept import CellLattice
 
 #: Relative slack added to the margins so that poses exactly on a cell or angle limit are
@@ -229,15 +230,19 @@ def build_cspace(
     margins = soundness_margins(grid.resolution_m, len(th), clearance_m)
 
     def build() -> CSpace:
-        kernels = cached_robot_kernels(
-            robot,
-            grid.resolution_m,
-            th,
-            spreads_m,
-            bands,
-            margins=margins,
-            v_grasp=1,
-            grasp_zones=False,  # a collision test: the occupancy alone
+        kernels = (
+            _cached_collision_kernels(robot, grid.resolution_m, th, spreads_m, bands, margins)
+            if pointwise
+            else cached_robot_kernels(
+                robot,
+                grid.resolution_m,
+                th,
+                spreads_m,
+                bands,
+                margins=margins,
+                v_grasp=1,
+                grasp_zones=False,  # a collision test: the occupancy alone
+            )
         )
         # the same solids on the same grid and bands (the transfer robots of several
         # grasps): rasterised once (kept in memory)
@@ -255,7 +260,7 @@ def build_cspace(
             ),
             disk=False,
         )
-        if pointwise:
+        if isinstance(kernels, CollisionKernels):
             return pointwise_cspace(scene, kernels, margins, max_bytes)
         result = compute_cspace(scene, kernels, with_ace=False, max_bytes=max_bytes)
         return from_result(result, margins, kernels.radius_m)
@@ -275,8 +280,40 @@ def build_cspace(
     return cached("cspace", key, build)
 
 
+def _cached_collision_kernels(
+    robot: Sequence[Shape] | Callable[[float], Sequence[Shape]],
+    resolution_m: float,
+    thetas_rad: FloatArray,
+    spreads_m: Sequence[float],
+    bands: Sequence[Band],
+    margins: RobotMargins,
+) -> CollisionKernels:
+    """``collision_kernels`` of the robot, kept per robot (its solids at every spread),
+    resolution, orientations, spreads, bands and margins (kind ``"collision_kernels"``, on
+    disk too when a cache folder is set)."""
+    key = content_key(
+        "collision_kernels",
+        robot_parts_key(robot, spreads_m),
+        float(resolution_m),
+        np.asarray(thetas_rad),
+        [float(s) for s in spreads_m],
+        list(bands),
+        margins,
+    )
+    return cached(
+        "collision_kernels",
+        key,
+        lambda: collision_kernels(
+            robot, resolution_m, thetas_rad, spreads_m, bands, margins=margins
+        ),
+    )
+
+
 def pointwise_cspace(
-    scene: SceneBitmaps, kernels: RobotKernels, margins: RobotMargins, max_bytes: float
+    scene: SceneBitmaps,
+    kernels: RobotKernels | CollisionKernels,
+    margins: RobotMargins,
+    max_bytes: float,
 ) -> CSpace:
     """The ``CSpace`` of ``kernels`` on ``scene`` (collision only) answered pose by pose
     (``PointwiseFreeBits``); the checks and errors of ``compute_cspace``.
@@ -288,25 +325,24 @@ def pointwise_cspace(
     "border" (outside free) exactly where it is under "pad" (outside an obstacle), and
     "pad" is ``resolve_mode``'s answer for any other robot: the poses are answered as
     "pad". ``check_fits`` asks the room of "border" first (it fits under "pad" whenever it
-    fits so) and the mode itself only when that fails.
+    fits so) and the mode itself only when that fails. Kernels held as runs
+    (``CollisionKernels``) answer those checks from their runs, and are drawn densely only
+    when one fails (then the checks of dense kernels decide, with their errors).
     """
-    if _ring_in_every_band(scene.e) and _covers_origin(kernels):
-        mode = "pad"
-        try:
-            check_fits(scene, kernels, "border")
-        except ValueError:
-            check_fits(scene, kernels, resolve_mode(scene, kernels, None))
-    else:
-        mode = resolve_mode(scene, kernels, None)
-        check_fits(scene, kernels, mode)
-    need = POINTWISE_STACKS * stack_bytes(kernels, scene.grid, False)
+    mode = _pointwise_mode(scene, kernels)
+    P, M = kernels.occupancy.shape[:2]
+    nx, ny = scene.grid.shape
+    need = POINTWISE_STACKS * float(P * M * nx * math.ceil(ny / 8))  # packed stacks' bytes
     if need > max_bytes:
         raise ValueError(
             f"the C-space needs {need / 1e9:.2f} GB (> max_bytes={max_bytes / 1e9:.2f} GB); "
             "use a coarser grid or fewer orientations"
         )
-    # FA cells are robot cells: kernels drawn without grasp zones are their occupancy
-    robot = kernels.occupancy | kernels.fa if kernels.grasp_zones else kernels.occupancy
+    robot: BoolArray | RunStack
+    if isinstance(kernels, CollisionKernels):
+        robot = kernels.occupancy
+    else:  # FA cells are robot cells: kernels drawn without grasp zones are their occupancy
+        robot = kernels.occupancy | kernels.fa if kernels.grasp_zones else kernels.occupancy
     outside = 1 if mode == "pad" else 0
     e, prefix, areas = _scene_rows(scene, kernels.centre, outside)
     bits = PointwiseFreeBits(
@@ -319,6 +355,52 @@ def pointwise_cspace(
         prefix_areas=areas,
     )
     return _wrap(scene.grid, kernels.thetas_rad, kernels.spreads_m, bits, margins, kernels.radius_m)
+
+
+def _pointwise_mode(scene: SceneBitmaps, kernels: RobotKernels | CollisionKernels) -> str:
+    """The border handling of ``pointwise_cspace`` ("pad" or "border"); ``ValueError`` when
+    the robot fits nowhere on the grid (``check_fits``)."""
+    if isinstance(kernels, CollisionKernels):
+        nx, ny = scene.grid.shape
+        if (
+            _ring_in_every_band(scene.e)
+            and _runs_cover_origin(kernels.occupancy, kernels.centre)
+            and _runs_fit(kernels.occupancy, nx - 2, ny - 2)  # the room of "border"
+        ):
+            return "pad"
+        kernels = kernels.robot_kernels()
+    if _ring_in_every_band(scene.e) and _covers_origin(kernels):
+        try:
+            check_fits(scene, kernels, "border")
+        except ValueError:
+            check_fits(scene, kernels, resolve_mode(scene, kernels, None))
+        return "pad"
+    mode = resolve_mode(scene, kernels, None)
+    check_fits(scene, kernels, mode)
+    return mode
+
+
+def _runs_cover_origin(stack: RunStack, centre: int) -> bool:
+    """``_covers_origin`` of kernels held as runs: every kernel has a run (in some band)
+    over its cell (centre, centre)."""
+    r = stack.runs
+    over = (r[:, 1] == centre) & (r[:, 2] <= centre) & (centre < r[:, 2] + r[:, 3])
+    kernel = np.searchsorted(stack.starts, np.flatnonzero(over), side="right") - 1
+    return bool(np.bincount(kernel, minlength=stack.starts.size - 1).all())
+
+
+def _runs_fit(stack: RunStack, room_x: int, room_y: int) -> bool:
+    """Whether some kernel held as runs spans at most ``room_x`` rows and ``room_y``
+    columns (from its first used row or column to its last, over the bands): where
+    ``check_fits`` finds that the robot fits. An empty kernel fits."""
+    n = np.diff(stack.starts)
+    if not n.all():
+        return True
+    r = stack.runs
+    first = stack.starts[:-1]
+    span_x = np.maximum.reduceat(r[:, 1], first) - np.minimum.reduceat(r[:, 1], first) + 1
+    span_y = np.maximum.reduceat(r[:, 2] + r[:, 3], first) - np.minimum.reduceat(r[:, 2], first)
+    return bool(np.any((span_x <= room_x) & (span_y <= room_y)))
 
 
 #: Per scene, its obstacles, their ``row_prefix_counts`` by (centre, outside) and the

@@ -127,6 +127,39 @@ def reflected_runs(
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class RunStack:
+    """A (P, M, nb, K, K) bool kernel stack held as its runs of set cells along the last
+    axis (``np.asarray`` of it draws the dense stack, anew on every call).
+
+    shape : (P, M, nb, K, K).
+    runs : (R, 4) int32 rows (band b, row a_x, first column a_y, length L), maximal runs,
+        grouped by kernel (kernel p * M + m), in band, row, column order within a kernel:
+        ``stack_runs`` of the dense stack (read-only).
+    starts : (P * M + 1,) int64: the runs of kernel s are ``runs[starts[s]:starts[s + 1]]``.
+    """
+
+    shape: tuple[int, int, int, int, int]
+    runs: NDArray[np.int32]
+    starts: NDArray[np.int64]
+
+    def dense(self) -> BoolArray:
+        """The (P, M, nb, K, K) bool stack."""
+        P, M, nb, K, W = self.shape
+        out = np.zeros(self.shape, dtype=bool)
+        kernel = np.repeat(np.arange(P * M, dtype=np.int64), np.diff(self.starts))
+        r = self.runs.astype(np.int64)
+        head = ((kernel * nb + r[:, 0]) * K + r[:, 1]) * W + r[:, 2]
+        ends = np.cumsum(r[:, 3])
+        along = np.arange(int(ends[-1]) if ends.size else 0) - np.repeat(ends - r[:, 3], r[:, 3])
+        out.reshape(-1)[np.repeat(head, r[:, 3]) + along] = True
+        return out
+
+    def __array__(self, dtype: object = None, copy: object = None) -> NDArray[np.generic]:
+        a = self.dense()
+        return a if dtype is None else a.astype(dtype, copy=False)  # type: ignore[call-overload]
+
+
 def row_prefix_counts(e: BoolArray, centre: int, outside: int) -> NDArray[np.int32]:
     """(nb, nx + 2c, ny + 2c + 1) int32: obstacle cells of each padded scene row before
     each column; the scene padded by c = ``centre`` on every side with ``outside`` (0 or 1)."""
@@ -265,14 +298,15 @@ class PointwiseFreeBits:
     """The free stack of 0/1 kernels on 0/1 scene bands, answered pose by pose.
 
     e : (nb, nx, ny) bool obstacles per band; occupancy : (P, M, nb, K, K) bool robot cells,
-    the robot origin at cell (centre, centre); outside : 0 (outside the grid is free) or 1
+    the robot origin at cell (centre, centre), or a ``RunStack`` of them (its runs taken as
+    they are, the dense stack drawn only for the whole stack); outside : 0 (outside the grid is free) or 1
     (an obstacle); half_turn : orientation m + M/2 is the point reflection of m
     (``RobotKernels.half_turn``: the runs of half the kernels are found, then reflected). The whole stack (``planners.bitset_cspace.free_bits_by_sets``) is computed
     once ``MATERIALISE_POSES`` poses have been asked, or when ``packed`` is read.
     """
 
     e: BoolArray
-    occupancy: BoolArray
+    occupancy: BoolArray | RunStack
     centre: int
     outside: int
     half_turn: bool = False
@@ -306,7 +340,10 @@ class PointwiseFreeBits:
             if prefix_counts is not None
             else row_prefix_counts(self.e, self.centre, self.outside)
         )
-        self.runs, self.starts = stack_runs(self.occupancy, self.half_turn)
+        if isinstance(self.occupancy, RunStack):
+            self.runs, self.starts = self.occupancy.runs, self.occupancy.starts
+        else:
+            self.runs, self.starts = stack_runs(self.occupancy, self.half_turn)
         self.run_at = run_offsets(self.prefix.shape, self.runs)
         self.areas = (
             prefix_areas
@@ -333,7 +370,7 @@ class PointwiseFreeBits:
                 self.dense = DenseFreeBits(
                     free_bits_by_sets(
                         self.e,
-                        self.occupancy,
+                        np.asarray(self.occupancy, dtype=bool),
                         self.centre,
                         outside=self.outside,
                         runs=(self.runs, self.starts),

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import ndimage
 
+from planners.cspace_points import RunStack, reflected_runs, stack_runs
 from planners.geometry import Box, Mesh, rotation_2d
 from planners.grid import ALL_HEIGHTS, EIGHT, Band, Grid, contour_length
 from planners.poses import BoolArray, FloatArray, IntArray
@@ -326,6 +327,191 @@ def robot_kernels(
         grasp_zones,
         half_turn=mirror and not meshes,
     )
+
+
+@dataclass(frozen=True, eq=False)
+class CollisionKernels:
+    """A collision test's robot kernels with the occupancy held as runs: the kernels of
+    ``robot_kernels(..., v_grasp=1, grasp_zones=False)`` (no grasp zones: a collision test
+    needs the robot cells alone), their (P, M, nb, K, K) occupancy a ``RunStack``.
+
+    resolution_m : cell side (m); thetas_rad : (M,) orientations (rad); spreads_m : (P,)
+    openings (m); bands : the height bands (nb); occupancy : the robot cells as runs along
+    the last axis; centre : c, the kernel cell (c, c) holds the robot origin, K = 2c + 1;
+    margins : the growth applied; radius_m : the robot's largest radius (m); half_turn : as
+    ``RobotKernels.half_turn``.
+    """
+
+    resolution_m: float
+    thetas_rad: FloatArray
+    spreads_m: FloatArray
+    bands: tuple[Band, ...]
+    occupancy: RunStack
+    centre: int
+    margins: RobotMargins
+    radius_m: float
+    half_turn: bool = False
+
+    @property
+    def size(self) -> int:
+        return 2 * self.centre + 1
+
+    def robot_kernels(self) -> RobotKernels:
+        """The same kernels with their occupancy drawn (FA empty, V_A = 1): those of
+        ``robot_kernels(..., v_grasp=1, grasp_zones=False)``."""
+        occ = self.occupancy.dense()
+        return RobotKernels(
+            self.resolution_m,
+            self.thetas_rad,
+            self.spreads_m,
+            self.bands,
+            occ,
+            np.zeros(occ.shape, dtype=bool),
+            self.centre,
+            1,
+            self.margins,
+            self.radius_m,
+            (),
+            False,
+            half_turn=self.half_turn,
+        )
+
+
+def collision_kernels(
+    parts: RobotParts | Callable[[float], RobotParts],
+    resolution_m: float,
+    thetas_rad: Sequence[float] | FloatArray,
+    spreads_m: Sequence[float] = (0.0,),
+    bands: Sequence[Band] = ALL_HEIGHTS,
+    *,
+    margins: RobotMargins = NO_MARGINS,
+    max_bytes: float = 2e9,
+) -> CollisionKernels:
+    """The kernels of ``robot_kernels(parts, ..., v_grasp=1, grasp_zones=False)`` (the same
+    arguments, checks and errors) with the occupancy as runs, found from the drawn parts'
+    column intervals without drawing the dense stack: per spread, every interval of every
+    part in each of its bands, sorted by (orientation, band, row, first column), merged
+    where they overlap or touch; with the half-turn symmetry, the runs of the first half
+    of the orientations reflected onto the second (``reflected_runs``). Robots with mesh
+    parts are drawn densely, then their runs found (``stack_runs``)."""
+    r, th, sp = _checked_inputs(resolution_m, thetas_rad, spreads_m, bands)
+    part_lists = _parts_at_spreads(parts, sp)
+    radius = max(shape_radius(s) for pl in part_lists for s in pl)
+    kgrid, c = _kernel_grid(radius, margins, r, sp.size * th.size * len(bands), max_bytes)
+    uniq, users = _distinct_parts(part_lists)
+    mirror = _half_turn_symmetric(th)
+    items, meshes = _polygon_jobs(uniq, users, kgrid, bands, margins, False)
+    shape = (sp.size, th.size, len(bands), kgrid.shape[0], kgrid.shape[0])
+    if meshes:
+        dense = robot_kernels(
+            parts,
+            r,
+            th,
+            spreads_m,
+            bands,
+            margins=margins,
+            v_grasp=1,
+            max_bytes=max_bytes,
+            grasp_zones=False,
+        )
+        runs, starts = stack_runs(dense.occupancy, dense.half_turn)
+    else:
+        th_draw = th[: th.size // 2] if mirror else th
+        drawn = _draw_polygons(items, th_draw, kgrid, mirror, len(bands))
+        runs, starts = _merged_runs(uniq, users, drawn, bands, shape, th_draw.size)
+        # a half turn keeps a kernel empty or not: the drawn half tells
+        n = np.diff(starts).reshape(sp.size, th.size)[:, : th_draw.size]
+        if not (n > 0).all():
+            raise ValueError("parts: the robot has no cell in any band at some orientation")
+        _check_resolved(part_lists[0], r)
+    for a in (runs, starts):
+        a.flags.writeable = False
+    return CollisionKernels(
+        r,
+        th,
+        sp,
+        tuple(bands),
+        RunStack(shape, runs, starts),
+        c,
+        margins,
+        radius,
+        half_turn=mirror and not meshes,
+    )
+
+
+def _merged_runs(
+    uniq: list[Shape],
+    users: list[list[int]],
+    drawn: dict[tuple[int, int], _Columns],
+    bands: Sequence[Band],
+    shape: tuple[int, int, int, int, int],
+    m_drawn: int,
+) -> tuple[NDArray[np.int32], IntArray]:
+    """The ``stack_runs`` of the (P, M, nb, K, K) occupancy the drawn parts make, from their
+    column intervals (``_draw_polygons`` at the first ``m_drawn`` orientations: all M, or
+    the first half, then reflected).
+
+    Every interval [j0, j0 + count) of a part, at orientation m, row i, in band b, is
+    coded as one integer, its fields packed from the highest bits: m, b (Bb bits), i, j0,
+    count (S bits each, ``_index_bits(K)``): sorted, they come by (orientation, band, row)
+    and first cell; an interval starts a new run when it begins beyond the running largest
+    end (the ends of a row never reach the next row's starts, as K < 2**S)."""
+    P, M, nb, K, _ = shape
+    bits = _index_bits(K)
+    band_bits = max(1, (nb - 1).bit_length())
+    low = (1 << (2 * bits)) - 1  # a key's row and first cell
+    codes: dict[int, tuple[IntArray, list[int]]] = {}  # per part, band 0, and its bands
+    for u, s in enumerate(uniq):
+        cols = drawn.get((u, -1))
+        if cols is None:
+            continue
+        key, count = cols
+        code = ((((key >> (2 * bits)) << (band_bits + 2 * bits)) | (key & low)) << bits) | count
+        in_bands = [b for b, band in enumerate(bands) if band.overlaps(*z_range(s))]
+        codes[u] = (code, in_bands)
+    parts, counts = [], []
+    for p in range(P):
+        every = [
+            code | (b << (3 * bits))
+            for u, (code, in_bands) in codes.items()
+            if p in users[u]
+            for b in in_bands
+        ]
+        v = np.sort(np.concatenate(every)) if every else np.zeros(0, np.int64)
+        runs, n = _runs_of_codes(v, bits, band_bits, m_drawn)
+        parts.append(runs)
+        counts.append(n)
+        if m_drawn < M:
+            starts = np.zeros(m_drawn + 1, dtype=np.int64)
+            np.cumsum(n, out=starts[1:])
+            parts.append(reflected_runs(runs, starts, K, nb))
+            counts.append(n)
+    starts = np.zeros(P * M + 1, dtype=np.int64)
+    np.cumsum(np.concatenate(counts), out=starts[1:])
+    return np.concatenate(parts), starts
+
+
+def _runs_of_codes(
+    v: IntArray, bits: int, band_bits: int, m_drawn: int
+) -> tuple[NDArray[np.int32], IntArray]:
+    """The merged runs (R, 4) int32 (band, row, first cell, length) of sorted interval
+    codes ``v`` (``_merged_runs``) and the (m_drawn,) runs per orientation."""
+    if v.size == 0:
+        return np.zeros((0, 4), np.int32), np.zeros(m_drawn, np.int64)
+    mask = (1 << bits) - 1
+    start = v >> bits  # (((m << Bb | b) << S | i) << S) | j0
+    end = (v & mask) + start
+    np.maximum.accumulate(end, out=end)
+    new = np.flatnonzero(start[1:] > end[:-1]) + 1
+    first = np.concatenate(([0], new))
+    last = np.concatenate((new, [v.size])) - 1
+    head = start[first]
+    runs = np.empty((head.size, 4), dtype=np.int32)
+    runs[:, 0] = (head >> (2 * bits)) & ((1 << band_bits) - 1)
+    runs[:, 1] = (head >> bits) & mask
+    runs[:, 2] = head & mask
+    runs[:, 3] = end[last] - head
+    return runs, np.bincount(head >> (band_bits + 2 * bits), minlength=m_drawn)
 
 
 def _checked_inputs(

@@ -23,9 +23,10 @@ from planners import cache, collision, cspace_points
 from planners.bitset_cspace import free_bits_by_sets
 from planners.bitset_cspace import kernel_runs as compiled_runs
 from planners.collision import build_cspace
-from planners.cspace import compute_cspace
+from planners.cspace import check_fits, compute_cspace
 from planners.cspace_points import (
     PointwiseFreeBits,
+    RunStack,
     area_counts,
     clear_of_obstacles,
     kernel_runs,
@@ -43,6 +44,7 @@ from planners.raster import (
     bands_from_breaks,
     orientations,
 )
+from planners.robot_kernels import CollisionKernels
 
 
 @pytest.mark.parametrize("outside", [0, 1])
@@ -145,6 +147,7 @@ def test_navigation_cspace_pose_by_pose_then_whole(monkeypatch) -> None:
 
     dense, lazy = build(False), build(True)
     assert isinstance(lazy.bits, PointwiseFreeBits)
+    assert isinstance(lazy.bits.occupancy, RunStack)  # the kernels held as runs
     # every cell of a few orientations, and random poses anywhere (some off the grid)
     nx, ny = spaces.grid.shape
     m, i, j = (
@@ -264,9 +267,82 @@ def test_border_handling_needs_no_connectivity_test_on_the_origin(robot, full_ri
     lazy = collision.pointwise_cspace(scene, kernels, NO_MARGINS, 1e9)
     whole = compute_cspace(scene, kernels, with_ace=False, method="sets")
     np.testing.assert_array_equal(lazy.free_bits, whole.free_bits)
+    # the same kernels held as runs: the same checks from the runs, the same space
+    as_runs = CollisionKernels(
+        0.1, th, np.zeros(1), scene.bands, RunStack(occ.shape, *stack_runs(occ)), k, NO_MARGINS, 1.0
+    )
+    assert collision._runs_cover_origin(as_runs.occupancy, k) == (robot != "off_origin")
+    from_runs = collision.pointwise_cspace(scene, as_runs, NO_MARGINS, 1e9)
+    assert isinstance(from_runs.bits, PointwiseFreeBits) and isinstance(
+        lazy.bits, PointwiseFreeBits
+    )
+    assert from_runs.bits.outside == lazy.bits.outside
+    np.testing.assert_array_equal(from_runs.free_bits, whole.free_bits)
     if robot == "off_origin":  # where the robot lies wholly beyond the grid, "border" is free
         padded = compute_cspace(scene, kernels, with_ace=False, method="sets", mode="pad")
         assert not np.array_equal(padded.free_bits, whole.free_bits)
+
+
+def test_a_stack_as_runs_is_its_dense_stack() -> None:
+    # ``RunStack``: drawn back into the dense stack (and by ``np.asarray``); the pose-by-pose
+    # space of a stack held as runs answers as that of the dense stack, before and after it
+    # computes the whole stack
+    rng = np.random.default_rng(21)
+    P, M, nb, k, n = 2, 6, 2, 3, (23, 31)
+    e = rng.random((nb, *n)) < 0.15
+    occ = np.cumsum(rng.random((P, M, nb, 2 * k + 1, 2 * k + 1)) < 0.3, axis=-1) % 2 == 1
+    occ[1, 2] = False  # a kernel without runs
+    stack = RunStack(occ.shape, *stack_runs(occ))
+    np.testing.assert_array_equal(stack.dense(), occ)
+    np.testing.assert_array_equal(np.asarray(stack), occ)
+    assert np.asarray(stack, dtype=np.uint8).dtype == np.uint8
+    dense, runs = PointwiseFreeBits(e, occ, k, 1), PointwiseFreeBits(e, stack, k, 1)
+    assert runs.shape == dense.shape == (P, M, *n)
+    for _ in range(3):
+        p = int(rng.integers(P))
+        m, i, j = (rng.integers(0, top, 300) for top in (M, *n))
+        np.testing.assert_array_equal(runs.lookup(p, m, i, j), dense.lookup(p, m, i, j))
+    np.testing.assert_array_equal(runs.packed, free_bits_by_sets(e, occ, k, outside=1))
+    copy = pickle.loads(pickle.dumps(PointwiseFreeBits(e, stack, k, 1)))
+    np.testing.assert_array_equal(copy.packed, runs.packed)
+
+
+def test_checks_from_runs_are_the_dense_kernels_checks() -> None:
+    # ``_runs_fit`` at the room of "border" says the robot fits exactly where ``check_fits``
+    # raises nothing, ``_runs_cover_origin`` is ``_covers_origin``: kernels of random spans
+    # (some ending just before or at the origin cell) on grids around their sizes, an
+    # empty kernel
+    rng = np.random.default_rng(22)
+    k, nb = 4, 2
+    K = 2 * k + 1
+    bands = bands_from_breaks([0.5])
+    for trial in range(40):
+        M = int(rng.integers(1, 5))
+        occ = np.zeros((1, M, nb, K, K), dtype=bool)
+        for m in range(M):
+            for b in range(nb):
+                x0, y0 = rng.integers(0, K, 2)
+                x1, y1 = x0 + rng.integers(1, K - x0 + 1), y0 + rng.integers(1, K - y0 + 1)
+                occ[0, m, b, x0:x1, y0:y1] = rng.random() < 0.8
+        if trial == 0:
+            occ[0, 0] = False
+        if trial % 3 == 1:  # the origin's row: a run up to the origin cell, or one before it
+            occ[0, :, :, k] = False
+            occ[0, :, 0, k, : k + trial % 2] = True
+        kernels = RobotKernels(
+            0.1, orientations(M), np.zeros(1), bands, occ, occ & False, k, 1, NO_MARGINS, 1.0
+        )
+        stack = RunStack(occ.shape, *stack_runs(occ))
+        assert collision._runs_cover_origin(stack, k) == collision._covers_origin(kernels)
+        for nx, ny in ((K, K), (K - 2, K), (5, 8), (4, 3), (2, 11), (11, 2)):
+            none = np.zeros((nb, nx, ny), dtype=bool)
+            scene = SceneBitmaps(Grid((0.0, 0.0), 0.1, (nx, ny)), bands, none, none, none, none, 1)
+            try:
+                check_fits(scene, kernels, "border")
+                fits = True
+            except ValueError:
+                fits = False
+            assert collision._runs_fit(stack, nx - 2, ny - 2) == fits
 
 
 @pytest.mark.parametrize("outside", [0, 1])

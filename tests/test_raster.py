@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import re
 
 import numpy as np
 import pytest
@@ -373,6 +374,70 @@ def test_kernels_without_grasp_zones_have_the_same_occupancy() -> None:
     np.testing.assert_array_equal(bare.occupancy, full.occupancy)
     np.testing.assert_array_equal(bare.occupancy, full.occupancy | full.fa)
     assert (bare.centre, bare.v_grasp, bare.radius_m) == (full.centre, full.v_grasp, full.radius_m)
+
+
+@pytest.mark.parametrize("n_theta, turn", [(16, 0.0), (12, 0.1), (7, 0.0)])
+def test_collision_kernels_are_the_runs_of_the_drawn_occupancy(n_theta, turn) -> None:
+    # the runs found from the parts' column intervals are the runs of the dense occupancy
+    # (``stack_runs``, order included) of the same robot drawn as ``robot_kernels``: boxes
+    # overlapping and touching, one inside another, a prism, parts in some bands only, a
+    # part used at one spread only; symmetric orientations (half drawn, half reflected),
+    # others, an odd count; and a robot with a mesh (drawn densely)
+    import planners.robot_kernels as rk
+    from planners.cspace_points import RunStack, stack_runs
+    from planners.robot_kernels import collision_kernels
+
+    body = Box((0.0, 0.0, 0.5), (0.9, 0.5, 1.0), 0.1, name="body")
+    beside = Box((0.55, 0.0, 0.5), (0.2, 0.3, 1.0), name="beside")  # touches the body
+    inner = Box((0.0, 0.0, 0.5), (0.3, 0.2, 0.6), name="inner")
+    deck = Prism(np.array([[0.2, -0.3], [0.7, -0.2], [0.5, 0.3]]), 0.0, 0.3, name="deck")
+
+    def robot(spread: float) -> list:
+        blade = Box((0.8, 0.5 * spread, 0.05), (0.5, 0.06, 0.04), 0.02, name="blade")
+        extra = [Box((-0.6, 0.0, 1.5), (0.2, 0.2, 0.2), name="top")] if spread > 0.4 else []
+        return [body, beside, inner, deck, blade, *extra]
+
+    tri = trimesh.creation.box(extents=(0.3, 0.2, 0.4))
+    tri.apply_translation((-0.5, 0.1, 0.2))
+    mesh = Mesh(np.asarray(tri.vertices), np.asarray(tri.faces), "mesh")
+    bands = bands_from_breaks([0.1, 0.3, 1.2])
+    margins = RobotMargins(translation_m=0.025, rotation_rad=0.1, clearance_m=0.01)
+    th = orientations(n_theta) + turn
+    for parts in (robot, lambda s: [*robot(s), mesh]):
+        rk._DRAWN.clear()
+        dense = robot_kernels(
+            parts, 0.05, th, (0.3, 0.5), bands, margins=margins, v_grasp=1, grasp_zones=False
+        )
+        rk._DRAWN.clear()
+        runs = collision_kernels(parts, 0.05, th, (0.3, 0.5), bands, margins=margins)
+        assert isinstance(runs.occupancy, RunStack)
+        want_runs, want_starts = stack_runs(dense.occupancy, dense.half_turn)
+        assert runs.occupancy.runs.dtype == np.int32 and runs.occupancy.runs.shape[0] > 0
+        np.testing.assert_array_equal(runs.occupancy.runs, want_runs)
+        np.testing.assert_array_equal(runs.occupancy.starts, want_starts)
+        np.testing.assert_array_equal(runs.occupancy.dense(), dense.occupancy)
+        again = runs.robot_kernels()
+        np.testing.assert_array_equal(again.occupancy, dense.occupancy)
+        assert not again.fa.any() and not dense.fa.any()
+        assert (again.v_grasp, again.grasp_zones, again.half_turn, again.fa_levels) == (
+            dense.v_grasp,
+            dense.grasp_zones,
+            dense.half_turn,
+            dense.fa_levels,
+        )
+        assert (runs.centre, runs.radius_m, runs.size, runs.half_turn) == (
+            dense.centre,
+            dense.radius_m,
+            dense.size,
+            dense.half_turn,
+        )
+    # the same errors as the dense kernels
+    thin = [Box((0.0, 0.0, 0.5), (0.02, 0.9, 1.0))]  # less than two cells across
+    for bad, limit in (([body], 1e3), (thin, 2e9)):
+        with pytest.raises(ValueError) as want:
+            robot_kernels(bad, 0.05, th, bands=bands, v_grasp=1, grasp_zones=False, max_bytes=limit)
+        with pytest.raises(ValueError, match=re.escape(str(want.value))):
+            collision_kernels(bad, 0.05, th, bands=bands, max_bytes=limit)
 
 
 def test_union_connected_equals_one_labelling_of_the_stack() -> None:
