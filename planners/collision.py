@@ -289,8 +289,8 @@ def _cached_collision_kernels(
     margins: RobotMargins,
 ) -> CollisionKernels:
     """``collision_kernels`` of the robot, kept per robot (its solids at every spread),
-    resolution, orientations, spreads, bands and margins (kind ``"collision_kernels"``, on
-    disk too when a cache folder is set)."""
+    resolution, orientations, spreads, bands and margins (kind ``"kernels"``, as the robot
+    kernels, under keys of their own; on disk too when a cache folder is set)."""
     key = content_key(
         "collision_kernels",
         robot_parts_key(robot, spreads_m),
@@ -301,7 +301,7 @@ def _cached_collision_kernels(
         margins,
     )
     return cached(
-        "collision_kernels",
+        "kernels",
         key,
         lambda: collision_kernels(
             robot, resolution_m, thetas_rad, spreads_m, bands, margins=margins
