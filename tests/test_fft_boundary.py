@@ -18,7 +18,7 @@ from forklift_env import load_scene
 from forklift_env.grasping import grasp_obstacles
 from planners.cspace import CSpaceResult, compute_cspace, correlate_direct
 from planners.geometry import Box
-from planners.pallet_grasps import synthesise_pallet_grasps
+from planners.pallet_grasps import PalletGrasps, synthesise_pallet_grasps
 from planners.raster import Grid, RobotKernels, SceneBitmaps, SceneSolid, rasterise_scene
 
 
@@ -105,10 +105,12 @@ def test_border_mode_equals_fft() -> None:
     assert len(taps.boundary) > 0
 
 
-def test_grasp_window_identical_to_fft() -> None:
+def thesis_window_synthesis() -> PalletGrasps:
+    """The grasp synthesis of the thesis scene's pallet, 8 orientations, its window's
+    C-space by ``fft-taps``."""
     scene = load_scene("thesis")
     truck = scene.forklift.model
-    res = synthesise_pallet_grasps(
+    return synthesise_pallet_grasps(
         lambda s: truck.parts(truck.insert_lift_m, s),
         scene.task_pallet.boxes(),
         scene.task_pallet.pose,
@@ -118,6 +120,10 @@ def test_grasp_window_identical_to_fft() -> None:
         n_theta=8,
         cspace_method="fft-taps",
     )
+
+
+def test_grasp_window_identical_to_fft() -> None:
+    res = thesis_window_synthesis()
     fft = compute_cspace(res.scene, res.kernels, mode="valid", method="fft")
     assert fft.dtypes[1] == "float64" and res.cspace.dtypes == ("float32", "int64")
     assert_same(res.cspace, fft)
@@ -481,18 +487,7 @@ def test_lazy_values_are_the_values_and_top_keeps_every_cell_above_a_threshold(c
 
 def thesis_window_values() -> fb.TapsAce:
     """The lazy ACE of the thesis scene's grasp window (8 orientations)."""
-    scene = load_scene("thesis")
-    truck = scene.forklift.model
-    res = synthesise_pallet_grasps(
-        lambda s: truck.parts(truck.insert_lift_m, s),
-        scene.task_pallet.boxes(),
-        scene.task_pallet.pose,
-        grasp_obstacles(scene),
-        floor_bounds_m=scene.bounds,
-        spread_limits_m=(truck.spread_min_m, truck.spread_max_m),
-        n_theta=8,
-        cspace_method="fft-taps",
-    )
+    res = thesis_window_synthesis()
     values = res.cspace.boundary.values
     assert isinstance(values, fb.TapsAce)
     return copy.copy(values)
